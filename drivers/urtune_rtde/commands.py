@@ -28,7 +28,31 @@ def _port(allow_zero: bool = True):  # type: ignore[no-untyped-def]
     return convert
 
 
+def _priority(text: str) -> int:
+    """argparse converter: a SCHED_FIFO priority, 0..99 (0 = off)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"must be an integer in 0..99, got {text!r}")
+    return value
+
+
+def _cycles(text: str) -> int:
+    """argparse converter: a number of cycles, 0..100000."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 100_000:
+        raise argparse.ArgumentTypeError(f"must be an integer in 0..100000, got {text!r}")
+    return value
+
+
 def _parser(prog: str) -> argparse.ArgumentParser:
+    from .emulator import CATCH_UP
+
     ap = ArgParser(prog=prog, description=(
         "Run a protocol-faithful UR controller emulator (RTDE + secondary interface) backed by "
         "the simulator, paced in real time at the controller rate. Loopback addresses only."))
@@ -48,6 +72,12 @@ def _parser(prog: str) -> argparse.ArgumentParser:
                     help="stop after this many seconds")
     ap.add_argument("--grace", type=finite_float(0.0, 1000.0, name="grace"), default=0.0,
                     help="cycles a tick may wait for a late client's command (default 0: a real controller never waits)")
+    ap.add_argument("--realtime-priority", type=_priority, metavar="0..99", default=20,
+                    help="SCHED_FIFO priority of the emulated controller's loop where the OS permits (default 20; "
+                         "0: off): it stands in for a controller's own real-time CPU")
+    ap.add_argument("--catch-up", type=_cycles, metavar="CYCLES", default=CATCH_UP,
+                    help=f"cycles the emulator may fall behind its clock and catch up (default {CATCH_UP}); further "
+                         "behind (its host froze) controller time pauses for the gap: a real controller never lags")
     ap.add_argument("--quiet", action="store_true", help="do not print the emulator's log")
     return ap
 
@@ -55,7 +85,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
 def emulate(ctx: Any, argv: list[str]) -> int:
     """Run a UR controller emulator (RTDE + secondary interface) on loopback, backed by the simulator."""
     args = _parser(ctx.prog or "urtune emulate").parse_args(argv)
-    from .driver import quiet_blas, raise_priority
+    from .driver import quiet_blas
+    from .priority import raise_priority
     from .emulator import Emulator
 
     quiet_blas()  # the emulator's ticker is a real-time loop too
@@ -72,14 +103,15 @@ def emulate(ctx: Any, argv: list[str]) -> int:
         emu = Emulator(args.bind, args.rtde_port, args.secondary_port, controller_version=args.controller_version,
                        backend=backend, options=dict(ctx.driver_options), grace=args.grace,
                        control_port=args.control_port, dashboard_port=args.dashboard_port,
-                       speed_slider=args.speed_slider)
+                       speed_slider=args.speed_slider, realtime_priority=args.realtime_priority,
+                       catch_up=args.catch_up)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     emu.start()
     say = ctx.stderr.write
     say(f"urtune emulator: UR controller {'.'.join(map(str, emu.version[:2]))} at {emu.rate:g} Hz on "
         f"{args.bind} (RTDE {emu.rtde_port}, secondary {emu.secondary_port}, dashboard {emu.dashboard.port}"
-        + (f", control {emu.control.port}" if emu.control else "") + f"), arm: {emu.backend.name}, niceness {niceness}\n")
+        + (f", control {emu.control.port}" if emu.control else "") + f"), arm: {emu.backend.name}, niceness {niceness}, loop {emu.scheduling}\n")
     ctx.stderr.flush()
     if args.ready_file:
         with open(args.ready_file, "w") as f:

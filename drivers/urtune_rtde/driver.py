@@ -30,6 +30,7 @@ from urtune.messages import ROBOT_MODES, SAFETY_MODES, UR_JOINT_NAMES, DriverInf
 
 from . import script as S
 from .client import RtdeClient
+from .priority import normal_thread, raise_priority, realtime_thread, scheduling
 from .secondary import SecondaryClient
 from .variables import controller_rate
 
@@ -50,22 +51,6 @@ def quiet_blas() -> None:
     except ImportError:  # declared dependency; without it only the loop's margin suffers
         return
     threadpool_limits(limits=1, user_api="blas")
-
-
-def raise_priority(nice: int) -> tuple[int | None, int]:
-    """Lower the process's niceness to `nice` if the OS permits: a 500 Hz loop on a shared
-    host must not wait behind CPU-bound jobs. Returns (previous niceness or None, current)."""
-    try:
-        before = os.getpriority(os.PRIO_PROCESS, 0)
-    except (AttributeError, OSError):
-        return None, 0
-    if nice < before:
-        try:
-            os.setpriority(os.PRIO_PROCESS, 0, nice)
-        except OSError:
-            return None, before  # not permitted: run at the niceness we have
-        return before, nice
-    return None, before
 
 
 def robot_mode_name(v: int) -> str:
@@ -93,8 +78,10 @@ class RtdeConfig(DriverConfig):
     max_velocity: list[float] = Field(list(UR10_VELOCITY), description="per-joint velocity limit, rad/s (6 values)")
     max_effort: list[float] = Field(list(UR10_TORQUE), description="per-joint torque limit, N·m (6 values)")
     model: str = Field("ur10", description="arm model reported in the driver info")
-    nice: int = Field(-10, ge=-20, le=19, description="niceness of the real-time process while connected "
+    nice: int = Field(-10, ge=-20, le=19, description="niceness of the real-time loop while connected "
                                                       "(a higher priority is taken only where the OS permits it)")
+    realtime_priority: int = Field(10, ge=0, le=99, description="SCHED_FIFO priority of the real-time loop's thread while "
+                                   "connected, where the OS permits (0: off); threads and processes it starts run at normal priority")
 
     @field_validator("host")
     @classmethod
@@ -150,6 +137,7 @@ class RtdeDriver(Driver):
         self._scaling = self._slider = 1.0
         self._nice_before: int | None = None
         self._nice = 0
+        self._fifo = False
         self._exc_seen = 0
         self._script = ""
 
@@ -157,6 +145,7 @@ class RtdeDriver(Driver):
     async def connect(self) -> None:
         quiet_blas()
         self._nice_before, self._nice = raise_priority(self.cfg.nice)
+        self._fifo = realtime_thread(self.cfg.realtime_priority, inherit=False)
         c = self.cfg
         self.rtde = RtdeClient(c.host, c.rtde_port, timeout=c.connect_timeout)
         self.secondary = SecondaryClient(c.host, c.secondary_port, timeout=c.connect_timeout)
@@ -223,9 +212,13 @@ class RtdeDriver(Driver):
             "power_on": st.mode.power_on if st.mode else None,
             "effort": "joint torque, N·m" if self._torque else "not reported (controller < 5.23)",
             "process_niceness": self._nice,
+            "loop_scheduling": scheduling(),
         }
 
     async def close(self) -> None:
+        if self._fifo:
+            normal_thread()
+            self._fifo = False
         if self._nice_before is not None:
             try:
                 os.setpriority(os.PRIO_PROCESS, 0, self._nice_before)
@@ -272,8 +265,11 @@ class RtdeDriver(Driver):
                 self.faults.append(fault)
         effort = tuple(v[-1]) if self._torque else ()
         assert self._t0 is not None
+        # the program echoes the heartbeat of the command it ran this cycle: how many of our
+        # commands it ran behind (0 on time; more when ours came after its cycle)
+        lag = max(self._hb - int(v[_ECHO]), 0) if self._armed else 0
         return JointState(v[0] - self._t0, tuple(v[1]), tuple(v[2]), effort,
-                          robot_mode_name(v[5]), safety_mode_name(v[6]), fault)
+                          robot_mode_name(v[5]), safety_mode_name(v[6]), fault, lag)
 
     def _fault(self, v: list[Any]) -> str | None:
         if v[6] not in (_NORMAL, _REDUCED):
@@ -341,7 +337,7 @@ class RtdeDriver(Driver):
             return s
         fault = self._new_exception() or s.fault
         self.faults[-1:] = [fault]
-        return JointState(s.t, s.q, s.qd, s.effort, s.robot_mode, s.safety_mode, fault)
+        return JointState(s.t, s.q, s.qd, s.effort, s.robot_mode, s.safety_mode, fault, s.command_lag)
 
     async def write(self, command: JointCommand) -> None:
         qd = command.qd

@@ -30,9 +30,14 @@ __all__ = ["Emulator", "Controller", "RobotMode", "SafetyMode", "RuntimeState", 
            "KinematicBackend", "Snapshot", "LOOPBACK"]
 
 LOOPBACK = ("127.", "::1", "localhost")
-#: cycles the ticker may fall behind and still catch up (controller time stays wall time, as
-#: on a real controller); beyond, the host was too busy and it resynchronises
-CATCH_UP = 50
+#: cycles the ticker may fall behind and still catch up, ticking back to back (controller
+#: time stays wall time). Further behind, the emulator itself did not run — a real controller
+#: always does — so its host froze or was too busy (a VM's CPU quota freezes every thread of
+#: the machine, the client's too, for up to 100 ms): it resynchronises, and controller time
+#: and the arm pause for that gap instead of running on with stale commands no real client
+#: would have left there. A client that is late while the emulator runs on time still loses
+#: its cycles (grace 0), as on a real controller.
+CATCH_UP = 2
 
 
 def check_loopback(host: str) -> None:
@@ -48,8 +53,11 @@ class Emulator:
                  controller_version: str | Version = DEFAULT_VERSION, backend: str | Backend = "sim",
                  options: Mapping[str, Any] | None = None, state_rate: float = 10.0,
                  grace: float = 0.0, control_port: int | None = None, dashboard_port: int | None = None,
-                 speed_slider: float = 1.0) -> None:
+                 speed_slider: float = 1.0, realtime_priority: int = 0, catch_up: int = CATCH_UP) -> None:
         check_loopback(host)
+        self.catch_up = catch_up
+        self.realtime_priority = realtime_priority
+        self.scheduling = "default"
         self.host = host
         self.grace = grace
         self.version: Version = (parse_version(controller_version) if isinstance(controller_version, str)
@@ -121,6 +129,12 @@ class Emulator:
             raise self.error
 
     def _run(self) -> None:
+        # a real controller's loop owns its CPU: SCHED_FIFO where permitted, inherited by the
+        # servers' threads started from here (a client's command is read as promptly)
+        from ..priority import realtime_thread, scheduling
+
+        realtime_thread(self.realtime_priority, inherit=True)
+        self.scheduling = scheduling()
         try:
             anyio.run(self._main)
         except BaseException as exc:  # reported to the starter / wait()
@@ -149,7 +163,7 @@ class Emulator:
                 delay = next_t - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
-                elif delay < -CATCH_UP * period:  # fell far behind (machine busy): resynchronise
+                elif delay < -self.catch_up * period:  # the emulator did not run: resynchronise (see CATCH_UP)
                     self.overruns += 1
                     self.late_max = max(self.late_max, -delay)
                     next_t = time.perf_counter()

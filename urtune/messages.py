@@ -117,6 +117,12 @@ class JointState(_Json):
 
     `t` is the driver's clock (s): virtual time in sim and replay, the controller's
     timestamp on a real robot; never the engine's wall clock.
+
+    `command_lag` is how many commands behind the robot ran in the cycle that produced this
+    state: 0 when it applied the newest command written before it, 1 when that one came too
+    late and the one before still ran, and so on (a real-time robot whose client paused; the
+    control program's heartbeat echo says so). Lock-step drivers are never behind. It is
+    left out of the JSON when 0, so such records stay as they were.
     """
 
     KIND: ClassVar[str] = "urtune.JointState"
@@ -127,10 +133,14 @@ class JointState(_Json):
     robot_mode: str = "running"
     safety_mode: str = "normal"
     fault: str | None = None
+    command_lag: int = 0
 
     def to_dict(self) -> dict[str, Any]:  # explicit: dataclasses.asdict is ~3× slower at 500 Hz
-        return {"t": self.t, "q": self.q, "qd": self.qd, "effort": self.effort, "robot_mode": self.robot_mode,
-                "safety_mode": self.safety_mode, "fault": self.fault}
+        d = {"t": self.t, "q": self.q, "qd": self.qd, "effort": self.effort, "robot_mode": self.robot_mode,
+             "safety_mode": self.safety_mode, "fault": self.fault}
+        if self.command_lag:
+            d["command_lag"] = self.command_lag
+        return d
 
     @property
     def ok(self) -> bool:
@@ -153,7 +163,10 @@ class JointState(_Json):
                 raise MessageError("robot_mode/safety_mode: expected strings")
             if fault is not None and not isinstance(fault, str):
                 raise MessageError("fault: expected a string or null")
-            return cls(_number("t", d["t"]), q, qd, effort, mode, safety, fault)
+            lag = d.get("command_lag", 0)
+            if isinstance(lag, bool) or not isinstance(lag, int) or not 0 <= lag <= 1_000_000:
+                raise MessageError("command_lag: expected an integer in 0..1000000")
+            return cls(_number("t", d["t"]), q, qd, effort, mode, safety, fault, lag)
         except KeyError as exc:
             raise MessageError(f"{cls.KIND}: missing field {exc.args[0]!r}") from None
 
@@ -306,6 +319,8 @@ _SCHEMAS: dict[type, dict[str, Any]] = {
             "robot_mode": {"type": "string", "enum": list(ROBOT_MODES)},
             "safety_mode": {"type": "string", "enum": list(SAFETY_MODES)},
             "fault": {"type": ["string", "null"]},
+            "command_lag": {"type": "integer", "minimum": 0, "maximum": 1000000,
+                            "description": "commands the robot ran behind in this cycle (0, left out: none)"},
         },
     },
     JointCommand: {

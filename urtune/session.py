@@ -37,6 +37,10 @@ class Trace:
     #: real-time drivers only: wall-clock receive time of each cycle's state, s since the
     #: session's first state (diagnostics of late cycles; never used by the method)
     wall: list[float] = field(default_factory=list)
+    #: per cycle, how many commands behind the robot ran when it applied this cycle's u (0:
+    #: on time; the next state's `command_lag`): a late command leaves the previous one
+    #: running, so the loop was not the one the record says (see `deviation`)
+    lag: list[int] = field(default_factory=list)
 
     def add(self, t: float, w: float, y: float, u: float) -> None:
         self.t.append(t)
@@ -50,7 +54,15 @@ class Trace:
             d["q"] = self.q
         if self.wall:
             d["wall"] = self.wall
+        if any(self.lag):
+            d["lag"] = self.lag
         return d
+
+    def deviation(self) -> Any:
+        """Per cycle, the command the robot ran minus the recorded u (0 on time; numpy array)."""
+        from .disturbance import command_deviation
+
+        return command_deviation(self.u, self.lag)
 
 
 class Session:
@@ -168,6 +180,7 @@ class Session:
         s = await self.driver.read()
         self._received()
         self.state = s
+        trace.lag.append(s.command_lag)
         if self._realtime and self.phase == "sine" and s.t - prev_t > 1.5 * self.ts:
             raise Abort(
                 f"the sine record has a gap: no state for {int(round((s.t - prev_t) / self.ts)) - 1} controller cycles "

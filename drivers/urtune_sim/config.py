@@ -66,6 +66,10 @@ class SimConfig(DriverConfig):
     realtime: bool = Field(False, description="pace the simulation to the wall clock instead of virtual time")
     seed: int = Field(0, ge=0, description="seed of the measurement noise")
     latency: int = Field(1, ge=0, le=10, description="command latency of the robot's controller, cycles")
+    stall_rate: float = Field(0.0, ge=0.0, le=10.0, description="client pauses per second of driver time (seeded, Poisson): "
+                              "during each the robot runs the last command that arrived, as a real-time robot does when "
+                              "its client pauses (0: never)")
+    stall_ms: float = Field(100.0, gt=0.0, le=1000.0, description="length of each client pause, ms")
     command_filter: float = Field(30.0, ge=0.0, le=2000.0, description="corner of the controller's 2nd-order speed-command smoothing, rad/s (0 disables)")
     accel_limit: float = Field(40.0, gt=0.0, le=1000.0, description="joint acceleration limit of the speed command, rad/s²")
     servo_bandwidth: float = Field(20.0, gt=0.0, le=200.0, description="natural frequency of the robot's joint servo, rad/s")

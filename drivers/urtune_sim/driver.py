@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any, ClassVar
 
@@ -31,6 +32,9 @@ class SimDriver(Driver):
         self._first = True
         self._t0_wall = 0.0
         self._lin_cache: dict = {}
+        self._lag = 0  # commands written during the current client pause (the robot runs the older one)
+        self._stall: tuple[float, float] = (math.inf, math.inf)
+        self._stall_rng: np.random.Generator | None = None
 
     # -- contract ------------------------------------------------------------------
     async def connect(self) -> None:
@@ -39,6 +43,12 @@ class SimDriver(Driver):
         self.core = core
         self._first = True
         self._realtime = bool(self.config.realtime)
+        self._lag = 0
+        self._stall_rng = None
+        self._stall = (math.inf, math.inf)
+        if self.config.stall_rate > 0:  # its own stream: the noise realisation stays the seed's
+            self._stall_rng = np.random.default_rng([self.config.seed, 0x57A11])
+            self._stall = self._next_stall(0.0)
         p = core.params
         limits = JointLimits(
             velocity=tuple(core.velocity_limit.tolist()),
@@ -57,7 +67,20 @@ class SimDriver(Driver):
 
     def _state(self) -> JointState:
         c = self.core
-        return JointState(c.k * c.ts, tuple(c.q.tolist()), tuple(c.y.tolist()), tuple(c.tau.tolist()))
+        return JointState(c.k * c.ts, tuple(c.q.tolist()), tuple(c.y.tolist()), tuple(c.tau.tolist()),
+                          command_lag=self._lag)
+
+    def _next_stall(self, after: float) -> tuple[float, float]:
+        """The next client pause (start, end) in driver time, s."""
+        assert self._stall_rng is not None
+        start = after + float(self._stall_rng.exponential(1.0 / self.config.stall_rate))
+        return start, start + self.config.stall_ms / 1000.0
+
+    def _stalled(self, t: float) -> bool:
+        """Whether the command written for the cycle after `t` arrives too late."""
+        while t >= self._stall[1]:
+            self._stall = self._next_stall(self._stall[1])
+        return t >= self._stall[0]
 
     async def read(self) -> JointState:
         """The next state: the first call returns t=0 unmoved, later calls step one period."""
@@ -72,7 +95,7 @@ class SimDriver(Driver):
         if self._realtime:
             delay = self._t0_wall + c.k * c.ts - time.perf_counter()
             await anyio.sleep(max(delay, 0.0))  # a behind-schedule loop still yields (Ctrl-C, cancellation)
-        return JointState(c.k * c.ts, tuple(c.q.tolist()), tuple(c.y.tolist()), tuple(c.tau.tolist()))
+        return self._state()
 
     async def write(self, command: JointCommand) -> None:
         """Joint velocities (rad/s) for the next cycle, clipped to the joint speed limits."""
@@ -82,6 +105,10 @@ class SimDriver(Driver):
         qd = command.qd
         if len(qd) != 6:
             raise DriverError(f"sim: expected 6 joint velocities, got {len(qd)}")
+        if self._stall_rng is not None and self._stalled(c.k * c.ts):
+            self._lag += 1  # arrives after its cycle: the robot keeps running the older command
+            return
+        self._lag = 0
         c.cmd = qd
 
     async def stop(self) -> None:

@@ -313,6 +313,16 @@ OFFLOAD_TIMEOUT = 120.0
 _wait_readable = getattr(anyio, "wait_readable", None) or anyio.wait_socket_readable  # anyio ≥ 4.7 / older
 
 
+def _loop_is_realtime() -> int | None:
+    """The control loop's niceness when its thread runs SCHED_FIFO (a driver raised it), else None."""
+    try:
+        if os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) != os.SCHED_FIFO:
+            return None
+        return min(os.getpriority(os.PRIO_PROCESS, 0), 0)
+    except (AttributeError, OSError):
+        return None
+
+
 async def _offload(compute: Callable[[], Any]) -> Any:
     """Run `compute` off the control loop: in a forked child with one BLAS thread, which
     shares nothing the loop needs (no interpreter lock, no BLAS pool; not niced: on a busy
@@ -322,6 +332,7 @@ async def _offload(compute: Callable[[], Any]) -> Any:
     if not _FORK or os.environ.get("URTUNE_DESIGN_THREAD"):
         return await anyio.to_thread.run_sync(compute)
     parent, child = socket.socketpair()
+    keep_nice = _loop_is_realtime()
     try:
         pid = os.fork()
     except OSError:
@@ -332,8 +343,14 @@ async def _offload(compute: Callable[[], Any]) -> Any:
         code = 0
         try:
             parent.close()
-            try:  # not the real-time loop's raised priority (a driver may have lowered its niceness)
-                if os.getpriority(os.PRIO_PROCESS, 0) < 0:
+            try:
+                if keep_nice is not None:
+                    # the loop runs SCHED_FIFO, so nothing at a niceness can delay it: keep the
+                    # loop's raised priority (the child was reset to niceness 0 on fork) and
+                    # beat the host's CPU-bound jobs — the arm travels until this answers
+                    os.setpriority(os.PRIO_PROCESS, 0, keep_nice)
+                elif os.getpriority(os.PRIO_PROCESS, 0) < 0:
+                    # not the real-time loop's raised priority (a driver may have lowered its niceness)
                     os.setpriority(os.PRIO_PROCESS, 0, 0)
             except OSError:
                 pass
@@ -505,11 +522,15 @@ def combine_slope(fp: FrequencyPoint, picture: FrequencyPicture) -> FrequencyPoi
     """dP/dω from both measurements: the sine's transient (paper §3.2, sampled form) and the
     survey's slope at ω̄, weighted by their inverse variances — two independent estimates,
     the transient's noisy when its tail is long, the survey's limited by its tone spacing.
-    When they disagree beyond 3 combined standard errors the transient's is kept."""
+    When they disagree beyond 3 combined standard errors the transient's is kept; when the
+    transient ran late commands (`slope_disturbed`) the survey's is the only one."""
     _, dPs = picture.response(fp.omega)
     dPs = complex(dPs)
     se_s = picture.slope_se(fp.omega)
     se_t = fp.se_dP
+    if fp.slope_disturbed:  # late commands inside the transient sum: only the survey's slope is left
+        return dataclasses.replace(fp, dP=dPs, se_dP=se_s, dP_survey=dPs, se_dP_survey=se_s,
+                                   slope_method=fp.slope_method + "+survey only (late commands in the transient)")
     if not (se_s > 0 and se_t > 0) or abs(dPs - fp.dP) > 3 * math.hypot(se_s, se_t):
         return dataclasses.replace(fp, dP_transient=fp.dP, se_dP_transient=se_t, dP_survey=dPs, se_dP_survey=se_s,
                                    slope_method=fp.slope_method + "+transient only")
@@ -571,10 +592,10 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
             u_dc = float(np.mean(settle.u[half:])) if v0 else 0.0
             y_dc = float(np.mean(settle.y[half:])) + v0 if v0 else 0.0
             sv = await _survey(sess, baseline, v0, ms)
-            st, sw, sy = np.asarray(sv.t), np.asarray(sv.w), np.asarray(sv.y)
+            st, sw, sy, sd = np.asarray(sv.t), np.asarray(sv.w), np.asarray(sv.y), sv.deviation()
 
             def survey_and_choice() -> tuple[FrequencyPicture, OmegaChoice | None]:
-                pic = fit_multisine(st, sw, sw - sy, u_dc, y_dc, ms, spec.test_gain)
+                pic = fit_multisine(st, sw, sw - sy, u_dc, y_dc, ms, spec.test_gain, disturbance=sd)
                 return pic, (_choose_omega(spec, pic, sess.ts) if spec.auto_omega else None)
 
             # fitted and the ω̄ chosen while the joint reverses and settles (the test loop is off)
@@ -600,13 +621,19 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
         t = np.asarray(sine.t)
         w = np.asarray(sine.w)
         e = w - np.asarray(sine.y)
+        late = sine.deviation()
 
         def identify_and_design() -> tuple[FrequencyPoint, PIDDesign | None, str | None, dict[str, Any]]:
             # travelling, the plant changes slowly with the pose: P where the joint passes its start pose
             at = int(np.argmin(np.abs(np.asarray(sine.q) - sess.q0[j]))) if v0 else None
-            fp = identify_closed_loop(t, w, e, omega, spec.test_gain, drift=bool(v0), at=at)
+            fp = identify_closed_loop(t, w, e, omega, spec.test_gain, drift=bool(v0), at=at, disturbance=late)
             if picture is not None:
                 fp = combine_slope(fp, picture)
+            elif fp.slope_disturbed:
+                raise IdentificationError(
+                    f"{fp.disturbed} cycles of the sine's transient ran a late command (the client paused, so the robot "
+                    "kept an older one): dP/dω from the transient would be wrong, and with the survey off there is no "
+                    "second slope measurement; rerun on a less loaded host, or with the survey on")
             try:
                 d, _, spread = _design(spec, fp, sess.ts)
             except DesignError as exc:
@@ -748,23 +775,56 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
     return result
 
 
+#: validation rounds at most: a round whose step ran late commands (the client paused) is
+#: no fair comparison, so the pair of steps is repeated — travelling out and back again, a
+#: round ends where it began (travelling with the default step alone it does not: one round)
+VALIDATION_ROUNDS = 3
+
+
+def _late_in(trace: Trace) -> int:
+    """Cycles of a step test whose command came late (the robot ran an older one)."""
+    return sum(1 for x in trace.lag if x > 0)
+
+
 async def _validation_steps(sess: Session, baseline: float, pid: PID | None, v0: float
                             ) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """The robot's own controller, then the PID (if given), each stepping once: at rest, or
     travelling as the identification did (out at +v0 for the default, back at −v0 for the
-    PID: friction is a constant torque there, at standstill it would stick)."""
-    if not v0:
-        default = await step_test(sess, "default", None, baseline)
-        return default, (await step_test(sess, "pid", pid, baseline) if pid is not None else None)
-    await _travel(sess, baseline, 0.0, v0, STEP_SETTLE, "validate_travel")
-    default = await step_test(sess, "default", None, baseline, v0)
-    tuned = None
-    if pid is not None:
-        await _travel(sess, baseline, v0, -v0, STEP_SETTLE, "validate_reverse", ramp=2 * TRAVEL_RAMP)
-        tuned = await step_test(sess, "pid", pid, baseline, -v0)
-        v0 = -v0
-    await _travel(sess, baseline, v0, 0.0, 0.0, "validate_stop")
-    return default, tuned
+    PID: friction is a constant torque there, at standstill it would stick). A step that
+    ran late commands is measured again in another round (up to VALIDATION_ROUNDS); each
+    result says how many late cycles it had and in which round it was measured."""
+    chosen: dict[str, tuple[dict[str, Any], Trace]] = {}
+    last: dict[str, tuple[dict[str, Any], Trace]] = {}
+    modes = ("default", "pid") if pid is not None else ("default",)
+    for round_ in range(1, VALIDATION_ROUNDS + 1):
+        if round_ > 1:
+            sess.emit("info", f"validation round {round_}: a step ran late commands, measuring it again",
+                      round=round_)
+        for mode in modes:
+            if not v0:
+                metrics = await step_test(sess, mode, pid if mode == "pid" else None, baseline)
+            elif mode == "default":
+                await _travel(sess, baseline, 0.0, v0, STEP_SETTLE, "validate_travel")
+                metrics = await step_test(sess, "default", None, baseline, v0)
+            else:
+                await _travel(sess, baseline, v0, -v0, STEP_SETTLE, "validate_reverse", ramp=2 * TRAVEL_RAMP)
+                metrics = await step_test(sess, "pid", pid, baseline, -v0)
+            trace = sess.traces[f"validate_{mode}"]
+            metrics = {**metrics, "late_cycles": _late_in(trace), "round": round_}
+            last[mode] = (metrics, trace)
+            if mode not in chosen and not metrics["late_cycles"]:
+                chosen[mode] = (metrics, trace)
+        if v0:
+            end = -v0 if pid is not None else v0
+            await _travel(sess, baseline, end, 0.0, 0.0, "validate_stop")
+        if all(m in chosen for m in modes) or (v0 and pid is None):
+            break  # (travelling without the PID step a round does not come back: no second one)
+    out: dict[str, Any] = {}
+    for mode in modes:
+        metrics, trace = chosen.get(mode) or last[mode]
+        sess.traces[f"validate_{mode}"] = trace  # the records show the step the metrics are from
+        out[mode] = metrics
+    return out["default"], out.get("pid")
 
 
 def _direction(sess: Session) -> float:

@@ -72,6 +72,9 @@ class SineFit:
     weights_dG: np.ndarray
     G_start: complex | None = None  # with drift: G at the sine's start, which dG refers to
     weights_G_start: np.ndarray | None = None
+    disturbed: int = 0  # samples whose input was not the recorded one (a late command)
+    disturbance_pole: float | None = None  # rad/s: the basis that modelled their response (None: nothing late)
+    slope_disturbed: bool = False  # a disturbed sample lies inside the transient sum: dG is not usable
 
 
 @dataclass(frozen=True)
@@ -103,6 +106,9 @@ class FrequencyPoint:
     se_dP_transient: float | None = None
     dP_survey: complex | None = None  # and the frequency survey's slope at ω̄
     se_dP_survey: float | None = None
+    disturbed: int = 0  # sine samples whose command came late (the robot ran an older one)
+    disturbance_pole: float | None = None  # rad/s: the basis that modelled the loop's response to them
+    slope_disturbed: bool = False  # the transient's slope could not be used (taken from the survey)
 
     @property
     def diagnostics(self) -> dict[str, Any]:
@@ -127,6 +133,9 @@ class FrequencyPoint:
             "se_dP_survey": self.se_dP_survey,
             "amplitude": self.amplitude,
             "period": self.period,
+            "disturbed_samples": self.disturbed,
+            "disturbance_pole": self.disturbance_pole,
+            "slope_disturbed": self.slope_disturbed,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -204,6 +213,7 @@ def fit_single_sine(
     drift: bool = False,
     at: int | None = None,
     min_window_periods: float = 2.0,
+    disturbance: np.ndarray | None = None,
 ) -> SineFit:
     """Estimate G(e^{jΩ}) and dG/dω from input x (a sine from rest) and output y.
 
@@ -220,6 +230,12 @@ def fit_single_sine(
     at the sine's start (n = 0), the state the transient sum refers to; `at` (a sample of
     the sine, e.g. where the joint passes its start pose) reports G there instead, and the
     start value stays in `G_start` for the slope.
+
+    `disturbed` (bool per sample of the record) marks samples whose input was not the one
+    recorded — a real-time robot that ran an older command because the new one came late.
+    Each such span and one transient length after it (the loop settling from it) are left
+    out of the steady-state fit and of the quiet-block test; a span inside the transient sum
+    (n < K) makes the slope unusable, which `slope_disturbed` reports (G stays valid).
     """
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -245,6 +261,27 @@ def fit_single_sine(
         )
     n = np.arange(N, dtype=float)
     X_full = _design(n, omega_d, fit_bias, float(N) if drift else 0.0)
+
+    bad = np.zeros(N, dtype=bool)
+    pole = None
+    if disturbance is not None:
+        dv = np.asarray(disturbance, dtype=float)
+        if dv.shape != t.shape or not np.all(np.isfinite(dv)):
+            raise IdentificationError(f"disturbance: expected one finite value per sample ({t.size}), got {dv.size}")
+        bad = dv[start:stop] != 0
+
+        def residual(cols: np.ndarray) -> float:
+            Xh = np.column_stack([X_full[N // 2:], cols[start:stop][N // 2:]])
+            coef_h, *_ = np.linalg.lstsq(Xh, yy[N // 2:], rcond=None)
+            r = yy[N // 2:] - Xh @ coef_h
+            return float(np.dot(r, r))
+
+        from .disturbance import fitted_columns
+
+        found = fitted_columns(dv, ts, residual)
+        if found is not None:
+            cols, pole = found
+            X_full = np.column_stack([X_full, cols[start:stop]])
 
     def fit(w0: int, w1: int) -> tuple[np.ndarray, np.ndarray, float]:
         Xw = X_full[w0:w1]
@@ -295,6 +332,8 @@ def fit_single_sine(
                 f"the transient has not died out within the record ({N / spp:.1f} periods; no two quiet periods "
                 f"before the last {min_window_periods:g}): P and dP/dω would be wrong. The test loop settles too "
                 "slowly: use more periods, or a test gain that damps it better"
+                + (f" ({int(bad.sum())} samples ran a late command: the client paused; rerun on a less loaded host)"
+                   if bad.any() else "")
             )
     if transient_length is not None:
         K = int(transient_length)
@@ -343,6 +382,7 @@ def fit_single_sine(
         G=G, dG=complex(dG), omega=float(omega), period=ts, amplitude=amp, start=start, stop=stop,
         window=(w0, w1), transient_length=K, bias=b, noise_std=sigma, se_G=se_G, se_dG=se_dG,
         slope_method=slope_method, weights_G=wG, weights_dG=w_dG, G_start=G_start, weights_G_start=wG_start,
+        disturbed=int(bad.sum()), disturbance_pole=pole, slope_disturbed=bool(bad[:K].any()),
     )
 
 
@@ -392,5 +432,6 @@ def identify_closed_loop(
         omega=f.omega, P=P, dP=dP, S=S, dS=dS, controller_gain=C, period=f.period, amplitude=f.amplitude,
         start=f.start, stop=f.stop, window=f.window, transient_length=f.transient_length, bias=f.bias,
         noise_std=f.noise_std, se_P=se_P, se_dP=se_dP, se_S=f.se_G, se_dS=f.se_dG, slope_method=f.slope_method,
-        S_start=f.G_start,
+        S_start=f.G_start, disturbed=f.disturbed, disturbance_pole=f.disturbance_pole,
+        slope_disturbed=f.slope_disturbed,
     )

@@ -142,9 +142,12 @@ class FrequencyPicture:
 
 
 def fit_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: float, y_dc: float, ms: Multisine,
-                  controller_gain: float) -> FrequencyPicture:
+                  controller_gain: float, disturbance: np.ndarray | None = None) -> FrequencyPicture:
     """S at each tone from the error of the survey (lead-in period dropped), then P; the
-    static gain is the travel's y/u (1 when there is no offset)."""
+    static gain is the travel's y/u (1 when there is no offset). `disturbance` (per sample,
+    0 where on time) is how far the command the robot ran differed from the recorded one
+    (late commands): the loop's response to it is fitted beside the tones and taken out
+    (urtune/disturbance.py)."""
     t = np.asarray(t, dtype=float) - float(t[0])
     e = np.asarray(e, dtype=float)
     if not (np.all(np.isfinite(e)) and t.size == e.size == np.asarray(w).size):
@@ -156,6 +159,23 @@ def fit_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: float, y_dc
     arg = np.outer(tt, ms.omega)
     tau = (tt - tt[0]) / max(tt[-1] - tt[0], 1e-12)
     X = np.column_stack([np.sin(arg), np.cos(arg), np.ones_like(tt), tau])
+    if disturbance is not None:
+        dv = np.asarray(disturbance, dtype=float)
+        if dv.size != t.size or not np.all(np.isfinite(dv)):
+            raise IdentificationError(f"survey: disturbance: expected one finite value per sample ({t.size})")
+        from .disturbance import fitted_columns
+
+        period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+
+        def residual(cols: np.ndarray) -> float:
+            Xd = np.column_stack([X, cols[keep]])
+            c, *_ = np.linalg.lstsq(Xd, ee, rcond=None)
+            r = ee - Xd @ c
+            return float(np.dot(r, r))
+
+        found = fitted_columns(dv, period, residual) if period > 0 else None
+        if found is not None:
+            X = np.column_stack([X, found[0][keep]])
     coef, *_ = np.linalg.lstsq(X, ee, rcond=None)
     r = ee - X @ coef
     n = ms.omega.size

@@ -1,0 +1,71 @@
+"""Late commands as a known input, so a fit can take their effect out of a record.
+
+A real-time robot whose client pauses keeps running the last command that arrived (each
+state's `command_lag` says how many commands behind it ran). Over such a span the loop was
+driven by d[n] = u[n − lag] − u[n] on top of the recorded command, and the record carries the
+loop's response to d. That response is T·d — with the test controller the loop is linear, and
+T (what turns a command deviation into a measured deviation, through the plant and the loop)
+is smooth — so it is modelled with a few discrete Laguerre filters of d (Heuberger et al.'s
+orthonormal basis): the fits add these as columns beside their sines and drop nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence
+
+import numpy as np
+
+__all__ = ["command_deviation", "laguerre_columns", "fitted_columns", "POLES", "ORDER"]
+
+#: candidate poles of the basis, rad/s (the test loop's dominant dynamics lie among them)
+POLES = (8.0, 16.0, 32.0, 64.0)
+#: Laguerre filters per pole: enough for a resonant 4th-order loop response at the right pole
+ORDER = 8
+
+
+def command_deviation(u: Sequence[float], lag: Sequence[int]) -> np.ndarray:
+    """d[n] = u[n − lag[n]] − u[n]: how far the command the robot ran after cycle n was from
+    the one recorded (0 on time). A lag reaching before the record uses its first command."""
+    uu = np.asarray(u, dtype=float)
+    if len(lag) == 0 or uu.size == 0:
+        return np.zeros(uu.size)
+    lg = np.zeros(uu.size, dtype=int)
+    m = min(len(lag), uu.size)
+    lg[:m] = np.asarray(lag[:m], dtype=int)
+    idx = np.maximum(np.arange(uu.size) - lg, 0)
+    return uu[idx] - uu
+
+
+def laguerre_columns(d: np.ndarray, period: float, pole: float, order: int = ORDER) -> np.ndarray:
+    """(N, order): d through the first `order` discrete Laguerre filters with the pole at
+    `pole` rad/s, each from rest. The direct term is left out: a command reaches the
+    measurement one cycle later at the earliest. (scipy is imported here, not with the
+    module: the control loop computes `command_deviation` and must not stall on an import.)"""
+    from scipy.signal import lfilter
+
+    a = math.exp(-pole * period)
+    x = lfilter([0.0, math.sqrt(1 - a * a)], [1.0, -a], np.asarray(d, dtype=float))
+    cols = [x]
+    for _ in range(order - 1):
+        x = lfilter([-a, 1.0], [1.0, -a], x)  # the all-pass (z⁻¹ − a)/(1 − a·z⁻¹)
+        cols.append(x)
+    return np.column_stack(cols)
+
+
+def fitted_columns(d: np.ndarray, period: float, residual: Callable[[np.ndarray], float]
+                   ) -> tuple[np.ndarray, float] | None:
+    """The basis (columns, pole in rad/s) that leaves the smallest `residual` (a fit's
+    residual with the columns added), over the candidate poles; None when nothing was late."""
+    if not np.any(d):
+        return None
+    best: tuple[np.ndarray, float] | None = None
+    best_r = math.inf
+    for pole in POLES:
+        if pole * period >= math.pi / 2:  # beyond what the sample rate can show
+            continue
+        cols = laguerre_columns(d, period, pole)
+        r = residual(cols)
+        if r < best_r:
+            best, best_r = (cols, pole), r
+    return best

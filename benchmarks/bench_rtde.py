@@ -29,6 +29,8 @@ from urtune_rtde.protocol import PackageReader, Recipe
 from urtune_rtde.variables import outputs_for
 
 HOST = "127.0.0.40"
+import os as _os
+EXTRA = _os.environ.get("BENCH_RTDE_EXTRA", "").split()
 
 
 def codec_times() -> dict[str, float]:
@@ -115,14 +117,17 @@ def tunes(n: int, load: int, design_thread: bool, backend: str, paper: bool = Fa
                     out = Path(tmp) / f"r{i}.json"
                     t0 = time.perf_counter()
                     r = subprocess.run([sys.executable, "-m", "urtune", *config, "--driver", "rtde", "--host", HOST,
-                                        "--secondary-port", str(ports["secondary_port"]), "--no-record", "tune",
+                                        "--secondary-port", str(ports["secondary_port"]), *EXTRA, "--no-record", "tune",
                                         "--yes", "--json", str(out)], capture_output=True, text=True, env=env)
                     res = json.loads(out.read_text()) if out.exists() else {}
                     timing = res.get("timing", {})
+                    pid = res.get("pid") or {}
                     runs.append({"rc": r.returncode, "wall_s": time.perf_counter() - t0,
+                                 "kp": pid.get("kp"), "ti": pid.get("ti"), "td": pid.get("td"), "omega": res.get("omega"),
+                                 "late_sine_samples": (res.get("identification") or {}).get("diagnostics", {}).get("disturbed_samples"),
                                  "phases": timing.get("phases", {}),
                                  "why": r.stderr.strip().splitlines()[-1][:160] if r.returncode else ""})
-                    print(f"  tune {i + 1}: exit {r.returncode}, late/missed "
+                    print(f"  tune {i + 1}: exit {r.returncode}, Kp {runs[-1]['kp']}, ω̄ {runs[-1]['omega']}, late/missed "
                           + ", ".join(f"{k} {v['late']}/{v['missed']}" for k, v in runs[-1]["phases"].items())
                           + (f"  ({runs[-1]['why']})" if runs[-1]["why"] else ""), flush=True)
             finally:

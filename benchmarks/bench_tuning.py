@@ -23,17 +23,17 @@ POSES = {"paper1": "paper1", "paper2": "paper2", "reach": "0,-60,-100,-110,90,0"
 PM_MIN, GM_MIN = 0.9 * 45.0, 0.9 * 2.0
 
 
-def one(case: tuple[str, float, int, float, int, dict[str, Any]]) -> dict[str, Any]:
+def one(case: tuple[str, float, int, float, int, dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
     """Tune one case on the sim and read the truth beside the verdict."""
     import anyio
 
     import urtune
     from urtune_sim import SimDriver
 
-    pose, payload, joint, rate, seed, options = case
+    pose, payload, joint, rate, seed, options, sim = case
 
     async def go() -> dict[str, Any]:
-        async with SimDriver(pose=POSES[pose], payload=payload, rate=rate, seed=seed) as d:
+        async with SimDriver(pose=POSES[pose], payload=payload, rate=rate, seed=seed, **sim) as d:
             t0 = time.perf_counter()
             r = await urtune.tune(d, urtune.TuneSpec(joint=joint, **options))
             wall = time.perf_counter() - t0
@@ -45,7 +45,9 @@ def one(case: tuple[str, float, int, float, int, dict[str, Any]]) -> dict[str, A
                                "dP_err": t.get("dP_rel_error"), "dP_bound": r.identification["error_bound"]["dP_rel"],
                                "motion_s": r.motion_time, "wall_s": wall,
                                "bound_terms": r.identification.get("error_bound_terms"),
-                               "pred": (r.pid or {}).get("predicted"), "beats": r.verdict.get("beats_default")}
+                               "pred": (r.pid or {}).get("predicted"), "beats": r.verdict.get("beats_default"),
+                               "late_samples": r.identification.get("diagnostics", {}).get("disturbed_samples", 0),
+                               "slope_disturbed": r.identification.get("diagnostics", {}).get("slope_disturbed", False)}
         if v.get("pid"):
             d_, p_ = v["default"], v["pid"]
             row.update(def_os=d_["overshoot_pct"], pid_os=p_["overshoot_pct"], def_iae=d_["iae"], pid_iae=p_["iae"])
@@ -83,6 +85,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "paper_j23_pid_os_le_default_and_lower_iae": sum(
             r.get("pid_iae") is not None and r["pid_os"] <= r["def_os"] and r["pid_iae"] < r["def_iae"] for r in paper),
         "paper_cases": len(paper),
+        "with_late_commands": sum(r.get("late_samples", 0) > 0 for r in ok),
+        "slope_from_survey_only": sum(bool(r.get("slope_disturbed")) for r in ok),
         "median_motion_s": sorted(r["motion_s"] for r in ok)[len(ok) // 2] if ok else None,
         "median_wall_s": sorted(r["wall_s"] for r in ok)[len(ok) // 2] if ok else None,
     }
@@ -116,12 +120,14 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", help="write every row and the summary as JSON")
     ap.add_argument("--spec", default="{}", help="TuneSpec fields as JSON, e.g. '{\"ti_ratio\": 6}'")
+    ap.add_argument("--sim", default="{}", help="sim driver options as JSON, e.g. '{\"stall_rate\": 0.5}' (client pauses)")
     a = ap.parse_args()
     poses = ["paper1", "paper2"] if a.quick else list(POSES)
     payloads = [0.0, 10.0] if a.quick else [0.0, 5.0, 10.0]
     rates = [500.0] if a.quick else [500.0, 125.0]
     options = json.loads(a.spec)
-    cases = [(p, m, j, r, 7 * i, options) for i, (p, m, j, r) in enumerate(
+    sim = json.loads(a.sim)
+    cases = [(p, m, j, r, 7 * i, options, sim) for i, (p, m, j, r) in enumerate(
         (p, m, j, r) for r in rates for p in poses for m in payloads for j in range(1, 7))]
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(a.workers) as pool:

@@ -29,8 +29,8 @@ from urtune_rtde.protocol import PackageReader, Recipe
 from urtune_rtde.variables import outputs_for
 
 HOST = "127.0.0.40"
-import os as _os
-EXTRA = _os.environ.get("BENCH_RTDE_EXTRA", "").split()
+#: extra RTDE driver options for the whole tunes (--driver-option KEY=VALUE)
+EXTRA: list[str] = []
 
 
 def codec_times() -> dict[str, float]:
@@ -157,7 +157,10 @@ def main() -> int:
     ap.add_argument("--load", type=int, default=0, help="CPU-bound jobs running meanwhile (with --tunes)")
     ap.add_argument("--design-thread", action="store_true", help="design in a thread, not the forked child")
     ap.add_argument("--paper", action="store_true", help="the paper's test at rest (ω̄ 22 rad/s, no survey)")
+    ap.add_argument("--driver-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="RTDE driver option for the whole tunes, e.g. realtime_priority=0 (repeatable)")
     a = ap.parse_args()
+    EXTRA[:] = [x for kv in a.driver_option for x in ("-o", kv)]
     if a.tunes:
         res = tunes(a.tunes, a.load, a.design_thread, a.backend, a.paper)
         print(f"{res['finished']}/{res['runs']} direct tunes finished (exit 0 or 3: a result with its verdict; "

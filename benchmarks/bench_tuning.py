@@ -35,21 +35,21 @@ def one(case: tuple[str, float, int, float, int, dict[str, Any]]) -> dict[str, A
     async def go() -> dict[str, Any]:
         async with SimDriver(pose=POSES[pose], payload=payload, rate=rate, seed=seed) as d:
             t0 = time.perf_counter()
-            r = await urtune.tune(d, urtune.TuneSpec(joint=joint, **options))
+            r = (await urtune.tune(d, urtune.TuneSpec(joint=joint, **options))).model_dump(mode="json")
             wall = time.perf_counter() - t0
-        t, v = r.truth or {}, r.validation or {}
-        row: dict[str, Any] = {"pose": pose, "payload": payload, "joint": joint, "rate": rate, "omega": r.omega,
-                               "accepted": r.verdict["accepted"], "reasons": r.verdict["reasons"],
+        t, v = r["truth"] or {}, r["validation"] or {}
+        row: dict[str, Any] = {"pose": pose, "payload": payload, "joint": joint, "rate": rate, "omega": r["omega"],
+                               "accepted": r["verdict"]["accepted"], "reasons": r["verdict"]["reasons"],
                                "true_gm": t.get("gm"), "true_pm": t.get("pm_deg"), "true_ms": t.get("ms"),
-                               "P_err": t.get("P_rel_error"), "P_bound": r.identification["error_bound"]["P_rel"],
-                               "dP_err": t.get("dP_rel_error"), "dP_bound": r.identification["error_bound"]["dP_rel"],
-                               "motion_s": r.motion_time, "wall_s": wall,
-                               "bound_terms": r.identification.get("error_bound_terms"),
-                               "pred": (r.pid or {}).get("predicted"), "beats": r.verdict.get("beats_default")}
+                               "P_err": t.get("P_rel_error"), "P_bound": r["identification"]["error_bound"]["P_rel"],
+                               "dP_err": t.get("dP_rel_error"), "dP_bound": r["identification"]["error_bound"]["dP_rel"],
+                               "motion_s": r["motion_time"], "wall_s": wall,
+                               "bound_terms": r["identification"].get("error_bound_terms"),
+                               "pred": (r["pid"] or {}).get("predicted"), "beats": r["verdict"].get("beats_default")}
         if v.get("pid"):
             d_, p_ = v["default"], v["pid"]
             row.update(def_os=d_["overshoot_pct"], pid_os=p_["overshoot_pct"], def_iae=d_["iae"], pid_iae=p_["iae"])
-        pid = r.pid or {}
+        pid = r["pid"] or {}
         row.update(kp=pid.get("kp"), ti=pid.get("ti"), td=pid.get("td"), b=pid.get("b"))
         return row
 

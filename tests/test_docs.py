@@ -28,9 +28,9 @@ def test_minimal_driver_example_runs():
     a = math.exp(-ts / 0.05)
     z = cmath.exp(1j * r.omega * ts)  # the automatically chosen ω̄
     P = (1 - a) * z**-10 / (z - a)
-    got = complex(r.identification["P"]["re"], r.identification["P"]["im"])
+    got = complex(r.identification.P.re, r.identification.P.im)
     assert abs(got - P) / abs(P) < 1e-6
-    assert r.pid["kp"] > 0
+    assert r.pid is not None and r.pid.kp > 0
 
 
 def test_bad_option_names_the_field():

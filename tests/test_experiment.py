@@ -29,16 +29,16 @@ def test_tune_identifies_the_exact_plant_and_meets_the_margins():
     truth = DiscretePlant([2.0], [0.05, 1.0], 1 / 500, 5)
     P, dP = (v[0] for v in truth.response(r.omega))
     ident = r.identification
-    assert rel(complex(ident["P"]["re"], ident["P"]["im"]), P) < 1e-6
-    assert rel(complex(ident["dP"]["re"], ident["dP"]["im"]), dP) < 1e-6
+    assert rel(complex(ident.P.re, ident.P.im), P) < 1e-6
+    assert rel(complex(ident.dP.re, ident.dP.im), dP) < 1e-6
     assert r.joint == 2 and r.joint_name == "shoulder"
     # the designed loop, evaluated on the true plant, meets the phase margin it was designed for
-    assert r.truth["pm_deg"] == pytest.approx(45.0, abs=3.0)
-    assert r.truth["gm"] > 2.0
+    assert r.truth.pm_deg == pytest.approx(45.0, abs=3.0)
+    assert r.truth.gm > 2.0
     # the PID tracks the step better than the plant alone (which has a DC gain of 2)
     v = r.validation
-    assert v["pid"]["iae"] < 0.5 * v["default"]["iae"]
-    assert abs(v["pid"]["final_error"]) < 0.01 * v["step"]
+    assert v.pid.iae < 0.5 * v.default.iae
+    assert abs(v.pid.final_error) < 0.01 * v.step
     # the arm ends where it started (the lti driver starts at q = 0)
     assert np.max(np.abs(final_q)) < 1e-3
 
@@ -52,7 +52,7 @@ def test_noisy_plant_still_close():
     truth = DiscretePlant([2.0], [0.05, 1.0], 1 / 500, 5)
     P, _ = (v[0] for v in truth.response(r.omega))
     ident = r.identification
-    assert rel(complex(ident["P"]["re"], ident["P"]["im"]), P) < 0.01
+    assert rel(complex(ident.P.re, ident.P.im), P) < 0.01
 
 
 def test_refused_before_motion():
@@ -231,11 +231,11 @@ def test_real_time_driver_keeps_cycling_zero_commands_while_designing():
                                           design_hold=0.2, return_to_start=False))
 
     r = run(main)
-    hold = r.records["design"]
-    assert len(hold["u"]) >= int(0.2 * 500)
-    assert all(u == 0.0 for u in hold["u"])
+    hold = r.records.design
+    assert len(hold.u) >= int(0.2 * 500)
+    assert all(u == 0.0 for u in hold.u)
     # cycles stayed one period apart: no gap while the design computed
-    assert np.max(np.diff(hold["t"])) == pytest.approx(0.002, rel=1e-6)
+    assert np.max(np.diff(hold.t)) == pytest.approx(0.002, rel=1e-6)
     truth = DiscretePlant([2.0], [0.05, 1.0], 1 / 500, 5)
     P, _ = (v[0] for v in truth.response(22.0))
-    assert rel(complex(r.identification["P"]["re"], r.identification["P"]["im"]), P) < 1e-6
+    assert rel(complex(r.identification.P.re, r.identification.P.im), P) < 1e-6

@@ -28,10 +28,10 @@ def tune_and_truth(joint: int, **opts):
         drv = SimDriver(**opts)
         async with drv:
             res = await urtune.tune(drv, TuneSpec(joint=joint, step=0.0))
-            w = np.array([res.identification["omega"]])
+            w = np.array([res.identification.omega])
             P, _ = drv.true_response_sync(joint - 1, w)
             q = np.array(res.start_pose)
-            q[joint - 1] = res.records["sine"]["q"][0]
+            q[joint - 1] = res.records.sine.q[0]
             _, dP = drv.linear_model(q, joint - 1).response(joint - 1, w)
             return res.model_dump(mode="json"), complex(P[0]), complex(dP[0])
     return anyio.run(go)

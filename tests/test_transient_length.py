@@ -18,10 +18,10 @@ async def _identify(**options):
     async with SimDriver(**options) as d:
         r = await urtune.tune(d, SPEC)
     # the transient's own estimate (tune combines it with the survey's slope; K is about this one)
-    dg = r.identification["diagnostics"]
-    z = dg.get("dP_transient") or r.identification["dP"]
-    se = dg.get("se_dP_transient") or dg["se_dP"]
-    return complex(z["re"], z["im"]), se, dg["transient_length"]
+    dg = r.identification.diagnostics
+    z = dg.dP_transient or r.identification.dP
+    se = dg.se_dP_transient or dg.se_dP
+    return complex(z.re, z.im), se, dg.transient_length
 
 
 def test_noisy_slope_estimates_are_unbiased_against_the_noise_free_one():

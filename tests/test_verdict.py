@@ -94,13 +94,13 @@ def test_on_the_sim_an_accepted_design_meets_its_true_margins_and_bounds_cover(j
 
     r = anyio.run(go)
     t = r.truth
-    assert t["P_rel_error"] <= r.identification["error_bound"]["P_rel"]
-    assert t["P_rel_error"] < 0.05
-    if r.verdict["accepted"]:
-        assert t["pm_deg"] >= 0.9 * 45.0 and t["gm"] >= 0.9 * 2.0
+    assert t.P_rel_error <= r.identification.error_bound.P_rel
+    assert t.P_rel_error < 0.05
+    if r.verdict.accepted:
+        assert t.pm_deg >= 0.9 * 45.0 and t.gm >= 0.9 * 2.0
         # the margin predicted from the measured picture: within ±5° of the truth on the grid (p5–p95)
-        assert r.verdict["checks"]["predicted_pm"]["value"] == pytest.approx(t["pm_deg"], abs=8.0)
-    assert r.omega_choice and r.omega == r.omega_choice["omega"] and math.isfinite(r.omega)
+        assert r.verdict.checks["predicted_pm"].value == pytest.approx(t.pm_deg, abs=8.0)
+    assert r.omega_choice and r.omega == r.omega_choice.omega and math.isfinite(r.omega)
 
 
 def urtune_sim():

@@ -1,7 +1,16 @@
 """urtune: closed-loop single-sine identification and KC PID auto-tuning for UR arms.
 
+`urtune.tune(driver, spec)` is a coroutine: await it with a connected driver, e.g.
+
+    async def main():
+        async with urtune_lti.LtiDriver() as driver:
+            return await urtune.tune(driver, urtune.TuneSpec(joint="shoulder"))
+
+    result = anyio.run(main)  # a urtune.TuneResult; result.model_dump(mode="json") is its JSON
+
 The public names are loaded lazily so `import urtune` stays light (numpy/scipy load on
-first use; no driver or plugin is ever imported here).
+first use; no driver or plugin is ever imported here). `urtune.TuneResult` and its section
+models come from `urtune.results`, which needs neither numpy nor scipy.
 """
 
 from __future__ import annotations
@@ -27,7 +36,8 @@ _EXPORTS = {
     "Limits": "spec",
     "tune": "experiment",
     "validate": "experiment",
-    "TuneResult": "experiment",
+    "TuneResult": "results",
+    "slim_result": "results",
     "Driver": "driver",
     "DriverConfig": "driver",
     "JointState": "messages",

@@ -27,7 +27,6 @@ if sys.version_info < (3, 11):
 
 import anyio
 import numpy as np
-from pydantic import BaseModel, ConfigDict
 
 from .driver import Driver
 from .errors import DesignError, DriverError, ExperimentAborted, IdentificationError
@@ -36,6 +35,7 @@ from .kc import PIDDesign, design_uncertainty, kc_design
 from .margins import loop_margins
 from .pid import PID, pid_response
 from .predict import OmegaChoice, choose_omega, choose_weights, predicted_margins
+from .results import TuneResult
 from .session import Abort, EventSink, Session, Trace
 from .spec import STEP_SETTLE, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 from .survey import FrequencyPicture, Multisine, fit_multisine, plan_multisine
@@ -43,35 +43,6 @@ from .validation import step_test
 from .verdict import judge
 
 __all__ = ["tune", "validate", "TuneResult", "EventSink"]
-
-
-class TuneResult(BaseModel):
-    """Everything a tune produced, JSON-serialisable (complex numbers as {"re","im"})."""
-
-    model_config = ConfigDict(extra="allow")
-
-    urtune_version: str
-    spec: dict[str, Any]
-    driver: dict[str, Any]
-    joint: int  # the paper's 1-based joint number
-    joint_name: str
-    start_pose: list[float]
-    baseline: dict[str, float]
-    omega: float  # the test frequency used (chosen when the spec says 'auto')
-    identification: dict[str, Any]
-    pid: dict[str, Any] | None
-    verdict: dict[str, Any]
-    motion_time: float  # s the robot was driven by the experiment
-    survey: dict[str, Any] | None = None
-    omega_choice: dict[str, Any] | None = None
-    validation: dict[str, Any] | None = None
-    truth: dict[str, Any] | None = None
-    records: dict[str, Any]
-    events: list[dict[str, Any]]
-    notes: list[str] = []
-
-    def to_json(self, **kw: Any) -> str:
-        return self.model_dump_json(**kw)
 
 
 def _cjson(z: complex) -> dict[str, float]:
@@ -546,8 +517,17 @@ def error_bound(fp: FrequencyPoint, picture: FrequencyPicture | None, pose_drift
 
 async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSink | None = None,
                on_abort: Callable[[dict[str, Any]], None] | None = None) -> TuneResult:
-    """Run the whole tuning experiment on a connected driver and return the result (a coroutine).
-    `on_abort` receives the partial record on any abort or interrupt (after the stop)."""
+    """Run the whole tuning experiment on a connected driver and return the result.
+
+    A coroutine: await it inside an async context that holds the connected driver, e.g.
+
+        async def main():
+            async with LtiDriver() as driver:
+                return await urtune.tune(driver, TuneSpec(joint="shoulder"))
+        result = anyio.run(main)
+
+    `events` receives every ExperimentEvent as it happens; `on_abort` receives the partial
+    record on any abort or interrupt (after the stop)."""
     spec = spec or TuneSpec()
     spec.check_against(driver.info)
     sess = Session(driver, spec, events)
@@ -729,7 +709,8 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
         if name != "sine" and not name.startswith("validate_"):
             records[name] = trace.to_dict()
     motion = sum(len(tr.t) for tr in sess.traces.values()) * sess.ts
-    result = TuneResult(
+    # the sections are built as JSON-shaped dicts and validated into the typed models once
+    result = TuneResult.model_validate(dict(
         urtune_version=_version(),
         spec=spec.model_dump(mode="json"),
         driver=driver.info.to_dict(),
@@ -742,7 +723,7 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
         omega=omega,
         motion_time=motion,
         **out,
-    )
+    ))
     if sess.taps is not None:
         sess.taps.result(result.model_dump(mode="json"))
     return result

@@ -45,7 +45,7 @@ class EdgeRun:
 
     async def run(self) -> Any:
         """Start the tune, follow it to its end, collect it; the TuneResult (or the engine's error)."""
-        from urtune.experiment import TuneResult
+        from urtune.results import TuneResult
 
         drv = self.driver
         sub = drv._session.declare_subscriber(drv._keys["progress"], self._on_progress)

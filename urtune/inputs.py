@@ -11,6 +11,8 @@ file) is checked here, once, before anything connects or moves.
 - `ArgParser`: argparse that turns every usage error into `ConfigError` (exit 2, one line)
   and refuses empty values (`--pose ""` is an error, not "no pose").
 - `one_line`, `shorten`: how bad input is echoed back (never a 20 kB dump).
+
+`format_validation_error`, `one_line` and `shorten` live in `urtune.errors` (re-exported here).
 """
 
 from __future__ import annotations
@@ -25,35 +27,13 @@ from typing import Annotated, Any, Iterable, Sequence
 
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError, model_validator
 
-from .errors import ConfigError
+from .errors import MAX_ECHO, MAX_LINE, ConfigError, allowed, format_validation_error, one_line, shorten
+from .messages import UR_JOINT_NAMES
 
 __all__ = [
     "InputModel", "format_validation_error", "field_type", "ArgParser", "one_line", "shorten",
-    "parse_joint_list", "finite_float", "check_host", "check_port", "MAX_ECHO",
+    "parse_joint_list", "joint_index", "finite_float", "check_host", "check_port", "MAX_ECHO",
 ]
-
-#: The most characters of a user's input echoed back in an error message.
-MAX_ECHO = 60
-#: The longest error line printed (a message is cut, never wrapped).
-MAX_LINE = 400
-
-
-def shorten(value: Any, limit: int = MAX_ECHO, *, raw: bool = False) -> str:
-    """`repr(value)` (or the text itself with `raw`), cut to `limit` characters with an
-    ellipsis and the full length."""
-    text = value if raw and isinstance(value, str) else repr(value)
-    if len(text) <= limit:
-        return text
-    return f"{text[: limit - 1]}… ({len(text)} chars)"
-
-
-def one_line(text: str, limit: int = MAX_LINE) -> str:
-    """Collapse a message to one line (line breaks become '; ') no longer than `limit`."""
-    parts = [p.strip() for p in str(text).splitlines() if p.strip()]
-    line = "; ".join(parts)
-    line = re.sub(r"\s+", " ", line)
-    return line if len(line) <= limit else line[: limit - 1] + "…"
-
 
 # -- models -------------------------------------------------------------------------------
 
@@ -108,105 +88,6 @@ class InputModel(BaseModel):
             if f is not None and not _admits_bool(f.annotation):
                 out[name] = _debool(value)
         return out
-
-
-def _field_info(model: type[BaseModel] | None, loc: tuple[Any, ...]) -> tuple[Any, type[BaseModel] | None]:
-    """The pydantic FieldInfo at `loc` (walking nested models), and the model holding it."""
-    info = None
-    holder = None
-    for part in loc:
-        if model is None or not isinstance(part, str) or part not in model.model_fields:
-            return None, model
-        info = model.model_fields[part]
-        holder = model
-        ann = info.annotation
-        model = ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
-    return info, (holder if info is not None else None)
-
-
-def _bound(v: Any) -> str:
-    return f"{v:g}" if isinstance(v, (int, float)) else str(v)
-
-
-def allowed(name: str, info: Any) -> str:
-    """'4 ≤ periods ≤ 500', 'one of a, b', or '' — from the field's own declaration."""
-    lo = hi = ""
-    for m in getattr(info, "metadata", ()):
-        for attr, sym in (("ge", "≤"), ("gt", "<")):
-            v = getattr(m, attr, None)
-            if v is not None:
-                lo = f"{_bound(v)} {sym} "
-        for attr, sym in (("le", "≤"), ("lt", "<")):
-            v = getattr(m, attr, None)
-            if v is not None:
-                hi = f" {sym} {_bound(v)}"
-    if lo or hi:
-        return f"{lo}{name}{hi}"
-    ann = getattr(info, "annotation", None)
-    if typing.get_origin(ann) is typing.Literal:
-        return "one of " + ", ".join(map(str, typing.get_args(ann)))
-    return ""
-
-
-def _field_path(model: type[BaseModel] | None, loc: tuple[Any, ...]) -> tuple[Any, ...]:
-    """`loc` without pydantic's union-branch and validator labels ('int', 'str',
-    'function-after[...]'): only model fields, dict keys and list indices are kept."""
-    out: list[Any] = []
-    for part in loc:
-        if isinstance(part, int):
-            out.append(part)
-            continue
-        if model is not None:
-            out.append(part)  # a field, or an unknown key of this model (extra_forbidden)
-            f = model.model_fields.get(part)
-            ann = f.annotation if f is not None else None
-            model = ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
-        elif part not in _TYPE_LABELS and "[" not in part:
-            out.append(part)  # a key inside a dict-valued field
-    return tuple(out)
-
-
-_TYPE_LABELS = {"int", "str", "float", "bool", "list", "dict", "tuple", "none", "literal", "is-instance"}
-
-
-def format_validation_error(exc: ValidationError, *, prefix: str = "", model: type[BaseModel] | None = None) -> str:
-    """One line: per problem the field, what is wrong, what is allowed (both bounds, or
-    the choices, read from the model's own field declarations) and the input, shortened."""
-    by_name: dict[str, list[Any]] = {}
-    order: list[str] = []
-    for err in exc.errors():
-        loc = _field_path(model, tuple(err["loc"])) if model is not None else tuple(err["loc"])
-        name = ".".join(str(p) for p in loc)
-        msg = str(err["msg"]).removeprefix("Value error, ")
-        field_loc = tuple(p for p in loc if isinstance(p, str))  # list items: the list's field
-        info, holder = _field_info(model, field_loc)
-        if err["type"] == "extra_forbidden":
-            known = ", ".join(sorted(holder.model_fields)) if holder is not None else ""
-            if holder is None and model is not None and len(loc) == 1:
-                known = ", ".join(sorted(model.model_fields))
-            msg = "unknown option" + (f" (options: {known})" if known else "")
-        if name not in by_name:
-            got = ""
-            if "input" in err and err["type"] not in ("missing", "extra_forbidden") and not isinstance(err["input"], dict):
-                got = shorten(err["input"])
-            rng = allowed(str(field_loc[-1]) if field_loc else name, info) if info is not None else ""
-            by_name[name] = [[msg], rng, got]
-            order.append(name)
-        elif msg not in by_name[name][0]:
-            by_name[name][0].append(msg.removeprefix("Input should be "))  # a union: "a valid integer or a valid string"
-    problems = []
-    for name in order:
-        msgs, rng, got = by_name[name]
-        msg = " or ".join(msgs)
-        line = f"{prefix}{name}: {msg}" if name else f"{prefix.rstrip()}: {msg}"
-        if rng:
-            line += f" (allowed: {rng})"
-        if got and got not in msg:
-            line += f"; got {got}"
-        problems.append(line)
-    if len(problems) > 3:
-        problems = problems[:3] + [f"and {len(problems) - 3} more problems"]
-    return one_line("; ".join(problems))
 
 
 @functools.lru_cache(maxsize=None)  # one converter per field: building a TypeAdapter costs ~1 ms
@@ -285,10 +166,29 @@ class ArgParser(argparse.ArgumentParser):
         return ns, rest
 
 
+def _is_number(text: str) -> bool:
+    """ASCII digits only: int() would take "٣" but not "²", both of which isdigit() calls digits."""
+    t = text.strip()
+    return t.isascii() and t.isdigit()
+
+
+def joint_index(joint: int | str, names: tuple[str, ...] = UR_JOINT_NAMES) -> int:
+    """0-based index of a joint given by UR name or by the paper's 1-based number."""
+    if isinstance(joint, bool):
+        raise ConfigError(f"joint: expected a name ({', '.join(names)}) or a number 1..{len(names)}")
+    if isinstance(joint, int) or (isinstance(joint, str) and _is_number(joint)):
+        k = int(joint)
+        if not 1 <= k <= len(names):
+            raise ConfigError(f"joint: number {k} outside 1..{len(names)}")
+        return k - 1
+    name = str(joint).strip().lower()
+    if name in names:
+        return names.index(name)
+    raise ConfigError(f"joint: unknown joint {shorten(joint)} (use one of {', '.join(names)} or 1..{len(names)})")
+
+
 def parse_joint_list(text: str, flag: str = "--joint") -> list[str]:
     """'2,elbow' → ['2', 'elbow']: no empty item, no joint named twice (by any name)."""
-    from .spec import joint_index
-
     items = [j.strip() for j in str(text).split(",")]
     if not items or any(not j for j in items):
         raise ConfigError(f"{flag} {shorten(text)}: expected joint names or numbers separated by commas, "

@@ -63,7 +63,7 @@ class Complex(Section):
 # -- the inputs: spec and driver ------------------------------------------------------------
 
 class LimitsRecord(Section):
-    """The safety envelope the spec declared (urtune.spec.Limits, as run)."""
+    """The safety envelope the spec declared (the TuneSpec's limits, as run)."""
 
     max_velocity: float = Field(description="peak joint velocity, rad/s")
     max_acceleration: float = Field(description="peak commanded joint acceleration, rad/s²")
@@ -72,7 +72,7 @@ class LimitsRecord(Section):
 
 
 class SpecRecord(Section):
-    """The TuneSpec the tune ran with (urtune.spec.TuneSpec, dumped as JSON)."""
+    """The TuneSpec the tune ran with (its JSON dump: the same fields)."""
 
     joint: int | str = Field(description="joint under test: UR name or the paper's 1-based number")
     omega: float | Literal["auto"] = Field(

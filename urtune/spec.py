@@ -13,8 +13,8 @@ from typing import Any, Literal
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError, SafetyError
-from .inputs import InputModel, format_validation_error, shorten
-from .messages import UR_JOINT_NAMES, DriverInfo
+from .inputs import InputModel, _is_number, format_validation_error, joint_index, shorten
+from .messages import DriverInfo
 
 __all__ = ["TuneSpec", "Limits", "joint_index", "load_spec"]
 
@@ -33,27 +33,6 @@ STEP_REST = 0.4
 DEFAULT_OFFSET = 0.04
 #: The lowest test frequency the automatic choice scans, rad/s (the survey's lowest tone).
 AUTO_OMEGA_MIN = 4 * 3.141592653589793
-
-
-def _is_number(text: str) -> bool:
-    """ASCII digits only: int() would take "٣" but not "²", both of which isdigit() calls digits."""
-    t = text.strip()
-    return t.isascii() and t.isdigit()
-
-
-def joint_index(joint: int | str, names: tuple[str, ...] = UR_JOINT_NAMES) -> int:
-    """0-based index of a joint given by UR name or by the paper's 1-based number."""
-    if isinstance(joint, bool):
-        raise ConfigError(f"joint: expected a name ({', '.join(names)}) or a number 1..{len(names)}")
-    if isinstance(joint, int) or (isinstance(joint, str) and _is_number(joint)):
-        k = int(joint)
-        if not 1 <= k <= len(names):
-            raise ConfigError(f"joint: number {k} outside 1..{len(names)}")
-        return k - 1
-    name = str(joint).strip().lower()
-    if name in names:
-        return names.index(name)
-    raise ConfigError(f"joint: unknown joint {shorten(joint)} (use one of {', '.join(names)} or 1..{len(names)})")
 
 
 class Limits(InputModel):

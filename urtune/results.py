@@ -75,9 +75,7 @@ class SpecRecord(Section):
     """The TuneSpec the tune ran with (its JSON dump: the same fields)."""
 
     joint: int | str = Field(description="joint under test: UR name or the paper's 1-based number")
-    omega: float | Literal["auto"] = Field(
-        description="test frequency ω̄, rad/s, or 'auto': chosen from the frequency survey (lowest predicted IAE "
-                    "meeting the margins)")
+    omega: float | Literal["auto"] = Field(description="test frequency ω̄, rad/s, or 'auto' (chosen per joint from the frequency survey)")
     amplitude: float = Field(description="largest reference sine amplitude A, rad/s (lowered so the joint never reverses)")
     periods: int | None = Field(description="sine periods in the test (default: about sine_seconds)")
     sine_seconds: float = Field(description="sine test length when periods is not given, s (at least 6 periods)")

@@ -474,7 +474,7 @@ class Timing(Section):
 class TuneResult(Section):
     """Everything a tune produced, JSON-serialisable (complex numbers as {"re","im"})."""
 
-    OPTIONAL = frozenset({"timing"})
+    OPTIONAL = frozenset({"timing", "robot"})
 
     urtune_version: str = Field(description="the urtune version that ran the tune")
     spec: SpecRecord = Field(description="the TuneSpec as run")
@@ -496,6 +496,7 @@ class TuneResult(Section):
     events: list[Event] = Field(description="every experiment event, in order")
     notes: list[str] = Field(default_factory=list, description="remarks on the run (limits hit, lowered amplitude)")
     timing: Timing | None = _opt("late and missed cycles (real-time drivers only)")
+    robot: str | None = _opt("the robot's name, when the CLI tuned several robots (a zenoh fleet)")
 
     def to_json(self, **kw: Any) -> str:
         """The result as a JSON string (keywords as `model_dump_json`)."""

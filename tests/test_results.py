@@ -9,6 +9,7 @@ import inspect
 import json
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -212,6 +213,29 @@ def test_tune_is_a_coroutine_and_says_so():
     assert inspect.iscoroutinefunction(urtune.tune) and inspect.iscoroutinefunction(urtune.validate)
     assert "await urtune.tune(" in urtune.tune.__doc__ and "anyio.run(" in urtune.tune.__doc__
     assert "coroutine" in urtune.__doc__ and "await urtune.tune(" in urtune.__doc__
+
+
+def _example(doc: str) -> str:
+    """The indented code block after 'e.g.' in a docstring."""
+    lines = doc.split("e.g.", 1)[1].splitlines()[1:]
+    indent = min(len(ln) - len(ln.lstrip()) for ln in lines if ln.strip())
+    block = []
+    for ln in lines:
+        if ln.strip() and len(ln) - len(ln.lstrip()) < indent + 4:
+            break
+        block.append(ln)
+    return textwrap.dedent("\n".join(block))
+
+
+@pytest.mark.parametrize("where", ["urtune", "urtune.tune"])
+def test_the_coroutine_example_runs_as_written(where):
+    import urtune_lti
+
+    code = _example(urtune.__doc__ if where == "urtune" else urtune.tune.__doc__)
+    assert "await urtune.tune(" in code and "anyio.run(" in code
+    ns: dict[str, Any] = {"anyio": anyio, "urtune": urtune, "urtune_lti": urtune_lti}
+    exec(compile(code, f"<{where} docstring>", "exec"), ns)
+    assert isinstance(ns["result"], TuneResult) and ns["result"].joint_name == "shoulder"
 
 
 def test_format_validation_error_lives_in_errors_and_keeps_its_old_names():

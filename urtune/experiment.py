@@ -519,11 +519,11 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
                on_abort: Callable[[dict[str, Any]], None] | None = None) -> TuneResult:
     """Run the whole tuning experiment on a connected driver and return the result.
 
-    A coroutine: await it inside an async context that holds the connected driver, e.g.
+    A coroutine: await it where the driver is connected, e.g. (`import anyio, urtune, urtune_lti`)
 
         async def main():
-            async with LtiDriver() as driver:
-                return await urtune.tune(driver, TuneSpec(joint="shoulder"))
+            async with urtune_lti.LtiDriver() as driver:
+                return await urtune.tune(driver, urtune.TuneSpec(joint="shoulder"))
         result = anyio.run(main)
 
     `events` receives every ExperimentEvent as it happens; `on_abort` receives the partial

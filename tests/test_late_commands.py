@@ -204,13 +204,13 @@ def test_sim_tune_with_client_pauses_stays_within_its_bounds():
         async with SimDriver(stall_rate=0.7, seed=5) as d:
             return await urtune.tune(d, urtune.TuneSpec(joint=3))
 
-    r = anyio.run(go)
-    diag = r.identification["diagnostics"]
-    assert diag["disturbed_samples"] > 0 or r.records["survey"].get("lag")
-    assert r.truth["P_rel_error"] <= r.identification["error_bound"]["P_rel"]
-    assert r.truth["dP_rel_error"] <= r.identification["error_bound"]["dP_rel"]
+    r = anyio.run(go).model_dump(mode="json")
+    diag = r["identification"]["diagnostics"]
+    assert diag["disturbed_samples"] > 0 or r["records"]["survey"].get("lag")
+    assert r["truth"]["P_rel_error"] <= r["identification"]["error_bound"]["P_rel"]
+    assert r["truth"]["dP_rel_error"] <= r["identification"]["error_bound"]["dP_rel"]
     for mode in ("default", "pid"):
-        v = r.validation[mode]
+        v = r["validation"][mode]
         assert "late_cycles" in v and v["round"] >= 1
 
 

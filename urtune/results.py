@@ -136,6 +136,8 @@ class Baseline(Section):
 class Diagnostics(Section):
     """How the frequency point was obtained: windows, transient length, bias, noise, standard errors."""
 
+    OPTIONAL = frozenset({"disturbed_samples", "disturbance_pole", "slope_disturbed"})
+
     start: int = Field(description="index of the sine's first sample in the record")
     stop: int = Field(description="one past the sine's last sample")
     window: list[int] = Field(description="steady-state fit window [from, to), samples from the sine start")
@@ -155,6 +157,9 @@ class Diagnostics(Section):
     se_dP_survey: float | None = Field(description="its standard error, s")
     amplitude: float = Field(description="sine amplitude A, rad/s")
     period: float = Field(description="sample period, s")
+    disturbed_samples: int | None = _opt("sine samples in which the robot ran a late, older command (0: none)")
+    disturbance_pole: float | None = _opt("pole of the Laguerre basis that modelled the loop's response to them, rad/s")
+    slope_disturbed: bool | None = _opt("a late command inside the transient sum: dP/dω is the survey's alone")
 
 
 class ErrorBound(Section):
@@ -204,7 +209,7 @@ class Margins(Section):
 class StepMetrics(Section):
     """Metrics of a velocity step response (null: not reached within the step)."""
 
-    OPTIONAL = frozenset({"band_pct"})
+    OPTIONAL = frozenset({"band_pct", "late_cycles", "round"})
 
     overshoot_pct: float | None = Field(description="overshoot of the 15 ms moving average, %")
     rise_time: float | None = Field(description="10 → 90 % rise time, s")
@@ -212,6 +217,8 @@ class StepMetrics(Section):
     iae: float | None = Field(description="integrated absolute error, rad (units of the step × s)")
     final_error: float | None = Field(description="step minus the mean of the last 20 %, rad/s")
     band_pct: float | None = _opt("settling band, % of the step (max of 2 % and 3 noise σ)")
+    late_cycles: int | None = _opt("cycles of the step in which the robot ran a late, older command")
+    round: int | None = _opt("validation round the step was measured in (a step with late cycles is measured again)")
 
 
 class PredictedSteps(Section):
@@ -402,7 +409,7 @@ class Truth(Section):
 class Trace(Section):
     """One phase's per-cycle record, equal-length arrays."""
 
-    OPTIONAL = frozenset({"q", "wall"})
+    OPTIONAL = frozenset({"q", "wall", "lag"})
 
     t: list[float] = Field(description="driver time, s")
     w: list[float] = Field(description="reference of the joint under test, rad/s")
@@ -410,6 +417,7 @@ class Trace(Section):
     u: list[float] = Field(description="velocity command sent, rad/s")
     q: list[float] | None = _opt("joint position, rad")
     wall: list[float] | None = _opt("wall-clock receive time from the first state, s (real-time drivers)")
+    lag: list[int] | None = _opt("per cycle, how many commands behind the robot ran (present only when any was late)")
 
 
 class SineTrace(Trace):

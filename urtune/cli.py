@@ -37,6 +37,7 @@ CORE_COMMANDS = {
     "kc": "KC design from a known frequency point (no robot)",
     "drivers": "list installed drivers, plugins and commands",
     "status": "connect, print what the driver reports, move nothing (the default)",
+    "export": "write a tuned PID as a ros2_controllers pid_controller file or JSON (no robot)",
 }
 
 

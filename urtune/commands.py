@@ -20,6 +20,7 @@ from .inputs import ArgParser, InputModel, field_type, finite_float, format_vali
 from .messages import ExperimentEvent
 from .spec import Limits, TuneSpec, joint_index, load_spec
 from .summary import format_kc, format_tune, format_validation
+from .export import cmd_export  # noqa: F401  (cli dispatches core commands by name from here)
 
 __all__ = ["cmd_tune", "cmd_validate", "cmd_kc", "cmd_drivers", "cmd_status", "spec_arguments", "spec_from_args"]
 
@@ -184,15 +185,10 @@ def _write_outputs(ctx: CommandContext, results: list[dict[str, Any]], json_targ
 
     if json_target:
         dump_json(results[0] if len(results) == 1 else results, json_target)
-    if report is not None:
-        from .report import write_report
+    if report is not None and any("pid" in r for r in results):
+        from .report import write_reports
 
-        for i, r in enumerate(results):
-            if "pid" not in r:
-                continue
-            d = report if len(results) == 1 else report / f"{r.get('robot', '')}{'-' if r.get('robot') else ''}joint{r['joint']}-{i}"
-            path = write_report(r, d)
-            ctx.say(f"report: {path}")
+        ctx.say(f"report: {write_reports(results, report)}")
 
 
 async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label: str, out: Any,

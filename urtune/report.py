@@ -1,21 +1,44 @@
-"""A tuning report a user can look at: PNG plots and an index.html that embeds them.
+"""A tuning report a control engineer can read: PNG plots and HTML pages, from result dicts.
 
-`write_report(result, directory)` takes a TuneResult as its JSON dict and writes the
-Nyquist plane (forbidden circle, loop point at ω̄, and the true loop curve when the driver
-knows it), the sine test (w, y, e and the transient e_tr, as the paper's Figs. 12–14),
-and the step responses of the default controller versus the PID (Figs. 19–22). Missing
-parts (no truth, no steps) are left out, never an error. matplotlib is imported here only.
+`write_reports(results, directory)` writes one page per tuned joint and a top-level
+`index.html` linking them; `write_report(result, directory)` writes one joint's page. Both
+take TuneResults as JSON dicts (`TuneResult.model_dump(mode="json")` or a loaded `--json`
+file), so a saved result can be re-reported without the robot.
+
+Layout. One result: `DIR/index.html` is that joint's page, its plots beside it. Several:
+`DIR/index.html` is an index (robot, joint, pose, verdict, gains, link) and each joint's
+page is in `DIR/[robot/]joint<N>-<name>[-pose<k>]/index.html` (the pose suffix only when
+one robot's joint was tuned at more than one pose).
+
+Per joint: `bode.png` (the survey's tones with ±2 standard errors, the measured picture,
+the identified P(jω̄) with its error bound, the truth where the driver has it, the PID and
+the loop), `nyquist.png` (the forbidden circle, the loop from the picture and the truth with
+frequency ticks, the loop point with its uncertainty disc and the tangent dL/dω with its
+bound), `sine.png` (the sine test in time from its start), `steps.png` (the validation steps,
+velocity and command, as deviations in the step's direction). The data behind each plot is
+prepared by a public function (`bode_data`, `nyquist_data`, `sine_data`, `step_data`), so it
+can be tested without images. Missing parts are left out, never an error. matplotlib is
+imported only when a report is written.
 """
 
 from __future__ import annotations
 
 import html
 import math
+import re
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
-__all__ = ["write_report"]
+import numpy as np
 
+from .export import ROS2_JOINT_NAMES
+
+__all__ = ["write_report", "write_reports", "bode_data", "nyquist_data", "sine_data", "step_data",
+           "controller_response", "fmt", "report_dir_names"]
+
+
+
+# -- reading the dict ---------------------------------------------------------------------
 
 def _c(value: Any) -> complex | None:
     """{"re","im"} (or a number) → complex; None when absent."""
@@ -26,7 +49,7 @@ def _c(value: Any) -> complex | None:
             return complex(float(value["re"]), float(value["im"]))
         except (KeyError, TypeError, ValueError):
             return None
-    if isinstance(value, (int, float, complex)):
+    if isinstance(value, (int, float, complex)) and not isinstance(value, bool):
         return complex(value)
     return None
 
@@ -39,155 +62,672 @@ def _get(d: Any, *keys: str) -> Any:
     return d
 
 
-def _fmt(value: Any, digits: int = 4) -> str:
+def _num(value: Any) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    return float(value)
+
+
+def fmt(value: Any, digits: int = 4) -> str:
+    """A value for the page: numbers to `digits` significant digits (never float noise like
+    0.571999999999937), complex as a ± bj, lists element-wise, text HTML-escaped."""
     if value is None:
         return "—"
-    if isinstance(value, complex):
-        return f"{value.real:.{digits}g} {'+' if value.imag >= 0 else '−'} {abs(value.imag):.{digits}g}j"
     if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, complex):
+        return f"{fmt(value.real, digits)} {'+' if value.imag >= 0 else '−'} {fmt(abs(value.imag), digits)}j"
+    if isinstance(value, int):
         return str(value)
-    if isinstance(value, (int, float)):
-        return "∞" if isinstance(value, float) and math.isinf(value) else f"{value:.{digits}g}"
+    if isinstance(value, float):
+        if math.isinf(value):
+            return "∞" if value > 0 else "−∞"
+        if math.isnan(value):
+            return "—"
+        return f"{value:.{digits}g}".replace("-", "−")
+    if isinstance(value, Mapping) and set(value) == {"re", "im"}:
+        return fmt(_c(value), digits)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(fmt(v, digits) for v in value) + "]"
     return html.escape(str(value))
 
 
-def _plot_nyquist(plt, result: Mapping[str, Any], path: Path) -> bool:
-    pid = result.get("pid") or {}
-    cc, r = pid.get("Cc"), pid.get("R")
-    L = _c(pid.get("L"))
-    truth = result.get("truth") or {}
-    l_re, l_im = truth.get("L_re"), truth.get("L_im")
-    if cc is None and L is None and not l_re:
-        return False
-    fig, ax = plt.subplots(figsize=(6, 6))
+def _pose_deg(result: Mapping[str, Any]) -> list[float] | None:
+    q = result.get("start_pose")
+    if isinstance(q, list) and q and all(_num(v) is not None for v in q):
+        return [math.degrees(float(v)) for v in q]
+    q = _get(result, "driver", "extra", "pose_deg")
+    if isinstance(q, list) and q and all(_num(v) is not None for v in q):
+        return [float(v) for v in q]
+    return None
+
+
+def _pose_text(result: Mapping[str, Any]) -> str:
+    q = _pose_deg(result)
+    return "—" if q is None else "(" + ", ".join(f"{v:.0f}" for v in q) + ")°"
+
+
+def _period(result: Mapping[str, Any]) -> float | None:
+    return _num(_get(result, "pid", "period")) or _num(_get(result, "driver", "period"))
+
+
+# -- frequency responses --------------------------------------------------------------------
+
+def controller_response(pid: Mapping[str, Any], omega: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """C(jω) and dC/dω of the result's PID (feedback path): the discrete PID as it runs when
+    the design was discrete (`pid.period`), the ideal one otherwise; None without gains."""
+    from .pid import ideal_pid_response, pid_response
+
+    kp, ti, td = (_num(pid.get(k)) for k in ("kp", "ti", "td"))
+    if kp is None or ti is None or td is None:
+        return None
+    w = np.asarray(omega, dtype=float)
+    period = _num(pid.get("period"))
+    if period:
+        C, dC = pid_response(kp, ti, td, w, period=period, n_filter=_num(pid.get("n_filter")) or 10.0)
+    else:
+        C, dC = ideal_pid_response(kp, ti, td, w)
+    return np.asarray(C, dtype=complex), np.asarray(dC, dtype=complex)
+
+
+def _picture(result: Mapping[str, Any]):
+    """The survey's FrequencyPicture, or None."""
+    from .survey import FrequencyPicture
+
+    pic = _get(result, "survey", "picture")
+    if not isinstance(pic, Mapping):
+        return None
+    try:
+        w = np.asarray(pic["omega"], dtype=float)
+        P = np.asarray(pic["P_re"], dtype=float) + 1j * np.asarray(pic["P_im"], dtype=float)
+        se = np.asarray(pic.get("se_P") or [0.0] * w.size, dtype=float)
+        if w.size < 2 or w.size != P.size or se.size != w.size:
+            return None
+        return FrequencyPicture(w, P, se, float(pic.get("dc_gain") or abs(P[0])))
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def bode_data(result: Mapping[str, Any]) -> dict[str, Any]:
+    """What bode.png draws: frequency grids (rad/s) and complex responses. Keys (each present
+    only when the result has it): `tones` {omega, P, se}; `picture` {omega, P, C, L}; `truth`
+    {omega, P, C, L} (true P = true L / C, the driver's truth being the loop with this PID);
+    `point` {omega, P, P_rel} (the identified point and its error bound)."""
+    out: dict[str, Any] = {}
+    pid = result.get("pid") if isinstance(result.get("pid"), Mapping) else {}
+    ts = _period(result)
+    pic = _picture(result)
+    if pic is not None:
+        out["tones"] = {"omega": pic.omega, "P": pic.P, "se": pic.se_P}
+        top = max(float(pic.omega[-1]) * 1.5, float(pic.omega[-1]))
+        if ts:
+            top = min(top * 2, 0.98 * math.pi / ts)
+        w = np.logspace(math.log10(max(float(pic.omega[0]) / 10, 1e-3)), math.log10(top), 400)
+        P, _ = pic.response(w)
+        entry: dict[str, Any] = {"omega": w, "P": np.asarray(P, dtype=complex)}
+        cr = controller_response(pid, w) if pid else None
+        if cr is not None:
+            entry["C"], entry["L"] = cr[0], entry["P"] * cr[0]
+        out["picture"] = entry
+    truth = result.get("truth") if isinstance(result.get("truth"), Mapping) else {}
+    tw, lre, lim = truth.get("omega"), truth.get("L_re"), truth.get("L_im")
+    if isinstance(tw, list) and isinstance(lre, list) and isinstance(lim, list) and tw and len(tw) == len(lre) == len(lim):
+        w = np.asarray(tw, dtype=float)
+        L = np.asarray(lre, dtype=float) + 1j * np.asarray(lim, dtype=float)
+        entry = {"omega": w, "L": L}
+        cr = controller_response(pid, w) if pid else None
+        if cr is not None:
+            entry["C"], entry["P"] = cr[0], L / cr[0]
+        out["truth"] = entry
+    ident = result.get("identification") if isinstance(result.get("identification"), Mapping) else {}
+    P0, w0 = _c(ident.get("P")), _num(ident.get("omega"))
+    if P0 is not None and w0:
+        out["point"] = {"omega": w0, "P": P0, "P_rel": _num(_get(ident, "error_bound", "P_rel"))}
+    return out
+
+
+def nyquist_data(result: Mapping[str, Any]) -> dict[str, Any]:
+    """What nyquist.png draws: `circle` (Cc, R); `point` {omega, L, radius} — the loop point
+    and its uncertainty disc, radius P_rel·|L| (|ΔL| = |C|·|ΔP| ≤ P_rel·|P·C|); `tangent`
+    {dL, dL_bound} — dL/dω = P·dC/dω + C·dP/dω and its bound |dC|·P_rel·|P| + |C|·dP_rel·|dP|;
+    `curves` (from `bode_data`: the loop L(jω) from the picture and from the truth)."""
+    pid = result.get("pid") if isinstance(result.get("pid"), Mapping) else {}
+    ident = result.get("identification") if isinstance(result.get("identification"), Mapping) else {}
+    out: dict[str, Any] = {}
+    cc, r = _num(pid.get("Cc")), _num(pid.get("R"))
     if cc is not None and r is not None:
-        t = [2 * math.pi * k / 360 for k in range(361)]
-        ax.fill([-cc + r * math.cos(a) for a in t], [r * math.sin(a) for a in t],
-                color="tab:red", alpha=0.15, label=f"forbidden circle (centre −{cc:.3g}, R {r:.3g})")
-        ax.plot([-cc + r * math.cos(a) for a in t], [r * math.sin(a) for a in t], color="tab:red", lw=1)
-    if l_re and l_im:
-        ax.plot(l_re, l_im, color="tab:blue", lw=1.5, label="true loop L(e^{jωTs})")
+        out["circle"] = (cc, r)
+    P, dP, w0 = _c(ident.get("P")), _c(ident.get("dP")), _num(ident.get("omega"))
+    L = _c(pid.get("L"))
+    cr = controller_response(pid, np.array([w0])) if (pid and w0) else None
+    if L is None and cr is not None and P is not None:
+        L = P * complex(cr[0][0])
+    bound = _get(ident, "error_bound") or {}
+    p_rel, dp_rel = _num(bound.get("P_rel")), _num(bound.get("dP_rel"))
     if L is not None:
-        ax.plot([L.real], [L.imag], "o", color="k", ms=7, label=f"loop point at ω̄ = {_fmt(_get(result, 'identification', 'omega'), 3)} rad/s")
-    ax.plot([-1], [0], "x", color="tab:red", ms=9, mew=2, label="−1")
-    ax.axhline(0, color="0.6", lw=0.6)
-    ax.axvline(0, color="0.6", lw=0.6)
-    span = max(2.5, (cc or 0) + (r or 0) + 0.5, abs(L.real) + 0.5 if L else 0, abs(L.imag) + 0.5 if L else 0)
-    ax.set_xlim(-span, span * 0.6)
-    ax.set_ylim(-span, span * 0.6)
-    ax.set_aspect("equal")
-    ax.set_xlabel("Re L")
-    ax.set_ylabel("Im L")
-    ax.set_title("Nyquist plane: loop with the designed PID")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+        out["point"] = {"omega": w0, "L": L, "radius": None if p_rel is None else p_rel * abs(L)}
+    if cr is not None and P is not None and dP is not None:
+        C, dC = complex(cr[0][0]), complex(cr[1][0])
+        dL = _c(pid.get("dL")) or (P * dC + C * dP)
+        dl_bound = None
+        if p_rel is not None and dp_rel is not None:
+            dl_bound = abs(dC) * p_rel * abs(P) + abs(C) * dp_rel * abs(dP)
+        out["tangent"] = {"dL": dL, "dL_bound": dl_bound}
+    curves = {}
+    bd = bode_data(result)
+    for key in ("picture", "truth"):
+        if key in bd and "L" in bd[key]:
+            curves[key] = (bd[key]["omega"], bd[key]["L"])
+    out["curves"] = curves
+    return out
+
+
+def frequency_ticks(omega: np.ndarray, values: np.ndarray, lo: float | None = None, hi: float | None = None
+                    ) -> list[tuple[float, complex]]:
+    """Points of a curve at round frequencies (1, 2, 5 × 10^k rad/s within its grid), the
+    value interpolated in log ω: the marks along a Nyquist curve."""
+    w = np.asarray(omega, dtype=float)
+    v = np.asarray(values, dtype=complex)
+    if w.size < 2:
+        return []
+    lo = max(float(w[0]), lo or 0.0)
+    hi = min(float(w[-1]), hi or math.inf)
+    marks = []
+    for k in range(-3, 6):
+        for m in (1, 2, 5):
+            x = m * 10.0**k
+            if lo <= x <= hi:
+                lw = np.log(w)
+                re = np.interp(math.log(x), lw, v.real)
+                im = np.interp(math.log(x), lw, v.imag)
+                marks.append((x, complex(re, im)))
+    return marks
+
+
+# -- time records ---------------------------------------------------------------------------
+
+def sine_data(result: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The sine test in time from its first sample (s): t, w, y, u, e, e_tr (rad/s; w, y,
+    e, e_tr as recorded, deviations from the operating point; u less the travel velocity,
+    `u_offset`, read from u − C·e of the P test controller), and the steady-state window
+    and transient length K from the identification's diagnostics, in the same time base.
+    None without a record."""
+    s = _get(result, "records", "sine")
+    if not isinstance(s, Mapping) or not s.get("t"):
+        return None
+    t = np.asarray(s["t"], dtype=float)
+    out: dict[str, Any] = {"t": t - t[0]}
+    for key in ("w", "y", "u", "e", "e_tr"):
+        v = s.get(key)
+        if isinstance(v, list) and v:
+            out[key] = np.asarray(v, dtype=float)[: t.size]
+    dg = _get(result, "identification", "diagnostics") or {}
+    ts = float(t[1] - t[0]) if t.size > 1 else (_period(result) or 0.0)
+    win = dg.get("window")
+    if isinstance(win, list) and len(win) == 2 and all(_num(v) is not None for v in win):
+        out["window_s"] = (float(win[0]) * ts, float(win[1]) * ts)
+    C = _num(_get(result, "identification", "controller_gain"))
+    if "u" in out and "e" in out and C is not None and out["u"].size == out["e"].size:
+        # u = v0 + C·e (the P test controller): the recorded command less the travel velocity
+        out["u_offset"] = float(np.median(out["u"] - C * out["e"]))
+        out["u"] = out["u"] - out["u_offset"]
+    K = _num(dg.get("transient_length"))
+    if K is not None:
+        out["K_s"] = K * ts
+    return out
+
+
+def step_data(result: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The validation steps ("default", "pid"), each from its own start (s), as deviations
+    in the step's direction (rad/s): reference w, response y and command u (the recorded
+    command less the travel velocity), so the two overlay although the PID's step runs the
+    other way. Each entry: name, label, t, w, y, u (when recorded), sign, metrics."""
+    steps = _get(result, "records", "steps")
+    if not isinstance(steps, Mapping):
+        return []
+    travelling = _num(_get(result, "validation", "travelling")) or 0.0
+    out = []
+    for name in ("default", "pid"):
+        rec = steps.get(name)
+        if not isinstance(rec, Mapping) or not rec.get("t") or not rec.get("y"):
+            continue
+        t = np.asarray(rec["t"], dtype=float)
+        w = np.asarray(rec.get("w") or [0.0] * t.size, dtype=float)
+        nz = w[np.abs(w) > 0]
+        sign = float(np.sign(nz[0])) if nz.size else 1.0
+        item: dict[str, Any] = {
+            "name": name, "label": "robot's own controller" if name == "default" else "tuned PID",
+            "t": t - t[0], "w": sign * w, "y": sign * np.asarray(rec["y"], dtype=float)[: t.size], "sign": sign,
+            "metrics": _get(result, "validation", name) or {},
+        }
+        u = rec.get("u")
+        if isinstance(u, list) and u:
+            item["u"] = sign * (np.asarray(u, dtype=float)[: t.size] - sign * travelling)
+        out.append(item)
+    return out
+
+
+# -- plots ----------------------------------------------------------------------------------
+
+def _save(fig, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=90)
+    import matplotlib.pyplot as plt
+
     plt.close(fig)
+
+
+def _plot_bode(plt, result: Mapping[str, Any], path: Path) -> bool:
+    d = bode_data(result)
+    if not any(k in d for k in ("picture", "truth", "point")):
+        return False
+    fig, (am, ap) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+
+    def db(z):
+        return 20 * np.log10(np.maximum(np.abs(z), 1e-300))
+
+    def deg(z):
+        return np.degrees(np.unwrap(np.angle(z)))
+
+    def deg_near(z, ref_deg):
+        a = math.degrees(np.angle(z))
+        return a + 360 * round((ref_deg - a) / 360)
+
+    pic, tru = d.get("picture"), d.get("truth")
+    if tru and "P" in tru:
+        am.semilogx(tru["omega"], db(tru["P"]), color="tab:blue", lw=1.4, label="P true (driver's model)")
+        ap.semilogx(tru["omega"], deg(tru["P"]), color="tab:blue", lw=1.4)
+    if pic:
+        am.semilogx(pic["omega"], db(pic["P"]), color="tab:green", lw=1.2, ls="--", label="P measured picture (survey)")
+        ap.semilogx(pic["omega"], deg(pic["P"]), color="tab:green", lw=1.2, ls="--")
+    if "tones" in d:
+        to = d["tones"]
+        mag = np.abs(to["P"])
+        lo = db(np.maximum(mag - 2 * to["se"], mag * 1e-3))
+        hi = db(mag + 2 * to["se"])
+        am.errorbar(to["omega"], db(to["P"]), yerr=[db(to["P"]) - lo, hi - db(to["P"])], fmt="s", ms=4,
+                    color="tab:green", capsize=2, label="survey tones ±2 s.e. (noise only)")
+        ref = deg(pic["P"]) if pic else None
+        ph = [deg_near(z, float(np.interp(w, pic["omega"], ref)) if ref is not None else 0.0)
+              for w, z in zip(to["omega"], to["P"])]
+        dph = np.degrees(np.arcsin(np.clip(2 * to["se"] / np.maximum(mag, 1e-300), 0, 1)))
+        ap.errorbar(to["omega"], ph, yerr=dph, fmt="s", ms=4, color="tab:green", capsize=2)
+    src = tru if tru and "C" in tru else pic
+    if src and "C" in src:
+        am.semilogx(src["omega"], db(src["C"]), color="tab:orange", lw=1, ls=":", label="C PID (as it runs)")
+        ap.semilogx(src["omega"], deg(src["C"]), color="tab:orange", lw=1, ls=":")
+    for entry, label, color in ((tru, "L = P·C true", "tab:purple"), (pic, "L = P·C from the picture", "tab:red")):
+        if entry and "L" in entry:
+            am.semilogx(entry["omega"], db(entry["L"]), color=color, lw=1.1, alpha=0.85, label=label)
+            ap.semilogx(entry["omega"], deg(entry["L"]), color=color, lw=1.1, alpha=0.85)
+    if "point" in d:
+        pt = d["point"]
+        rel = pt["P_rel"]
+        m0 = 20 * math.log10(abs(pt["P"]))
+        ref_curve = tru.get("P") if tru and "P" in tru else (pic["P"] if pic else None)
+        ref_w = tru["omega"] if tru and "P" in tru else (pic["omega"] if pic else None)
+        refd = float(np.interp(pt["omega"], ref_w, deg(ref_curve))) if ref_curve is not None else 0.0
+        p0 = deg_near(pt["P"], refd)
+        if rel is not None and rel < 1:
+            yerr_m = [[-20 * math.log10(1 - rel)], [20 * math.log10(1 + rel)]]
+            am.errorbar([pt["omega"]], [m0], yerr=yerr_m, fmt="o", color="k", ms=6, capsize=4,
+                        label=f"P(jω̄) identified ± error bound ({rel * 100:.1f} %)")
+            ap.errorbar([pt["omega"]], [p0], yerr=[math.degrees(math.asin(rel))], fmt="o", color="k", ms=6, capsize=4)
+        else:
+            am.plot([pt["omega"]], [m0], "o", color="k", ms=6, label="P(jω̄) identified")
+            ap.plot([pt["omega"]], [p0], "o", color="k", ms=6)
+        for a in (am, ap):
+            a.axvline(pt["omega"], color="0.5", lw=0.8, ls="--")
+    am.axhline(0, color="0.4", lw=0.7)
+    ap.axhline(-180, color="0.4", lw=0.7)
+    am.set_ylabel("magnitude (dB)")
+    ap.set_ylabel("phase (deg)")
+    ap.set_xlabel("ω (rad/s)")
+    am.set_title("Bode: plant P, PID C and loop L" + (f" (ω̄ = {fmt(d['point']['omega'], 3)} rad/s dashed)" if "point" in d else ""))
+    for a in (am, ap):
+        a.grid(True, which="both", alpha=0.3)
+    am.legend(fontsize=7, loc="lower left")
+    _save(fig, path)
     return True
 
 
+def _plot_nyquist(plt, result: Mapping[str, Any], path: Path) -> bool:
+    d = nyquist_data(result)
+    if not any(k in d for k in ("circle", "point")) and not d["curves"]:
+        return False
+    fig, ax = plt.subplots(figsize=(7, 7))
+    cc, r = d.get("circle", (None, None))
+    th = np.linspace(0, 2 * math.pi, 361)
+    if cc is not None:
+        ax.fill(-cc + r * np.cos(th), r * np.sin(th), color="tab:red", alpha=0.12,
+                label=f"forbidden circle (centre −{cc:.3g}, R {r:.3g})")
+        ax.plot(-cc + r * np.cos(th), r * np.sin(th), color="tab:red", lw=1)
+    pt = d.get("point")
+    span = max(2.5, (cc or 0) + (r or 0) + 0.5)
+    if pt:
+        span = max(span, abs(pt["L"].real) + 0.6, abs(pt["L"].imag) + 0.6)
+    xlim, ylim = (-span, span * 0.6), (-span, span * 0.6)
+    styles = {"truth": ("tab:blue", "true loop L(jω)"), "picture": ("tab:green", "loop from the measured picture")}
+    for key, (w, L) in d["curves"].items():
+        color, label = styles[key]
+        ax.plot(L.real, L.imag, color=color, lw=1.4 if key == "truth" else 1.1, ls="-" if key == "truth" else "--", label=label)
+        labelled: list[complex] = []
+        for x, z in frequency_ticks(w, L):
+            if xlim[0] < z.real < xlim[1] and ylim[0] < z.imag < ylim[1]:
+                ax.plot([z.real], [z.imag], ".", color=color, ms=6)
+                if all(abs(z - q) > 0.06 * span for q in labelled):
+                    labelled.append(z)
+                    ax.annotate(f"{x:g}", (z.real, z.imag), textcoords="offset points",
+                                xytext=(4, 3 if key == "truth" else -9), fontsize=7, color=color)
+    if pt:
+        L = pt["L"]
+        if pt["radius"]:
+            ax.add_patch(plt.Circle((L.real, L.imag), pt["radius"], color="k", alpha=0.18, lw=0))
+            ax.add_patch(plt.Circle((L.real, L.imag), pt["radius"], fill=False, color="k", lw=0.8, ls=":"))
+        ax.plot([L.real], [L.imag], "o", color="k", ms=4,
+                label=f"loop point at ω̄ = {fmt(pt['omega'], 3)} rad/s" + (" ± error bound (disc)" if pt["radius"] else ""))
+    tg = d.get("tangent")
+    if pt and tg and abs(tg["dL"]) > 0:
+        dL, L = tg["dL"], pt["L"]
+        length = 0.35 * span
+        u = dL / abs(dL)
+        a, b = L - u * length * 0.5, L + u * length
+        ax.plot([a.real, b.real], [a.imag, b.imag], color="tab:orange", lw=1.6, label="tangent dL/dω (arrow: ω rising)")
+        ax.annotate("", xy=(b.real, b.imag), xytext=(L.real, L.imag),
+                    arrowprops={"arrowstyle": "->", "color": "tab:orange", "lw": 1.6})
+        if tg["dL_bound"] is not None:
+            half = math.asin(min(1.0, tg["dL_bound"] / abs(dL)))
+            ang = math.atan2(dL.imag, dL.real)
+            fan = np.linspace(ang - half, ang + half, 40)
+            xs = np.concatenate([[L.real], L.real + length * np.cos(fan), [L.real]])
+            ys = np.concatenate([[L.imag], L.imag + length * np.sin(fan), [L.imag]])
+            ax.fill(xs, ys, color="tab:orange", alpha=0.15, lw=0, label=f"slope bound (±{math.degrees(half):.0f}°)")
+    ax.plot([-1], [0], "x", color="tab:red", ms=9, mew=2, label="−1")
+    if pt and pt["radius"]:
+        _nyquist_inset(ax, d, span)
+    ax.axhline(0, color="0.6", lw=0.6)
+    ax.axvline(0, color="0.6", lw=0.6)
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
+    ax.set_aspect("equal")
+    ax.set_xlabel("Re L")
+    ax.set_ylabel("Im L")
+    ax.set_title("Nyquist: loop with the designed PID (ticks: ω in rad/s)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right", fontsize=7)
+    _save(fig, path)
+    return True
+
+
+def _nyquist_inset(ax, d: Mapping[str, Any], span: float) -> None:
+    """A zoom on the loop point: its uncertainty disc, the tangent and its slope bound, the
+    curves through it (the disc is a few per cent of |L|, a dot at full scale)."""
+    import matplotlib.pyplot as plt
+
+    pt, tg = d["point"], d.get("tangent")
+    L, rad = pt["L"], pt["radius"]
+    h = max(3 * rad, 0.02 * span)
+    ins = ax.inset_axes([0.03, 0.62, 0.34, 0.34])
+    for key, (w, Lc) in d["curves"].items():
+        ins.plot(Lc.real, Lc.imag, color="tab:blue" if key == "truth" else "tab:green", lw=1.2,
+                 ls="-" if key == "truth" else "--")
+    ins.add_patch(plt.Circle((L.real, L.imag), rad, color="k", alpha=0.18, lw=0))
+    ins.add_patch(plt.Circle((L.real, L.imag), rad, fill=False, color="k", lw=0.8, ls=":"))
+    ins.plot([L.real], [L.imag], "o", color="k", ms=3)
+    if tg and abs(tg["dL"]) > 0:
+        u = tg["dL"] / abs(tg["dL"])
+        a, b = L - u * 2 * h, L + u * 2 * h
+        ins.plot([a.real, b.real], [a.imag, b.imag], color="tab:orange", lw=1.2)
+        if tg["dL_bound"] is not None:
+            half = math.asin(min(1.0, tg["dL_bound"] / abs(tg["dL"])))
+            ang = math.atan2(tg["dL"].imag, tg["dL"].real)
+            for sgn in (-1, 1):
+                e = L + 2 * h * complex(math.cos(ang + sgn * half), math.sin(ang + sgn * half))
+                ins.plot([L.real, e.real], [L.imag, e.imag], color="tab:orange", lw=0.8, ls=":")
+    ins.set_xlim(L.real - h, L.real + h)
+    ins.set_ylim(L.imag - h, L.imag + h)
+    ins.set_aspect("equal")
+    ins.tick_params(labelsize=6)
+    ins.set_title(f"zoom: disc radius {rad:.2g}", fontsize=7)
+    ins.grid(True, alpha=0.3)
+
+
 def _plot_sine(plt, result: Mapping[str, Any], path: Path) -> bool:
-    s = _get(result, "records", "sine")
-    if not s or not s.get("t"):
+    s = sine_data(result)
+    if s is None:
         return False
     t = s["t"]
     fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    for key, label in (("w", "reference w"), ("y", "measured y"), ("u", "command u")):
-        if s.get(key):
-            a1.plot(t, s[key], lw=1, label=label)
-    a1.set_ylabel("rad/s")
-    a1.set_title("closed-loop sine test (Figs. 12–14)")
-    if s.get("e"):
-        a2.plot(t, s["e"], lw=1, color="tab:red", label="error e = w − y")
-    if s.get("e_tr"):
-        a3.plot(t[: len(s["e_tr"])], s["e_tr"], lw=1.2, color="tab:purple", label="transient e_tr = e − steady state − bias")
+    for key, label in (("w", "reference w"), ("y", "measured y"), ("u", "command u (less the travel velocity)")):
+        if key in s:
+            a1.plot(t[: s[key].size], s[key], lw=1, label=label)
+    a1.set_title("closed-loop sine test, from its start (paper Figs. 12–14)")
+    if "e" in s:
+        a2.plot(t[: s["e"].size], s["e"], lw=1, color="tab:red", label="error e = w − y")
+    if "e_tr" in s:
+        a3.plot(t[: s["e_tr"].size], s["e_tr"], lw=1.2, color="tab:purple", label="transient e_tr = e − steady state − bias")
+    if "window_s" in s:
+        a2.axvspan(*s["window_s"], color="tab:green", alpha=0.08, label="steady-state fit window")
+    if "K_s" in s:
+        for a in (a2, a3):
+            a.axvline(s["K_s"], color="tab:green", lw=1, ls="--", label=f"K = {s['K_s']:.3g} s (slope sum ends)")
     for a in (a1, a2, a3):
         a.grid(True, alpha=0.3)
         a.set_ylabel("rad/s")
         if a.lines:
-            a.legend(fontsize=8, loc="upper right")
-    a3.set_xlabel("t (s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+            a.legend(fontsize=7, loc="upper right")
+    a3.set_xlabel("time from the start of the sine (s)")
+    a3.set_xlim(0, float(t[-1]) if t.size else 1)
+    _save(fig, path)
     return True
 
 
 def _plot_steps(plt, result: Mapping[str, Any], path: Path) -> bool:
-    steps = _get(result, "records", "steps")
-    if not steps or not any(isinstance(v, Mapping) and v.get("t") for v in steps.values()):
+    steps = step_data(result)
+    if not steps:
         return False
-    fig, ax = plt.subplots(figsize=(8, 4))
-    ref_drawn = False
-    for name, rec in steps.items():
-        if not isinstance(rec, Mapping) or not rec.get("t"):
-            continue
-        t0 = rec["t"][0]
-        t = [v - t0 for v in rec["t"]]  # each test from its own start, overlaid
-        if rec.get("w") and not ref_drawn:
-            ax.plot(t, rec["w"], color="k", lw=1, ls="--", label="reference")
-            ref_drawn = True
-        ax.plot(t[: len(rec.get("y", []))], rec.get("y", []), lw=1.3,
-                label="default controller" if name == "default" else name.upper())
-    ax.set_xlabel("time from the start of each test (s)")
-    ax.set_ylabel("joint velocity (rad/s)")
-    ax.set_title("step response: default controller vs PID (Figs. 19–22)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    a1.plot(steps[0]["t"], steps[0]["w"], color="k", lw=1, ls="--", label="reference step")
+    colors = {"default": "tab:gray", "pid": "tab:blue"}
+    for s in steps:
+        m = s["metrics"]
+        extra = f" (overshoot {fmt(_num(m.get('overshoot_pct')), 3)} %, IAE {fmt(_num(m.get('iae')), 3)} rad)" if m else ""
+        a1.plot(s["t"][: s["y"].size], s["y"], lw=1.3, color=colors[s["name"]], label=s["label"] + extra)
+        if "u" in s:
+            a2.plot(s["t"][: s["u"].size], s["u"], lw=1.1, color=colors[s["name"]], label=f"command u, {s['label']}")
+    a1.set_ylabel("velocity deviation (rad/s)")
+    a2.set_ylabel("command deviation (rad/s)")
+    a2.set_xlabel("time from the start of each step (s)")
+    a1.set_title("validation steps in the step's direction (paper Figs. 19–22)")
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+        if a.lines:
+            a.legend(fontsize=7, loc="lower right")
+    _save(fig, path)
     return True
 
 
+# -- HTML -----------------------------------------------------------------------------------
+
+_CSS = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto;color:#222}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;text-align:left}"
+        "th{background:#f3f3f3}img{max-width:100%}figure{margin:1.5em 0}.ok{color:#137333}.bad{color:#b3261e}"
+        "td.n{text-align:right;font-variant-numeric:tabular-nums}")
+
+#: Units of the identification diagnostics (samples unless said).
+_DIAG_UNITS = {
+    "start": "sample", "stop": "sample", "window": "samples", "window_s": "s", "transient_length": "samples",
+    "transient_length_s": "s", "bias": "rad/s", "noise_std": "rad/s", "se_P": "", "se_dP": "s",
+    "se_S": "", "se_dS": "s", "dP_transient": "s", "se_dP_transient": "s", "dP_survey": "s",
+    "se_dP_survey": "s", "amplitude": "rad/s", "period": "s",
+}
+
+
+def _rows(rows: Sequence[tuple[str, str]]) -> str:
+    return "".join(f"<tr><td>{k}</td><td>{v}</td></tr>" for k, v in rows)
+
+
+def _verdict_html(result: Mapping[str, Any]) -> str:
+    v = result.get("verdict")
+    if not isinstance(v, Mapping):
+        return ""
+    ok = bool(v.get("accepted"))
+    head = f'<p class="{"ok" if ok else "bad"}"><b>Verdict: {"ACCEPTED" if ok else "REJECTED"}</b>'
+    if v.get("beats_default") is not None:
+        head += " — " + ("tracks better than the robot's own controller" if v["beats_default"]
+                         else "does not beat the robot's own controller (keep the default unless these margins are wanted)")
+    head += "</p>"
+    reasons = v.get("reasons") or []
+    if reasons:
+        head += "<ul>" + "".join(f"<li>{html.escape(str(r))}</li>" for r in reasons) + "</ul>"
+    checks = v.get("checks") if isinstance(v.get("checks"), Mapping) else {}
+    body = ""
+    for name, c in checks.items():
+        if not isinstance(c, Mapping):
+            continue
+        passed = c.get("passed")
+        mark = '<span class="ok">pass</span>' if passed else '<span class="bad">FAIL</span>'
+        body += (f"<tr><td>{html.escape(name)}</td><td>{fmt(c.get('what'))}</td><td class=n>{fmt(_num(c.get('value')))}</td>"
+                 f"<td class=n>{fmt(_num(c.get('limit')))}</td><td>{mark}</td></tr>")
+    if body:
+        head += ("<table><tr><th>check</th><th>what (unit)</th><th>value</th><th>limit</th><th>result</th></tr>"
+                 f"{body}</table>")
+    return "<h2>Verdict</h2>" + head
+
+
 def _summary_rows(result: Mapping[str, Any]) -> list[tuple[str, str]]:
-    ident = result.get("identification") or {}
-    pid = result.get("pid") or {}
-    truth = result.get("truth") or {}
+    ident = result.get("identification") if isinstance(result.get("identification"), Mapping) else {}
+    pid = result.get("pid") if isinstance(result.get("pid"), Mapping) else {}
     drv = result.get("driver")
+    j = result.get("joint")
+    ros = ROS2_JOINT_NAMES[j - 1] if isinstance(j, int) and 1 <= j <= 6 else None
+    eb = ident.get("error_bound") or {}
+    dg = ident.get("diagnostics") or {}
     rows = [
-        ("driver", _fmt(drv.get("name") if isinstance(drv, Mapping) else drv)),
-        ("joint", f"{_fmt(result.get('joint'))} ({_fmt(result.get('joint_name'))})"),
-        ("test frequency ω̄ (rad/s)", _fmt(ident.get("omega"))),
-        ("S(ω̄)", _fmt(_c(ident.get("S")))),
-        ("dS/dω", _fmt(_c(ident.get("dS")))),
-        ("P(ω̄) identified", _fmt(_c(ident.get("P")))),
-        ("dP/dω identified", _fmt(_c(ident.get("dP")))),
+        ("robot", fmt(result.get("robot")) if result.get("robot") else "—"),
+        ("driver", fmt(drv.get("name") if isinstance(drv, Mapping) else drv)),
+        ("joint", f"{fmt(j)} ({fmt(result.get('joint_name'))}; UR ROS 2: {fmt(ros)})"),
+        ("start pose", _pose_text(result)),
+        ("sample period Ts (s)", fmt(_period(result))),
+        ("test frequency ω̄ (rad/s)", fmt(_num(ident.get("omega")))),
+        ("test gain C", fmt(_num(ident.get("controller_gain")))),
+        ("sine amplitude A (rad/s)", fmt(_num(dg.get("amplitude")))),
+        ("S(jω̄)", fmt(_c(ident.get("S")))),
+        ("dS/dω (s)", fmt(_c(ident.get("dS")))),
+        ("P(jω̄) identified", fmt(_c(ident.get("P"))) + (f" (± {fmt(_num(dg.get('se_P')), 2)} s.e.)" if dg.get("se_P") is not None else "")),
+        ("dP/dω identified (s)", fmt(_c(ident.get("dP"))) + (f" (± {fmt(_num(dg.get('se_dP')), 2)} s.e.)" if dg.get("se_dP") is not None else "")),
     ]
+    if eb:
+        rows.append(("error bound, bias + noise, ≥ 90 % (%)",
+                     f"P ± {fmt(_num(eb.get('P_rel')) * 100 if _num(eb.get('P_rel')) is not None else None, 3)}, "
+                     f"dP/dω ± {fmt(_num(eb.get('dP_rel')) * 100 if _num(eb.get('dP_rel')) is not None else None, 3)}"))
+    if pid:
+        rows += [
+            ("PID (ISA) Kp, Ti (s), Td (s)", f"{fmt(_num(pid.get('kp')))}, {fmt(_num(pid.get('ti')))}, {fmt(_num(pid.get('td')))}"),
+            ("parallel Ki (1/s), Kd (s)", f"{fmt(_num(pid.get('ki')))}, {fmt(_num(pid.get('kd')))}"),
+            ("derivative filter N, setpoint weights b, c", f"{fmt(_num(pid.get('n_filter')))}, {fmt(_num(pid.get('b')))}, {fmt(_num(pid.get('c')))}"),
+            ("third condition", fmt(pid.get("rule"))),
+            ("α (deg)", fmt(_num(pid.get("alpha_deg")))),
+            ("loop point L(jω̄)", fmt(_c(pid.get("L")))),
+            ("slope mismatch (deg)", fmt(_num(pid.get("slope_mismatch_deg", pid.get("slope_mismatch"))))),
+            ("specification GM, PM (deg)", f"{fmt(_num(pid.get('gm')))}, {fmt(_num(pid.get('pm_deg')))}"),
+        ]
+        pr = pid.get("predicted") if isinstance(pid.get("predicted"), Mapping) else {}
+        if pr:
+            rows.append(("predicted from the measured picture: GM, PM (deg), Ms",
+                         f"{fmt(_num(pr.get('gm')))}, {fmt(_num(pr.get('pm_deg')))}, {fmt(_num(pr.get('ms')))}"))
+        sw = pid.get("setpoint_weight") if isinstance(pid.get("setpoint_weight"), Mapping) else {}
+        if sw.get("reason"):
+            rows.append(("setpoint weight b: why", fmt(sw.get("reason"))))
+    elif "pid" in result:
+        rows.append(("PID", "no design"))
+    truth = result.get("truth") if isinstance(result.get("truth"), Mapping) else {}
     if truth:
-        rows += [("P(ω̄) true", _fmt(_c(truth.get("P")))), ("dP/dω true", _fmt(_c(truth.get("dP"))))]
-    rows += [
-        ("PID Kp, Ti (s), Td (s)", f"{_fmt(pid.get('kp'))}, {_fmt(pid.get('ti'))}, {_fmt(pid.get('td'))}"),
-        ("Ki, Kd", f"{_fmt(pid.get('ki'))}, {_fmt(pid.get('kd'))}"),
-        ("α (deg), third condition", f"{_fmt(pid.get('alpha_deg'))}, {_fmt(pid.get('rule'))}"),
-        ("loop point L(ω̄)", _fmt(_c(pid.get("L")))),
-        ("slope mismatch", _fmt(pid.get("slope_mismatch"))),
-        ("design GM, PM (deg)", f"{_fmt(pid.get('gm'))}, {_fmt(pid.get('pm_deg'))}"),
-    ]
-    if truth:
-        rows.append(("true GM, PM (deg), Ms", f"{_fmt(truth.get('gm'))}, {_fmt(truth.get('pm_deg'))}, {_fmt(truth.get('ms'))}"))
+        rows.append(("true P(jω̄), dP/dω (s) (driver's model)", f"{fmt(_c(truth.get('P')))}, {fmt(_c(truth.get('dP')))}"))
+        if truth.get("P_rel_error") is not None:
+            rows.append(("true identification error P, dP/dω (%)",
+                         f"{fmt(_num(truth.get('P_rel_error')) * 100, 3)}, {fmt((_num(truth.get('dP_rel_error')) or 0) * 100, 3)}"
+                         " (for comparison only: the verdict never uses the truth)"))
+        if truth.get("gm") is not None or truth.get("pm_deg") is not None:
+            rows.append(("true GM, PM (deg), Ms", f"{fmt(_num(truth.get('gm')))}, {fmt(_num(truth.get('pm_deg')))}, {fmt(_num(truth.get('ms')))}"))
+    oc = result.get("omega_choice") if isinstance(result.get("omega_choice"), Mapping) else {}
+    if oc.get("reason"):
+        rows.append(("ω̄ chosen", fmt(oc.get("reason"))))
+    if _num(result.get("motion_time")) is not None:
+        rows.append(("robot motion time (s)", fmt(_num(result.get("motion_time")), 3)))
     return rows
 
 
-def _validation_table(result: Mapping[str, Any]) -> str:
-    val = result.get("validation") or {}
+def _noise_html(result: Mapping[str, Any]) -> str:
+    u = _get(result, "pid", "uncertainty")
+    if not isinstance(u, Mapping):
+        return ""
+
+    def pct(key: str) -> str:
+        v = _num(u.get(key))
+        return fmt(None if v is None else v * 100, 2)
+
+    rows = [("Kp (%)", pct("kp_rel_std")), ("Ti (%)", pct("ti_rel_std")), ("Td (%)", pct("td_rel_std")),
+            ("perturbed points with no acceptable design (%)", pct("infeasible_fraction")),
+            ("Monte Carlo samples", fmt(u.get("samples")))]
+    return ("<h2>Noise sensitivity</h2><p>Relative standard deviation (1σ) of the PID over KC designs from P and "
+            f"dP/dω perturbed by their standard errors.</p><table>{_rows(rows)}</table>")
+
+
+def _validation_html(result: Mapping[str, Any]) -> str:
+    val = result.get("validation") if isinstance(result.get("validation"), Mapping) else {}
     names = [n for n in ("default", "pid") if isinstance(val.get(n), Mapping)]
-    names += [n for n, v in val.items() if n not in names and isinstance(v, Mapping)]
     if not names:
         return ""
-    metrics = [("overshoot_pct", "overshoot (%)"), ("rise_time", "rise time (s)"),
-               ("settling_time", "settling time (s)"), ("iae", "IAE")]
-    head = "".join(f"<th>{html.escape(n)}</th>" for n in names)
+    metrics = [("overshoot_pct", "overshoot (%)"), ("rise_time", "rise time 10–90 % (s)"),
+               ("settling_time", "settling time (s)"), ("iae", "IAE (rad)"), ("final_error", "final error (rad/s)"),
+               ("band_pct", "settling band (%)")]
+    label = {"default": "robot's own controller", "pid": "tuned PID"}
+    head = "".join(f"<th>{label[n]}</th>" for n in names)
     body = "".join(
-        f"<tr><td>{label}</td>" + "".join(f"<td>{_fmt(val[n].get(key))}</td>" for n in names) + "</tr>"
-        for key, label in metrics
+        f"<tr><td>{text}</td>" + "".join(f"<td class=n>{fmt(_num(val[n].get(key)))}</td>" for n in names) + "</tr>"
+        for key, text in metrics
     )
-    return f"<h2>Validation (step tests)</h2><table><tr><th>metric</th>{head}</tr>{body}</table>"
+    step = _num(val.get("step"))
+    trav = _num(val.get("travelling"))
+    intro = f"<p>Velocity step {fmt(step)} rad/s" + (f", travelling at {fmt(trav)} rad/s" if trav else "") + ".</p>"
+    skipped = f"<p class=bad>{html.escape(str(val['skipped']))}</p>" if val.get("skipped") else ""
+    return f"<h2>Validation (step tests)</h2>{intro}{skipped}<table><tr><th>metric</th>{head}</tr>{body}</table>"
 
 
-def write_report(result: Mapping[str, Any], directory: str | Path) -> Path:
-    """Write the plots and index.html for one TuneResult (JSON dict); returns index.html."""
+def _notes_html(result: Mapping[str, Any]) -> str:
+    notes = [str(n) for n in (result.get("notes") or []) if n]
+    notes += [f"design: {n}" for n in (_get(result, "pid", "notes") or []) if n]
+    if result.get("aborted"):
+        notes.insert(0, f"aborted: {result['aborted']}")
+    if not notes:
+        return ""
+    return "<h2>Notes</h2><ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>"
+
+
+def _diag_html(result: Mapping[str, Any]) -> str:
+    diag = _get(result, "identification", "diagnostics")
+    if not isinstance(diag, Mapping) or not diag:
+        return ""
+    rows = []
+    for k, v in diag.items():
+        unit = _DIAG_UNITS.get(k)
+        name = f"{html.escape(str(k))} ({unit})" if unit else html.escape(str(k))
+        rows.append((name, fmt(v)))
+    terms = _get(result, "identification", "error_bound_terms")
+    if isinstance(terms, Mapping):
+        rows += [(f"error bound term {html.escape(str(k))} (relative)", fmt(v)) for k, v in terms.items()]
+    return f"<h2>Identification diagnostics</h2><table>{_rows(rows)}</table>"
+
+
+def _title(result: Mapping[str, Any]) -> str:
+    robot = f"{result['robot']} " if result.get("robot") else ""
+    return f"urtune report — {robot}joint {fmt(result.get('joint'))} ({fmt(result.get('joint_name'))})"
+
+
+def write_report(result: Mapping[str, Any], directory: str | Path, *, up: str | None = None) -> Path:
+    """Write one joint's plots and index.html (from its result dict); returns index.html.
+    `up`: a link back to the top-level index, when there is one."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -197,34 +737,101 @@ def write_report(result: Mapping[str, Any], directory: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     images = []
     for name, fn, caption in (
-        ("nyquist.png", _plot_nyquist, "Nyquist plane: forbidden circle, loop point at ω̄" + (", true loop" if result.get("truth") else "")),
-        ("sine.png", _plot_sine, "Closed-loop sine test: w, y, e and the transient"),
-        ("steps.png", _plot_steps, "Step responses: default controller vs PID"),
+        ("bode.png", _plot_bode, "Bode: measured picture and tones, identified point with its error bound, truth, PID and loop"),
+        ("nyquist.png", _plot_nyquist, "Nyquist: forbidden circle, loop with frequency ticks, loop point with its uncertainty disc and tangent"),
+        ("sine.png", _plot_sine, "Closed-loop sine test: w, y, u, e and the transient, from the sine's start"),
+        ("steps.png", _plot_steps, "Validation steps: velocity and command, robot's own controller vs tuned PID"),
     ):
+        (out / name).unlink(missing_ok=True)  # a stale plot from an earlier report never shows
         if fn(plt, result, out / name):
             images.append((name, caption))
-    rows = "".join(f"<tr><td>{k}</td><td>{v}</td></tr>" for k, v in _summary_rows(result))
     figs = "".join(
         f'<figure><img src="{n}" alt="{html.escape(c)}"><figcaption>{html.escape(c)}</figcaption></figure>'
         for n, c in images
     )
-    diag = _get(result, "identification", "diagnostics")
-    diag_html = ""
-    if isinstance(diag, Mapping) and diag:
-        diag_rows = "".join(f"<tr><td>{html.escape(str(k))}</td><td>{_fmt(v) if not isinstance(v, (list, dict)) else html.escape(str(v))}</td></tr>"
-                            for k, v in diag.items())
-        diag_html = f"<h2>Identification diagnostics</h2><table>{diag_rows}</table>"
-    title = f"urtune report — joint {_fmt(result.get('joint'))} ({_fmt(result.get('joint_name'))})"
+    title = _title(result)
+    back = f'<p><a href="{html.escape(up)}">← all joints</a></p>' if up else ""
     page = f"""<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>{title}</title>
-<style>body{{font-family:sans-serif;max-width:960px;margin:2em auto}}table{{border-collapse:collapse;margin:1em 0}}
-td,th{{border:1px solid #ccc;padding:4px 8px;text-align:left}}img{{max-width:100%}}figure{{margin:1.5em 0}}</style>
-</head><body>
-<h1>{title}</h1>
-<h2>Summary</h2><table>{rows}</table>
-{_validation_table(result)}
+<html lang="en"><head><meta charset="utf-8"><title>{title}</title><style>{_CSS}</style></head><body>
+{back}<h1>{title}</h1>
+{_verdict_html(result)}
+<h2>Summary</h2><table>{_rows(_summary_rows(result))}</table>
+{_validation_html(result)}
+{_noise_html(result)}
+{_notes_html(result)}
 {figs}
-{diag_html}
+{_diag_html(result)}
+</body></html>
+"""
+    index = out / "index.html"
+    index.write_text(page, encoding="utf-8")
+    return index
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("._") or "robot"
+
+
+def report_dir_names(results: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The relative directory of each result's page in a multi-result report:
+    `[robot/]joint<N>-<name>`, with `-pose<k>` when one robot's joint appears at more than
+    one pose (k counts that joint's poses in order), and `-<i>` for any remaining clash."""
+    keys = []
+    for r in results:
+        robot = "/".join(_slug(p) for p in str(r.get("robot") or "").split("/") if p)
+        j = r.get("joint")
+        base = f"joint{j}" + (f"-{_slug(str(r['joint_name']))}" if r.get("joint_name") else "")
+        pose = tuple(round(v, 3) for v in (_pose_deg(r) or []))
+        keys.append((robot, base, pose))
+    names, seen = [], set()
+    for i, (robot, base, pose) in enumerate(keys):
+        poses = list(dict.fromkeys(p for rb, b, p in keys if rb == robot and b == base))
+        name = base + (f"-pose{poses.index(pose) + 1}" if len(poses) > 1 else "")
+        full = f"{robot}/{name}" if robot else name
+        if full in seen:
+            full = f"{full}-{i}"
+        seen.add(full)
+        names.append(full)
+    return names
+
+
+def write_reports(results: Sequence[Mapping[str, Any]], directory: str | Path) -> Path:
+    """Write the report of every result and return the top-level index.html. One result:
+    its page is DIR/index.html. Several: DIR/index.html links each joint's page, written to
+    the subdirectory `report_dir_names` gives. Results without a "pid" key (an aborted
+    joint's partial record) get no page but a row saying so."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    results = [r for r in results if isinstance(r, Mapping)]
+    if len(results) == 1 and "pid" in results[0]:
+        return write_report(results[0], out)
+    rows = []
+    for r, name in zip(results, report_dir_names(results)):
+        link = "—"
+        if "pid" in r:
+            depth = name.count("/") + 1
+            page = write_report(r, out / name, up="../" * depth + "index.html")
+            link = f'<a href="{html.escape(page.relative_to(out).as_posix())}">report</a>'
+        v = r.get("verdict") if isinstance(r.get("verdict"), Mapping) else {}
+        verdict = ("—" if not v else ('<span class="ok">accepted</span>' if v.get("accepted") else '<span class="bad">rejected</span>'))
+        if r.get("aborted"):
+            verdict = f'<span class="bad">aborted: {html.escape(str(r["aborted"]))}</span>'
+        pid = r.get("pid") if isinstance(r.get("pid"), Mapping) else {}
+        val = r.get("validation") if isinstance(r.get("validation"), Mapping) else {}
+        iae = [(_get(val, n, "iae")) for n in ("pid", "default")]
+        rows.append(
+            f"<tr><td>{fmt(r.get('robot')) if r.get('robot') else '—'}</td><td>{fmt(r.get('joint'))} ({fmt(r.get('joint_name'))})</td>"
+            f"<td>{_pose_text(r)}</td><td class=n>{fmt(_num(r.get('omega')))}</td>"
+            f"<td class=n>{fmt(_num(pid.get('kp')))}</td><td class=n>{fmt(_num(pid.get('ti')))}</td>"
+            f"<td class=n>{fmt(_num(pid.get('td')))}</td><td class=n>{fmt(_num(pid.get('b')))}</td>"
+            f"<td class=n>{fmt(_num(iae[0]))} / {fmt(_num(iae[1]))}</td><td>{verdict}</td><td>{link}</td></tr>"
+        )
+    page = f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>urtune report</title><style>{_CSS}</style></head><body>
+<h1>urtune report — {len(results)} joint{'s' if len(results) != 1 else ''}</h1>
+<table><tr><th>robot</th><th>joint</th><th>start pose</th><th>ω̄ (rad/s)</th><th>Kp</th><th>Ti (s)</th><th>Td (s)</th>
+<th>b</th><th>IAE PID / default (rad)</th><th>verdict</th><th>page</th></tr>
+{''.join(rows)}</table>
 </body></html>
 """
     index = out / "index.html"

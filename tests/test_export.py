@@ -1,0 +1,173 @@
+"""urtune export: the ros2_controllers pid_controller file (parsed by PyYAML) and the json
+export, with the gains computed here from the result's ISA gains; names, limits, exit codes."""
+
+from __future__ import annotations
+
+import cmath
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from urtune.cli import main
+
+yaml = pytest.importorskip("yaml")
+
+UR_ROS2 = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]
+# ros2_controllers pid_controller/src/pid_controller.yaml (Jazzy): the parameters it declares
+TOP_PARAMS = {"dof_names", "reference_and_state_dof_names", "command_interface", "reference_and_state_interfaces",
+              "set_current_state_as_first_setpoint", "use_external_measured_states", "enable_feedforward", "gains"}
+GAIN_PARAMS = {"p", "i", "d", "u_clamp_max", "u_clamp_min", "antiwindup", "i_clamp_max", "i_clamp_min",
+               "antiwindup_strategy", "tracking_time_constant", "error_deadband", "feedforward_gain",
+               "angle_wraparound", "save_i_term", "activate_state_publisher"}
+STRATEGIES = {"back_calculation", "conditional_integration", "none"}
+
+
+def result(joint: int = 2, *, kp=1.7, ti=0.09, td=0.012, b=0.85, c=0.0, accepted=True, robot=None) -> dict:
+    r = {
+        "spec": {"joint": joint, "limits": {"max_velocity": 0.5}, "n_filter": 10.0},
+        "driver": {"name": "sim", "period": 0.002, "joint_names": ["base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3"],
+                   "limits": {"velocity": [2.0, 2.0, 3.1, 0.4, 3.1, 3.1]}},
+        "joint": joint, "joint_name": ["base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3"][joint - 1],
+        "identification": {"omega": 25.0},
+        "pid": {"kp": kp, "ti": ti, "td": td, "b": b, "c": c, "period": 0.002, "n_filter": 10.0},
+        "verdict": {"accepted": accepted, "reasons": [] if accepted else ["predicted PM 30° below 42.75°"]},
+    }
+    if robot:
+        r["robot"] = robot
+    return r
+
+
+def write(tmp_path: Path, data, name="r.json") -> Path:
+    p = tmp_path / name
+    p.write_text(json.dumps(data))
+    return p
+
+
+def export(capsys, *argv) -> tuple[int, str, str]:
+    rc = main(["export", *map(str, argv)])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_ros2_file_parses_and_holds_the_parallel_gains(tmp_path, capsys):
+    r = result()
+    rc, out, err = export(capsys, write(tmp_path, r), "--format", "ros2")
+    assert rc == 0 and err == ""
+    doc = yaml.safe_load(out)
+    assert list(doc) == ["urtune_pid_controller"]
+    params = doc["urtune_pid_controller"]["ros__parameters"]
+    assert set(params) <= TOP_PARAMS
+    assert params["dof_names"] == ["shoulder_lift_joint"]
+    assert params["command_interface"] == "velocity"
+    assert params["reference_and_state_interfaces"] == ["velocity"]
+    assert params["enable_feedforward"] is True  # Jazzy, b < 1
+    g = params["gains"]["shoulder_lift_joint"]
+    assert set(g) <= GAIN_PARAMS
+    kp, ti, td, b = r["pid"]["kp"], r["pid"]["ti"], r["pid"]["td"], r["pid"]["b"]
+    assert g["p"] == pytest.approx(kp, rel=1e-12)
+    assert g["i"] == pytest.approx(kp / ti, rel=1e-11)
+    assert g["d"] == pytest.approx(kp * td, rel=1e-11)
+    # u = ff·r + p·(r − y) + … = Kp·(b·r − y) + …  ⇔  ff = −Kp·(1 − b)
+    assert g["feedforward_gain"] == pytest.approx(-kp * (1 - b), rel=1e-11)
+    # the limit the PID was validated with: min(spec 0.5, driver 2.0) rad/s
+    assert (g["u_clamp_min"], g["u_clamp_max"]) == (-0.5, 0.5)
+    assert g["antiwindup_strategy"] in STRATEGIES
+    assert g["tracking_time_constant"] == pytest.approx(math.sqrt(ti * td), rel=1e-11)
+    # the header says what the controller cannot express
+    assert "derivative filter N" in out and "weight c" in out and "500 Hz" in out
+
+
+def test_ros2_header_gives_the_controllers_true_ratio_at_omega(tmp_path, capsys):
+    """C of control_toolbox's law (p·e + forward-Euler integral + unfiltered D on the error)
+    over urtune's discrete PID at ω̄, both written here from their difference equations."""
+    r = result()
+    rc, out, _ = export(capsys, write(tmp_path, r), "--format", "ros2")
+    kp, ti, td, n, ts, w = 1.7, 0.09, 0.012, 10.0, 0.002, 25.0
+    z = cmath.exp(1j * w * ts)
+    c_ros = kp + (kp / ti) * ts / (z - 1) + kp * td * (1 - 1 / z) / ts
+    beta, gd = td / (td + n * ts), td * n / (td + n * ts)
+    c_tuned = kp * (1 + ts / ti * z / (z - 1) + gd * (1 - 1 / z) / (1 - beta / z))
+    ratio = c_ros / c_tuned
+    assert f"times {abs(ratio):.4f} at {math.degrees(cmath.phase(ratio)):+.2f} deg" in out
+
+
+def test_every_joint_gets_its_ur_ros2_name_and_tf_prefix(tmp_path, capsys):
+    data = [result(j, kp=1.0 + j) for j in range(1, 7)]
+    rc, out, _ = export(capsys, write(tmp_path, data), "--format", "ros2", "--tf-prefix", "left_",
+                        "--controller", "arm_pid", "--distro", "kilted")
+    assert rc == 0
+    params = yaml.safe_load(out)["arm_pid"]["ros__parameters"]
+    assert params["dof_names"] == ["left_" + n for n in UR_ROS2]
+    assert "enable_feedforward" not in params  # Kilted: a nonzero feedforward_gain alone
+    for j, name in enumerate(UR_ROS2, start=1):
+        assert params["gains"]["left_" + name]["p"] == pytest.approx(1.0 + j)
+    # wrist 1's driver limit 0.4 rad/s is tighter than the spec's 0.5
+    assert params["gains"]["left_wrist_1_joint"]["u_clamp_max"] == 0.4
+
+
+def test_b_one_needs_no_feedforward(tmp_path, capsys):
+    rc, out, _ = export(capsys, write(tmp_path, result(b=1.0)), "--format", "ros2")
+    params = yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]
+    assert "enable_feedforward" not in params
+    assert params["gains"]["shoulder_lift_joint"]["feedforward_gain"] == 0.0
+
+
+def test_json_export_has_isa_parallel_units_and_names(tmp_path, capsys):
+    r = result(3, kp=2.0, ti=0.1, td=0.01, b=0.7)
+    out_file = tmp_path / "pid.json"
+    rc, out, err = export(capsys, write(tmp_path, r), "--format", "json", "-o", out_file)
+    assert rc == 0 and out == "" and "pid.json" in err
+    doc = json.loads(out_file.read_text())
+    assert doc["format"] == "urtune-pid" and doc["units"]["ki_per_s"] == "1/s" and doc["units"]["td_s"] == "s"
+    (g,) = doc["joints"]
+    assert (g["joint"], g["joint_name"], g["ros2_name"]) == (3, "elbow", "elbow_joint")
+    assert g["isa"] == {"kp": 2.0, "ti_s": 0.1, "td_s": 0.01}
+    assert g["parallel"]["ki_per_s"] == pytest.approx(20.0) and g["parallel"]["kd_s"] == pytest.approx(0.02)
+    assert (g["period_s"], g["n_filter"], g["b"], g["c"]) == (0.002, 10.0, 0.7, 0.0)
+    assert g["limits"] == {"u_min_rad_s": -0.5, "u_max_rad_s": 0.5}
+
+
+def test_a_rejected_design_exports_with_a_warning(tmp_path, capsys):
+    rc, out, err = export(capsys, write(tmp_path, result(accepted=False)), "--format", "json")
+    assert rc == 0 and json.loads(out)["joints"][0]["accepted"] is False
+    assert "warning" in err and "REJECTED" in err and "predicted PM" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("make, argv, needle", [
+    (None, ["--format", "json"], "no such file"),
+    (lambda p: p.write_text("{not json"), ["--format", "json"], "not JSON"),
+    (lambda p: p.write_text('{"kp": 1, "ti": 1, "td": 0}'), ["--format", "json"], "not a urtune result"),
+    (lambda p: p.write_text("[1, 2]"), ["--format", "json"], "not a urtune result"),
+    (lambda p: p.write_text(json.dumps({**result(), "pid": None})), ["--format", "ros2"], "no PID"),
+    (lambda p: p.write_text(json.dumps(result(kp=-1.0))), ["--format", "ros2"], "kp > 0"),
+    (lambda p: p.write_text(json.dumps([result(), result()])), ["--format", "ros2"], "more than once"),
+    (lambda p: p.write_text(json.dumps(result())), ["--format", "xml"], "invalid choice"),
+    (lambda p: p.write_text(json.dumps(result())), ["--format", "ros2", "-o", "/proc/nope.yaml"], "-o"),
+    (lambda p: p.write_text(json.dumps(result())), ["--format", "ros2", "-o", "{dir}"], "-o"),
+    (lambda p: p.write_text(json.dumps(result())), ["--format", "ros2", "--controller", "9bad name"], "--controller"),
+])
+def test_bad_input_exits_2_with_one_line(tmp_path, capsys, make, argv, needle):
+    p = tmp_path / "r.json"
+    if make:
+        make(p)
+    argv = [a.replace("{dir}", str(tmp_path)) for a in argv]
+    rc, out, err = export(capsys, p, *argv)
+    assert rc == 2 and out == ""
+    assert needle in err and len(err.strip().splitlines()) == 1
+
+
+def test_export_of_a_real_tune(tmp_path, capsys):
+    """End to end on the lti driver: the exported p, i, d are the result's Kp, Kp/Ti, Kp·Td."""
+    res = tmp_path / "t.json"
+    assert main(["--driver", "lti", "tune", "--joint", "elbow", "--json", str(res)]) == 0
+    capsys.readouterr()
+    r = json.loads(res.read_text())
+    rc, out, _ = export(capsys, res, "--format", "ros2")
+    assert rc == 0
+    g = yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]["gains"]["elbow_joint"]
+    assert g["p"] == pytest.approx(r["pid"]["kp"], rel=1e-11)
+    assert g["i"] == pytest.approx(r["pid"]["kp"] / r["pid"]["ti"], rel=1e-11)
+    assert g["d"] == pytest.approx(r["pid"]["kp"] * r["pid"]["td"], rel=1e-11)
+    assert g["u_clamp_max"] == pytest.approx(min(r["spec"]["limits"]["max_velocity"], r["driver"]["limits"]["velocity"][2]))

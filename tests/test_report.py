@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from urtune.report import write_report
 
@@ -35,54 +36,100 @@ def png_pixels(path: Path) -> tuple[int, int, np.ndarray]:
     return w, h, px
 
 
+TS, OMEGA, C_TEST, AMP, TAU = 0.002, 22.0, 2.0, 0.05, 0.05
+KP, TI, TD, NF = 3.0, 0.2, 0.01, 10.0
+
+
+def plant(w):
+    """The exact sampled first-order lag with one sample of delay: (1 − a)/((z − a)·z)."""
+    a = math.exp(-TS / TAU)
+    z = np.exp(1j * np.asarray(w, dtype=float) * TS)
+    return (1 - a) / (z - a) / z
+
+
+def pid_c(w):
+    """The discrete PID's feedback path from its difference equations (docs/method.md §4)."""
+    z = np.exp(1j * np.asarray(w, dtype=float) * TS)
+    beta, g = TD / (TD + NF * TS), TD * NF / (TD + NF * TS)
+    return KP * (1 + TS / TI * z / (z - 1) + g * (1 - 1 / z) / (1 - beta / z))
+
+
 def synthetic_result(*, truth: bool = True, steps: bool = True) -> dict:
     """A realistic TuneResult dict: a first-order-plus-delay velocity loop at 500 Hz, tested
-    with a P controller (C = 2), the paper's circle for GM 2 / PM 45°, and a PID."""
-    ts, omega, c_test, amp = 0.002, 22.0, 2.0, 0.05
-    a = math.exp(-ts / 0.05)
+    with a P controller (C = 2), the paper's circle for GM 2 / PM 45°, and a discrete PID;
+    the sine recorded at absolute times from 18 s, the PID's step travelling at −0.04 rad/s."""
+    ts, omega, c_test, amp = TS, OMEGA, C_TEST, AMP
+    a = math.exp(-ts / TAU)
     n = int(30 * 2 * math.pi / omega / ts)
     k = np.arange(n)
     w = amp * np.sin(omega * ts * k)
     y = np.zeros(n)
     u = np.zeros(n)
+    v0 = -0.04
     for i in range(n - 1):
         u[i] = c_test * (w[i] - y[i])
         y[i + 1] = a * y[i] + (1 - a) * u[i - 1 if i else 0]
     e = w - y
-    z = np.exp(1j * omega * ts)
-    P = (1 - a) / (z - a) / z
+    P = complex(plant(omega))
     S = 1 / (1 + c_test * P)
     e_ss = np.imag(amp * S * np.exp(1j * omega * ts * k))
     gm, pm = 2.0, math.radians(45.0)
     Cc = (1 - 1 / gm**2) / (2 * (math.cos(pm) - 1 / gm))
     R = Cc - 1 / gm
-    alpha = math.radians(40.0)
-    L = complex(-Cc + R * math.cos(alpha), -R * math.sin(alpha))
-    wgrid = np.linspace(1.0, 400.0, 200)
-    zg = np.exp(1j * wgrid * ts)
-    kp, ti, td = 3.0, 0.2, 0.01
-    Cg = kp * (1 + ts / (ti * (zg - 1)) * zg + td * (zg - 1) / (ts * zg))
-    Lg = Cg * (1 - a) / (zg - a) / zg
+    C0 = complex(pid_c(omega))
+    L = P * C0
+    wgrid = np.logspace(-1, math.log10(0.98 * math.pi / ts), 300)
+    Lg = pid_c(wgrid) * plant(wgrid)
+    tones = 2 * math.pi / 0.5 * np.array([1, 2, 3, 4, 5, 6, 7, 8, 10, 12])
+    Pt = plant(tones)
     t_step = (np.arange(500) * ts).tolist()
-    step_w = [0.0] * 50 + [0.1] * 450
+    step_w = [0.05] * 500
+    travel = 0.04
     result = {
-        "spec": {"joint": 2, "omega": omega, "amplitude": amp, "test_gain": c_test, "gm": 2.0, "pm_deg": 45.0},
-        "driver": {"name": "lti", "period": ts},
+        "spec": {"joint": 2, "omega": omega, "amplitude": amp, "test_gain": c_test, "gm": 2.0, "pm": 45.0,
+                 "limits": {"max_velocity": 0.5}},
+        "driver": {"name": "lti", "period": ts, "joint_names": ["base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3"],
+                   "limits": {"velocity": [3.0] * 6}},
         "joint": 2,
         "joint_name": "shoulder",
+        "start_pose": [0.0, -math.pi / 2, 0.3, 0.0, 1.0, 0.0],
+        "omega": omega,
         "identification": {"omega": omega, "S": cx(S), "dS": cx(0.01 - 0.02j), "P": cx(P), "dP": cx(-0.004 + 0.01j),
-                           "diagnostics": {"K": 120, "bias": 1e-5, "noise_std": 0.0, "window": [400, n]}},
-        "pid": {"kp": kp, "ti": ti, "td": td, "ki": kp / ti, "kd": kp * td, "alpha_deg": 40.0, "L": cx(L),
-                "slope_mismatch": 1e-4, "rule": "ti=4td", "gm": 2.0, "pm_deg": 45.0, "Cc": Cc, "R": R},
-        "validation": {"default": {"overshoot_pct": 12.0, "rise_time": 0.05, "settling_time": 0.3, "iae": 0.01},
-                       "pid": {"overshoot_pct": 4.0, "rise_time": 0.03, "settling_time": 0.12, "iae": 0.004}},
+                           "controller_gain": c_test,
+                           "error_bound": {"P_rel": 0.05, "dP_rel": 0.2},
+                           "error_bound_terms": {"P_rel": 0.05, "dP_rel": 0.2, "noise_P_rel": 0.008217690116426738},
+                           "diagnostics": {"K": 120, "transient_length": 286, "bias": 1e-5, "noise_std": 0.0,
+                                           "window": [286, n], "window_s": [0.571999999999937, n * ts],
+                                           "se_P": 0.0014361498217195067, "amplitude": amp}},
+        "pid": {"kp": KP, "ti": TI, "td": TD, "ki": KP / TI, "kd": KP * TD, "alpha_deg": 40.0, "L": cx(L),
+                "slope_mismatch": 1e-4, "slope_mismatch_deg": 1e-4, "rule": "ti=4td", "gm": 2.0, "pm_deg": 45.0,
+                "Cc": Cc, "R": R, "period": ts, "n_filter": NF, "b": 0.85, "c": 0.0, "notes": ["another tangency at α = 61°"],
+                "uncertainty": {"samples": 40, "infeasible_fraction": 0.0, "kp_rel_std": 0.04143459950427913,
+                                "ti_rel_std": 0.025416276398635418, "td_rel_std": 0.025416276398635418},
+                "predicted": {"gm": 6.315319391918105, "pm_deg": 43.75805340777177, "ms": 1.7773495793142868}},
+        "verdict": {"accepted": True, "reasons": [], "beats_default": True, "checks": {
+            "predicted_pm": {"value": 43.75805340777177, "limit": 42.75, "passed": True,
+                             "what": "phase margin predicted from the measured picture, °"},
+            "P_error_bound": {"value": 0.05, "limit": 0.15, "passed": True, "what": "error bound of P(jω̄), relative"}}},
+        "survey": {"picture": {"omega": tones.tolist(), "P_re": Pt.real.tolist(), "P_im": Pt.imag.tolist(),
+                               "se_P": (0.01 * np.abs(Pt)).tolist(), "dc_gain": 1.0}},
+        "validation": {"step": 0.05, "travelling": travel,
+                       "default": {"overshoot_pct": 12.0, "rise_time": 0.05, "settling_time": 0.3, "iae": 0.01,
+                                   "final_error": 0.0001719856495855654},
+                       "pid": {"overshoot_pct": 4.0, "rise_time": 0.03, "settling_time": 0.12, "iae": 0.004,
+                               "final_error": 6.0174444994516574e-05}},
         "truth": ({"P": cx(P), "dP": cx(-0.004 + 0.01j), "gm": 2.1, "pm_deg": 47.0, "ms": 1.6,
                    "omega": wgrid.tolist(), "L_re": Lg.real.tolist(), "L_im": Lg.imag.tolist()} if truth else None),
+        "notes": ["sine amplitude lowered to 0.0552 rad/s so the joint never reverses"],
         "records": {
-            "sine": {"t": (k * ts).tolist(), "w": w.tolist(), "y": y.tolist(), "e": e.tolist(),
-                     "u": u.tolist(), "e_tr": (e - e_ss)[:200].tolist()},
-            "steps": ({"default": {"t": t_step, "w": step_w, "y": [min(v, 0.1) for v in step_w], "u": step_w},
-                       "pid": {"t": t_step, "w": step_w, "y": step_w, "u": step_w}} if steps else {}),
+            "sine": {"t": (18.0 + k * ts).tolist(), "w": w.tolist(), "y": y.tolist(), "e": e.tolist(),
+                     "u": (v0 + u).tolist(), "e_tr": (e - e_ss)[:200].tolist()},
+            "steps": ({"default": {"t": [12.3 + t for t in t_step], "w": step_w,
+                                   "y": [0.05 * (1 - math.exp(-t / 0.03)) for t in t_step],
+                                   "u": [travel + v for v in step_w]},
+                       "pid": {"t": [14.4 + t for t in t_step], "w": [-v for v in step_w],
+                               "y": [-0.05 * (1 - math.exp(-t / 0.02)) for t in t_step],
+                               "u": [-travel - 0.05 - 0.02 * math.exp(-t / 0.02) for t in t_step]}} if steps else {}),
         },
     }
     return json.loads(json.dumps(result))  # exactly what a JSON file holds
@@ -134,3 +181,182 @@ def test_missing_parts_are_tolerated(tmp_path):
 def test_report_imports_matplotlib_only_when_called():
     code = "import sys, urtune.report; assert 'matplotlib' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# -- the data behind the plots, against independent truth --------------------------------
+
+from urtune.report import bode_data, frequency_ticks, nyquist_data, sine_data, step_data, write_reports  # noqa: E402
+
+
+def test_bode_truth_plant_is_the_analytic_plant():
+    """true P = true L / C: with C the discrete PID as it runs, it is the analytic plant."""
+    d = bode_data(synthetic_result())
+    w = d["truth"]["omega"]
+    np.testing.assert_allclose(d["truth"]["P"], plant(w), rtol=1e-9)
+    np.testing.assert_allclose(d["truth"]["C"], pid_c(w), rtol=1e-12)
+    # the measured picture passes through its tones; its loop is picture × C
+    pic, tones = d["picture"], d["tones"]
+    P_at_tones = np.interp(np.log(tones["omega"]), np.log(pic["omega"]), pic["P"].real)
+    assert np.max(np.abs(P_at_tones - plant(tones["omega"]).real)) < 0.02
+    np.testing.assert_allclose(pic["L"], pic["P"] * pid_c(pic["omega"]), rtol=1e-12)
+    assert d["point"]["omega"] == OMEGA and d["point"]["P_rel"] == 0.05
+    assert abs(d["point"]["P"] - plant(OMEGA)) < 1e-12
+
+
+def test_nyquist_disc_and_tangent_from_first_principles():
+    r = synthetic_result()
+    d = nyquist_data(r)
+    P, C = complex(plant(OMEGA)), complex(pid_c(OMEGA))
+    L = P * C
+    assert abs(d["point"]["L"] - L) < 1e-12
+    assert d["point"]["radius"] == pytest.approx(0.05 * abs(L), rel=1e-12)
+    # dC/dω by a central difference of the PID's own difference-equation response
+    h = 1e-5
+    dC = complex((pid_c(OMEGA + h) - pid_c(OMEGA - h)) / (2 * h))
+    dP = -0.004 + 0.01j
+    assert abs(d["tangent"]["dL"] - (P * dC + C * dP)) < 1e-6 * abs(P * dC + C * dP)
+    bound = abs(dC) * 0.05 * abs(P) + abs(C) * 0.2 * abs(dP)
+    assert d["tangent"]["dL_bound"] == pytest.approx(bound, rel=1e-6)
+    assert d["circle"] == (r["pid"]["Cc"], r["pid"]["R"])
+    assert set(d["curves"]) == {"truth", "picture"}
+
+
+def test_frequency_ticks_sit_on_the_curve_at_round_frequencies():
+    w = np.logspace(0, 3, 2000)
+    L = plant(w) * pid_c(w)
+    ticks = frequency_ticks(w, L)
+    assert [x for x, _ in ticks] == [1, 2, 5, 10, 20, 50, 100, 200, 500, 1000]
+    for x, z in ticks:
+        exact = complex(plant(x) * pid_c(x))
+        assert abs(z - exact) < 2e-3 * abs(exact)
+
+
+def test_sine_is_in_time_from_its_start_and_u_less_the_travel():
+    r = synthetic_result()
+    s = sine_data(r)
+    assert s["t"][0] == 0.0 and s["t"][1] == pytest.approx(TS)  # the record starts at 18 s
+    assert s["window_s"] == pytest.approx((286 * TS, len(s["t"]) * TS))
+    assert s["K_s"] == pytest.approx(286 * TS)
+    assert s["u_offset"] == pytest.approx(-0.04, abs=1e-12)
+    e = np.asarray(r["records"]["sine"]["e"])
+    np.testing.assert_allclose(s["u"][:-1], C_TEST * e[:-1], atol=1e-12)  # u = v0 + C·e
+
+
+def test_steps_overlay_in_the_step_direction_with_the_command():
+    steps = step_data(synthetic_result())
+    assert [s["name"] for s in steps] == ["default", "pid"]
+    for s in steps:
+        assert s["t"][0] == 0.0 and np.all(s["w"] == 0.05)
+        assert s["y"][-1] == pytest.approx(0.05, rel=1e-6)  # both rise towards +step
+    d, p = steps
+    assert p["sign"] == -1.0
+    np.testing.assert_allclose(d["u"], 0.05, atol=1e-12)  # the robot's own: the command is the reference
+    t = np.arange(500) * TS
+    np.testing.assert_allclose(p["u"], 0.05 + 0.02 * np.exp(-t / 0.02), atol=1e-12)
+
+
+# -- the pages ----------------------------------------------------------------------------
+
+def _text(page: str) -> str:
+    import html as _html
+    import re
+
+    return _html.unescape(re.sub(r"<[^>]+>", " ", page))
+
+
+def _too_many_digits(text: str) -> list[str]:
+    """Numbers printed with more than 6 significant digits (float noise like 0.571999999999937)."""
+    import re
+
+    bad = []
+    for tok in re.findall(r"\d+(?:\.\d+)?(?:e[−+-]?\d+)?", text):
+        mant = tok.split("e")[0]
+        sig = mant.replace(".", "").lstrip("0")
+        if "." in mant and len(sig) > 6:
+            bad.append(tok)
+    return bad
+
+
+def test_page_has_verdict_checks_noise_notes_and_units(tmp_path):
+    page = write_report(synthetic_result(), tmp_path).read_text()
+    text = _text(page)
+    assert "ACCEPTED" in text and "predicted_pm" in text and "P_error_bound" in text
+    assert "phase margin predicted from the measured picture, °" in text and "42.75" in text
+    assert "Noise sensitivity" in text and "Kp (%)" in text and "4.1" in text
+    assert "sine amplitude lowered" in text and "another tangency" in text  # result and design notes
+    for unit in ("IAE (rad)", "final error (rad/s)", "rise time 10–90 % (s)", "settling time (s)", "overshoot (%)",
+                 "window_s (s)", "Ti (s)", "Td (s)", "ω̄ (rad/s)"):
+        assert unit in text, unit
+    assert "0.572" in text and "0.5719999" not in text
+    assert "shoulder_lift_joint" in text  # the UR ROS 2 name
+    assert _too_many_digits(text) == []
+    for name in ("bode.png", "nyquist.png", "sine.png", "steps.png"):
+        assert f'src="{name}"' in page
+        check_png(tmp_path / name)
+
+
+def test_the_digit_check_catches_float_noise():
+    assert _too_many_digits("window 0.571999999999937 s") == ["0.571999999999937"]
+    assert _too_many_digits("Kp 1.766, N 10, 1799 samples, 6.017e−05") == []
+
+
+def test_rejected_verdict_shows_reasons_and_failed_checks(tmp_path):
+    r = synthetic_result()
+    r["verdict"] = {"accepted": False, "reasons": ["predicted PM 30° below 42.75°"], "checks": {
+        "predicted_pm": {"value": 30.0, "limit": 42.75, "passed": False, "what": "phase margin, °"}}}
+    text = _text(write_report(r, tmp_path).read_text())
+    assert "REJECTED" in text and "predicted PM 30° below 42.75°" in text and "FAIL" in text
+
+
+def _links(page: str) -> list[str]:
+    import re
+
+    return re.findall(r'(?:href|src)="([^"]+)"', page)
+
+
+def test_several_results_get_an_index_whose_links_resolve(tmp_path):
+    a, b = synthetic_result(), synthetic_result()
+    b["joint"], b["joint_name"] = 3, "elbow"
+    c = synthetic_result()
+    c["start_pose"] = [0.0, -1.0, 0.5, 0.0, 1.0, 0.0]  # joint 2 again, at another pose
+    fleet = synthetic_result()
+    fleet["robot"] = "cell1/ur10"
+    aborted = {"joint": 4, "joint_name": "wrist1", "aborted": "velocity beyond the limit"}
+    index = write_reports([a, b, c, fleet, aborted], tmp_path / "out")
+    assert index == tmp_path / "out" / "index.html"
+    page = index.read_text()
+    links = _links(page)
+    assert sorted(links) == sorted(["joint2-shoulder-pose1/index.html", "joint3-elbow/index.html",
+                                    "joint2-shoulder-pose2/index.html", "cell1/ur10/joint2-shoulder/index.html"])
+    for link in links:
+        sub = (index.parent / link).resolve()
+        assert sub.is_file()
+        sub_page = sub.read_text()
+        for inner in _links(sub_page):
+            assert (sub.parent / inner).resolve().is_file(), inner  # plots and the way back to the index
+        assert (sub.parent / "bode.png").is_file()
+    text = _text(page)
+    assert "aborted: velocity beyond the limit" in text and "accepted" in text
+    assert _too_many_digits(text) == []
+
+
+def test_one_result_is_a_flat_page(tmp_path):
+    index = write_reports([synthetic_result()], tmp_path)
+    assert index == tmp_path / "index.html" and (tmp_path / "nyquist.png").is_file()
+    assert "all joints" not in index.read_text()
+
+
+def test_cli_tune_two_joints_writes_the_index(tmp_path, capsys):
+    """The README's `tune --joint 2,3 --report out/` gives out/index.html linking both joints."""
+    from urtune.cli import main
+
+    out = tmp_path / "out"
+    assert main(["--driver", "lti", "tune", "--joint", "2,3", "--report", str(out)]) == 0
+    assert f"report: {out / 'index.html'}" in capsys.readouterr().err
+    links = _links((out / "index.html").read_text())
+    assert links == ["joint2-shoulder/index.html", "joint3-elbow/index.html"]
+    for link in links:
+        page = (out / link).read_text()
+        assert _too_many_digits(_text(page)) == []
+        for name in ("bode.png", "nyquist.png", "sine.png", "steps.png"):
+            check_png(out / link.rsplit("/", 1)[0] / name)

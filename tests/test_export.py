@@ -171,3 +171,62 @@ def test_export_of_a_real_tune(tmp_path, capsys):
     assert g["i"] == pytest.approx(r["pid"]["kp"] / r["pid"]["ti"], rel=1e-11)
     assert g["d"] == pytest.approx(r["pid"]["kp"] * r["pid"]["td"], rel=1e-11)
     assert g["u_clamp_max"] == pytest.approx(min(r["spec"]["limits"]["max_velocity"], r["driver"]["limits"]["velocity"][2]))
+
+
+def test_predicted_margins_of_both_forms_match_python_control(tmp_path, capsys):
+    """The export predicts, from the measured picture, the margins of the PID as tuned and as
+    pid_controller runs it; python-control on the lti driver's exact plant agrees."""
+    import control
+
+    res = tmp_path / "t.json"
+    assert main(["--driver", "lti", "tune", "--json", str(res)]) == 0
+    capsys.readouterr()
+    r = json.loads(res.read_text())
+    rc, out, _ = export(capsys, res, "--format", "json")
+    (e,) = json.loads(out)["joints"]
+    ts = e["period_s"]
+    a = math.exp(-ts / 0.05)
+    delay = 5  # the lti driver's default: 0.01 s at 500 Hz, ZOH
+    z = cmath.exp(1j * r["omega"] * ts)
+    assert abs(2 * (1 - a) / (z - a) * z**-delay - complex(r["truth"]["P"]["re"], r["truth"]["P"]["im"])) < 1e-9
+    P = control.tf([2 * (1 - a)], [1, -a], ts) * control.tf([1], [1] + [0] * delay, ts)
+    kp, ti, td, n = e["isa"]["kp"], e["isa"]["ti_s"], e["isa"]["td_s"], e["n_filter"]
+    # control_toolbox: p·e[k] + I[k−1] + d·(e[k] − e[k−1])/Ts, I[k] = I[k−1] + Ts·i·e[k]
+    c_ros = kp + control.tf([kp / ti * ts], [1, -1], ts) + control.tf([kp * td / ts, -kp * td / ts], [1, 0], ts)
+    beta, gd = td / (td + n * ts), td * n / (td + n * ts)
+    c_tuned = kp + control.tf([kp * ts / ti, 0], [1, -1], ts) + control.tf([kp * gd, -kp * gd], [1, -beta], ts)
+    for key, C in (("ros2_pid_controller", c_ros), ("urtune_pid", c_tuned)):
+        gm, pm, sm, *_ = control.stability_margins(P * C)
+        got = e["predicted"][key]
+        assert got["gm"] == pytest.approx(gm, rel=2e-3), key
+        assert got["pm_deg"] == pytest.approx(pm, abs=0.1), key
+        assert got["ms"] == pytest.approx(1 / sm, rel=2e-3), key
+
+
+def test_joint_and_robot_selection(tmp_path, capsys):
+    data = [result(2, robot="cell1/a"), result(3, robot="cell1/a"), result(2, robot="cell1/b")]
+    p = write(tmp_path, data)
+    rc, out, err = export(capsys, p, "--format", "ros2")
+    assert rc == 2 and "2 robots" in err and "--robot" in err
+    rc, out, _ = export(capsys, p, "--format", "ros2", "--robot", "cell1/a", "--joint", "elbow")
+    assert rc == 0
+    assert yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]["dof_names"] == ["elbow_joint"]
+    rc, out, _ = export(capsys, p, "--format", "json")  # json holds every robot's joints, each with its robot
+    assert rc == 0 and [(g["robot"], g["joint"]) for g in json.loads(out)["joints"]] == [
+        ("cell1/a", 2), ("cell1/a", 3), ("cell1/b", 2)]
+    rc, _, err = export(capsys, p, "--format", "json", "--robot", "cell9")
+    assert rc == 2 and "no such robot" in err
+    rc, _, err = export(capsys, p, "--format", "json", "--robot", "cell1/a", "--joint", "5")
+    assert rc == 2 and "joint 5 is not in" in err
+
+
+def test_a_validate_result_exports(tmp_path, capsys):
+    """`urtune validate --json` writes pid {kp, ti, td, b, c} and the driver's period."""
+    r = {"joint": 3, "driver": {"name": "sim", "period": 0.008, "limits": {"velocity": [3.0] * 6}},
+         "spec": {"limits": {"max_velocity": 0.5}},
+         "pid": {"kp": 1.2, "ti": 0.1, "td": 0.01, "b": 1.0, "c": 0.0}, "validation": {}}
+    rc, out, _ = export(capsys, write(tmp_path, r), "--format", "json")
+    (g,) = json.loads(out)["joints"]
+    assert rc == 0 and g["period_s"] == 0.008 and g["ros2_name"] == "elbow_joint" and g["accepted"] is None
+    rc, out, _ = export(capsys, write(tmp_path, r), "--format", "ros2")
+    assert "125 Hz" in out

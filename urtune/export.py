@@ -28,7 +28,7 @@ from .context import CommandContext
 from .errors import ConfigError
 from .inputs import ArgParser
 
-__all__ = ["cmd_export", "ROS2_JOINT_NAMES", "export_entries", "to_ros2_yaml", "to_json", "ros2_gains",
+__all__ = ["cmd_export", "ROS2_JOINT_NAMES", "export_entries", "select", "ros2_controller_response", "to_ros2_yaml", "to_json", "ros2_gains",
            "MAX_RESULT_BYTES", "FORMAT_VERSION"]
 
 #: UR ROS 2 driver joint names by joint index (Universal_Robots_ROS2_Driver, ur_controllers.yaml).
@@ -77,7 +77,7 @@ def _entry(r: Mapping[str, Any], source: str, index: int) -> dict[str, Any]:
     names = drv.get("joint_names") if isinstance(drv.get("joint_names"), list) else None
     v = r.get("verdict") if isinstance(r.get("verdict"), Mapping) else None
     ident = r.get("identification") if isinstance(r.get("identification"), Mapping) else {}
-    return {
+    entry = {
         "joint": j,
         "joint_name": str(r.get("joint_name") or (names[j - 1] if names and len(names) >= j else UR_JOINT_NAMES[j - 1])),
         "ros2_name": ROS2_JOINT_NAMES[j - 1],
@@ -93,6 +93,48 @@ def _entry(r: Mapping[str, Any], source: str, index: int) -> dict[str, Any]:
         "accepted": None if v is None else bool(v.get("accepted")),
         "reasons": list(v.get("reasons") or []) if v else [],
     }
+    entry["predicted"] = _predicted(r, entry)
+    return entry
+
+
+def _picture(r: Mapping[str, Any]):
+    """The result's measured frequency picture (survey), or None."""
+    import numpy as np
+
+    from .survey import FrequencyPicture
+
+    pic = (r.get("survey") or {}).get("picture") if isinstance(r.get("survey"), Mapping) else None
+    if not isinstance(pic, Mapping):
+        return None
+    try:
+        w = np.asarray(pic["omega"], dtype=float)
+        P = np.asarray(pic["P_re"], dtype=float) + 1j * np.asarray(pic["P_im"], dtype=float)
+        se = np.asarray(pic["se_P"], dtype=float)
+        if w.size < 2 or not (w.size == P.size == se.size) or not np.all(np.isfinite(P)) or np.any(P == 0):
+            return None
+        return FrequencyPicture(w, P, se, float(pic["dc_gain"]))
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def _predicted(r: Mapping[str, Any], e: Mapping[str, Any]) -> dict[str, Any] | None:
+    """GM, PM (deg) and Ms of the loop with the measured picture, for the PID as tuned
+    (urtune.PID) and as pid_controller runs it: what the export's form costs in margin."""
+    import numpy as np
+
+    from .margins import loop_margins
+    from .pid import pid_response
+
+    pic = _picture(r)
+    if pic is None:
+        return None
+    ts = e["period_s"]
+    w = np.logspace(math.log10(0.3), math.log10(min(0.98 * math.pi / ts, 2.0 * pic.band[1])), 900)
+    P, _ = pic.response(w)
+    C, _ = pid_response(e["isa"]["kp"], e["isa"]["ti_s"], e["isa"]["td_s"], w, period=ts, n_filter=e["n_filter"])
+    out = {"urtune_pid": loop_margins(w, P * C).to_dict(),
+           "ros2_pid_controller": loop_margins(w, P * ros2_controller_response(e, w)).to_dict()}
+    return {k: {m: v[m] for m in ("gm", "pm_deg", "ms")} for k, v in out.items()}
 
 
 def _reasons(r: Mapping[str, Any]) -> str:
@@ -135,6 +177,26 @@ def export_entries(data: Any, source: str = "RESULT") -> list[dict[str, Any]]:
     return entries
 
 
+def select(entries: list[dict[str, Any]], *, joints: set[int] | None = None, robot: str | None = None,
+           one_robot: bool = False, source: str = "RESULT") -> list[dict[str, Any]]:
+    """The entries of these joints and this robot; with `one_robot` (a ros2 file is one
+    robot's controller_manager) refuse entries of several robots."""
+    if robot is not None:
+        entries = [e for e in entries if e["robot"] == robot]
+        if not entries:
+            raise ConfigError(f"--robot {robot!r}: no such robot in {source}")
+    if joints is not None:
+        missing = sorted(joints - {e["joint"] for e in entries})
+        if missing:
+            raise ConfigError(f"--joint: joint {missing[0]} is not in {source}")
+        entries = [e for e in entries if e["joint"] in joints]
+    robots = sorted({str(e["robot"]) for e in entries if e["robot"]})
+    if one_robot and (len(robots) > 1 or (robots and any(not e["robot"] for e in entries))):
+        raise ConfigError(f"{source} holds joints of {len(robots)} robots ({', '.join(robots)}): "
+                          "a ros2 file is one robot's; pick one with --robot")
+    return entries
+
+
 def ros2_gains(e: Mapping[str, Any]) -> dict[str, Any]:
     """The pid_controller gains of one entry: p = Kp, i = Kp/Ti, d = Kp·Td, the setpoint
     weight b as feedforward_gain = −Kp·(1 − b), output limits, conditional integration."""
@@ -148,13 +210,17 @@ def ros2_gains(e: Mapping[str, Any]) -> dict[str, Any]:
     return g
 
 
-def ros2_controller_response(e: Mapping[str, Any], omega: float) -> complex:
+def ros2_controller_response(e: Mapping[str, Any], omega: Any) -> Any:
     """C(e^{jωTs}) of the feedback path of control_toolbox's PID with these gains, as it runs
-    at Ts: u[k] = p·e[k] + I[k−1] + d·(e[k] − e[k−1])/Ts, I[k] = I[k−1] + Ts·i·e[k]."""
+    at Ts: u[k] = p·e[k] + I[k−1] + d·(e[k] − e[k−1])/Ts, I[k] = I[k−1] + Ts·i·e[k]
+    (ω a number or an array)."""
+    import numpy as np
+
     g = ros2_gains(e)
     ts = e["period_s"]
-    z = complex(math.cos(omega * ts), math.sin(omega * ts))
-    return g["p"] + g["i"] * ts / (z - 1) + g["d"] * (1 - 1 / z) / ts
+    z = np.exp(1j * np.asarray(omega, dtype=float) * ts)
+    C = g["p"] + g["i"] * ts / (z - 1) + g["d"] * (1 - 1 / z) / ts
+    return complex(C) if np.ndim(C) == 0 else C
 
 
 def _tuned_response(e: Mapping[str, Any], omega: float) -> complex:
@@ -198,6 +264,13 @@ def to_ros2_yaml(entries: Sequence[Mapping[str, Any]], *, controller: str = "urt
             ratio = Cr / Ct
             lines.append(f"#   at w = {e['omega_rad_s']:.4g} rad/s this controller's C is the tuned one's times {abs(ratio):.4f}"
                          f" at {math.degrees(math.atan2(ratio.imag, ratio.real)):+.2f} deg (no N, forward-Euler integral)")
+        pr = e.get("predicted")
+        if pr:
+            def m(d: Mapping[str, Any]) -> str:
+                f = lambda x, u="": "inf" if x is None else f"{x:.3g}{u}"  # noqa: E731
+                return f"GM {f(d['gm'])}, PM {f(d['pm_deg'], ' deg')}, Ms {f(d['ms'])}"
+            lines.append(f"#   predicted from the measured picture: tuned {m(pr['urtune_pid'])};"
+                         f" this controller {m(pr['ros2_pid_controller'])}")
     prefix = tf_prefix or ""
     names = [prefix + e["ros2_name"] for e in entries]
     lines += [
@@ -253,6 +326,8 @@ def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
     p.add_argument("result", type=Path, metavar="RESULT", help="JSON written by 'urtune tune --json' (or 'validate --json')")
     p.add_argument("--format", required=True, choices=["ros2", "json"], help="ros2: pid_controller YAML; json: gains with units")
     p.add_argument("-o", "--output", metavar="FILE", help="write here (default: standard output)")
+    p.add_argument("--joint", help="export only these joints (UR names or numbers, '2,3'; default: every joint in RESULT)")
+    p.add_argument("--robot", help="export only this robot's joints (a fleet result; see the result's 'robot')")
     p.add_argument("--controller", default="urtune_pid_controller", help="ros2: the controller's name (default urtune_pid_controller)")
     p.add_argument("--tf-prefix", default=None, help="ros2: prefix of the joint names, as the UR driver's tf_prefix (default none)")
     p.add_argument("--distro", choices=["jazzy", "kilted", "rolling"], default="jazzy",
@@ -268,8 +343,15 @@ def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
         from .files import check_output_file
 
         check_output_file(ns.output, what="-o")
+    wanted = None
+    if ns.joint is not None:
+        from .inputs import parse_joint_list
+        from .spec import joint_index
+
+        wanted = {joint_index(j) + 1 for j in parse_joint_list(ns.joint)}
     data = _load(ns.result)
-    entries = export_entries(data, f"RESULT {ns.result}")
+    entries = select(export_entries(data, f"RESULT {ns.result}"), joints=wanted, robot=ns.robot,
+                     one_robot=ns.format == "ros2", source=f"RESULT {ns.result}")
     from . import __version__
 
     src = ns.result.name

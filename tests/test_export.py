@@ -230,3 +230,20 @@ def test_a_validate_result_exports(tmp_path, capsys):
     assert rc == 0 and g["period_s"] == 0.008 and g["ros2_name"] == "elbow_joint" and g["accepted"] is None
     rc, out, _ = export(capsys, write(tmp_path, r), "--format", "ros2")
     assert "125 Hz" in out
+
+
+def test_every_number_is_written_as_a_double(tmp_path, capsys):
+    """ROS 2 refuses an integer for a double parameter, and YAML 1.1 reads 1e-05 as text:
+    every gain is a float to PyYAML and carries a decimal point in the file."""
+    import re
+
+    r = result(kp=2.0, ti=2e5, td=0.0, b=1.0)  # i = 1e-05, d = 0, ff = 0, p = 2
+    rc, out, _ = export(capsys, write(tmp_path, r), "--format", "ros2")
+    g = yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]["gains"]["shoulder_lift_joint"]
+    for key in ("p", "i", "d", "feedforward_gain", "u_clamp_max", "u_clamp_min", "tracking_time_constant"):
+        assert type(g[key]) is float, (key, g[key])
+    assert g["i"] == pytest.approx(1e-5, rel=1e-12) and g["p"] == 2.0 and g["d"] == 0.0
+    for line in out.splitlines():
+        m = re.fullmatch(r"\s+(p|i|d|feedforward_gain|u_clamp_max|u_clamp_min|tracking_time_constant): (\S+)", line)
+        if m:
+            assert "." in m.group(2), line

@@ -231,12 +231,23 @@ def _tuned_response(e: Mapping[str, Any], omega: float) -> complex:
     return complex(C)
 
 
+def _yaml_float(value: float) -> str:
+    """A float that every YAML reader takes for a double: 12 significant digits, always a
+    decimal point and a signed exponent (YAML 1.1 reads `1e-05` as a string, and ROS 2 reads
+    `1` as an integer, which a double parameter refuses)."""
+    if math.isinf(value):
+        return ".inf" if value > 0 else "-.inf"
+    text = f"{value + 0.0:.12g}"
+    mant, _, exp = text.partition("e")
+    if "." not in mant:
+        mant += ".0"
+    return f"{mant}e{exp}" if exp else mant
+
+
 def _yaml_scalar(value: Any) -> str:
-    """A YAML scalar: JSON's spelling of numbers, strings and booleans is valid YAML 1.2."""
+    """A YAML scalar: floats as `_yaml_float`, strings and booleans in JSON's spelling (valid YAML)."""
     if isinstance(value, float):
-        if math.isinf(value):
-            return ".inf" if value > 0 else "-.inf"
-        return repr(round(value, 12) + 0.0)
+        return _yaml_float(value)
     return json.dumps(value)
 
 

@@ -141,7 +141,7 @@ def _picture(result: Mapping[str, Any]):
         w = np.asarray(pic["omega"], dtype=float)
         P = np.asarray(pic["P_re"], dtype=float) + 1j * np.asarray(pic["P_im"], dtype=float)
         se = np.asarray(pic.get("se_P") or [0.0] * w.size, dtype=float)
-        if w.size < 2 or w.size != P.size or se.size != w.size:
+        if w.size < 2 or w.size != P.size or se.size != w.size or not np.all(np.isfinite(P)) or np.any(P == 0):
             return None
         return FrequencyPicture(w, P, se, float(pic.get("dc_gain") or abs(P[0])))
     except (KeyError, TypeError, ValueError):
@@ -150,7 +150,7 @@ def _picture(result: Mapping[str, Any]):
 
 def bode_data(result: Mapping[str, Any]) -> dict[str, Any]:
     """What bode.png draws: frequency grids (rad/s) and complex responses. Keys (each present
-    only when the result has it): `tones` {omega, P, se}; `picture` {omega, P, C, L}; `truth`
+    only when the result has it): `tones` {omega, P, se}; `picture` {omega, P, C, L, band}; `truth`
     {omega, P, C, L} (true P = true L / C, the driver's truth being the loop with this PID);
     `point` {omega, P, P_rel} (the identified point and its error bound)."""
     out: dict[str, Any] = {}
@@ -159,12 +159,13 @@ def bode_data(result: Mapping[str, Any]) -> dict[str, Any]:
     pic = _picture(result)
     if pic is not None:
         out["tones"] = {"omega": pic.omega, "P": pic.P, "se": pic.se_P}
-        top = max(float(pic.omega[-1]) * 1.5, float(pic.omega[-1]))
+        top = 3 * float(pic.omega[-1])  # beyond the top tone: the picture's assumed roll-off, shaded
         if ts:
-            top = min(top * 2, 0.98 * math.pi / ts)
+            top = min(top, 0.98 * math.pi / ts)
+        entry_band = (float(pic.omega[0]), float(pic.omega[-1]))
         w = np.logspace(math.log10(max(float(pic.omega[0]) / 10, 1e-3)), math.log10(top), 400)
         P, _ = pic.response(w)
-        entry: dict[str, Any] = {"omega": w, "P": np.asarray(P, dtype=complex)}
+        entry: dict[str, Any] = {"omega": w, "P": np.asarray(P, dtype=complex), "band": entry_band}
         cr = controller_response(pid, w) if pid else None
         if cr is not None:
             entry["C"], entry["L"] = cr[0], entry["P"] * cr[0]
@@ -378,6 +379,10 @@ def _plot_bode(plt, result: Mapping[str, Any], path: Path) -> bool:
             ap.plot([pt["omega"]], [p0], "o", color="k", ms=6)
         for a in (am, ap):
             a.axvline(pt["omega"], color="0.5", lw=0.8, ls="--")
+    if pic and pic["omega"][-1] > pic["band"][1]:
+        for a in (am, ap):
+            a.axvspan(pic["band"][1], pic["omega"][-1], color="0.85", alpha=0.35, lw=0)
+        am.text(pic["band"][1] * 1.05, 0.02, "picture extrapolated", transform=am.get_xaxis_transform(), fontsize=7, color="0.35")
     am.axhline(0, color="0.4", lw=0.7)
     ap.axhline(-180, color="0.4", lw=0.7)
     am.set_ylabel("magnitude (dB)")

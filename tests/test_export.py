@@ -247,3 +247,12 @@ def test_every_number_is_written_as_a_double(tmp_path, capsys):
         m = re.fullmatch(r"\s+(p|i|d|feedforward_gain|u_clamp_max|u_clamp_min|tracking_time_constant): (\S+)", line)
         if m:
             assert "." in m.group(2), line
+
+
+def test_one_controller_runs_at_one_rate(tmp_path, capsys):
+    a, b = result(2), result(3)
+    b["pid"]["period"] = 0.008
+    rc, _, err = export(capsys, write(tmp_path, [a, b]), "--format", "ros2")
+    assert rc == 2 and "different sample periods" in err and "--joint" in err
+    rc, out, _ = export(capsys, write(tmp_path, [a, b]), "--format", "ros2", "--joint", "3")
+    assert rc == 0 and "125 Hz" in out

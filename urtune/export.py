@@ -91,7 +91,7 @@ def _entry(r: Mapping[str, Any], source: str, index: int) -> dict[str, Any]:
         "limits": {"u_min_rad_s": -vmax, "u_max_rad_s": vmax} if vmax is not None else None,
         "omega_rad_s": _num(ident.get("omega")) or _num(r.get("omega")),
         "accepted": None if v is None else bool(v.get("accepted")),
-        "reasons": list(v.get("reasons") or []) if v else [],
+        "reasons": _reason_list(v),
     }
     entry["predicted"] = _predicted(r, entry)
     return entry
@@ -135,6 +135,11 @@ def _predicted(r: Mapping[str, Any], e: Mapping[str, Any]) -> dict[str, Any] | N
     out = {"urtune_pid": loop_margins(w, P * C).to_dict(),
            "ros2_pid_controller": loop_margins(w, P * ros2_controller_response(e, w)).to_dict()}
     return {k: {m: v[m] for m in ("gm", "pm_deg", "ms")} for k, v in out.items()}
+
+
+def _reason_list(v: Mapping[str, Any] | None) -> list[str]:
+    reasons = (v or {}).get("reasons") or []
+    return [str(x) for x in reasons] if isinstance(reasons, list) else [str(reasons)]
 
 
 def _reasons(r: Mapping[str, Any]) -> str:
@@ -363,6 +368,11 @@ def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
     data = _load(ns.result)
     entries = select(export_entries(data, f"RESULT {ns.result}"), joints=wanted, robot=ns.robot,
                      one_robot=ns.format == "ros2", source=f"RESULT {ns.result}")
+    periods = sorted({e["period_s"] for e in entries})
+    if ns.format == "ros2" and len(periods) > 1:
+        raise ConfigError(f"RESULT {ns.result}: joints tuned at different sample periods "
+                          f"({', '.join(f'{t:g} s' for t in periods)}); one controller runs at one rate: "
+                          "export them separately with --joint")
     from . import __version__
 
     src = ns.result.name

@@ -97,7 +97,7 @@ def _entry(r: Mapping[str, Any], source: str, index: int) -> dict[str, Any]:
     return entry
 
 
-def _picture(r: Mapping[str, Any]):
+def _picture(r: Mapping[str, Any]) -> Any:
     """The result's measured frequency picture (survey), or None."""
     import numpy as np
 

@@ -130,7 +130,7 @@ def controller_response(pid: Mapping[str, Any], omega: np.ndarray) -> tuple[np.n
     return np.asarray(C, dtype=complex), np.asarray(dC, dtype=complex)
 
 
-def _picture(result: Mapping[str, Any]):
+def _picture(result: Mapping[str, Any]) -> Any:
     """The survey's FrequencyPicture, or None."""
     from .survey import FrequencyPicture
 

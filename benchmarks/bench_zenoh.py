@@ -273,7 +273,9 @@ EMU_OPTS: list[str] = []
 RTDE_OPTS = ["-o", "arm_timeout=15", "-o", "connect_timeout=15", "-o", "package_timeout=0.5"]
 #: a fixed test frequency and no multisine survey: the comparison is of the transport, not
 #: of the method's choice of ω̄ (whose survey the emulated noise sometimes refuses)
-RTDE_SPEC = {"omega": 22.0, "survey": False, "limits": {"max_excursion": 0.3}}  # the travelling test moves 0.19 rad
+# a fixed ω̄ (the comparison is of the path, not of the choice) and a 7 s sine: one tune's Kp is
+# good to ±4 % (1σ) at the default 3.5 s, so two tunes would differ by more than 8 % one time in six
+RTDE_SPEC = {"omega": 22.0, "sine_seconds": 7.0, "limits": {"max_excursion": 0.3}}
 RTDE_TUNE: list[str] = []  # set by edge_rtde: ["--spec", <a file holding RTDE_SPEC>]
 
 
@@ -293,7 +295,10 @@ def edge_rtde(runs: int, hogs: int, host: str = "127.0.0.51", old_path: bool = T
         d = _station([*argv, "tune", "--yes", *RTDE_TUNE, "--json", str(path)], tag)
         res = json.loads(path.read_text()) if path.exists() else {}
         path.unlink(missing_ok=True)
-        d["kp"] = res.get("pid", {}).get("kp") if isinstance(res, dict) else None
+        d["kp"] = (res.get("pid") or {}).get("kp") if isinstance(res, dict) else None
+        d["reasons"] = [x[:70] for x in (res.get("verdict") or {}).get("reasons", [])] if isinstance(res, dict) else []
+        d["late_sine"] = ((res.get("identification") or {}).get("diagnostics") or {}).get("disturbed_samples") \
+            if isinstance(res, dict) else None
         d["error"] = (res.get("aborted") or res.get("error") or "") if isinstance(res, dict) else ""
         return d
 
@@ -408,13 +413,15 @@ def _print_edge_rtde(a: argparse.Namespace) -> int:
     out = edge_rtde(runs, 2)
     kps = [r["kp"] for r in out["direct"] if r["kp"]]
     ref = statistics.median(kps) if kps else float("nan")
-    print("| run | exit | Kp | Kp vs median direct | wall s | station CPU s |")
-    print("|---|---|---|---|---|---|")
+    print("| run | exit | Kp | Kp vs median direct | wall s | station CPU s | late sine samples | verdict |")
+    print("|---|---|---|---|---|---|---|---|")
     for kind in ("direct", "edge", "old"):
         for i, r in enumerate(out[kind]):
             kp = f"{r['kp']:.4f}" if r["kp"] else "-"
             dev = f"{100 * (r['kp'] / ref - 1):+.1f} %" if r["kp"] else (r["error"][:60] or "failed")
-            print(f"| {kind} {i + 1} | {r['rc']} | {kp} | {dev} | {r['wall_s']:.1f} | {r['cpu_s']:.2f} |", flush=True)
+            why = "; ".join(r.get("reasons") or []) or ("accepted" if r["rc"] == 0 else "-")
+            print(f"| {kind} {i + 1} | {r['rc']} | {kp} | {dev} | {r['wall_s']:.1f} | {r['cpu_s']:.2f} | "
+                  f"{r.get('late_sine')} | {why} |", flush=True)
     return 0
 
 

@@ -75,13 +75,53 @@ BOUND_FLOOR_P = 0.01
 BOUND_FLOOR_DP = 0.03
 
 
+#: a sine whose first TRANSIENT_GUARD seconds (where the slope's transient sum lies) ran late
+#: commands is started again, in place, at most SINE_RESTARTS times — when the excursion allows
+TRANSIENT_GUARD = 1.0
+SINE_RESTARTS = 2
+
+
+class _LateTransient(Exception):
+    """The sine's transient ran late commands: start it again (see TRANSIENT_GUARD)."""
+
+
+def _restart_room(sess: Session, omega: float, A: float, n_total: int, v0: float) -> bool:
+    """Whether a restart (the guard spent, a settle, the whole sine again, the ramp down)
+    stays within 90 % of the excursion limit from where the joint is now."""
+    if not v0:
+        return True  # at rest the sine returns where it began
+    assert sess.state is not None
+    now = sess.state.q[sess.j] - sess.q0[sess.j]  # signed: the joint may be on the far side, coming back
+    end = now + v0 * (TRANSIENT_GUARD + sess.spec.reverse_settle + n_total * sess.ts + TRAVEL_RAMP / 2)
+    return max(abs(now), abs(end)) + 2 * A / omega <= 0.9 * sess.limits["excursion"]
+
+
 async def _sine_test(sess: Session, baseline: float, omega: float, A: float, periods: int, v0: float = 0.0) -> Trace:
     """The closed-loop single sine w = A·sin(Ω·n) with the P test controller, from the
-    steady state at travel velocity v0 (0: at rest, the paper's test)."""
+    steady state at travel velocity v0 (0: at rest, the paper's test). On a real-time robot
+    whose client paused inside the transient (late commands there leave the slope to the
+    survey alone), the test loop is opened, the robot's own controller settles at v0, and
+    the sine starts again — up to SINE_RESTARTS times, while the excursion allows."""
+    n_total = int(round(periods * 2 * math.pi / (omega * sess.ts)))
+    for attempt in range(SINE_RESTARTS + 1):
+        guard = attempt < SINE_RESTARTS and _restart_room(sess, omega, A, n_total, v0)
+        try:
+            return await _one_sine(sess, baseline, omega, A, periods, v0, guard)
+        except _LateTransient as late:
+            sess.traces[f"sine_late{attempt + 1}"] = sess.traces.pop("sine")  # kept in the records
+            sess.emit("info", f"late commands in the sine's transient ({late}): settling and starting it again",
+                      attempt=attempt + 1)
+            await _travel(sess, baseline, v0, v0, sess.spec.reverse_settle, "sine_restart", ramp=sess.ts)
+    raise AssertionError("unreachable: the last attempt has no guard")
+
+
+async def _one_sine(sess: Session, baseline: float, omega: float, A: float, periods: int, v0: float,
+                    guard: bool) -> Trace:
     C, omega_d = sess.spec.test_gain, omega * sess.ts
     n_total = int(round(periods * 2 * math.pi / omega_d))
     trace = sess.enter("sine", f"closed-loop sine: A={A:.3g} rad/s at {omega:.4g} rad/s, C={C:g}"
                        + (f", travelling at {v0:+.3g} rad/s" if v0 else ""), samples=n_total, periods=periods)
+    n_guard = int(round(TRANSIENT_GUARD / sess.ts)) if guard else 0
     spp = 2 * math.pi / omega_d
     next_period = 1
     peaks: list[float] = []
@@ -101,6 +141,8 @@ async def _sine_test(sess: Session, baseline: float, omega: float, A: float, per
             )
         trace.q.append(sess.state.q[sess.j])
         await sess.cycle(v0 + C * e, w, trace, y)
+        if n < n_guard and trace.lag[-1]:
+            raise _LateTransient(f"{n * sess.ts:.2f} s after its start")
         if sess.limited != limited_before:
             raise Abort(
                 f"the test command C·e = {C * e:+.3g} rad/s hit the {sess.last_limit} limit, so u ≠ C·e and "

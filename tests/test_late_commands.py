@@ -263,3 +263,30 @@ def test_realtime_thread_resets_on_fork_and_says_what_it_got():
     assert got["here"] == "fifo 5"
     assert got["child"] == os.SCHED_OTHER  # threads it starts run at normal priority
     assert got["after"].startswith("niceness")
+
+
+def test_a_sine_whose_transient_ran_late_commands_is_started_again_in_place():
+    import urtune
+    from urtune_sim import SimDriver
+
+    async def go():
+        async with SimDriver(stall_rate=0.5, seed=1) as d:
+            return (await urtune.tune(d, urtune.TuneSpec(omega=22.0, limits={"max_excursion": 0.3}))).model_dump(mode="json")
+
+    r = anyio.run(go)
+    restarts = [e for e in r["events"] if "starting it again" in e["message"]]
+    assert restarts and "sine_late1" in r["records"]
+    late1 = r["records"]["sine_late1"]
+    assert any(late1["lag"][:500])  # what was given up: a late command in its first second
+    final = r["events"][[i for i, e in enumerate(r["events"]) if e["kind"] == "phase"
+                         and e["phase"] == "sine"][-1]]
+    assert final["data"]["samples"] > len(late1["t"])  # the kept sine is a whole one
+    diag = r["identification"]["diagnostics"]
+    if len(restarts) < 2:  # the last attempt runs unguarded; before it, a late transient means a restart
+        assert not diag["slope_disturbed"]
+    q0 = r["start_pose"][r["joint"] - 1]  # rad: the restarts kept to the excursion limit
+    for name in ("sine_late1", "sine"):
+        q = r["records"][name].get("q") or []
+        assert q and max(abs(x - q0) for x in q) <= 0.3
+    assert r["truth"]["P_rel_error"] <= r["identification"]["error_bound"]["P_rel"]
+    assert r["truth"]["dP_rel_error"] <= r["identification"]["error_bound"]["dP_rel"]

@@ -12,7 +12,6 @@ second interrupt exits at once).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import sys
@@ -24,12 +23,14 @@ from typing import Any, Optional, Sequence
 from pydantic import Field, ValidationError
 
 from . import registry
+from .cliio import dump_json, load_toml
 from .context import CommandContext
 from .errors import ConfigError, DesignError, DriverError, ExperimentAborted, IdentificationError, UrtuneError
-from .files import read_input_text
 from .inputs import ArgParser, InputModel, format_validation_error, one_line, shorten
+from .interrupts import INTERRUPT as _INTERRUPT
+from .interrupts import interrupted_by
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "dump_json", "interrupted_by"]
 
 CORE_COMMANDS = {
     "tune": "identify a joint with the closed-loop sine test, design a PID, validate it",
@@ -101,17 +102,7 @@ def _parse_options(items: Sequence[str]) -> dict[str, str]:
     return out
 
 
-def _load_toml(path: Path, flag: str = "--config") -> dict[str, Any]:
-    """A TOML file, read safely (a regular file, bounded)."""
-    try:
-        import tomllib  # type: ignore[import-not-found]
-    except ModuleNotFoundError:  # Python 3.10
-        import tomli as tomllib  # type: ignore[no-redef]
-    text = read_input_text(path, what=flag)
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{flag} {path}: not valid TOML ({exc})") from None
+_load_toml = load_toml  # the old private name
 
 
 def load_config(path: Path) -> dict[str, Any]:
@@ -199,30 +190,6 @@ def _say(text: str, limit: int = 4000) -> None:
         print(one_line(text, limit), file=sys.stderr)
     except (OSError, ValueError):  # stderr closed: nothing left to tell
         pass
-
-
-class _Interrupt:
-    """What the interrupt handler knows: which signal came, how often, and when the arm's
-    stop was delivered (drivers report it through `urtune.driver.STOP_HOOKS`)."""
-
-    def __init__(self) -> None:
-        self.name = ""
-        self.count = 0
-        self.stopped = threading.Event()
-        self.done = threading.Event()
-
-    def reset(self) -> None:
-        self.name, self.count = "", 0
-        self.stopped = threading.Event()
-        self.done = threading.Event()
-
-
-_INTERRUPT = _Interrupt()
-
-
-def interrupted_by() -> str:
-    """The name of the signal that interrupted this run ('' when none did)."""
-    return _INTERRUPT.name
 
 
 def _watchdog() -> None:
@@ -320,16 +287,3 @@ def _restore_signals(previous: dict[int, Any]) -> None:
 
 def _stop_delivered() -> None:
     _INTERRUPT.stopped.set()
-
-
-def dump_json(data: Any, target: str | None) -> None:
-    """Write JSON to a path, or to stdout for '-'."""
-    if target is None:
-        return
-    text = json.dumps(data, indent=None if target == "-" else 1, allow_nan=False, default=str)
-    if target == "-":
-        sys.stdout.write(text + "\n")
-        sys.stdout.flush()
-    else:
-        Path(target).parent.mkdir(parents=True, exist_ok=True)
-        Path(target).write_text(text + "\n")

@@ -13,10 +13,12 @@ import anyio
 from pydantic import Field, ValidationError
 
 from . import registry
+from .cliio import dump_json, load_toml
 from .context import CommandContext
 from .errors import ConfigError, DesignError
 from .files import read_input_text
 from .inputs import ArgParser, InputModel, field_type, finite_float, format_validation_error, parse_joint_list, shorten
+from .interrupts import interrupted_by
 from .messages import ExperimentEvent
 from .spec import Limits, TuneSpec, joint_index, load_spec
 from .summary import format_kc, format_tune, format_validation
@@ -73,9 +75,7 @@ def _read_spec_file(path: Path) -> dict[str, Any]:
     """A TuneSpec from JSON (a spec, or a saved result holding one) or TOML (a [tune]
     table, or the fields at top level); anything but an object of fields is refused."""
     if path.suffix == ".toml":
-        from .cli import _load_toml
-
-        data: Any = _load_toml(path, "--spec")
+        data: Any = load_toml(path, "--spec")
         where, data = ("[tune]", data["tune"]) if "tune" in data else ("the file", data)
     else:
         text = read_input_text(path, what="--spec")
@@ -180,8 +180,6 @@ def _partial_of(exc: BaseException) -> dict[str, Any]:
 
 
 def _write_outputs(ctx: CommandContext, results: list[dict[str, Any]], json_target: str | None, report: Path | None) -> None:
-    from .cli import dump_json
-
     if json_target:
         dump_json(results[0] if len(results) == 1 else results, json_target)
     if report is not None:
@@ -285,8 +283,6 @@ def _write_partial(ctx: CommandContext, exc: BaseException, results: list[dict[s
                    aborted: dict[str, Any], target: str) -> None:
     """The partial record of an aborted or interrupted run (with the reason and every
     sample recorded so far), after the results of the joints already done; to stdout too."""
-    from .cli import dump_json, interrupted_by
-
     if isinstance(exc, ConfigError) and not results and not aborted:
         return  # refused before anything ran: there is no record to keep
     failed = {**_partial_of(exc), **aborted}
@@ -376,8 +372,6 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
         if ns.json:
             _write_partial(ctx, exc, [], aborted, ns.json)
         raise
-    from .cli import dump_json
-
     (ctx.stderr if ns.json == "-" else ctx.stdout).write(format_validation(res) + "\n")
     dump_json(res, ns.json)
     return 0
@@ -424,7 +418,6 @@ def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
     p.add_argument("--n-filter", type=t("n_filter"), default=10.0, help="derivative filter N (with --period)")
     p.add_argument("--json", metavar="PATH|-", help="write the design as JSON")
     ns = p.parse_args(list(argv))
-    from .cli import dump_json
     from .kc import kc_design
 
     P, dP = _complex(ns.P, "P", nonzero=True), _complex(ns.dP, "dP")
@@ -483,7 +476,5 @@ def cmd_status(ctx: CommandContext, argv: Sequence[str]) -> int:
             w.write(f"  {k}: {v}\n")
     w.write(f"  robot mode {st['robot_mode']}, safety mode {st['safety_mode']}" + (f", fault {st['fault']}" if st["fault"] else "") + "\n")
     w.write("  q [deg]: " + ", ".join(f"{math.degrees(q):.2f}" for q in st["q"]) + "\n")
-    from .cli import dump_json
-
     dump_json(data, ns.json)
     return 0

@@ -73,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="commands:\n" + "\n".join(lines) + "\n\nRun 'urtune COMMAND --help' for a command's options.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--version", action="store_true", help="print the version and exit")
+    p.add_argument("-V", "--version", action="store_true", help="print the version and exit")
     p.add_argument("--driver", default=None, help=f"driver name (default: {_default_driver()}; see 'urtune drivers')")
     p.add_argument("-o", "--option", action="append", default=[], metavar="KEY=VALUE", help="driver option (repeatable)")
     p.add_argument("--config", type=Path, help="TOML file: [driver.NAME] options and a [tune] spec table")

@@ -84,11 +84,32 @@ def _read_spec_file(path: Path) -> dict[str, Any]:
         except (ValueError, RecursionError) as exc:
             raise ConfigError(f"--spec {path}: not valid JSON ({shorten(str(exc))})") from None
         where = "the file"
-        if isinstance(data, dict) and "spec" in data:
-            where, data = "spec", data["spec"]
+        if isinstance(data, dict) and "spec" in data:  # a saved result: its spec, and the pose it ran at
+            saved, where, data = data, "spec", data["spec"]
+            pose = _saved_pose(saved)
+            if isinstance(data, dict) and pose is not None and "pose" not in data:
+                data = {**data, "pose": pose}
     if not isinstance(data, dict):
         raise ConfigError(f"--spec {path}: {where} must be an object of TuneSpec fields, not {_json_kind(data)}")
+    if "pose" in data and not (isinstance(data["pose"], str) and data["pose"].strip()):
+        raise ConfigError(f"--spec {path}: pose must be 'paper1', 'paper2' or 'q1,…,q6' in degrees, "
+                          f"not {shorten(data['pose'])}")
     return data
+
+
+def _saved_pose(result: dict[str, Any]) -> str | None:
+    """The start pose a saved result ran at, as the pose option takes it (degrees): the
+    driver's own pose_deg when it reported one, else the measured start pose."""
+    extra = (result.get("driver") or {}).get("extra") if isinstance(result.get("driver"), dict) else None
+    deg = extra.get("pose_deg") if isinstance(extra, dict) else None
+    if not (isinstance(deg, list) and deg and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in deg)):
+        q = result.get("start_pose")
+        if not (isinstance(q, list) and q and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in q)):
+            return None
+        deg = [round(math.degrees(v), 6) for v in q]
+    if not all(math.isfinite(v) for v in deg):
+        return None
+    return ",".join(f"{v:g}" for v in deg)
 
 
 def spec_from_args(ctx: CommandContext, ns: argparse.Namespace, base: dict[str, Any] | None = None) -> list[TuneSpec]:
@@ -98,6 +119,7 @@ def spec_from_args(ctx: CommandContext, ns: argparse.Namespace, base: dict[str, 
     data.update(ctx.flags.get("tune_table") or {})
     if getattr(ns, "spec", None):
         data.update(_read_spec_file(ns.spec))
+    data.pop("pose", None)  # a driver option, applied by _apply_pose
     for name in _SPEC_FLAGS:
         v = getattr(ns, name, None)
         if v is not None:
@@ -113,11 +135,22 @@ def spec_from_args(ctx: CommandContext, ns: argparse.Namespace, base: dict[str, 
 
 
 def _apply_pose(ctx: CommandContext, ns: argparse.Namespace) -> None:
+    """--pose, else the pose of a --spec file (a saved result's start pose) unless -o pose
+    is given: the driver's pose option. A driver without one refuses --pose and, for a
+    spec file's pose, says that the robot must be moved there."""
     if getattr(ns, "pose", None):
         cls = ctx.driver_class()
         if "pose" not in cls.Config.model_fields:
             raise ConfigError(f"--pose: driver {ctx.driver_name!r} cannot set a pose; move the robot there first")
         ctx.driver_options["pose"] = ns.pose
+    elif getattr(ns, "spec", None):
+        pose = _read_spec_file(ns.spec).get("pose")
+        if pose is not None and "pose" not in ctx.driver_options:
+            if "pose" in ctx.driver_class().Config.model_fields:
+                ctx.driver_options["pose"] = pose
+            else:
+                ctx.say(f"note: --spec {ns.spec} was run at the pose {pose} (degrees); driver {ctx.driver_name!r} "
+                        "cannot set a pose: the robot is tuned where it stands")
     if getattr(ns, "yes", False):
         ctx.yes = True
 
@@ -171,6 +204,48 @@ async def _confirm(ctx: CommandContext, driver: Any, spec: TuneSpec, what: str, 
         raise ConfigError("not confirmed: nothing moved")
 
 
+#: How much of the per-cycle records a --json result keeps (`--records`): none, summary, full.
+RECORDS_LEVELS = ("none", "summary", "full")
+RECORDS_DEFAULT = "summary"
+#: At most this many points per per-cycle array at --records summary.
+SUMMARY_POINTS = 500
+
+
+# TODO: slim_result from results.py (i13a)
+def slim_result(result: dict[str, Any], level: str) -> dict[str, Any]:
+    """A result dict with its `records` reduced: none drops them, summary keeps every k-th
+    sample of each per-cycle array (k = ⌈n/500⌉, the same k for a record's t, w, y, … so
+    they stay aligned; `t` shows the step), full keeps all. Everything else is untouched."""
+    if level == "full" or "records" not in result:
+        return result
+    out = {k: v for k, v in result.items() if k != "records"}
+    if level == "summary":
+        out["records"] = _decimate(result["records"])
+        out = {k: out[k] for k in result}  # the keys in their order
+    return out
+
+
+def _decimate(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _decimate(v) for k, v in value.items()}
+    if isinstance(value, list) and len(value) > SUMMARY_POINTS:
+        return value[::-(-len(value) // SUMMARY_POINTS)]
+    return value
+
+
+def _records_flag(text: str) -> str:
+    """--records: none, summary or full."""
+    if text.strip().lower() not in RECORDS_LEVELS:
+        raise argparse.ArgumentTypeError(f"expected one of {', '.join(RECORDS_LEVELS)}; got {shorten(text, raw=True)}")
+    return text.strip().lower()
+
+
+def _records_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--records", type=_records_flag, default=RECORDS_DEFAULT, metavar="none|summary|full",
+                   help=f"how much of the per-cycle records --json keeps: none, summary (every array cut to at most "
+                        f"{SUMMARY_POINTS} points, the default) or full (a partial record on an abort is always full)")
+
+
 def _partial_of(exc: BaseException) -> dict[str, Any]:
     """The partial record an engine failure carries (with whether the stop was delivered)."""
     partial = getattr(exc, "partial", None)
@@ -181,7 +256,8 @@ def _partial_of(exc: BaseException) -> dict[str, Any]:
 
 def _write_outputs(ctx: CommandContext, results: list[dict[str, Any]], json_target: str | None, report: Path | None) -> None:
     if json_target:
-        dump_json(results[0] if len(results) == 1 else results, json_target)
+        slim = [slim_result(r, ctx.flags.get("records", RECORDS_DEFAULT)) for r in results]  # the report keeps all
+        dump_json(slim[0] if len(slim) == 1 else slim, json_target)
     if report is not None:
         from .report import write_report
 
@@ -229,7 +305,9 @@ def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
     spec_arguments(p)
     p.add_argument("--json", metavar="PATH|-", help="write the TuneResult JSON (a list for several joints/robots)")
     p.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots and index.html")
+    _records_argument(p)
     ns = p.parse_args(list(argv))
+    ctx.flags["records"] = ns.records
     _apply_pose(ctx, ns)
     specs = spec_from_args(ctx, ns)
     out = ctx.stderr if ns.json == "-" else ctx.stdout
@@ -348,6 +426,7 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
     p.add_argument("--pid", type=Path, required=True, help="JSON from 'tune --json' (or {kp, ti, td})")
     spec_arguments(p)
     p.add_argument("--json", metavar="PATH|-", help="write the validation JSON")
+    _records_argument(p)
     ns = p.parse_args(list(argv))
     saved, pid = _load_pid_file(ns.pid, ns.joint)
     base = saved.get("spec") if isinstance(saved, dict) and isinstance(saved.get("spec"), dict) else {}
@@ -373,7 +452,7 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
             _write_partial(ctx, exc, [], aborted, ns.json)
         raise
     (ctx.stderr if ns.json == "-" else ctx.stdout).write(format_validation(res) + "\n")
-    dump_json(res, ns.json)
+    dump_json(slim_result(res, ns.records), ns.json)
     return 0
 
 
@@ -443,13 +522,39 @@ def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
 
 
 def cmd_drivers(ctx: CommandContext, argv: Sequence[str]) -> int:
-    """urtune drivers: what entry points provide, one line each, importing nothing."""
-    if argv:
-        raise ConfigError(f"urtune drivers: unexpected arguments {' '.join(argv)}")
+    """urtune drivers [NAME]: what entry points provide, one line each, importing nothing;
+    with NAME, that driver's -o options (its class is imported, nothing connects)."""
+    p = _Parser(prog=ctx.prog, description="List installed drivers, plugins and commands (importing none of them); "
+                "with NAME, that driver's -o options with their defaults, ranges and meaning.")
+    p.add_argument("name", nargs="?", help="a driver: list its options (nothing connects)")
+    ns = p.parse_args(list(argv))
+    if ns.name is not None:
+        return _driver_help(ctx, ns.name)
     for title, group in (("drivers", registry.DRIVERS), ("plugins", registry.PLUGINS), ("commands", registry.COMMANDS)):
         ctx.stdout.write(f"{title}:\n")
         for r in registry.available(group):
             ctx.stdout.write(f"  {r.name:<9} {r.summary}  [{r.target}, {r.distribution}]\n")
+    ctx.stdout.write("\n'urtune drivers NAME' lists a driver's -o options.\n")
+    return 0
+
+
+def _driver_help(ctx: CommandContext, name: str) -> int:
+    """One driver's options: name, type, default, allowed range and one line each."""
+    from .context import WELL_KNOWN_FLAGS
+
+    cls, rows = registry.driver_options(name)  # an unknown name: DriverNotFound, exit 2, naming the installed ones
+    summary = next((r.summary for r in registry.available(registry.DRIVERS) if r.name == name), "")
+    w = ctx.stdout
+    w.write(f"driver {name}: {summary}\n")
+    w.write(f"options (-o KEY=VALUE, repeatable; lists as a,b,c; or a [driver.{name}] table in --config):\n")
+    table = [("option", "type", "default", "allowed", "meaning")]
+    table += [(r.name, r.type, r.default, r.allowed.removeprefix("one of ") or "-", r.description) for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(4)]
+    for row in table:
+        w.write("  " + "  ".join(f"{cell:<{widths[i]}}" for i, cell in enumerate(row[:4])) + f"  {row[4]}\n")
+    flags = [f"--{f.replace('_', '-')}" for f in WELL_KNOWN_FLAGS if f in cls.Config.model_fields]
+    if flags:
+        w.write(f"the global flag{'s' if len(flags) > 1 else ''} {', '.join(flags)} set the option of the same name\n")
     return 0
 
 
@@ -458,6 +563,7 @@ def cmd_status(ctx: CommandContext, argv: Sequence[str]) -> int:
     p = _Parser(prog=ctx.prog, description="Connect, print what the driver reports, move nothing.")
     p.add_argument("--json", metavar="PATH|-", help="write info and state as JSON")
     ns = p.parse_args(list(argv))
+    ctx.record_by_default = False  # status moves nothing: recorded only when --record asks
     ctx.driver_config()
     ctx.check_outputs(json=ns.json)
 

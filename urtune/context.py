@@ -37,6 +37,8 @@ class CommandContext:
     no_record: bool = False
     overwrite: bool = False
     yes: bool = False
+    #: record a real robot's session without --record (commands that move it); `status` does not
+    record_by_default: bool = True
     command: str = ""
     stdout: TextIO = field(default_factory=lambda: sys.stdout)
     stderr: TextIO = field(default_factory=lambda: sys.stderr)
@@ -100,9 +102,10 @@ class CommandContext:
         return TappedDriver(driver, taps, meta)
 
     def _recorders(self, driver: Driver, suffix: str = "") -> list[Tap]:
-        """An MCAP recorder when `--record PATH` is given, or by default on a real robot
-        (for a driver that only knows on connect — a bridged robot — decided then)."""
-        if self.no_record or (self.record is None and driver.real_robot is False):
+        """An MCAP recorder when `--record PATH` is given, or by default on a real robot when
+        the command moves it (for a driver that only knows on connect — a bridged robot —
+        decided then)."""
+        if self.no_record or (self.record is None and (driver.real_robot is False or not self.record_by_default)):
             return []
         if self.record is None and driver.real_robot is None:
             return [_RecordIfReal(lambda: self._recorder(suffix))]

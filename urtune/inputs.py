@@ -271,6 +271,8 @@ class ArgParser(argparse.ArgumentParser):
         raise ConfigError(one_line(f"{self.prog}: {message}"))
 
     def parse_known_args(self, args: Sequence[str] | None = None, namespace: Any = None) -> Any:  # type: ignore[override]
+        if args is not None:
+            args = self._join_negative_values(list(args))
         ns, rest = super().parse_known_args(args, namespace)
         for action in self._actions:
             value = getattr(ns, action.dest, None) if action.dest != argparse.SUPPRESS else None
@@ -283,6 +285,33 @@ class ArgParser(argparse.ArgumentParser):
                 what = "/".join(action.option_strings) or action.dest
                 self.error(f"{what}: empty value")
         return ns, rest
+
+
+    def _join_negative_values(self, args: list[str]) -> list[str]:
+        """`--pose -45,-90,…`, `--P -0.024+0.0145j`, `--amplitude -1e-3`: a value that starts
+        with '-' and a digit (or '.', inf, nan) after an option taking one value is that
+        option's value (as `--opt=value`), not an unknown option (argparse alone accepts only
+        plain negative numbers such as -5 or -0.5)."""
+        one_value = {s for a in self._actions if type(a) is argparse._StoreAction and a.nargs is None
+                     for s in a.option_strings}
+        out: list[str] = []
+        i = 0
+        while i < len(args):
+            a = args[i]
+            if a == "--":
+                out.extend(args[i:])
+                break
+            if a in one_value and i + 1 < len(args) and _NEGATIVE_VALUE.match(args[i + 1]):
+                out.append(f"{a}={args[i + 1]}")
+                i += 2
+                continue
+            out.append(a)
+            i += 1
+        return out
+
+
+#: A value that starts with a minus sign: a negative number, a complex or a list of numbers.
+_NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
 
 
 def parse_joint_list(text: str, flag: str = "--joint") -> list[str]:

@@ -10,13 +10,15 @@ from __future__ import annotations
 import ast
 import functools
 import importlib.util
+import types
+import typing
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
 from .errors import DriverNotFound
 
-__all__ = ["DRIVERS", "PLUGINS", "COMMANDS", "Registered", "available", "load", "find"]
+__all__ = ["DRIVERS", "PLUGINS", "COMMANDS", "Registered", "OptionDoc", "available", "load", "find", "driver_options"]
 
 DRIVERS = "urtune.drivers"
 PLUGINS = "urtune.plugins"
@@ -110,3 +112,70 @@ def load(group: str, name: str) -> Any:
         return ep.load()
     except ImportError as exc:
         raise DriverNotFound(f"{kind} {name!r} is registered but cannot be imported: {exc}") from None
+
+
+@dataclass(frozen=True)
+class OptionDoc:
+    """One `-o KEY=VALUE` option of a driver, read from its pydantic config model."""
+
+    name: str
+    type: str
+    default: str
+    allowed: str
+    description: str
+
+
+def _type_name(annotation: Any) -> str:
+    """'float', 'list[float]', 'auto|peer|client', 'float | None' — as a user types the value."""
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin is typing.Literal:
+        return "choice"
+    if origin is typing.Annotated:
+        return _type_name(args[0])
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(_type_name(a) for a in args)
+    if origin in (list, tuple, set):
+        inner = [_type_name(a) for a in args if a is not Ellipsis]
+        return f"list[{inner[0] if inner else 'any'}]"
+    if annotation is type(None):
+        return "None"
+    if annotation is bool:
+        return "bool"
+    name = getattr(annotation, "__name__", str(annotation))
+    return "path" if name in ("Path", "PurePath") else name
+
+
+def _default_text(info: Any) -> str:
+    from pydantic_core import PydanticUndefined
+
+    if info.default is PydanticUndefined and info.default_factory is None:
+        return "required"
+    value = info.get_default(call_default_factory=True)
+    if isinstance(value, (list, tuple)):
+        return ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value) or "(empty)"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return f"{value:g}"
+    if value is None:
+        return "none"
+    if value == "":
+        return "(empty)"
+    return str(value)
+
+
+def driver_options(name: str) -> tuple[Any, list[OptionDoc]]:
+    """The driver class registered as `name` (imported now, nothing connected) and its
+    options: field name, type, default, allowed range and description, from its Config."""
+    from .driver import Driver
+    from .inputs import allowed
+
+    cls = load(DRIVERS, name)
+    if not (isinstance(cls, type) and issubclass(cls, Driver)):
+        raise DriverNotFound(f"driver {name!r} does not implement urtune.Driver")
+    rows = []
+    for field, info in cls.Config.model_fields.items():
+        rows.append(OptionDoc(field, _type_name(info.annotation), _default_text(info), allowed(field, info),
+                              " ".join((info.description or "").split())))
+    return cls, rows

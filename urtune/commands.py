@@ -19,7 +19,7 @@ from .errors import ConfigError, DesignError
 from .files import read_input_text
 from .inputs import ArgParser, InputModel, field_type, finite_float, format_validation_error, parse_joint_list, shorten
 from .interrupts import interrupted_by
-from .messages import ExperimentEvent
+from .progress import Progress, planned_phases, planned_seconds
 from .spec import Limits, TuneSpec, joint_index, load_spec
 from .summary import format_kc, format_tune, format_validation
 
@@ -155,27 +155,19 @@ def _apply_pose(ctx: CommandContext, ns: argparse.Namespace) -> None:
         ctx.yes = True
 
 
-class _Progress:
-    """Live progress on a terminal (periods done, running S); phase lines otherwise."""
+def _progress(ctx: CommandContext, label: str = "") -> Progress:
+    """The run's progress display on stderr: a live line on a terminal (one robot), phase
+    lines otherwise (a fleet's robots write together, so each line is labelled)."""
+    progress = Progress(ctx.stderr, label, live=False if label else None)
+    if not label:
+        ctx.live_line = progress  # ctx.say ends the live line first
+    return progress
 
-    def __init__(self, stream: Any, label: str = "") -> None:
-        self.stream = stream
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
-        self.label = label
 
-    def __call__(self, ev: ExperimentEvent) -> None:
-        if ev.kind == "progress" and self.tty:
-            done, total = ev.data.get("periods_done", 0), ev.data.get("periods", 1)
-            bar = "#" * int(30 * done / total)
-            S = ev.data.get("running_S") or {}
-            self.stream.write(f"\r{self.label}sine [{bar:<30}] {done}/{total} periods  S≈{S.get('re', 0):+.3f}{S.get('im', 0):+.3f}j")
-            self.stream.flush()
-            if done == total:
-                self.stream.write("\n")
-        elif ev.kind == "phase":
-            self.stream.write(f"{self.label}· {ev.phase}: {ev.message}\n")
-        elif ev.kind == "abort":
-            self.stream.write(f"{self.label}! abort: {ev.message}\n")
+def _joint_name(driver: Any, spec: TuneSpec) -> str:
+    names = getattr(driver.info, "joint_names", ()) or ()
+    j = spec.joint_index
+    return str(names[j]) if j < len(names) else str(spec.joint)
 
 
 def _is_real(driver: Any) -> bool:
@@ -186,20 +178,29 @@ def _is_real(driver: Any) -> bool:
     return driver.info.has("real_robot")
 
 
-async def _confirm(ctx: CommandContext, driver: Any, spec: TuneSpec, what: str, *, fleet: bool = False) -> None:
-    """Ask before moving a real robot (after connecting, which moves nothing), unless --yes."""
+async def _confirm(ctx: CommandContext, driver: Any, specs: Sequence[TuneSpec], what: str, *, fleet: bool = False) -> None:
+    """Ask once before moving a real robot (after connecting, which moves nothing), unless
+    --yes: every joint of the run, in turn, with its predicted peak velocity and excursion."""
     if ctx.yes or not _is_real(driver):
         return
     if fleet:
         raise ConfigError("tuning a fleet that includes real robots needs --yes (one prompt per robot would interleave)")
-    p = spec.predicted(driver.info.period, spec.travel_velocity(driver.info))
     where = ctx.flags.get("host") or ctx.flags.get("robot") or ""
-    q = (
-        f"About to move a REAL robot ({driver.info.name} {where}): {what} on joint "
-        f"{spec.joint} — travelling at ±{spec.travel_velocity(driver.info):g} rad/s with a sine of ≤ {spec.amplitude:g} rad/s at "
-        f"{spec.omega if spec.auto_omega else format(float(spec.omega), 'g') + ' rad/s'}, peak velocity "
-        f"≤ {p['peak_velocity']:.3g} rad/s, excursion ≤ {p['excursion']:.3g} rad from the start pose. Proceed?"
-    )
+    info = driver.info
+    rows = []
+    for spec in specs:
+        v0 = spec.travel_velocity(info)
+        p = spec.predicted(info.period, v0)
+        omega = spec.omega if spec.auto_omega else format(float(spec.omega), "g") + " rad/s"
+        rows.append(f"joint {spec.joint_index + 1} ({_joint_name(driver, spec)}): travelling at ±{v0:g} rad/s with a sine "
+                    f"of ≤ {spec.amplitude:g} rad/s at {omega}, peak velocity ≤ {p['peak_velocity']:.3g} rad/s, "
+                    f"excursion ≤ {p['excursion']:.3g} rad from the start pose")
+    seconds = sum(planned_seconds(s, info, validate_only=what.startswith("validation")) for s in specs)
+    if len(rows) == 1:
+        q = f"About to move a REAL robot ({info.name} {where}): {what} on {rows[0]}; about {seconds:.0f} s of motion. Proceed?"
+    else:
+        q = (f"About to move a REAL robot ({info.name} {where}): {what} on {len(rows)} joints, one after the other:\n"
+             + "".join(f"  {r}\n" for r in rows) + f"about {seconds:.0f} s of motion in all. Proceed for all {len(rows)}?")
     if not await anyio.to_thread.run_sync(ctx.confirm, q):
         raise ConfigError("not confirmed: nothing moved")
 
@@ -277,25 +278,37 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
     from .experiment import tune
 
     driver = ctx.make_driver(cfg, record_suffix=label.strip(" []"))
+    progress = _progress(ctx, label)
     async with driver:
         base = driver.suggested_spec()
         if base:
             specs = [load_spec({**base, **s.model_dump(exclude_unset=True)}) for s in specs]
-        for spec in specs:
-            await _confirm(ctx, driver, spec, "closed-loop sine test and validation steps", fleet=bool(label))
+        await _confirm(ctx, driver, specs, "closed-loop sine test and validation steps", fleet=bool(label))
+        info = driver.info
+        plans = [planned_phases(s, info) for s in specs]
+        for k, spec in enumerate(specs):
+            later = sum(d for plan in plans[k + 1:] for _, d in plan)
+            progress.start(k + 1, len(specs), _joint_name(driver, spec), plans[k], later, info.period,
+                           virtual=info.has("virtual_time"))
             # a robot that runs the experiment next to itself (a real-time robot behind a
             # zenoh bridge) is given the spec; any other is driven from here
             remote = getattr(driver, "remote_tune", None)
-            if remote is not None:
-                res = await remote(spec, events=_Progress(ctx.stderr, label), taps=getattr(driver, "taps", None))
-            else:
-                res = await tune(driver, spec, events=_Progress(ctx.stderr, label),
-                                 on_abort=aborted.update if aborted is not None else None)
+            try:
+                if remote is not None:
+                    res = await remote(spec, events=progress, taps=getattr(driver, "taps", None))
+                else:
+                    res = await tune(driver, spec, events=progress,
+                                     on_abort=aborted.update if aborted is not None else None)
+            except BaseException:
+                progress.end_line()  # the error that follows gets a line of its own
+                raise
+            progress.done()
             d = res.model_dump(mode="json")
             if label:
                 d["robot"] = label.strip(" :[]")
             results.append(d)
             out.write(format_tune(d, label) + "\n")
+            out.flush()
     return results
 
 
@@ -442,8 +455,17 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
 
     async def run() -> dict[str, Any]:
         async with ctx.make_driver() as driver:
-            await _confirm(ctx, driver, spec, "validation step tests")
-            return await validate(driver, spec, pid, events=_Progress(ctx.stderr), on_abort=aborted.update)
+            await _confirm(ctx, driver, [spec], "validation step tests")
+            progress = _progress(ctx)
+            progress.start(1, 1, _joint_name(driver, spec), planned_phases(spec, driver.info, validate_only=True),
+                           period=driver.info.period, virtual=driver.info.has("virtual_time"))
+            try:
+                res = await validate(driver, spec, pid, events=progress, on_abort=aborted.update)
+            except BaseException:
+                progress.end_line()
+                raise
+            progress.done()
+            return res
 
     try:
         res = anyio.run(run)

@@ -44,6 +44,8 @@ class CommandContext:
     stderr: TextIO = field(default_factory=lambda: sys.stderr)
     stdin: TextIO = field(default_factory=lambda: sys.stdin)
     taps: list[Tap] = field(default_factory=list)
+    #: a live progress line on stderr (a terminal): ended before `say` writes a message
+    live_line: Any = None
 
     @property
     def prog(self) -> str:
@@ -148,6 +150,9 @@ class CommandContext:
         return answer in ("y", "yes")
 
     def say(self, text: str) -> None:
+        """A message to the user on stderr, on a line of its own."""
+        if self.live_line is not None:
+            self.live_line.end_line()
         self.stderr.write(text + "\n")
 
 

@@ -17,7 +17,7 @@ def test_lti_tune_end_to_end_json(tmp_path):
     out = tmp_path / "r.json"
     p = urtune("--driver", "lti", "-o", "num=2", "-o", "den=0.05,1", "-o", "delay=0.01", "tune", "--json", str(out))
     assert p.returncode == 0, p.stderr
-    assert "PID (ISA)" in p.stdout and "validation" in p.stdout
+    assert "the tuned PID" in p.stdout and "validation" in p.stdout
     r = json.loads(out.read_text())
     assert set(r["identification"]["P"]) == {"re", "im"}
     assert r["pid"]["kp"] > 0 and r["pid"]["ti"] > 0 and r["pid"]["td"] > 0

@@ -1,122 +1,308 @@
-"""Human summaries of results for the terminal (plain text, SI units, degrees labelled)."""
+"""Human summaries of results for the terminal, written for someone who does not know KC.
+
+A tune's summary says, in this order: the verdict in one line; the PID to run, with units,
+its form, period, filter and setpoint weights; where and how that PID runs; the validation
+against the robot's own controller; then the technical details of the measurement and the
+design, each with a few words of what it means. Numbers are rounded to what is significant
+(the measured ones to their error bounds); the JSON keeps every digit.
+"""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
-__all__ = ["format_tune", "format_kc", "format_validation"]
+__all__ = ["format_tune", "format_kc", "format_validation", "sig", "complex_text"]
+
+#: How the PID is wired, for every summary that shows one.
+PID_FORM = "u = Kp·(b·r − y) + (Kp/Ti)·∫(r − y)dt + Kp·Td·d(c·r − y)/dt, the derivative filtered by Td/N"
 
 
-def _c(z: dict[str, float] | None) -> str:
-    return "-" if not z else f"{z['re']:+.5g}{z['im']:+.5g}j"
+# -- numbers ------------------------------------------------------------------------------
+
+def sig(x: Any, n: int = 3) -> str:
+    """`x` to `n` significant digits, plain (0.0963, 18.3, 1.77) unless very small or large."""
+    if x is None:
+        return "-"
+    x = float(x)
+    if not math.isfinite(x):
+        return str(x)
+    if x == 0:
+        return "0"
+    mag = math.floor(math.log10(abs(x)))
+    r = round(x, n - 1 - mag)
+    if r != 0 and math.floor(math.log10(abs(r))) != mag:  # 0.09999 → 0.10, not 0.100
+        mag = math.floor(math.log10(abs(r)))
+    if -4 <= mag < 6:
+        text = f"{round(x, n - 1 - mag):.{max(n - 1 - mag, 0)}f}"
+        return "0" if float(text) == 0 else text
+    return f"{x:.{n - 1}e}"
 
 
-def _f(x: Any, unit: str = "", fmt: str = ".3g") -> str:
-    return "-" if x is None else f"{x:{fmt}}{unit}"
+def _digits(rel: float | None, default: int = 3) -> int:
+    """Significant digits a relative error bound leaves: 20 % → 2, 5 % → 3, 0.1 % → 4 (at most 5)."""
+    if rel is None or not math.isfinite(rel) or rel <= 0:
+        return default
+    return max(2, min(5, 1 + math.ceil(-math.log10(rel))))
 
 
-def _pid_lines(pid: dict[str, Any]) -> list[str]:
-    return [
-        f"  PID (ISA)  Kp = {pid['kp']:.4g}   Ti = {pid['ti']:.4g} s   Td = {pid['td']:.4g} s   ({pid['rule']})",
-        f"             parallel Ki = {pid['ki']:.4g}  Kd = {pid['kd']:.4g};  N = {pid.get('n_filter') or '-'}",
-        f"  loop point L(jω̄) = {_c(pid['L'])} at α = {pid['alpha_deg']:.2f}°  (circle −{pid['Cc']:.4f}, R {pid['R']:.4f};"
-        f" GM {pid['gm']:g}, PM {pid['pm_deg']:g}°)",
-        f"  slope mismatch {pid['slope_mismatch_deg']:+.3g}°" + ("; " + "; ".join(pid["notes"]) if pid.get("notes") else ""),
-    ]
+def complex_text(z: dict[str, float] | None, digits: int = 3) -> str:
+    """A complex number {re, im} with `digits` significant digits of its modulus on both parts."""
+    if not z:
+        return "-"
+    re_, im = float(z["re"]), float(z["im"])
+    mod = math.hypot(re_, im)
+    if mod == 0 or not math.isfinite(mod):
+        return f"{re_:+g}{im:+g}j"
+    decimals = digits - 1 - math.floor(math.log10(mod))
+    if decimals <= 6:
+        d = max(decimals, 0)
+        parts = [round(v, d) for v in (re_, im)]
+        parts = [0.0 if v == 0 else v for v in parts]  # no "-0.000"
+        return f"{parts[0]:+.{d}f}{parts[1]:+.{d}f}j"
+    return f"{re_:+.{digits - 1}e}{im:+.{digits - 1}e}j"
 
 
-def _validation_lines(val: dict[str, Any]) -> list[str]:
-    rows = [f"  validation, velocity step {val['step']:g} rad/s:       default     PID"]
-    for key, label, unit in (("overshoot_pct", "overshoot", " %"), ("rise_time", "rise time 10-90%", " s"),
-                             ("settling_time", "settling time", " s"), ("iae", "IAE", " rad"),
-                             ("final_error", "final error", " rad/s")):
-        d, p = val["default"].get(key), val["pid"].get(key)
-        rows.append(f"    {label:<18}{'':>18}{_f(d):>10}{_f(p):>10}{unit}")
-    return rows
+def _pct(x: float | None) -> str:
+    if x is None:
+        return "-"
+    if abs(x) < 0.0005:
+        return "< 0.1 %"
+    return f"{x * 100:.0f} %" if x >= 0.095 else f"{x * 100:.1f} %"
 
 
-def _verdict_lines(r: dict[str, Any]) -> list[str]:
+def _pm(x: float | None) -> str:
+    text = _pct(x)
+    return text if text.startswith(("<", "-")) else f"±{text}"
+
+
+def _overshoot(x: float | None) -> str:
+    if x is None:
+        return "-"
+    return f"{x:.0f} %" if abs(x) >= 9.5 else f"{x:.1f} %"
+
+
+def _fixed(x: float | None, resolution: float) -> str:
+    """`x` to a fixed absolute resolution (float noise below it prints as 0)."""
+    if x is None:
+        return "-"
+    decimals = max(0, -math.floor(math.log10(resolution)))
+    v = round(float(x), decimals)
+    return "0" if v == 0 else f"{v:.{decimals}f}"
+
+
+def _seconds(t: float | None) -> str:
+    if t is None:
+        return "-"
+    return f"{t * 1000:.3g} ms" if t < 0.1 else f"{sig(t, 3)} s"
+
+
+# -- the parts of a summary ---------------------------------------------------------------
+
+def _verdict_line(r: dict[str, Any]) -> list[str]:
     v = r.get("verdict") or {}
+    head = f"joint {r['joint']} ({r['joint_name']}) on {r['driver']['name']}"
     if not v:
-        return []
+        return [f"{head}: no verdict"]
     if v.get("accepted"):
         beats = v.get("beats_default")
-        tail = ("; it tracks better than the robot's own controller" if beats
-                else "; but it does not beat the robot's own controller's step (keep the default unless you need"
-                     " the margins)" if beats is False else "")
-        return ["  verdict: ACCEPTED — every check on the measured data passed" + tail]
-    lines = ["  verdict: REJECTED — do not use this PID as it is:"]
-    lines += [f"    - {why}" for why in v.get("reasons", [])]
+        tail = ("; the PID tracks better than the robot's own controller" if beats
+                else "; but it does not beat the robot's own controller's step: keep the default unless you need the margins"
+                if beats is False else "")
+        return [f"{head}: ACCEPTED — every check on the measured data passed{tail}"]
+    lines = [f"{head}: REJECTED — do not use this PID as it is:"]
+    lines += [f"  - {why}" for why in v.get("reasons", [])]
     return lines
 
 
-def _omega_line(r: dict[str, Any]) -> list[str]:
-    ch = r.get("omega_choice")
-    if not ch:
-        return []
-    return [f"  test frequency chosen automatically: ω̄ = {ch['omega']:.4g} rad/s ({ch['reason']})"]
-
-
-def format_tune(r: dict[str, Any], label: str = "") -> str:
-    """The terminal summary of one TuneResult."""
-    ident, pid = r["identification"], r.get("pid")
-    dg = ident["diagnostics"]
-    eb = ident.get("error_bound") or {}
-    lines = [
-        f"{label}joint {r['joint']} ({r['joint_name']}) on {r['driver']['name']}, ω̄ = {ident['omega']:.4g} rad/s,"
-        f" test gain C = {ident['controller_gain']:g}",
-        *_verdict_lines(r),
-        *_omega_line(r),
-        f"  S(jω̄)  = {_c(ident['S'])}    dS/dω = {_c(ident['dS'])}",
-        f"  P(jω̄)  = {_c(ident['P'])}    dP/dω = {_c(ident['dP'])}",
-        f"           ±{dg['se_P']:.2g} (P), ±{dg['se_dP']:.2g} (dP/dω); noise {dg['noise_std']:.2g},"
-        f" bias {dg['bias']:+.2g}, K = {dg['transient_length']} samples",
+def _gain_lines(pid: dict[str, Any], n: int, *, velocity: bool = True) -> list[str]:
+    """Kp, Ti, Td with units and their parallel-form equivalents."""
+    kp_unit = ", (rad/s) of command per (rad/s) of velocity error" if velocity else " (the output per unit of error)"
+    ki_unit = ": (rad/s) per rad of integrated error" if velocity else ""
+    kd_unit = ": (rad/s) per (rad/s²)" if velocity else ""
+    return [
+        f"  Kp = {sig(pid['kp'], n):<10} proportional gain{kp_unit}",
+        f"  Ti = {sig(pid['ti'], n) + ' s':<10} integral time    (parallel form: Ki = Kp/Ti = {sig(pid['ki'], n)} 1/s{ki_unit})",
+        f"  Td = {sig(pid['td'], n) + ' s':<10} derivative time  (parallel form: Kd = Kp·Td = {sig(pid['kd'], n)} s{kd_unit})",
     ]
+
+
+def _form_lines(pid: dict[str, Any], r: dict[str, Any]) -> list[str]:
+    ts = pid.get("period")
+    nf = pid.get("n_filter") or (r.get("spec") or {}).get("n_filter")
+    b, c = pid.get("b", 1.0), pid.get("c", 0.0)
+    lines = []
+    if b is not None:
+        why = (pid.get("setpoint_weight") or {}).get("reason")
+        lines.append(f"  b = {b:g}, c = {c:g}   setpoint weights on the proportional and the derivative term"
+                     + (f" ({why})" if why else "") + ("; c = 0: the derivative acts on the measurement only" if c == 0 else ""))
+    if ts:
+        lines.append(f"  Ts = {_seconds(ts)}  the period it was designed for and must run at ({1 / ts:g} Hz);"
+                     f" N = {nf:g}: derivative filter time constant Td/N = {_seconds(pid['td'] / nf)}")
+    else:
+        lines.append(f"  designed as the ideal continuous PID (no period); derivative filter N = {nf:g} when it runs")
+    lines.append(f"  form: ISA, two degrees of freedom: {PID_FORM}; KC third condition {pid.get('rule', '-')}")
+    return lines
+
+
+def _where_lines(r: dict[str, Any], pid: dict[str, Any]) -> list[str]:
+    j = int(r["joint"]) - 1
+    ts = pid.get("period") or r["driver"].get("period")
+    vlim = None
+    try:
+        vlim = min(float(r["spec"]["limits"]["max_velocity"]), float(r["driver"]["limits"]["velocity"][j]))
+    except (KeyError, IndexError, TypeError, ValueError):
+        pass
+    lim = f", limited to ±{vlim:.3g} rad/s" if vlim else ""
+    return [
+        "where it runs: on the PC, as an outer velocity loop around the robot's own joint servo, every Ts"
+        + (f" ({_seconds(ts)})" if ts else ""),
+        f"  in:  the velocity reference r and the measured velocity y of joint {r['joint']} ({r['joint_name']}), rad/s",
+        f"  out: the joint velocity command u, rad/s{lim}, sent as speedj over RTDE on a real UR"
+        " (the driver's velocity command elsewhere)",
+        "  UR's own servo gains cannot be changed: this PID wraps around them."
+        " `urtune validate --pid RESULT.json` runs it again, at any pose.",
+    ]
+
+
+def _validation_lines(val: dict[str, Any], own: str = "robot's own") -> list[str]:
+    step = float(val.get("step") or 0.05)
+    travel = val.get("travelling")
+    head = (f"validation: a {step:g} rad/s velocity step" + (f" while travelling at {travel:g} rad/s" if travel else "")
+            + f", the {own} controller alone vs with the PID")
+    rows = [head, f"  {'':<20}{own:>15}{'PID':>15}"]
+    d, p = val.get("default") or {}, val.get("pid") or {}
+    for key, label, fmt in (
+        ("overshoot_pct", "overshoot", _overshoot),
+        ("rise_time", "rise time 10–90 %", lambda x: "-" if x is None else f"{sig(x, 2)} s"),
+        ("settling_time", "settling time", lambda x: "-" if x is None else f"{sig(x, 2)} s"),
+        ("iae", "IAE", lambda x: "-" if x is None else f"{sig(x, 2)} rad"),
+        ("final_error", "final error", lambda x: "-" if x is None else f"{_fixed(x, step / 100)} rad/s"),
+    ):
+        rows.append(f"  {label:<20}{fmt(d.get(key)):>15}{fmt(p.get(key)) if p else '(not run)':>15}")
+    if val.get("skipped"):
+        rows.append(f"  {val['skipped']}")
+    return rows
+
+
+def _detail_lines(r: dict[str, Any]) -> list[str]:
+    ident, pid = r["identification"], r.get("pid")
+    dg = ident.get("diagnostics") or {}
+    eb = ident.get("error_bound") or {}
+    nP, ndP = _digits(eb.get("P_rel")), _digits(eb.get("dP_rel"))
+    lines = ["details (how it was measured and designed):"]
+    ch = r.get("omega_choice")
+    if ch:
+        lines.append(f"  test frequency ω̄ = {sig(ch['omega'], 3)} rad/s, chosen automatically: {ch['reason']}")
+    else:
+        lines.append(f"  test frequency ω̄ = {ident['omega']:g} rad/s, as given")
+    A = dg.get("amplitude")
+    lines.append(f"  sine test: amplitude {sig(A, 2) if A else '-'} rad/s of velocity reference, test gain"
+                 f" C = {ident['controller_gain']:g} (the P controller that closes the loop during the test)")
+    lines.append(f"  P(jω̄)  = {complex_text(ident['P'], nP)}"
+                 + (f" ± {_pct(eb['P_rel'])}" if eb.get("P_rel") is not None else "")
+                 + "   the joint's frequency response at ω̄: measured velocity per commanded velocity")
+    lines.append(f"  dP/dω  = {complex_text(ident['dP'], ndP)} s"
+                 + (f" ± {_pct(eb['dP_rel'])}" if eb.get("dP_rel") is not None else "")
+                 + "   how P changes with frequency (from the sine's start-up transient and the survey)")
+    lines.append(f"  S(jω̄)  = {complex_text(ident['S'], nP)}   the test loop's sensitivity 1/(1 + P·C):"
+                 " tracking error per reference at ω̄")
+    lines.append(f"  dS/dω  = {complex_text(ident['dS'], ndP)} s   its slope, summed from the start-up transient")
     if eb:
-        lines.append(f"  error bound (bias + noise, ≥ 90 %): P ±{eb['P_rel'] * 100:.1f} %, dP/dω ±{eb['dP_rel'] * 100:.1f} %")
+        lines.append("  (± : error bounds meant to cover bias and noise with ≥ 90 % probability)")
+    K, Ks = dg.get("transient_length"), dg.get("transient_length_s")
+    if K is not None:
+        lines.append(f"  transient: K = {K} samples" + (f" ({sig(Ks, 2)} s)" if Ks is not None else "")
+                     + " of the sine's start summed for the slope, cut where it has died into the noise")
+    if dg.get("noise_std") is not None:
+        floor = 1e-6 * float(A or 0.1)  # below this a "noise" is float rounding
+        noise = float(dg["noise_std"])
+        lines.append(("  noise: none measurable" if noise < floor else f"  noise {sig(noise, 2)} rad/s rms")
+                     + f"; bias {_fixed(dg.get('bias'), max(noise / 10, floor))} rad/s"
+                     " (the constant part of the error, fitted with the sine)")
     if pid:
-        lines += _pid_lines(pid)
-        if pid.get("b") is not None:
-            sw = pid.get("setpoint_weight") or {}
-            lines.append(f"  setpoint weights b = {pid['b']:g} (proportional), c = {pid.get('c', 0):g} (derivative)"
-                         + (f": {sw['reason']}" if sw.get("reason") else ""))
+        gm, pm = pid.get("gm"), pid.get("pm_deg")
+        lines.append(f"  KC design: the loop L = P·C is placed on the circle round −1 whose points all have gain margin"
+                     f" {gm:g} and phase margin {pm:g}° (centre −{sig(pid['Cc'], 3)}, radius {sig(pid['R'], 3)}), at"
+                     f" α = {pid['alpha_deg']:.1f}° along it, L(jω̄) = {complex_text(pid['L'], 3)}")
+        mis = abs(float(pid.get("slope_mismatch_deg") or 0.0))
+        lines.append("  the loop is tangent to the circle there, as KC asks: "
+                     + ("slope mismatch < 0.01°" if mis < 0.01 else f"slope mismatch {mis:.2f}° (limit 1°)"))
         pr = pid.get("predicted")
         if pr:
-            lines.append(f"  predicted from the measured picture: GM {_f(pr.get('gm'))}, PM {_f(pr.get('pm_deg'))}°,"
-                         f" Ms {_f(pr.get('ms'))}")
-    u = (pid or {}).get("uncertainty") or {}
-    if u.get("kp_rel_std") is not None:
-        lines.append(
-            f"  noise sensitivity: Kp ±{u['kp_rel_std'] * 100:.1f} %, Ti ±{u['ti_rel_std'] * 100:.1f} %,"
-            f" Td ±{u['td_rel_std'] * 100:.1f} % (1σ, from the standard errors of P and dP/dω)"
-            + (f"; {u['infeasible_fraction'] * 100:.0f} % of perturbed points infeasible" if u["infeasible_fraction"] else "")
-        )
-    if r.get("validation") and r["validation"].get("pid"):
-        lines += _validation_lines(r["validation"])
+            lines.append(f"  predicted with the PID as it runs, from the measured frequency picture: gain margin"
+                         f" {sig(pr.get('gm'), 2)}, phase margin {_deg(pr.get('pm_deg'))}, peak sensitivity Ms"
+                         f" {sig(pr.get('ms'), 3)} (how much the loop amplifies disturbances at worst)")
+        u = pid.get("uncertainty") or {}
+        if u.get("kp_rel_std") is not None:
+            lines.append(f"  noise sensitivity: Kp {_pm(u['kp_rel_std'])}, Ti {_pm(u['ti_rel_std'])},"
+                         f" Td {_pm(u['td_rel_std'])} (1σ, redesigning from P and dP/dω within their standard errors)"
+                         + (f"; {u['infeasible_fraction'] * 100:.0f} % of those had no design"
+                            if u.get("infeasible_fraction") else ""))
+        for note in pid.get("notes") or []:
+            lines.append(f"  design note: {note}")
     t = r.get("truth")
-    if t and pid:
-        lines.append(
-            f"  true loop (linearised model): GM {_f(t.get('gm'))} (target {pid['gm']:g}), PM {_f(t.get('pm_deg'))}°"
-            f" (target {pid['pm_deg']:g}°), Ms {_f(t.get('ms'))};  true P = {_c(t['P'])}, dP/dω = {_c(t['dP'])}"
-        )
+    if t and pid and t.get("gm") is not None:
+        lines.append(f"  true loop (from the driver's own model, for comparison only: the verdict never uses it):"
+                     f" gain margin {sig(t.get('gm'), 2)}, phase margin {_deg(t.get('pm_deg'))}, Ms {sig(t.get('ms'), 3)}")
     if t and t.get("P_rel_error") is not None:
-        lines.append(f"  true identification error: P {t['P_rel_error'] * 100:.1f} %, dP/dω {t['dP_rel_error'] * 100:.1f} %"
-                     " (for comparison only: the verdict never uses the truth)")
+        lines.append(f"  true identification error: P {_pct(t['P_rel_error'])}, dP/dω {_pct(t['dP_rel_error'])}")
     if r.get("motion_time") is not None:
         lines.append(f"  robot motion time {r['motion_time']:.1f} s")
     for n in r.get("notes") or []:
         lines.append(f"  note: {n}")
-    return "\n".join(f"{label}{x}" if i else x for i, x in enumerate(lines))
+    return lines
+
+
+def _given(z: dict[str, float]) -> str:
+    """A complex number the user gave, echoed as given (to 6 digits)."""
+    return f"{z['re']:+.6g}{z['im']:+.6g}j"
+
+
+def _deg(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0f}°"
+
+
+# -- the summaries ------------------------------------------------------------------------
+
+def format_tune(r: dict[str, Any], label: str = "") -> str:
+    """The terminal summary of one TuneResult (its JSON dict): verdict, PID, where it runs,
+    validation, then the technical details."""
+    pid = r.get("pid")
+    lines = [*_verdict_line(r)]
+    if pid:
+        lines += ["", f"the tuned PID for joint {r['joint']} ({r['joint_name']}):"] + _gain_lines(pid, 3) + _form_lines(pid, r)
+        lines += [""] + _where_lines(r, pid)
+    else:
+        lines.append("  no PID was designed (see the reasons above)")
+    if r.get("validation") and (r["validation"].get("pid") or r["validation"].get("default")):
+        lines += [""] + _validation_lines(r["validation"])
+    lines += [""] + _detail_lines(r)
+    return "\n".join(f"{label}{x}" if x else x for x in lines)
 
 
 def format_kc(d: dict[str, Any]) -> str:
-    """Summary of a stand-alone KC design."""
-    return "\n".join([f"KC design at ω̄ = {d['omega']:g} rad/s from P = {_c(d['P'])}, dP/dω = {_c(d['dP'])}",
-                      *_pid_lines(d["pid"])])
+    """Summary of a stand-alone KC design (the point is given exactly: 4 digits)."""
+    pid = d["pid"]
+    ts = pid.get("period")
+    how = (f"the discrete PID that runs at Ts = {_seconds(ts)} with derivative filter N = {pid.get('n_filter'):g}" if ts
+           else "the ideal continuous PID")
+    mis = abs(float(pid.get("slope_mismatch_deg") or 0.0))
+    return "\n".join([
+        f"KC design at ω̄ = {d['omega']:g} rad/s from P(jω̄) = {_given(d['P'])}, dP/dω = {_given(d['dP'])} s;"
+        f" {how}, ISA form, third condition {pid.get('rule', '-')}:",
+        *_gain_lines(pid, 4, velocity=False),
+        f"  the loop L = P·C sits on the circle round −1 of gain margin {pid['gm']:g} and phase margin {pid['pm_deg']:g}°"
+        f" (centre −{sig(pid['Cc'], 5)}, radius {sig(pid['R'], 5)}) at α = {pid['alpha_deg']:.1f}°,"
+        f" L(jω̄) = {complex_text(pid['L'], 4)}, tangent to it ("
+        + ("slope mismatch < 0.01°)" if mis < 0.01 else f"slope mismatch {mis:.2f}°)"),
+    ])
 
 
 def format_validation(r: dict[str, Any]) -> str:
-    """Summary of `urtune validate`."""
+    """Summary of `urtune validate`: the PID run and the step tests."""
     p = r["pid"]
-    return "\n".join([f"joint {r['joint']}: PID Kp = {p['kp']:.4g}, Ti = {p['ti']:.4g} s, Td = {p['td']:.4g} s",
-                      *_validation_lines(r["validation"])])
+    head = (f"joint {r['joint']}: PID Kp = {sig(p['kp'], 3)} (rad/s)/(rad/s), Ti = {sig(p['ti'], 3)} s,"
+            f" Td = {sig(p['td'], 3)} s, b = {p.get('b', 1):g}, c = {p.get('c', 0):g}"
+            f" (ISA form, derivative on the measurement, at Ts = {_seconds(r['driver']['period'])})")
+    return "\n".join([head, *_validation_lines(r["validation"])])

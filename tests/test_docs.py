@@ -41,3 +41,96 @@ def test_bad_option_names_the_field():
 
     with pytest.raises(ConfigError, match="tau"):
         ns["LagDriver"](tau=-1)
+
+
+# -- the numbers the docs quote are the ones the tool prints (issue #13 part 7) -----------
+
+import contextlib  # noqa: E402
+import io  # noqa: E402
+import shlex  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+METHOD = ROOT / "docs" / "method.md"
+CLI = ROOT / "docs" / "cli.md"
+
+
+def _run(argv: list[str]) -> tuple[int, str, str]:
+    """`urtune ARGV` in this process: exit code, stdout, stderr."""
+    from urtune.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+def _command(doc: Path, start: str) -> list[str]:
+    """The first command line of `doc` that starts with `start` (its comment dropped)."""
+    line = next(ln.strip() for ln in doc.read_text().splitlines() if ln.strip().startswith(start))
+    return shlex.split(line.split("  #")[0])[1:]
+
+
+def _block_after(doc: Path, marker: str) -> str:
+    """The fenced block that follows `marker` in `doc`."""
+    text = doc.read_text()
+    rest = text[text.index(marker):]
+    return re.search(r"```\n(.*?)\n```", rest, re.S).group(1)
+
+
+def _gains(text: str) -> dict[str, str]:
+    return {k: re.search(rf"\b{k} = (\d[0-9.e+-]*)", text).group(1).rstrip(".") for k in ("Kp", "Ti", "Td")}
+
+
+def test_readme_kc_example_prints_what_the_readme_shows():
+    code, out, _ = _run(_command(README, "urtune kc "))
+    assert code == 0
+    assert out.rstrip("\n") == _block_after(README, "The paper's worked example, as printed")
+    g = _gains(out)
+    assert (g["Kp"], g["Td"]) == ("9.564", "0.2077")
+
+
+def test_method_quotes_the_untruncated_design_and_says_why_the_readme_differs():
+    method = METHOD.read_text()
+    code, out, _ = _run(_command(METHOD, "urtune kc "))
+    assert code == 0
+    g = _gains(out)
+    for k in ("Kp", "Ti", "Td"):
+        assert f"{k} = {g[k]}" in method, k
+    assert f"Kp = {g['Kp']}, Td = {g['Td']}" in README.read_text()
+    # the README's example: the truncated point, its printed figures, and why
+    _, readme_out, _ = _run(_command(README, "urtune kc "))
+    r = _gains(readme_out)
+    assert f"prints Kp = {r['Kp']}, Td = {r['Td']}" in method and "truncat" in method
+
+
+def test_cli_doc_shows_what_drivers_lti_prints():
+    code, out, _ = _run(["drivers", "lti"])
+    assert code == 0 and out.rstrip("\n") == _block_after(CLI, "`urtune drivers lti` prints:")
+
+
+def test_cli_doc_shows_what_a_sim_tune_prints():
+    code, out, _ = _run(["--driver", "sim", "tune"])
+    assert code == 0 and out.rstrip("\n") == _block_after(CLI, "`urtune --driver sim tune` prints:")
+
+
+def test_cli_doc_progress_line_is_one_the_tool_prints():
+    """The doc's example line came from a paced (real-time) run; its ETA is wall time. Its
+    text is the one a virtual-time run prints for the same phase."""
+    doc_line = _block_after(CLI, "Elsewhere each phase is a").strip()
+    eta = re.compile(r" \(ETA \d+:\d\d\)$")
+    assert eta.search(doc_line)
+    code, _, err = _run(["--driver", "sim", "tune", "--joint", "2,3"])
+    assert code == 0
+    assert eta.sub("", doc_line) in [eta.sub("", ln) for ln in err.splitlines()]
+
+
+def test_cli_doc_result_sizes_per_records_level(tmp_path):
+    text = CLI.read_text()
+    row = next(ln for ln in text.splitlines() if ln.startswith("| `--records LEVEL`"))
+    sizes = [int(k) for k in re.findall(r"about (\d+) kB", row)]
+    assert len(sizes) == 3
+    for level, documented in zip(("none", "summary", "full"), sizes):
+        out = tmp_path / f"{level}.json"
+        assert _run(["--driver", "sim", "tune", "--json", str(out), "--records", level])[0] == 0
+        assert out.stat().st_size / 1000 == pytest.approx(documented, rel=0.15), level

@@ -130,3 +130,14 @@ def test_fleet_summaries_label_every_line():
            "P": {"re": 1, "im": -1}, "dP": {"re": 0, "im": 0.01}, "controller_gain": 0.5, "diagnostics": {}}, "pid": None}
     lines = [ln for ln in format_tune(res, "[c/r1] ").splitlines() if ln]
     assert all(ln.startswith("[c/r1] ") for ln in lines) and lines[0].startswith("[c/r1] joint 2 (shoulder) on lti: REJECTED")
+
+
+def test_validate_runs_a_saved_pid_with_its_setpoint_weights(tmp_path, capsys):
+    saved = tmp_path / "pid.json"
+    saved.write_text(json.dumps({"joint": 2, "pid": {"kp": 0.9954, "ti": 0.02233, "td": 0.002792, "b": 0.75, "c": 0.0}}))
+    assert main(["--driver", "lti", "validate", "--pid", str(saved), "--json", str(tmp_path / "v.json")]) == 0
+    text = capsys.readouterr().out
+    v = json.loads((tmp_path / "v.json").read_text())
+    assert v["pid"]["b"] == 0.75 and v["pid"]["c"] == 0.0  # what ran is what was saved
+    assert text.startswith("joint 2: PID Kp = 0.995 (rad/s)/(rad/s), Ti = 0.0223 s, Td = 0.00279 s, b = 0.75, c = 0")
+    assert "robot's own" in text and "overshoot" in text

@@ -399,6 +399,8 @@ class PidGains(InputModel):
     kp: float = Field(ge=1e-4, le=1000.0, description="proportional gain, (rad/s) per (rad/s)")
     ti: float = Field(ge=1e-3, le=100.0, description="integral time, s")
     td: float = Field(ge=0.0, le=10.0, description="derivative time, s")
+    b: float = Field(1.0, ge=0.0, le=1.0, description="setpoint weight on the proportional term (a saved result's)")
+    c: float = Field(0.0, ge=0.0, le=1.0, description="setpoint weight on the derivative term (a saved result's)")
 
 
 def _load_pid_file(path: Path, joint: str | None) -> tuple[Any, dict[str, float]]:

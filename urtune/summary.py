@@ -304,5 +304,6 @@ def format_validation(r: dict[str, Any]) -> str:
     p = r["pid"]
     head = (f"joint {r['joint']}: PID Kp = {sig(p['kp'], 3)} (rad/s)/(rad/s), Ti = {sig(p['ti'], 3)} s,"
             f" Td = {sig(p['td'], 3)} s, b = {p.get('b', 1):g}, c = {p.get('c', 0):g}"
-            f" (ISA form, derivative on the measurement, at Ts = {_seconds(r['driver']['period'])})")
+            f" (ISA form{', derivative on the measurement' if not p.get('c') else ''},"
+            f" at Ts = {_seconds(r['driver']['period'])})")
     return "\n".join([head, *_validation_lines(r["validation"])])

@@ -187,15 +187,18 @@ async def _confirm(ctx: CommandContext, driver: Any, specs: Sequence[TuneSpec], 
         raise ConfigError("tuning a fleet that includes real robots needs --yes (one prompt per robot would interleave)")
     where = ctx.flags.get("host") or ctx.flags.get("robot") or ""
     info = driver.info
+    steps_only = what.startswith("validation")
     rows = []
     for spec in specs:
         v0 = spec.travel_velocity(info)
         p = spec.predicted(info.period, v0)
         omega = spec.omega if spec.auto_omega else format(float(spec.omega), "g") + " rad/s"
-        rows.append(f"joint {spec.joint_index + 1} ({_joint_name(driver, spec)}): travelling at ±{v0:g} rad/s with a sine "
-                    f"of ≤ {spec.amplitude:g} rad/s at {omega}, peak velocity ≤ {p['peak_velocity']:.3g} rad/s, "
+        motion = (f"velocity steps of {spec.step:g} rad/s for {spec.step_duration:g} s" if steps_only
+                  else f"a sine of ≤ {spec.amplitude:g} rad/s at {omega}")
+        rows.append(f"joint {spec.joint_index + 1} ({_joint_name(driver, spec)}): travelling at ±{v0:g} rad/s with "
+                    f"{motion}, peak velocity ≤ {p['peak_velocity']:.3g} rad/s, "
                     f"excursion ≤ {p['excursion']:.3g} rad from the start pose")
-    seconds = sum(planned_seconds(s, info, validate_only=what.startswith("validation")) for s in specs)
+    seconds = sum(planned_seconds(s, info, validate_only=steps_only) for s in specs)
     if len(rows) == 1:
         q = f"About to move a REAL robot ({info.name} {where}): {what} on {rows[0]}; about {seconds:.0f} s of motion. Proceed?"
     else:

@@ -17,14 +17,14 @@ def recorded(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
     d = tmp_path_factory.mktemp(f"e2e-{request.param}")
     log, r1 = d / "session.mcap", d / "recorded.json"
     opts = ["-o", "noise_std=0.001", "-o", "seed=3"] if request.param == "lti" else []
-    assert main(["--driver", request.param, *opts, "--record", str(log), "tune", "--json", str(r1)]) == 0
+    assert main(["--driver", request.param, *opts, "--record", str(log), "tune", "--json", str(r1), "--records", "full"]) == 0
     return request.param, log, r1
 
 
 def test_replay_is_bit_identical(recorded, tmp_path):
     driver, log, r1 = recorded
     r2 = tmp_path / "replayed.json"
-    assert main(["--driver", "replay", "--log", str(log), "tune", "--json", str(r2)]) == 0
+    assert main(["--driver", "replay", "--log", str(log), "tune", "--json", str(r2), "--records", "full"]) == 0
     assert r2.read_bytes() == r1.read_bytes()
     doc = json.loads(r1.read_text())
     assert doc["truth"] is not None and doc["driver"]["name"] == driver  # nothing left out

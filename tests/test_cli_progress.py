@@ -238,3 +238,27 @@ def test_a_fleet_tune_labels_each_robots_lines(tmp_path, capsys):
         assert got and all(got), mine
         names = [m[4] for m in got]
         assert names[0] == "pre_roll" and "sine" in names and names[-1] == "return", names
+
+
+def test_without_a_design_the_plan_drops_the_validation(tmp_path):
+    """The lti plant of test_cli's config has no tangency at 18 rad/s: no PID, so no steps;
+    the plan then holds only the phases that ran."""
+    import json
+
+    from urtune.cli import main
+    from urtune.messages import DriverInfo
+
+    cfg, out = tmp_path / "c.toml", tmp_path / "r.json"
+    cfg.write_text('[driver.lti]\nnum = [1.0]\nden = [0.02, 1.0]\ndelay = 0.03\n[tune]\nomega = 18.0\nperiods = 12\n')
+    assert main(["--driver", "lti", "--config", str(cfg), "tune", "--json", str(out), "--records", "none"]) == 3
+    r = json.loads(out.read_text())
+    info = DriverInfo.from_json(r["driver"])
+    spec = TuneSpec.model_validate(r["spec"])
+    wall = [0.0]
+    p = Progress(io.StringIO(), clock=lambda: wall[0])
+    p.start(1, 1, "shoulder", planned_phases(spec, info), 0.0, info.period)
+    for e in r["events"]:
+        wall[0] = e["t"]
+        p(ExperimentEvent(e["t"], e["kind"], e["phase"], e["message"], e["data"]))
+    ran = [e["phase"] for e in r["events"] if e["kind"] == "phase"]
+    assert "validate_default" not in ran and [ph for ph, _ in p.plan] == ran

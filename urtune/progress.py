@@ -168,6 +168,12 @@ class Progress:
                        line_only=True)
         elif ev.kind == "abort":
             self.say(f"{self.prefix}! abort: {ev.message}")
+        elif ev.kind == "info" and ev.message == "no design":  # no PID: no validation steps will run
+            ahead = self.plan[self._i + 1:]
+            first_return = next((k for k, (p, _) in enumerate(ahead) if p == "return"), None)
+            kept = [(p, d) for k, (p, d) in enumerate(ahead)
+                    if not p.startswith("validate_") and not (k == first_return and len(ahead) > k + 1)]
+            self.plan = self.plan[: self._i + 1] + kept
 
     def _show(self, text: str, t: float, *, line_only: bool = False) -> None:
         eta = self.eta(t)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import shutil
 import time
-from typing import Any, Callable, Sequence, TextIO
+from typing import Callable, Sequence, TextIO
 
 from .messages import DriverInfo, ExperimentEvent
 from .spec import STEP_REST, STEP_SETTLE, SURVEY_SECONDS, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec

@@ -145,18 +145,24 @@ def _tune(tmp_path: Path, level: str | None) -> dict:
 
 def test_records_levels(tmp_path):
     full, summary, none, default = (_tune(tmp_path, lv) for lv in ("full", "summary", "none", None))
-    assert "records" not in none and none["pid"] == full["pid"]
+    assert none["records"] == {} and none["pid"] == full["pid"] and none["events"] == full["events"]
+    assert "omega" not in none["truth"] and none["truth"]["gm"] == full["truth"]["gm"]  # the curve goes, the figures stay
     assert default == summary  # summary is the default
     ts = 1 / 500
     n = round(30 * 2 * math.pi / (40 * ts))  # the sine's samples: 30 periods at 40 rad/s, 500 Hz
-    assert len(full["records"]["sine"]["t"]) == n
-    k = -(-n // 500)
-    for name in ("t", "w", "y", "u", "e"):
-        assert summary["records"]["sine"][name] == full["records"]["sine"][name][::k]
-    arrays = [a for rec in summary["records"].values() for a in (rec.values() if "t" in rec else
-              (x for r in rec.values() for x in r.values()))]
-    assert arrays and max(len(a) for a in arrays) <= 500
-    assert {k: v for k, v in summary.items() if k != "records"} == {k: v for k, v in full.items() if k != "records"}
+    assert len(full["records"]["sine"]["t"]) == n > 500
+    kept = summary["records"]["sine"]
+    assert len(kept["t"]) == 500 and kept["t"][0] == full["records"]["sine"]["t"][0]
+    assert kept["t"][-1] == full["records"]["sine"]["t"][-1]  # first and last kept
+    steps = [b - a for a, b in zip(kept["t"], kept["t"][1:])]
+    assert max(steps) - min(steps) <= ts + 1e-9  # evenly spread, to a sample
+    by_t = dict(zip(full["records"]["sine"]["t"], zip(*(full["records"]["sine"][k] for k in ("w", "y", "u", "e")))))
+    for i, t in enumerate(kept["t"]):  # every array cut alike: each kept sample is that time's
+        assert tuple(kept[k][i] for k in ("w", "y", "u", "e")) == by_t[t]
+    short = full["records"]["pre_roll"]
+    assert summary["records"]["pre_roll"] == short and len(short["t"]) <= 500  # short traces as they are
+    assert {k: v for k, v in summary.items() if k not in ("records", "truth")} == \
+        {k: v for k, v in full.items() if k not in ("records", "truth")}
     assert len(json.dumps(none)) < len(json.dumps(summary)) < len(json.dumps(full))
 
 

@@ -215,26 +215,43 @@ RECORDS_DEFAULT = "summary"
 SUMMARY_POINTS = 500
 
 
-# TODO: slim_result from results.py (i13a)
+# TODO: slim_result from results.py (i13a) — this local copy mirrors it, so the swap is an import
 def slim_result(result: dict[str, Any], level: str) -> dict[str, Any]:
-    """A result dict with its `records` reduced: none drops them, summary keeps every k-th
-    sample of each per-cycle array (k = ⌈n/500⌉, the same k for a record's t, w, y, … so
-    they stay aligned; `t` shows the step), full keeps all. Everything else is untouched."""
-    if level == "full" or "records" not in result:
-        return result
-    out = {k: v for k, v in result.items() if k != "records"}
-    if level == "summary":
-        out["records"] = _decimate(result["records"])
-        out = {k: out[k] for k in result}  # the keys in their order
+    """A result dict with less data: full as is; summary every per-cycle trace (and the
+    true loop curve) cut to SUMMARY_POINTS samples evenly spread, first and last kept (a
+    trace's arrays alike, so it stays true to time); none no records (`records` empty) and
+    no true loop curve. Every scalar and the events are kept; the input is not modified."""
+    out = dict(result)
+    if level == "full":
+        return out
+    truth = out.get("truth")
+    if level == "none":
+        if "records" in out:
+            out["records"] = {}
+        if isinstance(truth, dict):
+            out["truth"] = {k: v for k, v in truth.items() if k not in _TRUTH_CURVE}
+        return out
+    if "records" in out:
+        out["records"] = {name: ({k: _decimate(v) if isinstance(v, dict) else v for k, v in value.items()}
+                                 if name == "steps" and isinstance(value, dict)
+                                 else _decimate(value) if isinstance(value, dict) else value)
+                          for name, value in (out.get("records") or {}).items()}
+    if isinstance(truth, dict) and isinstance(truth.get("omega"), list):
+        out["truth"] = {**truth, **_decimate({k: truth[k] for k in _TRUTH_CURVE if k in truth})}
     return out
 
 
-def _decimate(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _decimate(v) for k, v in value.items()}
-    if isinstance(value, list) and len(value) > SUMMARY_POINTS:
-        return value[::-(-len(value) // SUMMARY_POINTS)]
-    return value
+#: The true loop's curve in a result's `truth` (arrays over frequency).
+_TRUTH_CURVE = ("omega", "L_re", "L_im")
+
+
+def _decimate(trace: dict[str, Any], points: int = SUMMARY_POINTS) -> dict[str, Any]:
+    """`points` samples of each equal-length array of `trace`, evenly spread, first and last kept."""
+    n = max((len(v) for v in trace.values() if isinstance(v, list)), default=0)
+    if n <= points:
+        return dict(trace)
+    idx = [round(i * (n - 1) / (points - 1)) for i in range(points)]
+    return {k: [v[i] for i in idx] if isinstance(v, list) and len(v) == n else v for k, v in trace.items()}
 
 
 def _records_flag(text: str) -> str:
@@ -246,8 +263,8 @@ def _records_flag(text: str) -> str:
 
 def _records_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--records", type=_records_flag, default=RECORDS_DEFAULT, metavar="none|summary|full",
-                   help=f"how much of the per-cycle records --json keeps: none, summary (every array cut to at most "
-                        f"{SUMMARY_POINTS} points, the default) or full (a partial record on an abort is always full)")
+                   help=f"how much of the per-cycle records --json keeps: none, summary ({SUMMARY_POINTS} points per trace, "
+                        "evenly spread; the default) or full (a partial record on an abort is always full)")
 
 
 def _partial_of(exc: BaseException) -> dict[str, Any]:

@@ -277,9 +277,6 @@ def test_the_errors_module_imports_nothing_at_all():
 
 # -- no import cycles ---------------------------------------------------------------------------
 
-#: TODO(merge): cli ↔ commands is another part of issue #13 (its helper removes it); drop
-#: this exclusion when that lands.
-KNOWN_CYCLE_EDGES = {("commands", "cli")}
 
 
 def _imports(pkg: Path) -> dict[str, set[str]]:
@@ -335,8 +332,7 @@ def test_no_import_cycles_among_the_package_modules():
     graph = _imports(ROOT / "urtune")
     assert "experiment" not in graph["messages"] and "results" in graph["messages"]
     assert graph["results"] == set()
-    for a, b in KNOWN_CYCLE_EDGES:
-        graph[a].discard(b)
+    assert "cli" not in graph["commands"]
     assert _a_cycle(graph) is None
 
 

@@ -13,14 +13,17 @@ import anyio
 from pydantic import Field, ValidationError
 
 from . import registry
+from .cliio import dump_json, load_toml
 from .context import CommandContext
 from .errors import ConfigError, DesignError
 from .files import read_input_text
 from .inputs import ArgParser, InputModel, field_type, finite_float, format_validation_error, parse_joint_list, shorten
-from .messages import ExperimentEvent
+from .interrupts import interrupted_by
+from .progress import Progress, planned_phases, planned_seconds
 from .spec import Limits, TuneSpec, joint_index, load_spec
 from .summary import format_kc, format_tune, format_validation
 from .export import cmd_export  # noqa: F401  (cli dispatches core commands by name from here)
+from .results import SUMMARY_POINTS, slim_result
 
 __all__ = ["cmd_tune", "cmd_validate", "cmd_kc", "cmd_drivers", "cmd_status", "spec_arguments", "spec_from_args"]
 
@@ -74,9 +77,7 @@ def _read_spec_file(path: Path) -> dict[str, Any]:
     """A TuneSpec from JSON (a spec, or a saved result holding one) or TOML (a [tune]
     table, or the fields at top level); anything but an object of fields is refused."""
     if path.suffix == ".toml":
-        from .cli import _load_toml
-
-        data: Any = _load_toml(path, "--spec")
+        data: Any = load_toml(path, "--spec")
         where, data = ("[tune]", data["tune"]) if "tune" in data else ("the file", data)
     else:
         text = read_input_text(path, what="--spec")
@@ -85,11 +86,32 @@ def _read_spec_file(path: Path) -> dict[str, Any]:
         except (ValueError, RecursionError) as exc:
             raise ConfigError(f"--spec {path}: not valid JSON ({shorten(str(exc))})") from None
         where = "the file"
-        if isinstance(data, dict) and "spec" in data:
-            where, data = "spec", data["spec"]
+        if isinstance(data, dict) and "spec" in data:  # a saved result: its spec, and the pose it ran at
+            saved, where, data = data, "spec", data["spec"]
+            pose = _saved_pose(saved)
+            if isinstance(data, dict) and pose is not None and "pose" not in data:
+                data = {**data, "pose": pose}
     if not isinstance(data, dict):
         raise ConfigError(f"--spec {path}: {where} must be an object of TuneSpec fields, not {_json_kind(data)}")
+    if "pose" in data and not (isinstance(data["pose"], str) and data["pose"].strip()):
+        raise ConfigError(f"--spec {path}: pose must be 'paper1', 'paper2' or 'q1,…,q6' in degrees, "
+                          f"not {shorten(data['pose'])}")
     return data
+
+
+def _saved_pose(result: dict[str, Any]) -> str | None:
+    """The start pose a saved result ran at, as the pose option takes it (degrees): the
+    driver's own pose_deg when it reported one, else the measured start pose."""
+    extra = (result.get("driver") or {}).get("extra") if isinstance(result.get("driver"), dict) else None
+    deg = extra.get("pose_deg") if isinstance(extra, dict) else None
+    if not (isinstance(deg, list) and deg and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in deg)):
+        q = result.get("start_pose")
+        if not (isinstance(q, list) and q and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in q)):
+            return None
+        deg = [round(math.degrees(v), 6) for v in q]
+    if not all(math.isfinite(v) for v in deg):
+        return None
+    return ",".join(f"{v:g}" for v in deg)
 
 
 def spec_from_args(ctx: CommandContext, ns: argparse.Namespace, base: dict[str, Any] | None = None) -> list[TuneSpec]:
@@ -99,6 +121,7 @@ def spec_from_args(ctx: CommandContext, ns: argparse.Namespace, base: dict[str, 
     data.update(ctx.flags.get("tune_table") or {})
     if getattr(ns, "spec", None):
         data.update(_read_spec_file(ns.spec))
+    data.pop("pose", None)  # a driver option, applied by _apply_pose
     for name in _SPEC_FLAGS:
         v = getattr(ns, name, None)
         if v is not None:
@@ -114,36 +137,39 @@ def spec_from_args(ctx: CommandContext, ns: argparse.Namespace, base: dict[str, 
 
 
 def _apply_pose(ctx: CommandContext, ns: argparse.Namespace) -> None:
+    """--pose, else the pose of a --spec file (a saved result's start pose) unless -o pose
+    is given: the driver's pose option. A driver without one refuses --pose and, for a
+    spec file's pose, says that the robot must be moved there."""
     if getattr(ns, "pose", None):
         cls = ctx.driver_class()
         if "pose" not in cls.Config.model_fields:
             raise ConfigError(f"--pose: driver {ctx.driver_name!r} cannot set a pose; move the robot there first")
         ctx.driver_options["pose"] = ns.pose
+    elif getattr(ns, "spec", None):
+        pose = _read_spec_file(ns.spec).get("pose")
+        if pose is not None and "pose" not in ctx.driver_options:
+            if "pose" in ctx.driver_class().Config.model_fields:
+                ctx.driver_options["pose"] = pose
+            else:
+                ctx.say(f"note: --spec {ns.spec} was run at the pose {pose} (degrees); driver {ctx.driver_name!r} "
+                        "cannot set a pose: the robot is tuned where it stands")
     if getattr(ns, "yes", False):
         ctx.yes = True
 
 
-class _Progress:
-    """Live progress on a terminal (periods done, running S); phase lines otherwise."""
+def _progress(ctx: CommandContext, label: str = "") -> Progress:
+    """The run's progress display on stderr: a live line on a terminal (one robot), phase
+    lines otherwise (a fleet's robots write together, so each line is labelled)."""
+    progress = Progress(ctx.stderr, label, live=False if label else None)
+    if not label:
+        ctx.live_line = progress  # ctx.say ends the live line first
+    return progress
 
-    def __init__(self, stream: Any, label: str = "") -> None:
-        self.stream = stream
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
-        self.label = label
 
-    def __call__(self, ev: ExperimentEvent) -> None:
-        if ev.kind == "progress" and self.tty:
-            done, total = ev.data.get("periods_done", 0), ev.data.get("periods", 1)
-            bar = "#" * int(30 * done / total)
-            S = ev.data.get("running_S") or {}
-            self.stream.write(f"\r{self.label}sine [{bar:<30}] {done}/{total} periods  S≈{S.get('re', 0):+.3f}{S.get('im', 0):+.3f}j")
-            self.stream.flush()
-            if done == total:
-                self.stream.write("\n")
-        elif ev.kind == "phase":
-            self.stream.write(f"{self.label}· {ev.phase}: {ev.message}\n")
-        elif ev.kind == "abort":
-            self.stream.write(f"{self.label}! abort: {ev.message}\n")
+def _joint_name(driver: Any, spec: TuneSpec) -> str:
+    names = getattr(driver.info, "joint_names", ()) or ()
+    j = spec.joint_index
+    return str(names[j]) if j < len(names) else str(spec.joint)
 
 
 def _is_real(driver: Any) -> bool:
@@ -154,22 +180,50 @@ def _is_real(driver: Any) -> bool:
     return driver.info.has("real_robot")
 
 
-async def _confirm(ctx: CommandContext, driver: Any, spec: TuneSpec, what: str, *, fleet: bool = False) -> None:
-    """Ask before moving a real robot (after connecting, which moves nothing), unless --yes."""
+async def _confirm(ctx: CommandContext, driver: Any, specs: Sequence[TuneSpec], what: str, *, fleet: bool = False) -> None:
+    """Ask once before moving a real robot (after connecting, which moves nothing), unless
+    --yes: every joint of the run, in turn, with its predicted peak velocity and excursion."""
     if ctx.yes or not _is_real(driver):
         return
     if fleet:
         raise ConfigError("tuning a fleet that includes real robots needs --yes (one prompt per robot would interleave)")
-    p = spec.predicted(driver.info.period, spec.travel_velocity(driver.info))
     where = ctx.flags.get("host") or ctx.flags.get("robot") or ""
-    q = (
-        f"About to move a REAL robot ({driver.info.name} {where}): {what} on joint "
-        f"{spec.joint} — travelling at ±{spec.travel_velocity(driver.info):g} rad/s with a sine of ≤ {spec.amplitude:g} rad/s at "
-        f"{spec.omega if spec.auto_omega else format(float(spec.omega), 'g') + ' rad/s'}, peak velocity "
-        f"≤ {p['peak_velocity']:.3g} rad/s, excursion ≤ {p['excursion']:.3g} rad from the start pose. Proceed?"
-    )
+    info = driver.info
+    steps_only = what.startswith("validation")
+    rows = []
+    for spec in specs:
+        v0 = spec.travel_velocity(info)
+        p = spec.predicted(info.period, v0)
+        omega = spec.omega if spec.auto_omega else format(float(spec.omega), "g") + " rad/s"
+        motion = (f"velocity steps of {spec.step:g} rad/s for {spec.step_duration:g} s" if steps_only
+                  else f"a sine of ≤ {spec.amplitude:g} rad/s at {omega}")
+        rows.append(f"joint {spec.joint_index + 1} ({_joint_name(driver, spec)}): travelling at ±{v0:g} rad/s with "
+                    f"{motion}, peak velocity ≤ {p['peak_velocity']:.3g} rad/s, "
+                    f"excursion ≤ {p['excursion']:.3g} rad from the start pose")
+    seconds = sum(planned_seconds(s, info, validate_only=steps_only) for s in specs)
+    if len(rows) == 1:
+        q = f"About to move a REAL robot ({info.name} {where}): {what} on {rows[0]}; about {seconds:.0f} s of motion. Proceed?"
+    else:
+        q = (f"About to move a REAL robot ({info.name} {where}): {what} on {len(rows)} joints, one after the other:\n"
+             + "".join(f"  {r}\n" for r in rows) + f"about {seconds:.0f} s of motion in all. Proceed for all {len(rows)}?")
     if not await anyio.to_thread.run_sync(ctx.confirm, q):
         raise ConfigError("not confirmed: nothing moved")
+
+
+#: How much of the per-cycle records a --json result keeps (`--records`): none, summary, full.
+RECORDS_LEVELS = ("none", "summary", "full")
+RECORDS_DEFAULT = "summary"
+def _records_flag(text: str) -> str:
+    """--records: none, summary or full."""
+    if text.strip().lower() not in RECORDS_LEVELS:
+        raise argparse.ArgumentTypeError(f"expected one of {', '.join(RECORDS_LEVELS)}; got {shorten(text, raw=True)}")
+    return text.strip().lower()
+
+
+def _records_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--records", type=_records_flag, default=RECORDS_DEFAULT, metavar="none|summary|full",
+                   help=f"how much of the per-cycle records --json keeps: none, summary ({SUMMARY_POINTS} points per trace, "
+                        "evenly spread; the default) or full (a partial record on an abort is always full)")
 
 
 def _partial_of(exc: BaseException) -> dict[str, Any]:
@@ -181,10 +235,9 @@ def _partial_of(exc: BaseException) -> dict[str, Any]:
 
 
 def _write_outputs(ctx: CommandContext, results: list[dict[str, Any]], json_target: str | None, report: Path | None) -> None:
-    from .cli import dump_json
-
     if json_target:
-        dump_json(results[0] if len(results) == 1 else results, json_target)
+        slim = [slim_result(r, ctx.flags.get("records", RECORDS_DEFAULT)) for r in results]  # the report keeps all
+        dump_json(slim[0] if len(slim) == 1 else slim, json_target)
     if report is not None and any("pid" in r for r in results):
         from .report import write_reports
 
@@ -199,25 +252,37 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
     from .experiment import tune
 
     driver = ctx.make_driver(cfg, record_suffix=label.strip(" []"))
+    progress = _progress(ctx, label)
     async with driver:
         base = driver.suggested_spec()
         if base:
             specs = [load_spec({**base, **s.model_dump(exclude_unset=True)}) for s in specs]
-        for spec in specs:
-            await _confirm(ctx, driver, spec, "closed-loop sine test and validation steps", fleet=bool(label))
+        await _confirm(ctx, driver, specs, "closed-loop sine test and validation steps", fleet=bool(label))
+        info = driver.info
+        plans = [planned_phases(s, info) for s in specs]
+        for k, spec in enumerate(specs):
+            later = sum(d for plan in plans[k + 1:] for _, d in plan)
+            progress.start(k + 1, len(specs), _joint_name(driver, spec), plans[k], later, info.period,
+                           virtual=info.has("virtual_time"))
             # a robot that runs the experiment next to itself (a real-time robot behind a
             # zenoh bridge) is given the spec; any other is driven from here
             remote = getattr(driver, "remote_tune", None)
-            if remote is not None:
-                res = await remote(spec, events=_Progress(ctx.stderr, label), taps=getattr(driver, "taps", None))
-            else:
-                res = await tune(driver, spec, events=_Progress(ctx.stderr, label),
-                                 on_abort=aborted.update if aborted is not None else None)
+            try:
+                if remote is not None:
+                    res = await remote(spec, events=progress, taps=getattr(driver, "taps", None))
+                else:
+                    res = await tune(driver, spec, events=progress,
+                                     on_abort=aborted.update if aborted is not None else None)
+            except BaseException:
+                progress.end_line()  # the error that follows gets a line of its own
+                raise
+            progress.done()
             d = res.model_dump(mode="json")
             if label:
                 d["robot"] = label.strip(" :[]")
             results.append(d)
             out.write(format_tune(d, label) + "\n")
+            out.flush()
     return results
 
 
@@ -227,7 +292,9 @@ def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
     spec_arguments(p)
     p.add_argument("--json", metavar="PATH|-", help="write the TuneResult JSON (a list for several joints/robots)")
     p.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots and index.html")
+    _records_argument(p)
     ns = p.parse_args(list(argv))
+    ctx.flags["records"] = ns.records
     _apply_pose(ctx, ns)
     specs = spec_from_args(ctx, ns)
     out = ctx.stderr if ns.json == "-" else ctx.stdout
@@ -281,8 +348,6 @@ def _write_partial(ctx: CommandContext, exc: BaseException, results: list[dict[s
                    aborted: dict[str, Any], target: str) -> None:
     """The partial record of an aborted or interrupted run (with the reason and every
     sample recorded so far), after the results of the joints already done; to stdout too."""
-    from .cli import dump_json, interrupted_by
-
     if isinstance(exc, ConfigError) and not results and not aborted:
         return  # refused before anything ran: there is no record to keep
     failed = {**_partial_of(exc), **aborted}
@@ -308,6 +373,8 @@ class PidGains(InputModel):
     kp: float = Field(ge=1e-4, le=1000.0, description="proportional gain, (rad/s) per (rad/s)")
     ti: float = Field(ge=1e-3, le=100.0, description="integral time, s")
     td: float = Field(ge=0.0, le=10.0, description="derivative time, s")
+    b: float = Field(1.0, ge=0.0, le=1.0, description="setpoint weight on the proportional term (a saved result's)")
+    c: float = Field(0.0, ge=0.0, le=1.0, description="setpoint weight on the derivative term (a saved result's)")
 
 
 def _load_pid_file(path: Path, joint: str | None) -> tuple[Any, dict[str, float]]:
@@ -348,6 +415,7 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
     p.add_argument("--pid", type=Path, required=True, help="JSON from 'tune --json' (or {kp, ti, td})")
     spec_arguments(p)
     p.add_argument("--json", metavar="PATH|-", help="write the validation JSON")
+    _records_argument(p)
     ns = p.parse_args(list(argv))
     saved, pid = _load_pid_file(ns.pid, ns.joint)
     base = saved.get("spec") if isinstance(saved, dict) and isinstance(saved.get("spec"), dict) else {}
@@ -363,8 +431,17 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
 
     async def run() -> dict[str, Any]:
         async with ctx.make_driver() as driver:
-            await _confirm(ctx, driver, spec, "validation step tests")
-            return await validate(driver, spec, pid, events=_Progress(ctx.stderr), on_abort=aborted.update)
+            await _confirm(ctx, driver, [spec], "validation step tests")
+            progress = _progress(ctx)
+            progress.start(1, 1, _joint_name(driver, spec), planned_phases(spec, driver.info, validate_only=True),
+                           period=driver.info.period, virtual=driver.info.has("virtual_time"))
+            try:
+                res = await validate(driver, spec, pid, events=progress, on_abort=aborted.update)
+            except BaseException:
+                progress.end_line()
+                raise
+            progress.done()
+            return res
 
     try:
         res = anyio.run(run)
@@ -372,10 +449,8 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
         if ns.json:
             _write_partial(ctx, exc, [], aborted, ns.json)
         raise
-    from .cli import dump_json
-
     (ctx.stderr if ns.json == "-" else ctx.stdout).write(format_validation(res) + "\n")
-    dump_json(res, ns.json)
+    dump_json(slim_result(res, ns.records), ns.json)
     return 0
 
 
@@ -420,7 +495,6 @@ def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
     p.add_argument("--n-filter", type=t("n_filter"), default=10.0, help="derivative filter N (with --period)")
     p.add_argument("--json", metavar="PATH|-", help="write the design as JSON")
     ns = p.parse_args(list(argv))
-    from .cli import dump_json
     from .kc import kc_design
 
     P, dP = _complex(ns.P, "P", nonzero=True), _complex(ns.dP, "dP")
@@ -446,13 +520,39 @@ def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
 
 
 def cmd_drivers(ctx: CommandContext, argv: Sequence[str]) -> int:
-    """urtune drivers: what entry points provide, one line each, importing nothing."""
-    if argv:
-        raise ConfigError(f"urtune drivers: unexpected arguments {' '.join(argv)}")
+    """urtune drivers [NAME]: what entry points provide, one line each, importing nothing;
+    with NAME, that driver's -o options (its class is imported, nothing connects)."""
+    p = _Parser(prog=ctx.prog, description="List installed drivers, plugins and commands (importing none of them); "
+                "with NAME, that driver's -o options with their defaults, ranges and meaning.")
+    p.add_argument("name", nargs="?", help="a driver: list its options (nothing connects)")
+    ns = p.parse_args(list(argv))
+    if ns.name is not None:
+        return _driver_help(ctx, ns.name)
     for title, group in (("drivers", registry.DRIVERS), ("plugins", registry.PLUGINS), ("commands", registry.COMMANDS)):
         ctx.stdout.write(f"{title}:\n")
         for r in registry.available(group):
             ctx.stdout.write(f"  {r.name:<9} {r.summary}  [{r.target}, {r.distribution}]\n")
+    ctx.stdout.write("\n'urtune drivers NAME' lists a driver's -o options.\n")
+    return 0
+
+
+def _driver_help(ctx: CommandContext, name: str) -> int:
+    """One driver's options: name, type, default, allowed range and one line each."""
+    from .context import WELL_KNOWN_FLAGS
+
+    cls, rows = registry.driver_options(name)  # an unknown name: DriverNotFound, exit 2, naming the installed ones
+    summary = next((r.summary for r in registry.available(registry.DRIVERS) if r.name == name), "")
+    w = ctx.stdout
+    w.write(f"driver {name}: {summary}\n")
+    w.write(f"options (-o KEY=VALUE, repeatable; lists as a,b,c; or a [driver.{name}] table in --config):\n")
+    table = [("option", "type", "default", "allowed", "meaning")]
+    table += [(r.name, r.type, r.default, r.allowed.removeprefix("one of ") or "-", r.description) for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(4)]
+    for row in table:
+        w.write("  " + "  ".join(f"{cell:<{widths[i]}}" for i, cell in enumerate(row[:4])) + f"  {row[4]}\n")
+    flags = [f"--{f.replace('_', '-')}" for f in WELL_KNOWN_FLAGS if f in cls.Config.model_fields]
+    if flags:
+        w.write(f"the global flag{'s' if len(flags) > 1 else ''} {', '.join(flags)} set the option of the same name\n")
     return 0
 
 
@@ -461,6 +561,7 @@ def cmd_status(ctx: CommandContext, argv: Sequence[str]) -> int:
     p = _Parser(prog=ctx.prog, description="Connect, print what the driver reports, move nothing.")
     p.add_argument("--json", metavar="PATH|-", help="write info and state as JSON")
     ns = p.parse_args(list(argv))
+    ctx.record_by_default = False  # status moves nothing: recorded only when --record asks
     ctx.driver_config()
     ctx.check_outputs(json=ns.json)
 
@@ -479,7 +580,5 @@ def cmd_status(ctx: CommandContext, argv: Sequence[str]) -> int:
             w.write(f"  {k}: {v}\n")
     w.write(f"  robot mode {st['robot_mode']}, safety mode {st['safety_mode']}" + (f", fault {st['fault']}" if st["fault"] else "") + "\n")
     w.write("  q [deg]: " + ", ".join(f"{math.degrees(q):.2f}" for q in st["q"]) + "\n")
-    from .cli import dump_json
-
     dump_json(data, ns.json)
     return 0

@@ -37,11 +37,15 @@ class CommandContext:
     no_record: bool = False
     overwrite: bool = False
     yes: bool = False
+    #: record a real robot's session without --record (commands that move it); `status` does not
+    record_by_default: bool = True
     command: str = ""
     stdout: TextIO = field(default_factory=lambda: sys.stdout)
     stderr: TextIO = field(default_factory=lambda: sys.stderr)
     stdin: TextIO = field(default_factory=lambda: sys.stdin)
     taps: list[Tap] = field(default_factory=list)
+    #: a live progress line on stderr (a terminal): ended before `say` writes a message
+    live_line: Any = None
 
     @property
     def prog(self) -> str:
@@ -100,9 +104,10 @@ class CommandContext:
         return TappedDriver(driver, taps, meta)
 
     def _recorders(self, driver: Driver, suffix: str = "") -> list[Tap]:
-        """An MCAP recorder when `--record PATH` is given, or by default on a real robot
-        (for a driver that only knows on connect — a bridged robot — decided then)."""
-        if self.no_record or (self.record is None and driver.real_robot is False):
+        """An MCAP recorder when `--record PATH` is given, or by default on a real robot when
+        the command moves it (for a driver that only knows on connect — a bridged robot —
+        decided then)."""
+        if self.no_record or (self.record is None and (driver.real_robot is False or not self.record_by_default)):
             return []
         if self.record is None and driver.real_robot is None:
             return [_RecordIfReal(lambda: self._recorder(suffix))]
@@ -145,6 +150,9 @@ class CommandContext:
         return answer in ("y", "yes")
 
     def say(self, text: str) -> None:
+        """A message to the user on stderr, on a line of its own."""
+        if self.live_line is not None:
+            self.live_line.end_line()
         self.stderr.write(text + "\n")
 
 

@@ -108,10 +108,12 @@ async def _sine_test(sess: Session, baseline: float, omega: float, A: float, per
         try:
             return await _one_sine(sess, baseline, omega, A, periods, v0, guard)
         except _LateTransient as late:
-            sess.traces[f"sine_late{attempt + 1}"] = sess.traces.pop("sine")  # kept in the records
+            name = f"sine_late{attempt + 1}"
+            sess.traces[name] = given_up = sess.traces.pop("sine")  # kept in the records
+            sess.relabel(len(given_up.t), name)  # and so named in the timing
             sess.emit("info", f"late commands in the sine's transient ({late}): settling and starting it again",
                       attempt=attempt + 1)
-            await _travel(sess, baseline, v0, v0, sess.spec.reverse_settle, "sine_restart", ramp=sess.ts)
+            await _travel(sess, baseline, v0, v0, sess.spec.reverse_settle, f"sine_restart{attempt + 1}", ramp=sess.ts)
     raise AssertionError("unreachable: the last attempt has no guard")
 
 

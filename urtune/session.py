@@ -224,6 +224,12 @@ class Session:
             assert self.state is not None
             await self.cycle(0.0, 0.0, trace, self.measured(self.state, baseline))
 
+    def relabel(self, cycles: int, phase: str) -> None:
+        """Name the last `cycles` cycles' phase `phase` in the timing (a sine given up and begun again)."""
+        self.phase = phase
+        if cycles > 0:
+            self._clock[-cycles:] = [(phase, t, w) for _, t, w in self._clock[-cycles:]]
+
     def timing(self) -> dict[str, Any]:
         """Late and missed controller cycles per phase (real-time drivers; empty otherwise).
 

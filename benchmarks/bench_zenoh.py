@@ -273,9 +273,9 @@ EMU_OPTS: list[str] = []
 RTDE_OPTS = ["-o", "arm_timeout=15", "-o", "connect_timeout=15", "-o", "package_timeout=0.5"]
 #: a fixed test frequency and no multisine survey: the comparison is of the transport, not
 #: of the method's choice of ω̄ (whose survey the emulated noise sometimes refuses)
-# a fixed ω̄ (the comparison is of the path, not of the choice) and a 7 s sine: one tune's Kp is
-# good to ±4 % (1σ) at the default 3.5 s, so two tunes would differ by more than 8 % one time in six
-RTDE_SPEC = {"omega": 22.0, "sine_seconds": 7.0, "limits": {"max_excursion": 0.3}}
+# a fixed ω̄ (the comparison is of the path, not of the choice of ω̄) and room in the excursion
+# for the sine to start again when its transient runs late commands
+RTDE_SPEC = {"omega": 22.0, "limits": {"max_excursion": 0.3}}
 RTDE_TUNE: list[str] = []  # set by edge_rtde: ["--spec", <a file holding RTDE_SPEC>]
 
 

@@ -290,3 +290,14 @@ def test_a_sine_whose_transient_ran_late_commands_is_started_again_in_place():
         assert q and max(abs(x - q0) for x in q) <= 0.3
     assert r["truth"]["P_rel_error"] <= r["identification"]["error_bound"]["P_rel"]
     assert r["truth"]["dP_rel_error"] <= r["identification"]["error_bound"]["dP_rel"]
+
+
+@pytest.mark.parametrize("argv, field", [(["--catch-up", "-3"], "--catch-up"),
+                                         (["--realtime-priority", "100"], "--realtime-priority"),
+                                         (["--realtime-priority", "x"], "--realtime-priority")])
+def test_emulator_timing_options_are_checked_before_anything_binds(argv, field, capsys):
+    from urtune.cli import main
+
+    assert main(["emulate", "--bind", "127.0.0.91", *argv]) == 2
+    err = capsys.readouterr().err
+    assert field in err and "must be an integer in" in err

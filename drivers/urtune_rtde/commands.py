@@ -28,26 +28,19 @@ def _port(allow_zero: bool = True):  # type: ignore[no-untyped-def]
     return convert
 
 
-def _priority(text: str) -> int:
-    """argparse converter: a SCHED_FIFO priority, 0..99 (0 = off)."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 0 <= value <= 99:
-        raise argparse.ArgumentTypeError(f"must be an integer in 0..99, got {text!r}")
-    return value
+def _int_in(lo: int, hi: int, what: str):  # type: ignore[no-untyped-def]
+    """argparse converter: an integer in lo..hi; `what` names it in the error."""
 
+    def convert(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = lo - 1
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be an integer in {lo}..{hi} ({what}), got {text!r}")
+        return value
 
-def _cycles(text: str) -> int:
-    """argparse converter: a number of cycles, 0..100000."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 0 <= value <= 100_000:
-        raise argparse.ArgumentTypeError(f"must be an integer in 0..100000, got {text!r}")
-    return value
+    return convert
 
 
 def _parser(prog: str) -> argparse.ArgumentParser:
@@ -72,10 +65,10 @@ def _parser(prog: str) -> argparse.ArgumentParser:
                     help="stop after this many seconds")
     ap.add_argument("--grace", type=finite_float(0.0, 1000.0, name="grace"), default=0.0,
                     help="cycles a tick may wait for a late client's command (default 0: a real controller never waits)")
-    ap.add_argument("--realtime-priority", type=_priority, metavar="0..99", default=20,
+    ap.add_argument("--realtime-priority", type=_int_in(0, 99, "a SCHED_FIFO priority, 0 = off"), metavar="0..99", default=20,
                     help="SCHED_FIFO priority of the emulated controller's loop where the OS permits (default 20; "
                          "0: off): it stands in for a controller's own real-time CPU")
-    ap.add_argument("--catch-up", type=_cycles, metavar="CYCLES", default=CATCH_UP,
+    ap.add_argument("--catch-up", type=_int_in(0, 100_000, "cycles"), metavar="CYCLES", default=CATCH_UP,
                     help=f"cycles the emulator may fall behind its clock and catch up (default {CATCH_UP}); further "
                          "behind (its host froze) controller time pauses for the gap: a real controller never lags")
     ap.add_argument("--quiet", action="store_true", help="do not print the emulator's log")

@@ -7,8 +7,6 @@ Hosts 127.0.0.70-79."""
 
 from __future__ import annotations
 
-import json
-import math
 import struct
 import subprocess
 import sys
@@ -257,41 +255,15 @@ def test_arming_at_grace_zero_is_race_free():
 
 
 # -- ur_rtde against `urtune emulate` -------------------------------------------------------
-class Emulate:
-    """`urtune emulate` as a subprocess on HOST (default RTDE and dashboard ports)."""
-
-    def __init__(self, tmp: Path, host: str, *args: str) -> None:
-        ready = tmp / f"ready-{host}.json"
-        self.proc = subprocess.Popen(
-            URTUNE + ["emulate", "--bind", host, "--backend", "kinematic", "--secondary-port", "0",
-                      "--ready-file", str(ready), "--quiet", *args],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 60
-        while not ready.exists() or not ready.read_text():
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                self.proc.kill()
-                raise RuntimeError(f"emulator did not start: {self.proc.communicate()[1][-2000:]}")
-            time.sleep(0.05)
-        time.sleep(0.05)
-        self.ports = json.loads(ready.read_text())
-
-    def close(self) -> tuple[int, str]:
-        self.proc.send_signal(2)
-        try:
-            _, err = self.proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            _, err = self.proc.communicate()
-        return self.proc.returncode, err
-
-
 @pytest.fixture(scope="module")
 def ur_emulator(tmp_path_factory):
     pytest.importorskip("rtde_io")
-    emu = Emulate(tmp_path_factory.mktemp("emu"), "127.0.0.76")
+    from test_rtde_interop import Emulate  # `urtune emulate` in a subprocess, default RTDE and dashboard ports
+
+    emu = Emulate(tmp_path_factory.mktemp("emu"), "127.0.0.76", args=("--backend", "kinematic"))
     yield "127.0.0.76"
-    rc, err = emu.close()
-    assert rc == 0, err[-2000:]
+    err = emu.close()
+    assert emu.proc.returncode == 0, err[-2000:]
 
 
 def test_ur_rtde_io_interface_sets_outputs_the_receive_interface_reads_back(ur_emulator):

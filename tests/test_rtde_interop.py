@@ -23,8 +23,9 @@ PAPER1 = [math.radians(d) for d in (-80, -45, -50, -80, 260, -90)]
 class Emulate:
     """`urtune [-o ...] emulate --bind HOST` as a subprocess, ready when its ports are written."""
 
-    def __init__(self, tmp: Path, host: str, *opts: str, rtde_port: int = 30004, args: tuple[str, ...] = ()) -> None:
-        ready = tmp / f"ready-{host}.json"
+    def __init__(self, tmp: Path, host: str, *opts: str, rtde_port: int = 30004, args: tuple[str, ...] = (),
+                 tag: str = "") -> None:
+        ready = tmp / f"ready-{tag}{host}.json"
         self.proc = subprocess.Popen(
             URTUNE + list(opts) + ["emulate", "--bind", host, "--rtde-port", str(rtde_port),
                                    "--secondary-port", "0", "--ready-file", str(ready), "--quiet", *args],
@@ -159,17 +160,4 @@ class EmulateKinematic(Emulate):
     """The emulator with the cheap kinematic arm and a control socket."""
 
     def __init__(self, tmp: Path, host: str) -> None:
-        ready = tmp / f"ready-k-{host}.json"
-        self.proc = subprocess.Popen(
-            URTUNE + ["emulate", "--bind", host, "--backend", "kinematic", "--rtde-port", "0", "--secondary-port", "0",
-                      "--control-port", "0", "--ready-file", str(ready), "--quiet"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 60
-        while not ready.exists() or not ready.read_text():
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                self.proc.kill()
-                raise RuntimeError(self.proc.communicate()[1][-2000:])
-            time.sleep(0.05)
-        time.sleep(0.05)
-        self.ports = json.loads(ready.read_text())
-        self.host = host
+        super().__init__(tmp, host, rtde_port=0, args=("--backend", "kinematic", "--control-port", "0"), tag="k-")

@@ -12,7 +12,7 @@ orthonormal basis): the fits add these as columns beside their sines and drop no
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -53,10 +53,11 @@ def laguerre_columns(d: np.ndarray, period: float, pole: float, order: int = ORD
     return np.column_stack(cols)
 
 
-def fitted_columns(d: np.ndarray, period: float, residual: Callable[[np.ndarray], float]
-                   ) -> tuple[np.ndarray, float] | None:
-    """The basis (columns, pole in rad/s) that leaves the smallest `residual` (a fit's
-    residual with the columns added), over the candidate poles; None when nothing was late."""
+def fitted_columns(d: np.ndarray, period: float, design: np.ndarray, target: np.ndarray,
+                   rows: slice | np.ndarray) -> tuple[np.ndarray, float] | None:
+    """The basis (columns over the whole record, pole in rad/s) that, added to a fit's
+    `design` on its `target`, leaves the smallest residual, over the candidate poles; `rows`
+    picks the fit's samples out of the record. None when nothing was late (d all zero)."""
     if not np.any(d):
         return None
     best: tuple[np.ndarray, float] | None = None
@@ -65,7 +66,9 @@ def fitted_columns(d: np.ndarray, period: float, residual: Callable[[np.ndarray]
         if pole * period >= math.pi / 2:  # beyond what the sample rate can show
             continue
         cols = laguerre_columns(d, period, pole)
-        r = residual(cols)
-        if r < best_r:
-            best, best_r = (cols, pole), r
+        X = np.column_stack([design, cols[rows]])
+        coef, *_ = np.linalg.lstsq(X, target, rcond=None)
+        r = target - X @ coef
+        if float(np.dot(r, r)) < best_r:
+            best, best_r = (cols, pole), float(np.dot(r, r))
     return best

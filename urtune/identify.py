@@ -27,6 +27,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .disturbance import fitted_columns
 from .errors import IdentificationError
 
 __all__ = [
@@ -231,11 +232,13 @@ def fit_single_sine(
     the sine, e.g. where the joint passes its start pose) reports G there instead, and the
     start value stays in `G_start` for the slope.
 
-    `disturbed` (bool per sample of the record) marks samples whose input was not the one
-    recorded — a real-time robot that ran an older command because the new one came late.
-    Each such span and one transient length after it (the loop settling from it) are left
-    out of the steady-state fit and of the quiet-block test; a span inside the transient sum
-    (n < K) makes the slope unusable, which `slope_disturbed` reports (G stays valid).
+    `disturbance` (per sample of the record, 0 where on time) is how far the input the
+    system actually ran differed from the recorded one — a real-time robot that ran an older
+    command because the new one came late (`urtune.disturbance.command_deviation`). Its
+    response is fitted with Laguerre columns beside the sines (urtune/disturbance.py), so it
+    is taken out of the fit, the quiet-block test and the transient sum; a late sample
+    inside the transient sum (n < K) still makes the slope unusable, which `slope_disturbed`
+    reports (G stays valid).
     """
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -270,15 +273,8 @@ def fit_single_sine(
             raise IdentificationError(f"disturbance: expected one finite value per sample ({t.size}), got {dv.size}")
         bad = dv[start:stop] != 0
 
-        def residual(cols: np.ndarray) -> float:
-            Xh = np.column_stack([X_full[N // 2:], cols[start:stop][N // 2:]])
-            coef_h, *_ = np.linalg.lstsq(Xh, yy[N // 2:], rcond=None)
-            r = yy[N // 2:] - Xh @ coef_h
-            return float(np.dot(r, r))
-
-        from .disturbance import fitted_columns
-
-        found = fitted_columns(dv, ts, residual)
+        half = slice(N // 2, N)  # the pole is chosen on the second half, where the sine has settled
+        found = fitted_columns(dv, ts, X_full[half], yy[half], slice(start + N // 2, stop))
         if found is not None:
             cols, pole = found
             X_full = np.column_stack([X_full, cols[start:stop]])

@@ -10,7 +10,9 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import anyio
+import numpy as np
 
+from .disturbance import command_deviation
 from .driver import Driver
 from .errors import SafetyError
 from .messages import ExperimentEvent, JointCommand, JointState, Reference
@@ -58,10 +60,8 @@ class Trace:
             d["lag"] = self.lag
         return d
 
-    def deviation(self) -> Any:
-        """Per cycle, the command the robot ran minus the recorded u (0 on time; numpy array)."""
-        from .disturbance import command_deviation
-
+    def deviation(self) -> np.ndarray:
+        """Per cycle, the command the robot ran minus the recorded u (0 on time)."""
         return command_deviation(self.u, self.lag)
 
 

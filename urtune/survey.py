@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .disturbance import fitted_columns
 from .errors import IdentificationError
 
 __all__ = ["Multisine", "FrequencyPicture", "plan_multisine", "fit_multisine"]
@@ -163,17 +164,8 @@ def fit_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: float, y_dc
         dv = np.asarray(disturbance, dtype=float)
         if dv.size != t.size or not np.all(np.isfinite(dv)):
             raise IdentificationError(f"survey: disturbance: expected one finite value per sample ({t.size})")
-        from .disturbance import fitted_columns
-
         period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-
-        def residual(cols: np.ndarray) -> float:
-            Xd = np.column_stack([X, cols[keep]])
-            c, *_ = np.linalg.lstsq(Xd, ee, rcond=None)
-            r = ee - Xd @ c
-            return float(np.dot(r, r))
-
-        found = fitted_columns(dv, period, residual) if period > 0 else None
+        found = fitted_columns(dv, period, X, ee, keep) if period > 0 else None
         if found is not None:
             X = np.column_stack([X, found[0][keep]])
     coef, *_ = np.linalg.lstsq(X, ee, rcond=None)

@@ -28,7 +28,7 @@ from pathlib import Path
 import anyio
 
 from urtune.messages import JointCommand, JointState, Reference
-from urtune.taps import TapSet, TappedDriver
+from urtune.engine.taps import TapSet, TappedDriver
 from urtune_mcap import McapRecorder
 from urtune_mcap.log import SessionLog
 

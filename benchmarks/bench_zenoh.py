@@ -65,7 +65,7 @@ def _bridges(specs: list[tuple[list[str], str, list[str]]]) -> Iterator[list[sub
 
 
 def _session(**kw: Any) -> Any:
-    from urtune_bridge.session import SessionOptions, open_session
+    from urtune_wire.session import SessionOptions, open_session
 
     return open_session(SessionOptions(**kw))
 
@@ -156,7 +156,7 @@ def round_trip(seconds: float, mode: str, via_router: bool) -> dict[str, Any]:
 def lockstep_rate(cycles: int, driver: list[str]) -> dict[str, float]:
     """Cycles per second of a remote lock-step driver versus the same driver in process."""
     from urtune.messages import JointCommand
-    from urtune.registry import DRIVERS, load
+    from urtune.engine.registry import DRIVERS, load
     from urtune_zenoh import ZenohDriver
 
     port = _port()
@@ -212,7 +212,7 @@ def fleet(ns: list[int], driver: str, periods: int) -> list[dict[str, Any]]:
 STATION = """
 import json, sys, time
 import numpy, scipy.signal, pydantic, zenoh
-import urtune.cli, urtune.experiment, urtune.identify, urtune_zenoh, urtune_bridge.bridge
+import urtune.app.cli, urtune.experiment, urtune.identify, urtune_zenoh, urtune_bridge.bridge
 c0, w0 = time.process_time(), time.perf_counter()
 rc = urtune.cli.main(sys.argv[2:])
 cpu, wall = time.process_time() - c0, time.perf_counter() - w0

@@ -79,7 +79,7 @@ class Run:
 
 def run_main(argv: list[str]) -> Run:
     """`urtune.cli.main(argv)` in this process, streams captured."""
-    from urtune.cli import main
+    from urtune.app.cli import main
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

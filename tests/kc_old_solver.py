@@ -25,7 +25,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from urtune.errors import DesignError
-from urtune.pid import ideal_pid_response, pid_response
+from urtune.method.pid import ideal_pid_response, pid_response
 
 __all__ = ["PIDDesign", "kc_design", "forbidden_circle", "THIRD_CONDITIONS"]
 

@@ -16,7 +16,7 @@ import anyio
 import numpy as np
 from scipy import signal
 
-from urtune.driver import Driver, DriverConfig
+from urtune.engine.driver import Driver, DriverConfig
 from urtune.messages import (
     DriverInfo,
     ExperimentEvent,
@@ -25,7 +25,7 @@ from urtune.messages import (
     JointState,
     Reference,
 )
-from urtune.taps import TapSet, TappedDriver
+from urtune.engine.taps import TapSet, TappedDriver
 
 
 class LoopConfig(DriverConfig):

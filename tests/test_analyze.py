@@ -15,7 +15,7 @@ import pytest
 
 from conftest import DiscretePlant, sine
 from mcap_support import SPEC, LoopDriver, record, write_rosbag
-from urtune.context import CommandContext
+from urtune.app.context import CommandContext
 from urtune.errors import ConfigError
 from urtune_mcap.analyze import analyze_path, estimate_frequency
 from urtune_mcap.commands import analyze as analyze_cmd

@@ -1,6 +1,6 @@
 """docs/applying.md: its example runs as written on a real exported PID, and the loop it
 runs is the closed loop python-control computes from the plant and the PID's difference
-equations (written here from docs/method.md §4, not from urtune.pid)."""
+equations (written here from docs/method.md §4, not from urtune.method.pid)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from urtune.cli import main
+from urtune.app.cli import main
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "applying.md"
 

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from urtune.cli import main
+from urtune.app.cli import main
 
 
 def urtune(*args, **kw):
@@ -78,7 +78,7 @@ def test_help_and_drivers_import_no_driver_or_plugin():
     code = (
         "import sys, contextlib, io\n"
         "import urtune\n"
-        "from urtune.cli import main\n"
+        "from urtune.app.cli import main\n"
         "with contextlib.redirect_stdout(io.StringIO()):\n"
         "    try: main(['--help'])\n"
         "    except SystemExit: pass\n"
@@ -134,8 +134,8 @@ def test_a_later_joint_failing_keeps_the_earlier_results(tmp_path):
     import io
 
     from urtune import JointState
-    from urtune.commands import cmd_tune
-    from urtune.context import CommandContext
+    from urtune.app.commands import cmd_tune
+    from urtune.app.context import CommandContext
     from urtune.errors import ExperimentAborted
     from urtune_lti import LtiDriver
 

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from urtune.cli import main
-from urtune.commands import cmd_status
-from urtune.context import CommandContext
+from urtune.app.cli import main
+from urtune.app.commands import cmd_status
+from urtune.app.context import CommandContext
 
 PAPER = ["--omega", "22"]
 

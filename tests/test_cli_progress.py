@@ -12,11 +12,11 @@ from typing import Any
 
 import pytest
 
-from urtune.commands import cmd_tune
-from urtune.context import CommandContext
+from urtune.app.commands import cmd_tune
+from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, ExperimentAborted
 from urtune.messages import ExperimentEvent
-from urtune.progress import Progress, format_eta, planned_phases
+from urtune.app.progress import Progress, format_eta, planned_phases
 from urtune.spec import TuneSpec
 
 LINE = re.compile(r"^\[joint (\d)/(\d) (\w+)\] · (\w+): .*?(?: \(ETA (\d+):(\d\d)\))?$")
@@ -44,7 +44,7 @@ def test_the_plan_matches_the_phases_the_engine_runs(driver, args, tmp_path):
     cycle), except the return moves, whose length depends on the path (estimated)."""
     import json
 
-    from urtune.cli import main
+    from urtune.app.cli import main
 
     out = tmp_path / "r.json"
     opts = [a for a in args if a.startswith("rate=") or a == "-o"]
@@ -214,7 +214,7 @@ def test_a_fleet_tune_labels_each_robots_lines(tmp_path, capsys):
     import contextlib
 
     from test_zenoh_support import bridge_process, endpoint, free_port, raw_session, wait_alive
-    from urtune.cli import main
+    from urtune.app.cli import main
 
     router_port = free_port()
     router = raw_session(mode="router", listen=(endpoint(router_port),))
@@ -245,7 +245,7 @@ def test_without_a_design_the_plan_drops_the_validation(tmp_path):
     the plan then holds only the phases that ran."""
     import json
 
-    from urtune.cli import main
+    from urtune.app.cli import main
     from urtune.messages import DriverInfo
 
     cfg, out = tmp_path / "c.toml", tmp_path / "r.json"

@@ -8,8 +8,8 @@ import json
 import re
 import pytest
 
-from urtune.cli import main
-from urtune.summary import complex_text, format_kc, sig
+from urtune.app.cli import main
+from urtune.app.summary import complex_text, format_kc, sig
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +122,7 @@ def test_kc_summary_echoes_the_point_and_gives_four_digits():
 
 
 def test_fleet_summaries_label_every_line():
-    from urtune.summary import format_tune
+    from urtune.app.summary import format_tune
 
     # a minimal result: every line carries the robot's label
     res = {"joint": 2, "joint_name": "shoulder", "driver": {"name": "lti", "period": 0.002}, "verdict": {"accepted": False,

@@ -57,7 +57,7 @@ CLI = ROOT / "docs" / "cli.md"
 
 def _run(argv: list[str]) -> tuple[int, str, str]:
     """`urtune ARGV` in this process: exit code, stdout, stderr."""
-    from urtune.cli import main
+    from urtune.app.cli import main
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

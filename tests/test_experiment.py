@@ -8,7 +8,7 @@ import pytest
 
 from urtune import ExperimentAborted, JointState, SafetyError, TuneSpec, tune
 from urtune.errors import DriverError
-from urtune.validation import step_metrics
+from urtune.method.steps import step_metrics
 from urtune_lti import LtiDriver
 
 from conftest import DiscretePlant, rel

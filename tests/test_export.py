@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from urtune.cli import main
+from urtune.app.cli import main
 
 yaml = pytest.importorskip("yaml")
 

@@ -7,7 +7,7 @@ import control
 import pytest
 
 from urtune import DesignError, forbidden_circle, kc_design
-from urtune.pid import pid_response
+from urtune.method.pid import pid_response
 
 
 def test_forbidden_circle_passes_through_gm_and_pm_points():
@@ -97,7 +97,7 @@ def test_design_margins_close_to_targets(plant):
 
 def test_design_uncertainty_matches_a_linearised_propagation():
     """Monte Carlo spread of the KC PID vs first-order propagation through finite differences."""
-    from urtune.kc import design_uncertainty
+    from urtune.method.kc import design_uncertainty
 
     P, dP, w = -0.2547 - 0.4374j, -0.0079 + 0.0387j, 22.0
     se_P, se_dP = 0.0008, 0.0018

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from urtune.cli import main
-from urtune.context import CommandContext
+from urtune.app.cli import main
+from urtune.app.context import CommandContext
 
 
 @pytest.mark.parametrize("gm,pm", [("2", "60"), ("1.2", "60"), ("1.5", "80")])

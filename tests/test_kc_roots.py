@@ -15,7 +15,7 @@ import pytest
 import kc_bruteforce as bf
 import kc_old_solver as old
 from urtune import DesignError, kc_design
-from urtune.kc import KCDesignError, degenerate_reason, design_uncertainty, forbidden_circle
+from urtune.method.kc import KCDesignError, degenerate_reason, design_uncertainty, forbidden_circle
 
 PAPER_P, PAPER_DP, PAPER_W = -0.024 + 0.0145j, -3.86e-4 + 5.4e-4j, 22.0
 
@@ -298,7 +298,7 @@ def test_design_uncertainty_counts_points_without_tangency():
 def test_discrete_design_is_vectorised(monkeypatch):
     """No scalar sweep: the whole discrete design makes a few dozen array calls to
     pid_response, not the old tens of thousands."""
-    import urtune.kc as kc
+    import urtune.method.kc as kc
 
     calls = []
     real = kc.pid_response

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from urtune.disturbance import command_deviation, laguerre_columns
+from urtune.method.disturbance import command_deviation, laguerre_columns
 from urtune.errors import IdentificationError
-from urtune.identify import fit_single_sine, identify_closed_loop
+from urtune.method.identify import fit_single_sine, identify_closed_loop
 from urtune.messages import JointCommand, JointState, MessageError
-from urtune.survey import fit_multisine, plan_multisine
+from urtune.method.survey import fit_multisine, plan_multisine
 
 TS = 0.002
 
@@ -296,7 +296,7 @@ def test_a_sine_whose_transient_ran_late_commands_is_started_again_in_place():
                                          (["--realtime-priority", "100"], "--realtime-priority"),
                                          (["--realtime-priority", "x"], "--realtime-priority")])
 def test_emulator_timing_options_are_checked_before_anything_binds(argv, field, capsys):
-    from urtune.cli import main
+    from urtune.app.cli import main
 
     assert main(["emulate", "--bind", "127.0.0.91", *argv]) == 2
     err = capsys.readouterr().err

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mcap_support import SPEC, LoopDriver
-from urtune.context import CommandContext
+from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, DriverError
 from urtune_mcap.analyze import analyze_path
 from urtune_mcap.commands import log as log_cmd
@@ -29,7 +29,7 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
     out = {}
     for comp in ("zstd", "none"):
         from urtune_mcap import McapRecorder
-        from urtune.taps import TapSet, TappedDriver
+        from urtune.engine.taps import TapSet, TappedDriver
         from mcap_support import sine_session
 
         p = d / f"{comp}.mcap"

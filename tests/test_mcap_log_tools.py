@@ -10,7 +10,7 @@ import pytest
 from mcap.reader import make_reader
 
 from mcap_support import SPEC, LoopDriver, record
-from urtune.context import CommandContext
+from urtune.app.context import CommandContext
 from urtune.errors import ConfigError
 from urtune.messages import CHANNELS
 from urtune_mcap.commands import log as log_cmd

@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 
 from mcap_support import SPEC, LoopDriver, record, sine_session
 from urtune.messages import CHANNELS, DriverInfo, ExperimentEvent, JointCommand, JointState, Reference, json_schema
-from urtune.taps import TapSet, TappedDriver
+from urtune.engine.taps import TapSet, TappedDriver
 from urtune_mcap import McapRecorder
 from urtune_mcap.recorder import TRUTH_TOPIC
 
@@ -165,7 +165,7 @@ def test_writer_thread_failure_reaches_the_tap_set(tmp_path):
     rec._file.close()  # the disk goes away under the recorder
     import time
 
-    from urtune.taps import RecordingError
+    from urtune.engine.taps import RecordingError
 
     with pytest.raises(RecordingError) as err:  # a recording that stops is never silent
         for k in range(2000):
@@ -196,7 +196,7 @@ def test_writer_thread_only_for_real_time_drivers(tmp_path):
 
 
 def test_unwritable_record_path_is_a_config_error(tmp_path, capsys):
-    from urtune.cli import main
+    from urtune.app.cli import main
     from urtune.errors import ConfigError
 
     with pytest.raises(ConfigError, match="is a directory"):

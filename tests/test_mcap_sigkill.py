@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from urtune.cli import main
+from urtune.app.cli import main
 from urtune_mcap.log import SessionLog
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from urtune import PID, identify_open_loop
-from urtune.pid import pid_response
+from urtune.method.pid import pid_response
 
 
 @pytest.mark.parametrize("omega", [5.0, 22.0, 80.0])
@@ -36,7 +36,7 @@ def test_slope_is_the_derivative_of_the_response():
 
 
 def test_tends_to_ideal_pid_as_sampling_gets_fast():
-    from urtune.pid import ideal_pid_response
+    from urtune.method.pid import ideal_pid_response
 
     C_d, _ = pid_response(2.0, 0.3, 0.05, 10.0, period=1e-6, n_filter=1e6)
     C_i, _ = ideal_pid_response(2.0, 0.3, 0.05, 10.0)

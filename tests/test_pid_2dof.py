@@ -13,7 +13,7 @@ import pytest
 
 import pid_old
 from urtune import PID, identify_open_loop, kc_design, loop_margins
-from urtune.pid import pid_response, setpoint_response
+from urtune.method.pid import pid_response, setpoint_response
 
 TS = 0.002
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from urtune import DriverInfo
-from urtune.commands import cmd_tune
-from urtune.context import CommandContext
+from urtune.app.commands import cmd_tune
+from urtune.app.context import CommandContext
 from urtune.errors import ConfigError
 from urtune_lti import LtiDriver
 
@@ -92,7 +92,7 @@ def test_sigterm_stops_the_run_like_ctrl_c(tmp_path):
 
 
 def test_replaying_a_robot_log_moves_nothing_and_asks_nothing(tmp_path, monkeypatch):
-    from urtune.cli import main
+    from urtune.app.cli import main
 
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path))
     log = tmp_path / "robot.mcap"

@@ -93,7 +93,7 @@ def test_bad_log_paths(tmp_path):
 def test_replay_holds_as_long_as_the_real_time_session_did(tmp_path):
     """A paced session whose identification + design outlasted `design_hold` (0 here) held
     the arm for more cycles than the spec says; the replay holds for the recorded count."""
-    from urtune.cli import main
+    from urtune.app.cli import main
 
     log, out = tmp_path / "rt.mcap", tmp_path / "rt.json"
     args = ["tune", "--omega", "22", "--periods", "5", "--step", "0", "--json"]

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from urtune.cli import main
+from urtune.app.cli import main
 from urtune_mcap.log import SessionLog
 
 

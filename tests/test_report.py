@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from urtune.report import write_report
+from urtune.app.report import write_report
 
 PNG_SIG = b"\x89PNG\r\n\x1a\n"
 
@@ -185,7 +185,7 @@ def test_report_imports_matplotlib_only_when_called():
 
 # -- the data behind the plots, against independent truth --------------------------------
 
-from urtune.report import bode_data, frequency_ticks, nyquist_data, sine_data, step_data, write_reports  # noqa: E402
+from urtune.app.report import bode_data, frequency_ticks, nyquist_data, sine_data, step_data, write_reports  # noqa: E402
 
 
 def test_bode_truth_plant_is_the_analytic_plant():
@@ -348,7 +348,7 @@ def test_one_result_is_a_flat_page(tmp_path):
 
 def test_cli_tune_two_joints_writes_the_index(tmp_path, capsys):
     """The README's `tune --joint 2,3 --report out/` gives out/index.html linking both joints."""
-    from urtune.cli import main
+    from urtune.app.cli import main
 
     out = tmp_path / "out"
     assert main(["--driver", "lti", "tune", "--joint", "2,3", "--report", str(out)]) == 0

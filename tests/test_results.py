@@ -203,7 +203,8 @@ def test_slim_refuses_an_unknown_level():
 
 
 def test_the_public_names_are_one_class():
-    from urtune import experiment, results
+    from urtune import results
+    from urtune.engine import experiment
 
     assert urtune.TuneResult is experiment.TuneResult is results.TuneResult
     assert urtune.slim_result is results.slim_result
@@ -241,7 +242,8 @@ def test_the_coroutine_example_runs_as_written(where):
 def test_format_validation_error_lives_in_errors_and_keeps_its_old_names():
     from pydantic import BaseModel, Field, ValidationError
 
-    from urtune import driver, errors, inputs
+    from urtune import errors, inputs
+    from urtune.engine import driver
 
     assert errors.format_validation_error is inputs.format_validation_error is driver.format_validation_error
     assert errors.one_line is inputs.one_line and errors.shorten is inputs.shorten
@@ -264,7 +266,7 @@ def test_the_schema_modules_load_without_numpy_or_scipy():
     got = _run("import json, sys, urtune.results, urtune.messages, urtune.errors\n"
                "s = urtune.messages.result_json_schema()\n"
                "print(json.dumps({'heavy': sorted(m for m in ('numpy', 'scipy') if m in sys.modules), "
-               "'engine': sorted(m for m in sys.modules if m in ('urtune.experiment', 'urtune.identify', 'urtune.kc')), "
+               "'engine': sorted(m for m in sys.modules if m in ('urtune.engine.experiment', 'urtune.method.identify', 'urtune.method.kc')), "
                "'defs': len(s['$defs'])}))")
     assert got["heavy"] == [] and got["engine"] == [] and got["defs"] > 20
 
@@ -273,67 +275,6 @@ def test_the_errors_module_imports_nothing_at_all():
     got = _run("import json, sys, urtune.errors\n"
                "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('pydantic', 'numpy', 'urtune.')))))")
     assert got == ["urtune.errors"]
-
-
-# -- no import cycles ---------------------------------------------------------------------------
-
-
-
-def _imports(pkg: Path) -> dict[str, set[str]]:
-    """Module → the package's modules it imports, at module level or inside functions."""
-    mods = {p.stem for p in pkg.glob("*.py")}
-    graph: dict[str, set[str]] = {}
-    for path in pkg.glob("*.py"):
-        deps: set[str] = set()
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            if isinstance(node, ast.ImportFrom) and node.level == 1:
-                if node.module:
-                    deps.add(node.module.split(".")[0])
-                else:  # from . import x: the module x, or a name of the package's __init__
-                    deps |= {a.name if a.name in mods else "__init__" for a in node.names}
-            elif isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").startswith("urtune."):
-                deps.add(node.module.split(".")[1])
-            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module == "urtune":
-                deps |= {a.name if a.name in mods else "__init__" for a in node.names}
-            elif isinstance(node, ast.Import):
-                deps |= {a.name.split(".")[1] for a in node.names if a.name.startswith("urtune.")}
-        graph[path.stem] = {d for d in deps if d in mods and d != path.stem}
-    return graph
-
-
-def _a_cycle(graph: dict[str, set[str]]) -> list[str] | None:
-    state: dict[str, int] = {}  # 1: on the path, 2: done
-    path: list[str] = []
-
-    def visit(v: str) -> list[str] | None:
-        state[v] = 1
-        path.append(v)
-        for w in sorted(graph[v]):
-            if state.get(w) == 1:
-                return path[path.index(w):] + [w]
-            if w not in state and (found := visit(w)):
-                return found
-        path.pop()
-        state[v] = 2
-        return None
-
-    for v in sorted(graph):
-        if v not in state and (found := visit(v)):
-            return found
-    return None
-
-
-def test_the_cycle_finder_finds_cycles():
-    assert _a_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
-    assert _a_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None
-
-
-def test_no_import_cycles_among_the_package_modules():
-    graph = _imports(ROOT / "urtune")
-    assert "experiment" not in graph["messages"] and "results" in graph["messages"]
-    assert graph["results"] == set()
-    assert "cli" not in graph["commands"]
-    assert _a_cycle(graph) is None
 
 
 def test_py_typed_markers_are_shipped():

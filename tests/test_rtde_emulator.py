@@ -300,7 +300,7 @@ def test_cli_reports_a_dropped_connection_keeps_the_data_and_says_the_arm_was_st
     import json
     import threading
 
-    from urtune.cli import main
+    from urtune.app.cli import main
 
     timer = threading.Timer(1.5, emu.drop, args=("rtde",))
     timer.start()

@@ -337,7 +337,7 @@ def _short_spec():
 
 def test_late_and_missed_cycles_per_phase_are_in_the_result_and_a_sine_gap_aborts():
     from urtune.errors import ExperimentAborted, IdentificationError
-    from urtune.experiment import tune
+    from urtune.engine.experiment import tune
 
     e = Emulator("127.0.0.77", 0, 0, backend="lti", options={"noise_std": 0.01})
     with e:
@@ -378,7 +378,7 @@ def test_a_lost_controller_is_reported_honestly(tmp_path, capsys):
     stops the arm (the controller's watchdog), not that the arm was commanded to stop."""
     import threading
 
-    from urtune.cli import main
+    from urtune.app.cli import main
 
     e = Emulator("127.0.0.78", 0, 0, backend=KinematicBackend(500.0))
     with e:

@@ -12,7 +12,7 @@ import pytest
 pytest.importorskip("pinocchio")
 
 import urtune  # noqa: E402
-from urtune.cli import main  # noqa: E402
+from urtune.app.cli import main  # noqa: E402
 from urtune.spec import TuneSpec  # noqa: E402
 from urtune_sim import SimDriver  # noqa: E402
 

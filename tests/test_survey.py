@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from urtune.predict import predict_steps, predicted_margins, simulate_steps
-from urtune.survey import FrequencyPicture, fit_multisine, plan_multisine
-from urtune.validation import step_metrics
+from urtune.method.predict import predict_steps, predicted_margins, simulate_steps
+from urtune.method.survey import FrequencyPicture, fit_multisine, plan_multisine
+from urtune.method.steps import step_metrics
 
 from conftest import DiscretePlant
 
@@ -110,7 +110,7 @@ def test_predicted_margins_match_python_control_on_the_true_plant(plant):
     kp, ti, td, nf = 1.2, 0.09, 0.012, 10.0
     m = predicted_margins(pic, kp, ti, td, TS, nf)
     wgrid = np.logspace(-1, math.log10(0.98 * math.pi / TS), 4000)
-    from urtune.pid import pid_response
+    from urtune.method.pid import pid_response
 
     P, _ = plant.response(wgrid)
     C, _ = pid_response(kp, ti, td, wgrid, period=TS, n_filter=nf)

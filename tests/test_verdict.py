@@ -8,9 +8,9 @@ import anyio
 import pytest
 
 import urtune
-from urtune.cli import main
+from urtune.app.cli import main
 from urtune.spec import TuneSpec
-from urtune.verdict import beats_default, judge
+from urtune.method.verdict import beats_default, judge
 
 SPEC = TuneSpec()
 GOOD_PID = {"slope_mismatch_deg": 0.0}
@@ -68,7 +68,7 @@ def test_no_design_is_rejected_with_the_reason():
 
 
 def test_the_circle_ms_limit():
-    from urtune.verdict import _circle_ms
+    from urtune.method.verdict import _circle_ms
 
     assert _circle_ms(2.0, 45.0) == pytest.approx(2.0, rel=1e-9)  # 1/(R − (Cc − 1)) = 1/0.5
 

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from test_zenoh_support import bridge_process, endpoint, free_port, raw_session, status, wait_alive
-from urtune.cli import main
+from urtune.app.cli import main
 from urtune.messages import JointCommand
 
 LTI = ["--driver", "lti"]

@@ -17,7 +17,7 @@ import pytest
 from test_zenoh_support import PY, ROOT, bridge_process, endpoint, free_port, get_json, raw_session, status, wait_alive
 from urtune.errors import DriverError, ExperimentAborted
 from urtune.messages import JointCommand
-from urtune_bridge.auth import AuthTag
+from urtune_wire.auth import AuthTag
 from urtune_zenoh import ZenohDriver
 
 LTI = ["--driver", "lti"]
@@ -223,7 +223,7 @@ def test_bridge_restart_is_noticed_and_the_experiment_aborts_cleanly(how: str) -
     stops its driver, says so on its way out, and the abort reports the arm stopped. Either
     way the client notices the loss at once (liveliness, not its 10 s read timeout), the
     abort names it, and the partial record keeps every state received before it."""
-    from urtune.experiment import tune
+    from urtune.engine.experiment import tune
     from urtune.spec import TuneSpec
 
     port = free_port()

@@ -25,7 +25,7 @@ import anyio
 import pytest
 
 from test_zenoh_support import PY, ROOT, bridge_process, cli, endpoint, free_port, raw_session, status, wait_alive
-from urtune.cli import main
+from urtune.app.cli import main
 from urtune.spec import TuneSpec
 from urtune_zenoh import ZenohDriver
 

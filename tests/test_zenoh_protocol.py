@@ -11,13 +11,13 @@ from pathlib import Path
 import pytest
 
 from test_zenoh_support import free_port
-from urtune.cli import main
+from urtune.app.cli import main
 from urtune.errors import ConfigError, DriverError
-from urtune_bridge.keys import is_pattern, key, robot_from_key, validate_robot
-from urtune_bridge import bounded
-from urtune_bridge.auth import AuthError, AuthTag, Signer, Verifier, mac, new_key
-from urtune_bridge.protocol import LeaseRequest, ProtocolError, StateTag, TuneRequest
-from urtune_bridge.session import SessionOptions, resolve_mode
+from urtune_wire.keys import is_pattern, key, robot_from_key, validate_robot
+from urtune_wire import bounded
+from urtune_wire.auth import AuthError, AuthTag, Signer, Verifier, mac, new_key
+from urtune_wire.protocol import LeaseRequest, ProtocolError, StateTag, TuneRequest
+from urtune_wire.session import SessionOptions, resolve_mode
 from urtune_zenoh import ZenohConfig, ZenohDriver
 
 

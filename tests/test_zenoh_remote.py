@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from test_zenoh_support import bridge_process, endpoint, free_port, raw_session, wait_alive
-from urtune.cli import main
+from urtune.app.cli import main
 
 
 def _tune(tmp: Path, name: str, *args: str, tune_args: tuple[str, ...] = ("--periods", "6")) -> tuple[int, Any, bytes]:

@@ -17,7 +17,7 @@ import pytest
 from test_zenoh_support import ROOT, bridge_process, endpoint, free_port, get_json
 from urtune.errors import DriverError
 from urtune.messages import JointCommand, JointState
-from urtune_bridge.session import SessionOptions, open_session
+from urtune_wire.session import SessionOptions, open_session
 from urtune_zenoh import ZenohDriver
 
 

@@ -32,7 +32,7 @@ def endpoint(port: int) -> str:
 
 def raw_session(*, connect: tuple[str, ...] = (), listen: tuple[str, ...] = (), mode: str = "peer") -> Any:
     """A plain zenoh session (the tests' own, independent of urtune's client)."""
-    from urtune_bridge.session import SessionOptions, open_session
+    from urtune_wire.session import SessionOptions, open_session
 
     return open_session(SessionOptions(mode=mode, connect=connect, listen=listen))  # type: ignore[arg-type]
 

@@ -1,5 +1,5 @@
 """`python -m urtune` runs the command line."""
 
-from .cli import main
+from urtune.app.cli import main
 
 raise SystemExit(main())

@@ -16,8 +16,8 @@ import stat
 import tempfile
 from pathlib import Path
 
-from .errors import ConfigError
-from .inputs import MAX_ECHO
+from urtune.errors import ConfigError
+from urtune.inputs import MAX_ECHO
 
 __all__ = ["read_input", "read_input_text", "check_output_file", "check_output_dir", "same_file",
            "MAX_INPUT_BYTES", "kind_of"]

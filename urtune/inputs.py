@@ -27,8 +27,8 @@ from typing import Annotated, Any, Iterable, Sequence
 
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError, model_validator
 
-from .errors import MAX_ECHO, MAX_LINE, ConfigError, allowed, format_validation_error, one_line, shorten
-from .messages import UR_JOINT_NAMES
+from urtune.errors import MAX_ECHO, MAX_LINE, ConfigError, allowed, format_validation_error, one_line, shorten
+from urtune.messages import UR_JOINT_NAMES
 
 __all__ = [
     "InputModel", "format_validation_error", "field_type", "ArgParser", "one_line", "shorten",

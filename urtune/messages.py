@@ -376,7 +376,7 @@ _SCHEMAS[DriverInfo] = {
 def result_json_schema() -> dict[str, Any]:
     """The JSON Schema of a TuneResult (the result channel of logs and bridges), generated
     from the pydantic model itself so it cannot drift from what `tune` returns."""
-    from .results import TuneResult  # pydantic only; imported when a schema is wanted
+    from urtune.results import TuneResult  # pydantic only; imported when a schema is wanted
 
     return {"$schema": "https://json-schema.org/draft/2020-12/schema", **TuneResult.model_json_schema(),
             "title": "urtune.TuneResult"}

@@ -12,9 +12,9 @@ from typing import Any, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from .errors import ConfigError, SafetyError
-from .inputs import InputModel, _is_number, format_validation_error, joint_index, shorten
-from .messages import DriverInfo
+from urtune.errors import ConfigError, SafetyError
+from urtune.inputs import InputModel, _is_number, format_validation_error, joint_index, shorten
+from urtune.messages import DriverInfo
 
 __all__ = ["TuneSpec", "Limits", "joint_index", "load_spec"]
 

@@ -18,7 +18,7 @@ import anyio
 import numpy as np
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
-from urtune.driver import Driver, DriverConfig
+from urtune.engine.driver import Driver, DriverConfig
 from urtune.errors import DriverError
 from urtune.messages import UR_JOINT_NAMES, DriverInfo, JointCommand, JointLimits, JointState
 

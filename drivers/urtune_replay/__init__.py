@@ -16,7 +16,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from pydantic import Field
 
-from urtune.driver import Driver, DriverConfig
+from urtune.engine.driver import Driver, DriverConfig
 from urtune.errors import ConfigError, DriverError
 from urtune.messages import DriverInfo, JointCommand, JointState
 from urtune.spec import TRAVEL_RAMP
@@ -59,7 +59,7 @@ class ReplayDriver(Driver):
 
     def __init__(self, config: DriverConfig | dict[str, Any] | None = None, **options: Any) -> None:
         super().__init__(config, **options)
-        self.log: Any = None  # urtune_mcap.log.SessionLog after connect
+        self.log: Any = None  # urtune_mcap.SessionLog after connect
         self._pos = 0
         self._cycle = -1
         self._last_state: JointState | None = None
@@ -70,7 +70,7 @@ class ReplayDriver(Driver):
     def _load(self) -> None:
         if self._loaded:
             return
-        from urtune_mcap.log import SessionLog  # heavy import only when replaying
+        from urtune_mcap import SessionLog  # heavy import only when replaying
 
         cfg: ReplayConfig = self.config  # type: ignore[assignment]
         log = SessionLog.load(cfg.log)

@@ -23,7 +23,7 @@ from typing import Any, ClassVar
 import anyio
 from pydantic import Field, ValidationInfo, field_validator
 
-from urtune.driver import Driver, DriverConfig
+from urtune.engine.driver import Driver, DriverConfig
 from urtune.errors import DriverError
 from urtune.inputs import check_host
 from urtune.messages import ROBOT_MODES, SAFETY_MODES, UR_JOINT_NAMES, DriverInfo, JointCommand, JointLimits, JointState

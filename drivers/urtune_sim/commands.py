@@ -11,7 +11,7 @@ from typing import Any, Sequence
 import anyio
 import numpy as np
 
-from urtune.context import CommandContext
+from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, UrtuneError
 from urtune.inputs import ArgParser
 
@@ -26,7 +26,7 @@ def _cx(z: complex) -> dict[str, float]:
 
 
 def _dump(data: Any, target: str | None) -> None:
-    from urtune.cli import dump_json
+    from urtune.app.cli import dump_json
 
     dump_json(data, target)
 
@@ -204,7 +204,7 @@ def _sweep_html(out: dict[str, Any], image: str) -> str:
 
 def sweep(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune sweep: tune over an N×N grid of (q2, q3); table in --json, heat maps in --report."""
-    from urtune.commands import spec_arguments, spec_from_args
+    from urtune.app.commands import spec_arguments, spec_from_args
     from urtune.spec import joint_index
 
     from .config import parse_pose

@@ -7,7 +7,7 @@ from typing import Literal, Optional
 
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
-from urtune.driver import DriverConfig
+from urtune.engine.driver import DriverConfig
 
 from .params import MODELS
 

@@ -9,7 +9,7 @@ from typing import Any, ClassVar
 import anyio
 import numpy as np
 
-from urtune.driver import Driver
+from urtune.engine.driver import Driver
 from urtune.errors import DriverError
 from urtune.messages import UR_JOINT_NAMES, DriverInfo, JointCommand, JointLimits, JointState
 

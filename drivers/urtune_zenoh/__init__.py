@@ -14,7 +14,7 @@
 
 On the first `read()` (or an edge tune) the driver takes the commander lease; the grant,
 a query reply only this client receives, carries the bridge's current state and the
-lease key. Every command, renewal and request is signed with it (`urtune_bridge.auth`);
+lease key. Every command, renewal and request is signed with it (`urtune_wire.auth`);
 states and errors meant for the holder are signed by the bridge and anything unsigned
 is ignored. If the lease is refused (a read-only bridge, another commander) the driver
 only observes: `read()` works, the first `write()` raises `DriverError`.
@@ -37,16 +37,16 @@ import anyio.to_thread
 import numpy as np
 from pydantic import Field, field_validator
 
-from urtune.driver import Driver, DriverConfig
+from urtune.engine.driver import Driver, DriverConfig
 from urtune.errors import ConfigError, DriverError
 from urtune.messages import DriverInfo, JointCommand, JointState, MessageError
-from urtune_bridge import bounded
-from urtune_bridge.auth import AuthError, AuthTag, Signer, Verifier
-from urtune_bridge.client import discover, query
-from urtune_bridge.keys import LEAVES, is_pattern, key, validate_robot
-from urtune_bridge.mailbox import Mailbox
-from urtune_bridge.protocol import LeaseRequest, ProtocolError, StateTag, TuneRequest, dumps, loads_object
-from urtune_bridge.session import DEFAULT_ENDPOINT, POOL, SessionOptions, check_endpoint, resolve_mode, undeclare_all
+from urtune_wire import bounded
+from urtune_wire.auth import AuthError, AuthTag, Signer, Verifier
+from urtune_wire.client import discover, query
+from urtune_wire.keys import LEAVES, is_pattern, key, validate_robot
+from urtune_wire.mailbox import Mailbox
+from urtune_wire.protocol import LeaseRequest, ProtocolError, StateTag, TuneRequest, dumps, loads_object
+from urtune_wire.session import DEFAULT_ENDPOINT, POOL, SessionOptions, check_endpoint, resolve_mode, undeclare_all
 
 from .edge import EdgeRun
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import anyio
 
-from urtune.context import CommandContext
+from urtune.app.context import CommandContext
 from urtune.errors import ConfigError
 
 __all__ = ["jobs"]

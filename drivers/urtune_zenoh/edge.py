@@ -19,10 +19,10 @@ import anyio
 
 from urtune.errors import ConfigError, DriverError
 from urtune.messages import ExperimentEvent, MessageError
-from urtune_bridge import bounded
-from urtune_bridge.auth import AuthError, AuthTag
-from urtune_bridge.edge import raise_error
-from urtune_bridge.protocol import ProtocolError, loads_object
+from urtune_wire import bounded
+from urtune_wire.auth import AuthError, AuthTag
+from urtune_wire.errors import raise_error
+from urtune_wire.protocol import ProtocolError, loads_object
 
 if TYPE_CHECKING:
     from . import ZenohDriver

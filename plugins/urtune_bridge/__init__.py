@@ -1,7 +1,7 @@
 """Serve any driver over zenoh: a bridge on the cell computer, tuned from a station."""
 
 from .bridge import COUNTERS, Bridge
-from .keys import key, validate_robot
-from .session import DEFAULT_ENDPOINT, SessionOptions
+from urtune_wire.keys import key, validate_robot
+from urtune_wire.session import DEFAULT_ENDPOINT, SessionOptions
 
 __all__ = ["Bridge", "COUNTERS", "SessionOptions", "DEFAULT_ENDPOINT", "key", "validate_robot"]

@@ -45,15 +45,17 @@ from typing import Any, Callable
 import anyio
 import numpy as np
 
-from urtune.driver import Driver
+from urtune.engine.driver import Driver
 from urtune.messages import DriverInfo, JointCommand, JointState, MessageError
 
-from . import bounded
-from .auth import AuthError, AuthTag, Signer, Verifier, new_key
-from .keys import LEAVES, key, validate_robot
-from .mailbox import Mailbox
-from .protocol import LeaseRequest, ProtocolError, StateTag, TuneRequest, dumps, loads_object
-from .session import DEFAULT_ENDPOINT, SessionOptions, open_session, undeclare_all
+from urtune_wire import bounded
+from urtune_wire.auth import AuthError, AuthTag, Signer, Verifier, new_key
+
+from .lease import Lease
+from urtune_wire.keys import LEAVES, key, validate_robot
+from urtune_wire.mailbox import Mailbox
+from urtune_wire.protocol import LeaseRequest, ProtocolError, StateTag, TuneRequest, dumps, loads_object
+from urtune_wire.session import DEFAULT_ENDPOINT, SessionOptions, open_session, undeclare_all
 
 __all__ = ["Bridge", "COUNTERS", "MIN_LEASE_TIMEOUT"]
 
@@ -87,18 +89,6 @@ MAILBOX_LIMIT = 4096
 MAX_PENDING = 8
 #: most frequencies one truth query may ask for
 MAX_TRUTH_POINTS = 10000
-
-
-@dataclass
-class _Lease:
-    id: str
-    key: bytes
-    client: str
-    timeout: float
-    deadline: float
-    last_command: float
-    verifier: Verifier
-    signer: Signer
 
 
 class Bridge:
@@ -140,8 +130,8 @@ class Bridge:
         self.state: JointState | None = None
         self.last_stop: dict[str, Any] | None = None
         self.service = TuneService(self, jobs_dir, recorder)
-        self._lease: _Lease | None = None
-        self._info: DriverInfo | None = None
+        self._lease: Lease | None = None
+        self.driver_info: DriverInfo | None = None
         self._info_json = b""
         self._mailbox: Mailbox | None = None
         self._session: Any = None
@@ -149,8 +139,8 @@ class Bridge:
         self._state_pub: Any = None
         self._error_pub: Any = None
         self._progress_pub: Any = None
-        self._tg: Any = None
-        self._stopped_since_command = True
+        self.task_group: Any = None
+        self.stopped_since_command = True
         self._answered = False  # real time: the command answering the current state was written
         self._last_written = -1  # real time: seq answered by the last command written
         self._published_at: collections.deque[tuple[int, float]] = collections.deque(maxlen=256)
@@ -169,7 +159,7 @@ class Bridge:
             await self.driver.__aenter__()  # `async with driver`, spelled out to know the stop went through
             try:
                 async with anyio.create_task_group() as tg:  # the serving loop, and an edge tune when one runs
-                    self._tg = tg
+                    self.task_group = tg
                     await self._serve(zenoh, task_status)
             finally:
                 await self.driver.__aexit__(None, None, None)  # stop (shielded), then close
@@ -195,7 +185,7 @@ class Bridge:
         self.paced = virtual and not self.lockstep
         if self.paced:  # paced to the wall clock: no longer virtual time
             info = dataclasses.replace(info, capabilities=tuple(c for c in info.capabilities if c != "virtual_time"))
-        self._info = info
+        self.driver_info = info
         self._info_json = info.to_json()
         self.state = await self.driver.read()
         self.seq = 0
@@ -335,7 +325,7 @@ class Bridge:
         counters["overload"] += self._mailbox.dropped if self._mailbox is not None else 0
         return {
             "robot": self.robot,
-            "driver": self._info.name if self._info else None,
+            "driver": self.driver_info.name if self.driver_info else None,
             "mode": "lockstep" if self.lockstep else "realtime",
             "allow_commands": self.allow_commands,
             "lease_timeout": self.lease_timeout,
@@ -452,7 +442,7 @@ class Bridge:
         if lease is None:
             return None
         deadline = lease.deadline
-        if not self.lockstep and not self._stopped_since_command:
+        if not self.lockstep and not self.stopped_since_command:
             deadline = min(deadline, lease.last_command + lease.timeout)
         return max(0.0, deadline - time.monotonic()) + 1e-3
 
@@ -468,14 +458,14 @@ class Bridge:
             if self.service.busy:  # the tune stops the robot as it ends
                 await self.service.cancel(f"the station went silent: {reason}")
             else:
-                await self._stop(reason)
-        elif not self.lockstep and not self._stopped_since_command and now >= lease.last_command + lease.timeout:
-            await self._stop(f"no command from {lease.client!r} for {lease.timeout:g} s")
+                await self.stop_arm(reason)
+        elif not self.lockstep and not self.stopped_since_command and now >= lease.last_command + lease.timeout:
+            await self.stop_arm(f"no command from {lease.client!r} for {lease.timeout:g} s")
 
-    async def _stop(self, reason: str) -> bool:
+    async def stop_arm(self, reason: str) -> bool:
         """Command the robot to stop (shielded); False if the driver failed to."""
         self.counters["stops"] += 1
-        self._stopped_since_command = True
+        self.stopped_since_command = True
         self.last_stop = {"reason": reason, "t": self.state.t if self.state else None, "seq": self.seq, "at": time.time()}
         self.log(f"bridge: stopping the robot: {reason}")
         with anyio.CancelScope(shield=True):
@@ -486,13 +476,13 @@ class Bridge:
                 self.log(f"bridge: the stop FAILED: {type(exc).__name__}: {exc}")
                 return False
 
-    def _report(self, kind: str, lease: _Lease | None, seq: int | None, message: str) -> None:
+    def _report(self, kind: str, lease: Lease | None, seq: int | None, message: str) -> None:
         """Publish an error; one naming a lease is signed with its key (the holder checks)."""
         payload = dumps({"kind": kind, "lease": lease.id if lease else None, "seq": seq, "message": message, "epoch": self.epoch})
         att = lease.signer.attachment("error", payload) if lease is not None else None
         self._error_pub.put(payload, attachment=att)
 
-    def _reject(self, counter: str, kind: str | None, lease: _Lease | None, seq: int | None, message: str) -> None:
+    def _reject(self, counter: str, kind: str | None, lease: Lease | None, seq: int | None, message: str) -> None:
         """Count a rejection; report it on `error` when `kind` (authenticated messages only)."""
         self.counters[counter] += 1
         n = self.counters[counter]
@@ -501,7 +491,7 @@ class Bridge:
         if kind is not None:
             self._report(kind, lease, seq, message)
 
-    def authenticate(self, channel: str, payload: bytes, attachment: bytes | None) -> tuple[_Lease | None, AuthTag | None, str]:
+    def authenticate(self, channel: str, payload: bytes, attachment: bytes | None) -> tuple[Lease | None, AuthTag | None, str]:
         """The lease an authenticated message belongs to, or (None, tag, counter) saying why not."""
         try:
             tag = AuthTag.decode(attachment, f"{channel} attachment")
@@ -517,7 +507,7 @@ class Bridge:
         return lease, tag, ""
 
     # -- commands ------------------------------------------------------------------
-    async def _on_command(self, payload: bytes, tag: AuthTag, lease: _Lease, now: float) -> None:
+    async def _on_command(self, payload: bytes, tag: AuthTag, lease: Lease, now: float) -> None:
         if lease is not self._lease:  # authenticated on arrival, for a lease that has ended since
             self.counters["rejected_no_lease"] += 1
             return
@@ -543,7 +533,7 @@ class Bridge:
                     i = over[0]
                     self._reject("rejected_limits", "limits", lease, tag.seq,
                                  f"joint {i} velocity {command.qd[i]:g} rad/s beyond the limit {vmax[i]:g} rad/s")
-                    await self._stop(f"command beyond the velocity limit of joint {i}")
+                    await self.stop_arm(f"command beyond the velocity limit of joint {i}")
                     return
         if self.lockstep:
             if tag.seq != self.seq:
@@ -566,7 +556,7 @@ class Bridge:
                 self.counters["rejected_stale"] += 1
                 return
             lease.last_command = now
-            self._stopped_since_command = False
+            self.stopped_since_command = False
             self._note_round_trip(tag.seq, now)
             await self.driver.write(command)
             self._last_written = tag.seq
@@ -590,7 +580,7 @@ class Bridge:
         self._state_pub.put(payload, attachment=StateTag(self.seq, self.epoch, auth).encode())
         self.counters["states_published"] += 1
 
-    def publish_progress(self, lease: _Lease | None, body: dict[str, Any]) -> None:
+    def publish_progress(self, lease: Lease | None, body: dict[str, Any]) -> None:
         """An edge-tune event (or its end) for the holder, signed with its lease key."""
         payload = dumps(body)
         att = lease.signer.attachment("progress", payload) if lease is not None else None
@@ -614,7 +604,7 @@ class Bridge:
 
     # -- lease ---------------------------------------------------------------------
     @property
-    def lease(self) -> _Lease | None:
+    def lease(self) -> Lease | None:
         """The current lease (its holder commands the robot), if any."""
         return self._lease
 
@@ -635,7 +625,7 @@ class Bridge:
         query.reply(self.keys["lease"], dumps({"lease": lease.id, "timeout": lease.timeout}))
         return True
 
-    async def _on_lease(self, query: Any, req: LeaseRequest, held: _Lease | None, now: float) -> None:
+    async def _on_lease(self, query: Any, req: LeaseRequest, held: Lease | None, now: float) -> None:
         lease = self._lease
         if req.op == "acquire":
             if not self.allow_commands:
@@ -648,9 +638,9 @@ class Bridge:
                 return
             timeout = min(self.lease_timeout, max(MIN_LEASE_TIMEOUT, req.timeout or self.lease_timeout))
             lease_id, secret = secrets.token_hex(8), new_key()
-            self._lease = _Lease(lease_id, secret, req.client or "?", timeout, now + timeout, now,
+            self._lease = Lease(lease_id, secret, req.client or "?", timeout, now + timeout, now,
                                  Verifier(secret, self.robot, lease_id), Signer(secret, self.robot, lease_id))
-            self._stopped_since_command = True
+            self.stopped_since_command = True
             self.counters["leases_granted"] += 1
             self.log(f"bridge: lease granted to {req.client or '?'!r} (timeout {timeout:g} s)")
             assert self.state is not None
@@ -672,13 +662,13 @@ class Bridge:
             if self.service.busy:
                 await self.service.cancel(f"stop requested by {held.client!r}", wait=True)
             else:
-                await self._stop(f"stop requested by {held.client!r}")
+                await self.stop_arm(f"stop requested by {held.client!r}")
             query.reply(self.keys["lease"], dumps({"stopped": True, "seq": self.seq}))
         elif req.op == "release":
             if self.service.busy:
                 await self.service.cancel(f"{held.client!r} released the lease", wait=True)
             self._lease = None
-            await self._stop(f"{held.client!r} released the lease")
+            await self.stop_arm(f"{held.client!r} released the lease")
             self.log(f"bridge: lease released by {held.client!r}")
             query.reply(self.keys["lease"], dumps({"released": True, "seq": self.seq}))
 

@@ -10,12 +10,12 @@ from typing import Any
 
 import anyio
 
-from urtune.context import CommandContext
+from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, DriverError
 from urtune.inputs import ArgParser, finite_float
 
-from .keys import key, robot_from_key, validate_robot
-from .session import DEFAULT_ENDPOINT, SessionOptions, check_endpoint, resolve_mode
+from urtune_wire.keys import key, robot_from_key, validate_robot
+from urtune_wire.session import DEFAULT_ENDPOINT, SessionOptions, check_endpoint, resolve_mode
 
 __all__ = ["bridge", "robots"]
 
@@ -104,7 +104,7 @@ def _recorder_factory(ctx: CommandContext) -> Any:
     if ctx.no_record:
         return None
     try:
-        from urtune import registry
+        from urtune.engine import registry
 
         return registry.load(registry.PLUGINS, "mcap")
     except Exception:
@@ -172,8 +172,8 @@ def _describe(entry: dict[str, Any]) -> str:
 
 
 async def _list_robots(options: SessionOptions, pattern: str, timeout: float) -> list[dict[str, Any]]:
-    from .client import discover, query
-    from .session import POOL
+    from urtune_wire.client import discover, query
+    from urtune_wire.session import POOL
 
     session = POOL.acquire(options)
     try:

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .protocol import dumps
+from urtune_wire.protocol import dumps
 
 __all__ = ["Job", "JobStore", "JOB_STATES"]
 

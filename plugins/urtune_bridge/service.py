@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable, Protocol
 
 import anyio
 
@@ -25,20 +25,43 @@ from urtune.messages import ExperimentEvent
 
 from .edge import EdgeDriver, run_job
 from .jobs import Job, JobStore
-from .protocol import TuneRequest, dumps
+from .lease import Lease
+from urtune_wire.protocol import TuneRequest, dumps
 
-if TYPE_CHECKING:
-    from .bridge import Bridge, _Lease
 
-__all__ = ["TuneService", "LOG_CHUNK"]
+__all__ = ["TuneService", "BridgeHost", "LOG_CHUNK"]
 
 LOG_CHUNK = 1 << 20
+
+
+class BridgeHost(Protocol):
+    """What the tune service uses of the bridge that hosts it (the bridge satisfies it; the
+    service never imports the bridge module)."""
+
+    robot: str
+    driver: Any
+    driver_info: Any
+    counters: Any
+    keys: Any
+    epoch: Any
+    state: Any
+    paced: bool
+    task_group: Any
+    stopped_since_command: bool
+
+    @property
+    def lease(self) -> Lease | None: ...
+    def log(self, message: str) -> None: ...
+    def wake(self) -> None: ...
+    def publish_progress(self, lease: Lease | None, body: dict[str, Any]) -> None: ...
+    def publish_state(self, *args: Any, **kwargs: Any) -> Any: ...
+    async def stop_arm(self, reason: str) -> bool: ...
 
 
 class TuneService:
     """Edge tunes of one bridge: at most one at a time; outcomes kept until collected."""
 
-    def __init__(self, bridge: "Bridge", jobs_dir: Path | None, recorder: Callable[[Path], Any] | None) -> None:
+    def __init__(self, bridge: BridgeHost, jobs_dir: Path | None, recorder: Callable[[Path], Any] | None) -> None:
         self.bridge = bridge
         self.store = JobStore(jobs_dir)
         self.recorder = recorder
@@ -57,7 +80,7 @@ class TuneService:
         return {"running": self.job.id if self.job else None, "uncollected": pending}
 
     # -- requests ------------------------------------------------------------------
-    async def on_query(self, query: Any, req: TuneRequest, lease: "_Lease", now: float) -> None:
+    async def on_query(self, query: Any, req: TuneRequest, lease: Lease, now: float) -> None:
         """A tune request, parsed and authenticated on arrival (`Bridge._admit_query`)."""
         b = self.bridge
         if lease is not b.lease:  # authenticated for a lease that has ended since
@@ -104,7 +127,7 @@ class TuneService:
             query.reply(b.keys["tune"], chunk, attachment=dumps({"offset": req.offset, "size": len(chunk), "total": total,
                                                                  "running": job.state == "running"}))
 
-    async def _start(self, query: Any, lease: "_Lease", spec: dict[str, Any], reply: Callable[[dict[str, Any]], None]) -> None:
+    async def _start(self, query: Any, lease: Lease, spec: dict[str, Any], reply: Callable[[dict[str, Any]], None]) -> None:
         b = self.bridge
         if self.job is not None:
             b.counters["rejected_busy"] += 1
@@ -121,9 +144,9 @@ class TuneService:
         self.job = job
         self._ended = anyio.Event()
         b.counters["jobs_started"] += 1
-        b._stopped_since_command = True  # the tune commands the robot now, not the holder
+        b.stopped_since_command = True  # the tune commands the robot now, not the holder
         b.log(f"bridge: edge tune {job.id} started for {lease.client!r} (joint {spec.get('joint', 'default')})")
-        b._tg.start_soon(self._run, job, lease)
+        b.task_group.start_soon(self._run, job, lease)
         reply({"job": job.id, "epoch": b.epoch})
 
     async def cancel(self, reason: str, *, wait: bool = False) -> None:
@@ -138,9 +161,9 @@ class TuneService:
                 await self._ended.wait()
 
     # -- the tune ------------------------------------------------------------------
-    async def _run(self, job: Job, lease: "_Lease") -> None:
+    async def _run(self, job: Job, lease: Lease) -> None:
         b = self.bridge
-        assert b._info is not None and b.state is not None
+        assert b.driver_info is not None and b.state is not None
 
         def on_event(ev: ExperimentEvent) -> None:
             job.events += 1
@@ -149,14 +172,14 @@ class TuneService:
             except Exception:  # a lost event is cosmetic; the outcome is kept
                 pass
 
-        driver = EdgeDriver(b.driver, b._info, b.state, b.publish_state, paced=b.paced)
+        driver = EdgeDriver(b.driver, b.driver_info, b.state, b.publish_state, paced=b.paced)
         taps = []
         if self.recorder is not None and job.log_path is not None:
             try:
                 taps.append(self.recorder(job.log_path))
             except Exception as exc:
                 b.log(f"bridge: edge tune {job.id}: not recorded ({exc})")
-        meta = {"command": "edge tune", "robot": b.robot, "job": job.id, "client": job.client, "driver": b._info.name}
+        meta = {"command": "edge tune", "robot": b.robot, "job": job.id, "client": job.client, "driver": b.driver_info.name}
         body: dict[str, Any] | None = None
         try:
             with anyio.CancelScope() as scope:
@@ -164,11 +187,11 @@ class TuneService:
                 try:
                     body = await run_job(driver, job.spec, events=on_event, taps=taps, metadata=meta)
                 except Exception as exc:  # a bug, not the robot: the bridge serves on
-                    body = {"error": {"type": "DriverError", "stopped": await b._stop("edge tune failed"),
+                    body = {"error": {"type": "DriverError", "stopped": await b.stop_arm("edge tune failed"),
                                       "message": f"internal error in the edge tune: {type(exc).__name__}: {exc}"}}
             if body is None:  # cancelled: the engine stopped the arm; make sure, and say so
                 reason = self._cancel_reason or "cancelled"
-                stopped = await b._stop(f"edge tune {job.id} cancelled: {reason}")
+                stopped = await b.stop_arm(f"edge tune {job.id} cancelled: {reason}")
                 body = {"error": {"type": "ExperimentAborted", "stopped": stopped, "message": f"edge tune cancelled: {reason}"}}
         finally:
             if body is None:  # the bridge itself is leaving (its driver is stopped on the way out)

@@ -511,8 +511,8 @@ def from_rosbag(path: str | Path, *, state_topic: str = "/joint_states",
 
 def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None = None) -> dict[str, Any]:
     """Identify P and dP/dω from the record and design the KC PID; a JSON-ready dict."""
-    from urtune.identify import identify_closed_loop, identify_open_loop
-    from urtune.kc import kc_design
+    from urtune.method.identify import identify_closed_loop, identify_open_loop
+    from urtune.method.kc import kc_design
 
     design = dict(rec.design)
     if gm is not None:

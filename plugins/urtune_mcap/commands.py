@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from urtune.context import CommandContext
+from urtune.app.context import CommandContext
 from urtune.errors import ConfigError
 from urtune.files import check_output_dir, check_output_file
 from urtune.inputs import ArgParser, field_type, finite_float

@@ -31,7 +31,7 @@ from urtune.messages import (
     json_schema,
     result_json_schema,
 )
-from urtune.taps import Tap
+from urtune.engine.taps import Tap
 
 from .writer import LeanWriter
 

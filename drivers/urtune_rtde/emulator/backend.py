@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Protocol
 
-from urtune.driver import Driver
+from urtune.engine.driver import Driver
 from urtune.errors import ConfigError
 from urtune.messages import JointCommand, JointState
 
@@ -108,7 +108,7 @@ def make_backend(name: str, options: Mapping[str, Any], rate: float) -> Backend:
         if extra:
             raise ConfigError(f"kinematic backend: unknown options {sorted(extra)}")
         return KinematicBackend(rate, tau=float(options.get("tau", 0.02)))
-    from urtune import registry
+    from urtune.engine import registry
 
     cls = registry.load(registry.DRIVERS, name)
     if not (isinstance(cls, type) and issubclass(cls, Driver)):

@@ -11,11 +11,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .errors import DesignError
-from .margins import Margins, loop_margins
-from .pid import pid_response
-from .survey import FrequencyPicture
-from .validation import step_metrics
+from urtune.errors import DesignError
+from urtune.method.margins import Margins, loop_margins
+from urtune.method.pid import pid_response
+from urtune.method.survey import FrequencyPicture
+from urtune.method.steps import step_metrics
 
 __all__ = ["predicted_margins", "predict_steps", "simulate_steps", "choose_setpoint_weight", "choose_weights",
            "choose_omega", "OmegaChoice"]
@@ -37,7 +37,7 @@ def predicted_margins(picture: FrequencyPicture, kp: float, ti: float, td: float
 def setpoint_path(kp: float, ti: float, td: float, omega: np.ndarray, ts: float, n_filter: float,
                   b: float, c: float = 0.0) -> np.ndarray:
     """C_r(e^{jωTs}) of the PID's reference path (setpoint weights b, c)."""
-    from .pid import setpoint_response
+    from urtune.method.pid import setpoint_response
 
     return np.asarray(setpoint_response(kp, ti, td, omega, period=ts, n_filter=n_filter, b=b, c=c))
 
@@ -98,7 +98,7 @@ def simulate_steps(picture: FrequencyPicture, kp: float, ti: float, td: float, t
     inverse FFT), the PID is `urtune.PID` itself with each (b, c), and the command passes the
     engine's velocity and acceleration limits (the PID tracks what was sent). The robot's own
     controller gets the limited reference. Returns (t, y_default, [y_pid per (b, c)])."""
-    from .pid import PID
+    from urtune.method.pid import PID
 
     n, w = _fft_grid(duration, ts)
     P, _ = picture.response(w)
@@ -183,7 +183,7 @@ def choose_omega(picture: FrequencyPicture, design: Callable[[complex, complex, 
     predict the loop's margins and step response; pick the ω̄ whose design (as it will run)
     meets the margins with the lowest predicted IAE. `screen` (e.g. the ideal-PID design,
     faster) ranks the candidates first; `design` then confirms them best first."""
-    from .verdict import _circle_ms
+    from urtune.method.verdict import _circle_ms
 
     lo, hi = picture.band
     wmin, wmax = max(lo, omega_min), min(hi / 1.5, 0.2 * math.pi / ts)

@@ -106,7 +106,7 @@ def beats_default(validation: dict[str, Any] | None) -> bool | None:
 
 def _circle_ms(gm: float, pm: float) -> float:
     """The sensitivity peak a loop touching the forbidden circle has: 1/(R − |Cc − 1|)."""
-    from .kc import forbidden_circle
+    from urtune.method.kc import forbidden_circle
 
     cc, r = forbidden_circle(gm, pm)
     gap = r - abs(cc - 1.0)

@@ -21,8 +21,8 @@ import shutil
 import time
 from typing import Callable, Sequence, TextIO
 
-from .messages import DriverInfo, ExperimentEvent
-from .spec import STEP_REST, STEP_SETTLE, SURVEY_SECONDS, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
+from urtune.messages import DriverInfo, ExperimentEvent
+from urtune.spec import STEP_REST, STEP_SETTLE, SURVEY_SECONDS, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 
 __all__ = ["Progress", "planned_phases", "planned_seconds", "format_eta"]
 

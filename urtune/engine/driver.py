@@ -21,9 +21,9 @@ import anyio
 import numpy as np
 from pydantic import ConfigDict, ValidationError, model_validator
 
-from .errors import ConfigError, format_validation_error
-from .inputs import InputModel
-from .messages import DriverInfo, JointCommand, JointState
+from urtune.errors import ConfigError, format_validation_error
+from urtune.inputs import InputModel
+from urtune.messages import DriverInfo, JointCommand, JointState
 
 __all__ = ["Driver", "DriverConfig", "format_validation_error", "STOP_HOOKS"]
 

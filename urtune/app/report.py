@@ -31,7 +31,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .export import ROS2_JOINT_NAMES
+from urtune.app.export import ROS2_JOINT_NAMES
 
 __all__ = ["write_report", "write_reports", "bode_data", "nyquist_data", "sine_data", "step_data",
            "controller_response", "fmt", "report_dir_names"]
@@ -116,7 +116,7 @@ def _period(result: Mapping[str, Any]) -> float | None:
 def controller_response(pid: Mapping[str, Any], omega: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """C(jω) and dC/dω of the result's PID (feedback path): the discrete PID as it runs when
     the design was discrete (`pid.period`), the ideal one otherwise; None without gains."""
-    from .pid import ideal_pid_response, pid_response
+    from urtune.method.pid import ideal_pid_response, pid_response
 
     kp, ti, td = (_num(pid.get(k)) for k in ("kp", "ti", "td"))
     if kp is None or ti is None or td is None:
@@ -132,7 +132,7 @@ def controller_response(pid: Mapping[str, Any], omega: np.ndarray) -> tuple[np.n
 
 def _picture(result: Mapping[str, Any]) -> Any:
     """The survey's FrequencyPicture, or None."""
-    from .survey import FrequencyPicture
+    from urtune.method.survey import FrequencyPicture
 
     pic = _get(result, "survey", "picture")
     if not isinstance(pic, Mapping):

@@ -27,8 +27,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .disturbance import fitted_columns
-from .errors import IdentificationError
+from urtune.method.disturbance import fitted_columns
+from urtune.errors import IdentificationError
 
 __all__ = [
     "FrequencyPoint",

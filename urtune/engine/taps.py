@@ -15,9 +15,9 @@ from typing import Any, Callable, Iterable, Mapping
 import anyio
 import numpy as np
 
-from .driver import Driver
-from .errors import DriverError
-from .messages import DriverInfo, ExperimentEvent, JointCommand, JointState, Reference
+from urtune.engine.driver import Driver
+from urtune.errors import DriverError
+from urtune.messages import DriverInfo, ExperimentEvent, JointCommand, JointState, Reference
 
 __all__ = ["Tap", "TapSet", "TappedDriver", "RecordingError"]
 

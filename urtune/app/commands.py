@@ -12,18 +12,18 @@ import anyio
 
 from pydantic import Field, ValidationError
 
-from . import registry
-from .cliio import dump_json, load_toml
-from .context import CommandContext
-from .errors import ConfigError, DesignError
-from .files import read_input_text
-from .inputs import ArgParser, InputModel, field_type, finite_float, format_validation_error, parse_joint_list, shorten
-from .interrupts import interrupted_by
-from .progress import Progress, planned_phases, planned_seconds
-from .spec import Limits, TuneSpec, joint_index, load_spec
-from .summary import format_kc, format_tune, format_validation
-from .export import cmd_export  # noqa: F401  (cli dispatches core commands by name from here)
-from .results import SUMMARY_POINTS, slim_result
+from urtune.engine import registry
+from urtune.app.cliio import dump_json, load_toml
+from urtune.app.context import CommandContext
+from urtune.errors import ConfigError, DesignError
+from urtune.files import read_input_text
+from urtune.inputs import ArgParser, InputModel, field_type, finite_float, format_validation_error, parse_joint_list, shorten
+from urtune.engine.interrupts import interrupted_by
+from urtune.app.progress import Progress, planned_phases, planned_seconds
+from urtune.spec import Limits, TuneSpec, joint_index, load_spec
+from urtune.app.summary import format_kc, format_tune, format_validation
+from urtune.app.export import cmd_export  # noqa: F401  (cli dispatches core commands by name from here)
+from urtune.results import SUMMARY_POINTS, slim_result
 
 __all__ = ["cmd_tune", "cmd_validate", "cmd_kc", "cmd_drivers", "cmd_status", "spec_arguments", "spec_from_args"]
 
@@ -239,7 +239,7 @@ def _write_outputs(ctx: CommandContext, results: list[dict[str, Any]], json_targ
         slim = [slim_result(r, ctx.flags.get("records", RECORDS_DEFAULT)) for r in results]  # the report keeps all
         dump_json(slim[0] if len(slim) == 1 else slim, json_target)
     if report is not None and any("pid" in r for r in results):
-        from .report import write_reports
+        from urtune.app.report import write_reports
 
         ctx.say(f"report: {write_reports(results, report)}")
 
@@ -249,7 +249,7 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
     """Tune each spec in turn on one robot, appending to `results` as each finishes (so a
     later joint's failure loses nothing of the earlier ones); `aborted` receives the
     partial record of a joint that was aborted or interrupted."""
-    from .experiment import tune
+    from urtune.engine.experiment import tune
 
     driver = ctx.make_driver(cfg, record_suffix=label.strip(" []"))
     progress = _progress(ctx, label)
@@ -425,7 +425,7 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
     spec = spec_from_args(ctx, ns, base)[0]
     ctx.driver_config()
     ctx.check_outputs(json=ns.json)  # before anything connects or moves
-    from .experiment import validate
+    from urtune.engine.experiment import validate
 
     aborted: dict[str, Any] = {}
 
@@ -495,14 +495,14 @@ def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
     p.add_argument("--n-filter", type=t("n_filter"), default=10.0, help="derivative filter N (with --period)")
     p.add_argument("--json", metavar="PATH|-", help="write the design as JSON")
     ns = p.parse_args(list(argv))
-    from .kc import kc_design
+    from urtune.method.kc import kc_design
 
     P, dP = _complex(ns.P, "P", nonzero=True), _complex(ns.dP, "dP")
     if ns.period is not None and ns.omega * ns.period >= math.pi:
         raise ConfigError(f"--omega {ns.omega:g} with --period {ns.period:g}: above the Nyquist frequency "
                           f"{math.pi / ns.period:.4g} rad/s")
     if ns.json is not None and ns.json != "-":
-        from .files import check_output_file
+        from urtune.files import check_output_file
 
         check_output_file(ns.json, what="--json")
     try:
@@ -538,7 +538,7 @@ def cmd_drivers(ctx: CommandContext, argv: Sequence[str]) -> int:
 
 def _driver_help(ctx: CommandContext, name: str) -> int:
     """One driver's options: name, type, default, allowed range and one line each."""
-    from .context import WELL_KNOWN_FLAGS
+    from urtune.app.context import WELL_KNOWN_FLAGS
 
     cls, rows = registry.driver_options(name)  # an unknown name: DriverNotFound, exit 2, naming the installed ones
     summary = next((r.summary for r in registry.available(registry.DRIVERS) if r.name == name), "")

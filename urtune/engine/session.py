@@ -12,11 +12,11 @@ from typing import Any, Callable
 import anyio
 import numpy as np
 
-from .disturbance import command_deviation
-from .driver import Driver
-from .errors import SafetyError
-from .messages import ExperimentEvent, JointCommand, JointState, Reference
-from .spec import TuneSpec
+from urtune.method.disturbance import command_deviation
+from urtune.engine.driver import Driver
+from urtune.errors import SafetyError
+from urtune.messages import ExperimentEvent, JointCommand, JointState, Reference
+from urtune.spec import TuneSpec
 
 __all__ = ["Session", "Trace", "Abort", "EventSink"]
 

@@ -24,9 +24,9 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from .context import CommandContext
-from .errors import ConfigError
-from .inputs import ArgParser
+from urtune.app.context import CommandContext
+from urtune.errors import ConfigError
+from urtune.inputs import ArgParser
 
 __all__ = ["cmd_export", "ROS2_JOINT_NAMES", "export_entries", "select", "ros2_controller_response", "to_ros2_yaml", "to_json", "ros2_gains",
            "MAX_RESULT_BYTES", "FORMAT_VERSION"]
@@ -101,7 +101,7 @@ def _picture(r: Mapping[str, Any]) -> Any:
     """The result's measured frequency picture (survey), or None."""
     import numpy as np
 
-    from .survey import FrequencyPicture
+    from urtune.method.survey import FrequencyPicture
 
     pic = (r.get("survey") or {}).get("picture") if isinstance(r.get("survey"), Mapping) else None
     if not isinstance(pic, Mapping):
@@ -122,8 +122,8 @@ def _predicted(r: Mapping[str, Any], e: Mapping[str, Any]) -> dict[str, Any] | N
     (urtune.PID) and as pid_controller runs it: what the export's form costs in margin."""
     import numpy as np
 
-    from .margins import loop_margins
-    from .pid import pid_response
+    from urtune.method.margins import loop_margins
+    from urtune.method.pid import pid_response
 
     pic = _picture(r)
     if pic is None:
@@ -229,7 +229,7 @@ def ros2_controller_response(e: Mapping[str, Any], omega: Any) -> Any:
 
 
 def _tuned_response(e: Mapping[str, Any], omega: float) -> complex:
-    from .pid import pid_response
+    from urtune.method.pid import pid_response
 
     C, _ = pid_response(e["isa"]["kp"], e["isa"]["ti_s"], e["isa"]["td_s"], omega,
                         period=e["period_s"], n_filter=e["n_filter"])
@@ -324,7 +324,7 @@ def to_json(entries: Sequence[Mapping[str, Any]], *, source: str = "", version: 
 
 
 def _load(path: Path) -> Any:
-    from .files import read_input_text
+    from urtune.files import read_input_text
 
     text = read_input_text(path, what="RESULT", limit=MAX_RESULT_BYTES)
     try:
@@ -356,13 +356,13 @@ def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
     if ns.tf_prefix and not re.fullmatch(r"[A-Za-z0-9_/]*", ns.tf_prefix):
         raise ConfigError(f"--tf-prefix {ns.tf_prefix!r}: letters, digits, _ and / only")
     if ns.output is not None and ns.output != "-":
-        from .files import check_output_file
+        from urtune.files import check_output_file
 
         check_output_file(ns.output, what="-o")
     wanted = None
     if ns.joint is not None:
-        from .inputs import parse_joint_list
-        from .spec import joint_index
+        from urtune.inputs import parse_joint_list
+        from urtune.spec import joint_index
 
         wanted = {joint_index(j) + 1 for j in parse_joint_list(ns.joint)}
     data = _load(ns.result)
@@ -373,7 +373,7 @@ def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
         raise ConfigError(f"RESULT {ns.result}: joints tuned at different sample periods "
                           f"({', '.join(f'{t:g} s' for t in periods)}); one controller runs at one rate: "
                           "export them separately with --joint")
-    from . import __version__
+    from urtune import __version__
 
     src = ns.result.name
     text = (to_ros2_yaml(entries, controller=ns.controller, tf_prefix=ns.tf_prefix or "", distro=ns.distro,

@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError
-from .files import read_input_text
+from urtune.errors import ConfigError
+from urtune.files import read_input_text
 
 __all__ = ["dump_json", "load_toml"]
 

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .disturbance import fitted_columns
-from .errors import IdentificationError
+from urtune.method.disturbance import fitted_columns
+from urtune.errors import IdentificationError
 
 __all__ = ["Multisine", "FrequencyPicture", "plan_multisine", "fit_multisine"]
 

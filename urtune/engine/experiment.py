@@ -28,19 +28,20 @@ if sys.version_info < (3, 11):
 import anyio
 import numpy as np
 
-from .driver import Driver
-from .errors import DesignError, DriverError, ExperimentAborted, IdentificationError
-from .identify import FrequencyPoint, identify_closed_loop
-from .kc import PIDDesign, design_uncertainty, kc_design
-from .margins import loop_margins
-from .pid import PID, pid_response
-from .predict import OmegaChoice, choose_omega, choose_weights, predicted_margins
-from .results import TuneResult
-from .session import Abort, EventSink, Session, Trace
-from .spec import STEP_SETTLE, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
-from .survey import FrequencyPicture, Multisine, fit_multisine, plan_multisine
-from .validation import step_test
-from .verdict import judge
+from urtune.engine.driver import Driver
+from urtune.engine.interrupts import interrupted_by
+from urtune.errors import DesignError, DriverError, ExperimentAborted, IdentificationError
+from urtune.method.identify import FrequencyPoint, identify_closed_loop
+from urtune.method.kc import PIDDesign, design_uncertainty, kc_design
+from urtune.method.margins import loop_margins
+from urtune.method.pid import PID, pid_response
+from urtune.method.predict import OmegaChoice, choose_omega, choose_weights, predicted_margins
+from urtune.results import TuneResult
+from urtune.engine.session import Abort, EventSink, Session, Trace
+from urtune.spec import STEP_SETTLE, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
+from urtune.method.survey import FrequencyPicture, Multisine, fit_multisine, plan_multisine
+from urtune.engine.validation import step_test
+from urtune.method.verdict import judge
 
 __all__ = ["tune", "validate", "TuneResult", "EventSink"]
 
@@ -462,7 +463,7 @@ async def _truth(driver: Driver, j: int, omega: float, design: PIDDesign | None,
 
 
 def _version() -> str:
-    from . import __version__
+    from urtune import __version__
 
     return __version__
 
@@ -490,9 +491,8 @@ def _timing_note(timing: dict[str, Any]) -> str | None:
 
 
 def _interrupt_reason(exc: BaseException, stopped: bool) -> str:
-    """'interrupted by SIGTERM; the arm was commanded to stop' (the CLI knows the signal)."""
-    cli = sys.modules.get("urtune.cli")
-    sig = cli.interrupted_by() if cli is not None else ""  # type: ignore[attr-defined]
+    """'interrupted by SIGTERM; the arm was commanded to stop' (the CLI's handler records the signal)."""
+    sig = interrupted_by()
     what = f"interrupted by {sig}" if sig else f"interrupted ({type(exc).__name__})"
     return what + ("; the arm was commanded to stop" if stopped else "; the stop command could not be delivered")
 

@@ -22,13 +22,13 @@ from typing import Any, Optional, Sequence
 
 from pydantic import Field, ValidationError
 
-from . import registry
-from .cliio import dump_json, load_toml
-from .context import CommandContext
-from .errors import ConfigError, DesignError, DriverError, ExperimentAborted, IdentificationError, UrtuneError
-from .inputs import ArgParser, InputModel, format_validation_error, one_line, shorten
-from .interrupts import INTERRUPT as _INTERRUPT
-from .interrupts import interrupted_by
+from urtune.engine import registry
+from urtune.app.cliio import dump_json, load_toml
+from urtune.app.context import CommandContext
+from urtune.errors import ConfigError, DesignError, DriverError, ExperimentAborted, IdentificationError, UrtuneError
+from urtune.inputs import ArgParser, InputModel, format_validation_error, one_line, shorten
+from urtune.engine.interrupts import INTERRUPT as _INTERRUPT
+from urtune.engine.interrupts import interrupted_by
 
 __all__ = ["main", "build_parser", "dump_json", "interrupted_by"]
 
@@ -140,7 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         ns = build_parser().parse_args(argv)
         if ns.version:
-            from . import __version__
+            from urtune import __version__
 
             print(f"urtune {__version__}")
             return 0
@@ -148,7 +148,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ctx = _context(ns, toml)
         ctx.flags["tune_table"] = toml.get("tune", {})
         if ns.command in CORE_COMMANDS:
-            from . import commands
+            from urtune.app import commands
 
             return getattr(commands, f"cmd_{ns.command}")(ctx, ns.args)
         func = registry.load(registry.COMMANDS, ns.command) if registry.find(registry.COMMANDS, ns.command) else None
@@ -247,7 +247,7 @@ def _install_interrupt_handlers() -> dict[int, Any]:
     bridge, the emulator) install their own handlers over these."""
     if threading.current_thread() is not threading.main_thread():
         return {}
-    from .driver import STOP_HOOKS
+    from urtune.engine.driver import STOP_HOOKS
 
     _INTERRUPT.reset()
     if _stop_delivered not in STOP_HOOKS:

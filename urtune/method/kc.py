@@ -27,8 +27,8 @@ from typing import Any, Literal
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
-from .errors import DesignError
-from .pid import ideal_pid_response, pid_response
+from urtune.errors import DesignError
+from urtune.method.pid import ideal_pid_response, pid_response
 
 __all__ = ["PIDDesign", "KCDesignError", "kc_design", "design_uncertainty", "forbidden_circle",
            "degenerate_reason", "THIRD_CONDITIONS"]

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
-from .errors import DriverNotFound
+from urtune.errors import DriverNotFound
 
 __all__ = ["DRIVERS", "PLUGINS", "COMMANDS", "Registered", "OptionDoc", "available", "load", "find", "driver_options"]
 
@@ -168,8 +168,8 @@ def _default_text(info: Any) -> str:
 def driver_options(name: str) -> tuple[Any, list[OptionDoc]]:
     """The driver class registered as `name` (imported now, nothing connected) and its
     options: field name, type, default, allowed range and description, from its Config."""
-    from .driver import Driver
-    from .inputs import allowed
+    from urtune.engine.driver import Driver
+    from urtune.inputs import allowed
 
     cls = load(DRIVERS, name)
     if not (isinstance(cls, type) and issubclass(cls, Driver)):

@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, TextIO
 
-from . import registry
-from .driver import Driver, DriverConfig
-from .errors import ConfigError
-from .files import check_output_dir, check_output_file, same_file
-from .taps import Tap, TapSet, TappedDriver
+from urtune.engine import registry
+from urtune.engine.driver import Driver, DriverConfig
+from urtune.errors import ConfigError
+from urtune.files import check_output_dir, check_output_file, same_file
+from urtune.engine.taps import Tap, TapSet, TappedDriver
 
 __all__ = ["CommandContext", "WELL_KNOWN_FLAGS"]
 

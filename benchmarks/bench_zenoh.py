@@ -265,7 +265,7 @@ def edge_fleet(ns: list[int], rate: int, periods: int, edge: str = "auto") -> li
 
 HOG = "while True: pass"
 #: the emulated arm's options (`--emu-noise off`: noise and Coulomb friction off, as in
-#: tests/test_rtde_interop.py, so the spread left is the transport's and the host's)
+#: tests/drivers/test_rtde_interop.py, so the spread left is the transport's and the host's)
 EMU_OPTS: list[str] = []
 #: under two CPU hogs on a shared 2-core machine the emulator (a Python process at 500 Hz)
 #: takes longer than the defaults to arm its program and now and then pauses a package for

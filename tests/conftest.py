@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -56,3 +57,21 @@ def rel(a, b):
 
 
 __all__ = ["DiscretePlant", "sine", "rel", "math"]
+
+
+@pytest.fixture(scope="module")
+def edge(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """One real-time bridge (lti paced at 500 Hz, lease timeout 0.3 s) with a jobs dir, for the
+    edge tests (zenoh is imported only when a test asks for it)."""
+    from zenoh_support import EDGE_LEASE, bridge_process, endpoint, free_port, raw_session, wait_alive
+
+    jobs = tmp_path_factory.mktemp("jobs")
+    port = free_port()
+    with bridge_process(["--driver", "lti"], "e/rt", "--listen", endpoint(port), "--allow-commands", "--realtime",
+                        "--lease-timeout", str(EDGE_LEASE), "--jobs-dir", str(jobs)) as proc:
+        s = raw_session(connect=(endpoint(port),))
+        try:
+            wait_alive(s, "e/rt")
+            yield {"ep": endpoint(port), "session": s, "jobs": jobs, "proc": proc}
+        finally:
+            s.close()

@@ -1,5 +1,5 @@
 """FROZEN COPY of urtune/kc.py before issue #9 (commit f1b54e0), kept only as a regression
-reference for tests/test_kc_roots.py: where it found a true tangency the new solver must agree.
+reference for tests/method/test_kc_roots.py: where it found a true tangency the new solver must agree.
 
 The KC auto-tuner (paper §3.4): a PID from one frequency point P(jω̄) and its slope.
 

@@ -1,5 +1,5 @@
 """FROZEN COPY of urtune/pid.py before issue #9 (commit f1b54e0): the reference for the
-bit-identity of the default (b = 1, c = 0) PID in tests/test_pid_2dof.py."""
+bit-identity of the default (b = 1, c = 0) PID in tests/method/test_pid_2dof.py."""
 
 from __future__ import annotations
 

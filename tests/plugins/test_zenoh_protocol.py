@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from test_zenoh_support import free_port
+from zenoh_support import free_port
 from urtune.app.cli import main
 from urtune.errors import ConfigError, DriverError
 from urtune_wire.keys import is_pattern, key, robot_from_key, validate_robot

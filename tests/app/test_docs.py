@@ -6,7 +6,7 @@ from pathlib import Path
 import anyio
 import pytest
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "drivers.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "drivers.md"
 
 
 def test_minimal_driver_example_runs():
@@ -49,7 +49,7 @@ import contextlib  # noqa: E402
 import io  # noqa: E402
 import shlex  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
 METHOD = ROOT / "docs" / "method.md"
 CLI = ROOT / "docs" / "cli.md"

@@ -3,7 +3,6 @@ slim levels; and a clean core (no import cycles, light schema modules, py.typed)
 
 from __future__ import annotations
 
-import ast
 import copy
 import inspect
 import json
@@ -22,7 +21,7 @@ from urtune.results import SUMMARY_POINTS, Records, TuneResult, Validation, Verd
 
 from result_shape import shape
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MAIN_SHAPE = json.loads((ROOT / "tests" / "data" / "result_shape_main.json").read_text(encoding="utf-8"))
 
 

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from test_zenoh_support import bridge_process, endpoint, free_port, raw_session, status, wait_alive
+from zenoh_support import bridge_process, endpoint, free_port, raw_session, status, wait_alive
 from urtune.app.cli import main
 from urtune.messages import JointCommand
 

@@ -85,3 +85,13 @@ def bridge_process(driver_args: list[str], robot: str, *bridge_args: str, check:
                 proc.wait()
         if proc.stderr:
             proc.stderr.close()
+
+
+#: The real-time edge bridge's lease timeout, s.
+EDGE_LEASE = 0.3
+
+
+def start_station(ep: str, *tune_args: str, robot: str = "e/rt") -> subprocess.Popen[str]:
+    return subprocess.Popen(cli("--driver", "zenoh", "--robot", robot, "--connect", ep, "tune", *tune_args),
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})

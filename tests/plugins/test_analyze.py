@@ -214,7 +214,7 @@ def test_analyze_an_rtde_session_recorded_against_the_emulator(tmp_path):
     identification and design the engine made on the robot."""
     import subprocess
 
-    from test_rtde_interop import URTUNE, Emulate
+    from emulator_support import URTUNE, Emulate
     from urtune_mcap.log import SessionLog
 
     host = "127.0.0.9"

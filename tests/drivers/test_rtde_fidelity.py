@@ -25,7 +25,7 @@ from urtune_rtde.client import RtdeClient
 from urtune_rtde.emulator import Emulator, KinematicBackend
 
 URTUNE = [sys.executable, "-m", "urtune"]
-DATA = Path(__file__).parent / "data" / "ursim58_primary.hex"
+DATA = Path(__file__).resolve().parents[1] / "data" / "ursim58_primary.hex"
 
 
 def _capture(name: str) -> bytes:
@@ -258,7 +258,7 @@ def test_arming_at_grace_zero_is_race_free():
 @pytest.fixture(scope="module")
 def ur_emulator(tmp_path_factory):
     pytest.importorskip("rtde_io")
-    from test_rtde_interop import Emulate  # `urtune emulate` in a subprocess, default RTDE and dashboard ports
+    from emulator_support import Emulate  # `urtune emulate` in a subprocess, default RTDE and dashboard ports
 
     emu = Emulate(tmp_path_factory.mktemp("emu"), "127.0.0.76", args=("--backend", "kinematic"))
     yield "127.0.0.76"

@@ -13,9 +13,7 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
-import subprocess
 import threading
 import time
 from pathlib import Path
@@ -24,35 +22,14 @@ from typing import Any
 import anyio
 import pytest
 
-from test_zenoh_support import PY, ROOT, bridge_process, cli, endpoint, free_port, raw_session, status, wait_alive
+from zenoh_support import EDGE_LEASE, bridge_process, endpoint, free_port, raw_session, start_station, status, wait_alive
 from urtune.app.cli import main
 from urtune.spec import TuneSpec
 from urtune_zenoh import ZenohDriver
 
 LTI = ["--driver", "lti"]
-LEASE = 0.3
+LEASE = EDGE_LEASE
 QUICK = ("--periods", "6", "--step", "0")
-
-
-@pytest.fixture(scope="module")
-def edge(tmp_path_factory: pytest.TempPathFactory) -> Any:
-    """One real-time bridge (lti paced at 500 Hz, lease timeout 0.3 s) with a jobs dir."""
-    jobs = tmp_path_factory.mktemp("jobs")
-    port = free_port()
-    with bridge_process(LTI, "e/rt", "--listen", endpoint(port), "--allow-commands", "--realtime",
-                        "--lease-timeout", str(LEASE), "--jobs-dir", str(jobs)) as proc:
-        s = raw_session(connect=(endpoint(port),))
-        try:
-            wait_alive(s, "e/rt")
-            yield {"ep": endpoint(port), "session": s, "jobs": jobs, "proc": proc}
-        finally:
-            s.close()
-
-
-def _station(ep: str, *tune_args: str, robot: str = "e/rt") -> subprocess.Popen[str]:
-    return subprocess.Popen(cli("--driver", "zenoh", "--robot", robot, "--connect", ep, "tune", *tune_args),
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
 
 class _Watch:
@@ -157,13 +134,13 @@ def test_lockstep_bridge_tuned_at_the_edge_is_byte_identical(tmp_path: Path) -> 
 
 def test_a_vanished_station_makes_the_edge_stop_the_arm_within_the_lease_timeout(edge: Any) -> None:
     watch = _Watch(edge["session"], "e/rt")
-    station = _station(edge["ep"], "--periods", "40")
+    station = start_station(edge["ep"], "--periods", "40")
     try:
         watch.wait_phase("sine")
         time.sleep(0.5)  # well into the sine
         station.send_signal(signal.SIGKILL)
         station.wait()
-        t_kill, wall_kill = time.monotonic(), time.time()
+        wall_kill = time.time()
         time.sleep(LEASE + 0.7)
     finally:
         if station.poll() is None:
@@ -187,7 +164,7 @@ def test_a_vanished_station_makes_the_edge_stop_the_arm_within_the_lease_timeout
 
 def test_ctrl_c_at_the_station_stops_the_run_at_the_edge(edge: Any) -> None:
     watch = _Watch(edge["session"], "e/rt")
-    station = _station(edge["ep"], "--periods", "40")
+    station = start_station(edge["ep"], "--periods", "40")
     try:
         watch.wait_phase("sine")
         time.sleep(0.3)
@@ -222,7 +199,7 @@ def test_a_vanished_edge_is_reported_at_the_station(tmp_path: Path) -> None:
                             "--jobs-dir", str(tmp_path / "jobs")) as bridge:
             wait_alive(s, "e/doomed")
             watch = _Watch(s, "e/doomed")
-            station = _station(endpoint(port), "--periods", "40", robot="e/doomed")
+            station = start_station(endpoint(port), "--periods", "40", robot="e/doomed")
             try:
                 watch.wait_phase("sine")
                 bridge.send_signal(signal.SIGKILL)
@@ -287,7 +264,7 @@ def test_rtde_robot_tuned_through_its_bridge_at_the_edge(tmp_path: Path) -> None
     """The real-robot path end to end: `urtune emulate` as the robot, an RTDE bridge next to
     it, a station tuning through zenoh. Noise and Coulomb friction off (as in
     test_rtde_interop), so the truth is the simulator's own tune with the same options."""
-    from test_rtde_interop import Emulate
+    from emulator_support import Emulate
 
     opts = ["-o", "noise_std=0", "-o", "coulomb=0"]
     emu = Emulate(tmp_path, "127.0.0.52", *opts, args=("--grace", "5"))

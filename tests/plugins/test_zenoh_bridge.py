@@ -14,7 +14,7 @@ from typing import Any
 import anyio
 import pytest
 
-from test_zenoh_support import PY, ROOT, bridge_process, endpoint, free_port, get_json, raw_session, status, wait_alive
+from zenoh_support import PY, ROOT, bridge_process, endpoint, free_port, get_json, raw_session, status, wait_alive
 from urtune.errors import DriverError, ExperimentAborted
 from urtune.messages import JointCommand
 from urtune_wire.auth import AuthTag

@@ -120,7 +120,7 @@ def test_a_spec_file_may_name_a_pose(tmp_path):
 
 
 def test_status_of_a_real_robot_records_nothing_unless_asked(tmp_path, monkeypatch):
-    from test_real_robot_guard import RealLti
+    from robot_support import RealLti
 
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path))
 

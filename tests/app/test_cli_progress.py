@@ -156,7 +156,7 @@ class _Prompted(io.StringIO):
 
 
 def test_a_multi_joint_run_on_a_real_robot_asks_once(tmp_path, monkeypatch):
-    from test_real_robot_guard import MOVED, RealLti
+    from robot_support import MOVED, RealLti
 
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path))
     quick = ["--omega", "30", "--periods", "6", "--step", "0"]
@@ -189,11 +189,11 @@ def test_a_multi_joint_run_on_a_real_robot_asks_once(tmp_path, monkeypatch):
 
 # -- remote and fleet tunes: the station shows the progress -------------------------------
 
-from test_zenoh_edge import _station, edge  # noqa: E402,F401  (the real-time edge bridge fixture)
+from zenoh_support import start_station  # noqa: E402
 
 
 def test_an_edge_tune_shows_its_progress_at_the_station_as_it_runs(edge):  # noqa: F811
-    station = _station(edge["ep"], "--periods", "6", "--step", "0")
+    station = start_station(edge["ep"], "--periods", "6", "--step", "0")
     seen: list[tuple[float, str, bool]] = []
     assert station.stderr is not None
     for line in station.stderr:
@@ -213,7 +213,7 @@ def test_an_edge_tune_shows_its_progress_at_the_station_as_it_runs(edge):  # noq
 def test_a_fleet_tune_labels_each_robots_lines(tmp_path, capsys):
     import contextlib
 
-    from test_zenoh_support import bridge_process, endpoint, free_port, raw_session, wait_alive
+    from zenoh_support import bridge_process, endpoint, free_port, raw_session, wait_alive
     from urtune.app.cli import main
 
     router_port = free_port()

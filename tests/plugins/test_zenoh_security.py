@@ -14,7 +14,7 @@ from typing import Any
 import anyio
 import pytest
 
-from test_zenoh_support import ROOT, bridge_process, endpoint, free_port, get_json
+from zenoh_support import ROOT, bridge_process, endpoint, free_port, get_json
 from urtune.errors import DriverError
 from urtune.messages import JointCommand, JointState
 from urtune_wire.session import SessionOptions, open_session

@@ -124,8 +124,8 @@ def test_aborted_run_keeps_the_partial_record(tmp_path, capsys):
 def test_core_imports_no_driver_or_plugin():
     import pathlib
 
-    core = pathlib.Path(__file__).resolve().parents[1] / "urtune"
-    for f in core.glob("*.py"):
+    core = pathlib.Path(__file__).resolve().parents[2] / "urtune"
+    for f in core.rglob("*.py"):
         text = f.read_text()
         assert "import urtune_" not in text and "from urtune_" not in text, f.name
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from test_zenoh_support import bridge_process, endpoint, free_port, raw_session, wait_alive
+from zenoh_support import bridge_process, endpoint, free_port, raw_session, wait_alive
 from urtune.app.cli import main
 
 

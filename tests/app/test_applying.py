@@ -17,7 +17,7 @@ import pytest
 
 from urtune.app.cli import main
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "applying.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "applying.md"
 
 
 def python_blocks() -> list[str]:

@@ -86,7 +86,7 @@ def choose_setpoint_weight(picture: FrequencyPicture, kp: float, ti: float, td: 
     t, y_def, ys = predict_steps(picture, kp, ti, td, ts, n_filter, duration, bs)
     m_def = step_metrics(t, y_def, 1.0, 0.0)
     rows = [step_metrics(t, y, 1.0, 0.0) for y in ys]
-    k, why = _pick(rows, m_def)
+    k, why = _pick(rows, m_def, [(float(b), 0.0) for b in bs])
     return {"b": float(bs[k]), "c": 0.0, "reason": why,
             "predicted": {"default": m_def, "pid": rows[k], "pid_b1": rows[-1]}}
 
@@ -131,31 +131,47 @@ def choose_weights(picture: FrequencyPicture, kp: float, ti: float, td: float, t
     """Setpoint weights (b, c) from steps simulated as they will run (`simulate_steps`, the
     validation's step size and the engine's limits, in units of the step): the lowest IAE
     with less overshoot than the robot's own controller when that is still clearly faster,
-    else the lowest IAE within 3 points of its overshoot, else the least overshoot. b and c
-    shape only the response to the reference, so the margins stay as designed."""
+    else the lowest IAE within 3 points of its overshoot, else the least overshoot; a tie
+    (within `TIE`) goes to the smallest c, then the largest b. b and c shape only the response
+    to the reference, so the margins stay as designed."""
     grid = [(round(b, 2), c) for c in (0.0, 0.25, 0.5, 0.75, 1.0) for b in np.linspace(0.0, 1.0, 21)]
     s = max(step, 1e-3)
     t, y_def, ys = simulate_steps(picture, kp, ti, td, ts, n_filter, duration, grid, v_limit / s, a_limit * ts / s)
     m_def = step_metrics(t, y_def, 1.0, 0.0)
     rows = [step_metrics(t, y, 1.0, 0.0) for y in ys]
-    k, why = _pick(rows, m_def)
+    k, why = _pick(rows, m_def, grid)
     b, c = grid[k]
     return {"b": float(b), "c": float(c), "reason": why, "predicted": {"default": m_def, "pid": rows[k]}}
 
 
-def _pick(rows: list[dict[str, Any]], m_def: dict[str, Any]) -> tuple[int, str]:
-    """The row the weight rule picks (see `choose_weights`) and why."""
+#: Two predicted figures closer than this (relative) are a tie: the step simulations of weights
+#: the limits make equivalent (a c whose kick the velocity clamp cuts off) differ only in the
+#: last bits, which a different numpy/scipy build decides differently.
+TIE = 1e-6
+
+
+def _simplest(candidates: list[int], grid: list[tuple[float, float]], value: Callable[[int], float]) -> int:
+    """The candidate with the least `value`; among those within `TIE` of it (a tie), the
+    simplest weights: the smallest c (no derivative of the reference), then the largest b."""
+    best = min(value(i) for i in candidates)
+    tied = [i for i in candidates if value(i) <= best + TIE * max(abs(best), 1e-12)]
+    return min(tied, key=lambda i: (grid[i][1], -grid[i][0]))
+
+
+def _pick(rows: list[dict[str, Any]], m_def: dict[str, Any], grid: list[tuple[float, float]]) -> tuple[int, str]:
+    """The row the weight rule picks (see `choose_weights`) and why; near-equal rows are
+    decided by `_simplest`, never by the last bit of the arithmetic."""
     own = m_def["overshoot_pct"] or 0.0
     iae_def = m_def["iae"] or math.inf
     # a margin of 1.5 points below the robot's own: the measured step reads a little above
     tiers = ((max(own - 1.5, 1.0), 0.92 * iae_def, "overshoot below the robot's own, IAE at most 92 % of its"),
              (own + 3.0, math.inf, "overshoot at most 3 points above the robot's own"))
     for os_lim, iae_lim, what in tiers:
-        ok = [i for i, r in enumerate(rows) if r["iae"] is not None and (r["overshoot_pct"] or 0.0) <= os_lim
-              and r["iae"] <= iae_lim]
+        ok = [i for i, r in enumerate(rows) if r["iae"] is not None and (r["overshoot_pct"] or 0.0) <= os_lim + TIE
+              and r["iae"] <= iae_lim * (1 + TIE)]
         if ok:
-            return min(ok, key=lambda i: rows[i]["iae"]), f"lowest predicted IAE with {what}"
-    k = min(range(len(rows)), key=lambda i: rows[i]["overshoot_pct"] or 0.0)
+            return _simplest(ok, grid, lambda i: rows[i]["iae"]), f"lowest predicted IAE with {what}"
+    k = _simplest(list(range(len(rows))), grid, lambda i: rows[i]["overshoot_pct"] or 0.0)
     return k, "no weights keep the overshoot within 3 points of the robot's own; the least overshoot"
 
 

@@ -212,9 +212,9 @@ def fleet(ns: list[int], driver: str, periods: int) -> list[dict[str, Any]]:
 STATION = """
 import json, sys, time
 import numpy, scipy.signal, pydantic, zenoh
-import urtune.app.cli, urtune.experiment, urtune.identify, urtune_zenoh, urtune_bridge.bridge
+import urtune.app.cli, urtune.engine.experiment, urtune.method.identify, urtune_zenoh, urtune_bridge.bridge
 c0, w0 = time.process_time(), time.perf_counter()
-rc = urtune.cli.main(sys.argv[2:])
+rc = urtune.app.cli.main(sys.argv[2:])
 cpu, wall = time.process_time() - c0, time.perf_counter() - w0
 with open(sys.argv[1], "w") as fh:
     json.dump({"rc": rc, "cpu_s": cpu, "wall_s": wall}, fh)

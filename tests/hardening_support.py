@@ -78,7 +78,7 @@ class Run:
 
 
 def run_main(argv: list[str]) -> Run:
-    """`urtune.cli.main(argv)` in this process, streams captured."""
+    """`urtune.app.cli.main(argv)` in this process, streams captured."""
     from urtune.app.cli import main
 
     out, err = io.StringIO(), io.StringIO()

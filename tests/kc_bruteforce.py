@@ -1,7 +1,7 @@
 """An independent brute-force KC tangency scan for the tests: every α on a fine grid, the
 PID from the closed-form ideal solution or (discrete) from a log-grid scan of its free time
 constant refined by bisection, and the tangency angle's sign changes. Slow and simple; shares
-no code with urtune.kc."""
+no code with urtune.method.kc."""
 
 from __future__ import annotations
 

@@ -12,7 +12,7 @@ root of the angle between dL/dω and the circle's tangent, refined continuously 
 than on the paper's 1° grid).
 
 With `period` given, the PID is designed with the frequency response of the discrete
-controller as it will run (`urtune.pid.pid_response`, derivative filter N).
+controller as it will run (`urtune.method.pid.pid_response`, derivative filter N).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Edge execution: run the experiment next to the robot, on the bridge's own driver.
 
-The station sends a TuneSpec; the bridge runs `urtune.experiment.tune` — the very
+The station sends a TuneSpec; the bridge runs `urtune.engine.experiment.tune` — the very
 coroutine a local `urtune tune` runs — against its driver at the robot's rate, streams
 the events back, records the session log on the bridge host, and keeps the outcome (the
 TuneResult JSON, or the error with its partial record) until collected. `urtune_wire.errors`

@@ -179,7 +179,7 @@ def test_missing_parts_are_tolerated(tmp_path):
 
 
 def test_report_imports_matplotlib_only_when_called():
-    code = "import sys, urtune.report; assert 'matplotlib' not in sys.modules"
+    code = "import sys, urtune.app.report; assert 'matplotlib' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
 
 

@@ -77,7 +77,7 @@ def test_predicted_steps_match_scipy_and_python_control(plant):
     tt, y_def, ys = predict_steps(pic, kp, ti, td, TS, nf, 1.0, np.array([1.0]))
     ref = signal.lfilter(plant.b, plant.a, np.ones(tt.size))
     assert np.max(np.abs(y_def - ref)) < 0.04  # the picture below its lowest tone is interpolated
-    # the discrete PID of urtune.pid as a transfer function, built here from its formulas
+    # the discrete PID of urtune.method.pid as a transfer function, built here from its formulas
     beta = td / (td + nf * TS)
     g = td * nf / (td + nf * TS)
     integ = control.tf([TS / ti, 0.0], [1.0, -1.0], TS)  # (Ts/Ti)·z/(z − 1)

@@ -10,7 +10,7 @@ __all__ = ["Interrupt", "INTERRUPT", "interrupted_by"]
 
 class Interrupt:
     """What the interrupt handler knows: which signal came, how often, and when the arm's
-    stop was delivered (drivers report it through `urtune.driver.STOP_HOOKS`)."""
+    stop was delivered (drivers report it through `urtune.engine.driver.STOP_HOOKS`)."""
 
     def __init__(self) -> None:
         self.name = ""

@@ -234,7 +234,7 @@ def fit_single_sine(
 
     `disturbance` (per sample of the record, 0 where on time) is how far the input the
     system actually ran differed from the recorded one — a real-time robot that ran an older
-    command because the new one came late (`urtune.disturbance.command_deviation`). Its
+    command because the new one came late (`urtune.method.disturbance.command_deviation`). Its
     response is fitted with Laguerre columns beside the sines (urtune/disturbance.py), so it
     is taken out of the fit, the quiet-block test and the transient sum; a late sample
     inside the transient sum (n < K) still makes the slope unusable, which `slope_disturbed`

@@ -15,7 +15,7 @@ When no acceptable tangency exists the design fails with `KCDesignError`, whose
 P(ω̄ + δ) ≈ P + dP/dω·δ): the tuner never returns a silent best-effort design.
 
 With `period` given, the PID is designed with the frequency response of the discrete
-controller as it will run (`urtune.pid.pid_response`, derivative filter N).
+controller as it will run (`urtune.method.pid.pid_response`, derivative filter N).
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any, ClassVar, Mapping
+from typing import Any, ClassVar, Literal, Mapping, cast, get_args
 
 __all__ = [
     "JointState",
@@ -28,11 +28,22 @@ __all__ = [
     "load_object",
     "CHANNELS",
     "UR_JOINT_NAMES",
+    "Capability",
+    "CAPABILITIES",
     "ROBOT_MODES",
     "SAFETY_MODES",
 ]
 
 UR_JOINT_NAMES: tuple[str, ...] = ("base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3")
+
+#: What a driver can declare about itself (`DriverInfo.capabilities`), a closed set:
+#: "virtual_time" runs as fast as the engine asks, deterministic (a zenoh bridge serves it
+#: lock-step); "truth" has `true_response` (the exact P and dP/dω, for comparison only);
+#: "real_robot" moves real hardware (confirm first, record by default); "replay" answers
+#: from a log; "linear" an exactly linear plant (no friction: the tests need no travel
+#: offset); "sim" the Pinocchio simulator (informative: the engine does not branch on it).
+Capability = Literal["virtual_time", "truth", "real_robot", "replay", "linear", "sim"]
+CAPABILITIES: frozenset[str] = frozenset(get_args(Capability))
 
 #: Robot modes a driver may report; only "running" allows motion.
 ROBOT_MODES: tuple[str, ...] = (
@@ -263,10 +274,8 @@ class JointLimits(_Json):
 class DriverInfo(_Json):
     """What a driver is: name, joints, sample period, limits and capabilities.
 
-    Capabilities are free-form strings; the engine knows: "virtual_time" (runs as fast as
-    the engine asks, deterministic), "truth" (has `true_response`), "real_robot" (moves
-    real hardware: confirm first, record by default), "replay" (answers from a log),
-    "linear" (an exactly linear plant: no friction, so the tests need no travel offset).
+    Capabilities are a closed set (`Capability`, `CAPABILITIES`): an unknown one is a
+    `MessageError` when the info is built, so a typo never silently turns a feature off.
     """
 
     KIND: ClassVar[str] = "urtune.DriverInfo"
@@ -274,7 +283,7 @@ class DriverInfo(_Json):
     joint_names: tuple[str, ...]
     period: float
     limits: JointLimits
-    capabilities: tuple[str, ...] = ()
+    capabilities: tuple[Capability, ...] = ()
     model: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -282,7 +291,16 @@ class DriverInfo(_Json):
     def n_joints(self) -> int:
         return len(self.joint_names)
 
-    def has(self, capability: str) -> bool:
+    def __post_init__(self) -> None:
+        unknown = [c for c in self.capabilities if c not in CAPABILITIES]
+        if unknown:
+            raise MessageError(f"capabilities: unknown {', '.join(map(repr, unknown))}; "
+                               f"allowed: {', '.join(sorted(CAPABILITIES))}")
+
+    def has(self, capability: Capability) -> bool:
+        """Whether the driver declared `capability` (one of `CAPABILITIES`)."""
+        if capability not in CAPABILITIES:
+            raise ValueError(f"unknown capability {capability!r}; allowed: {', '.join(sorted(CAPABILITIES))}")
         return capability in self.capabilities
 
     @classmethod
@@ -300,7 +318,7 @@ class DriverInfo(_Json):
                 raise MessageError("extra: expected an object")
             return cls(
                 str(d["name"]), tuple(names), _number("period", d["period"]),
-                JointLimits.from_json(d["limits"]), tuple(caps), str(d.get("model", "")), dict(extra),
+                JointLimits.from_json(d["limits"]), cast("tuple[Capability, ...]", tuple(caps)), str(d.get("model", "")), dict(extra),
             )
         except KeyError as exc:
             raise MessageError(f"{cls.KIND}: missing field {exc.args[0]!r}") from None
@@ -366,7 +384,7 @@ _SCHEMAS[DriverInfo] = {
         "joint_names": {"type": "array", "items": {"type": "string"}},
         "period": {"type": "number", "description": "sample period, s"},
         "limits": _SCHEMAS[JointLimits],
-        "capabilities": {"type": "array", "items": {"type": "string"}},
+        "capabilities": {"type": "array", "items": {"type": "string", "enum": sorted(CAPABILITIES)}},
         "model": {"type": "string"},
         "extra": {"type": "object"},
     },

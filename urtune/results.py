@@ -119,7 +119,7 @@ class DriverRecord(Section):
     joint_names: list[str] = Field(description="the arm's joint names, base first")
     period: float = Field(description="controller sample period Ts, s")
     limits: JointLimitsRecord = Field(description="the driver's hard limits")
-    capabilities: list[str] = Field(description="virtual_time, truth, real_robot, replay, linear, ...")
+    capabilities: list[str] = Field(description="what the driver declared: virtual_time, truth, real_robot, replay, linear, sim (urtune.messages.CAPABILITIES)")
     model: str = Field(description="robot model (e.g. ur10)")
     extra: dict[str, Any] = Field(description="driver-specific details (open-ended)")
 

@@ -5,7 +5,7 @@
 
 - **real-time robots** (a real arm, or a driver served `--realtime`): the experiment runs
   *next to the robot*, on the bridge (`tune_at_edge`, used by `urtune tune` through
-  `remote_tune`); the station sends the TuneSpec, watches the events and receives the
+  `remote_tuner()`: the driver is a `urtune.engine.driver.RemoteTuner`); the station sends the TuneSpec, watches the events and receives the
   TuneResult. A 500 Hz loop never crosses the network.
 - **virtual-time robots** (sim, lti, replay; a lock-step bridge): the station drives the
   robot cycle by cycle; a `write()` is held until the next `read()`, which sends it tagged
@@ -341,11 +341,11 @@ class ZenohDriver(Driver):
         mode = self.config.edge
         return mode == "always" or (mode == "auto" and not self.lockstep)
 
-    @property
-    def remote_tune(self) -> Callable[..., Any] | None:
-        """How `urtune tune` runs a tune of this robot: on the bridge (`tune_at_edge`), or
-        None to drive it cycle by cycle from here (virtual-time robots, exactly)."""
-        return self.tune_at_edge if self.uses_edge else None
+    def remote_tuner(self) -> "ZenohDriver | None":
+        """How `urtune tune` runs a tune of this robot: on the bridge (this driver's
+        `tune_at_edge`), or None to drive it cycle by cycle from here (virtual-time robots,
+        exactly)."""
+        return self if self.uses_edge else None
 
     async def tune_at_edge(self, spec: Any, *, events: Callable[[Any], None] | None = None, taps: Any = None) -> Any:
         """Run `urtune.tune(spec)` on the bridge, next to the robot; the TuneResult, or the

@@ -73,6 +73,9 @@ class EdgeDriver(Driver):
     async def true_response(self, joint: int, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return await self.inner.true_response(joint, omega)
 
+    def stats(self) -> dict[str, Any] | None:
+        return self.inner.stats()
+
 
 async def run_job(driver: EdgeDriver, spec_data: Mapping[str, Any], *, events: Callable[[ExperimentEvent], None],
                   taps: list[Tap], metadata: Mapping[str, str]) -> dict[str, Any]:

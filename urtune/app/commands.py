@@ -266,10 +266,10 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
                            virtual=info.has("virtual_time"))
             # a robot that runs the experiment next to itself (a real-time robot behind a
             # zenoh bridge) is given the spec; any other is driven from here
-            remote = getattr(driver, "remote_tune", None)
+            remote = driver.remote_tuner()
             try:
                 if remote is not None:
-                    res = await remote(spec, events=progress, taps=getattr(driver, "taps", None))
+                    res = await remote.tune_at_edge(spec, events=progress, taps=driver.taps)
                 else:
                     res = await tune(driver, spec, events=progress,
                                      on_abort=aborted.update if aborted is not None else None)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import abc
 import types
 import typing
-from typing import Any, Callable, ClassVar, Mapping
+from typing import TYPE_CHECKING, Any, Callable, ClassVar, Mapping, Protocol, runtime_checkable
 
 import anyio
 import numpy as np
@@ -25,7 +25,12 @@ from urtune.errors import ConfigError, format_validation_error
 from urtune.inputs import InputModel
 from urtune.messages import DriverInfo, JointCommand, JointState
 
-__all__ = ["Driver", "DriverConfig", "format_validation_error", "STOP_HOOKS"]
+if TYPE_CHECKING:  # the engine's taps import this module
+    from urtune.engine.taps import TapSet
+    from urtune.results import TuneResult
+    from urtune.spec import TuneSpec
+
+__all__ = ["Driver", "DriverConfig", "RemoteTuner", "format_validation_error", "STOP_HOOKS"]
 
 #: Called (no arguments) each time a driver's shielded stop on exit has run: the CLI's
 #: interrupt watchdog counts its grace period from there.
@@ -70,12 +75,30 @@ class DriverConfig(InputModel):
             raise ConfigError(format_validation_error(exc, prefix=where, model=cls)) from None
 
 
+@runtime_checkable
+class RemoteTuner(Protocol):
+    """A driver that runs the whole tune at the edge, next to the robot (the zenoh driver
+    of a real-time robot: a 500 Hz loop never crosses the network). `urtune tune` hands it
+    the spec instead of driving the robot cycle by cycle (`Driver.remote_tuner`)."""
+
+    async def tune_at_edge(self, spec: "TuneSpec", *, events: Callable[[Any], None] | None = None,
+                           taps: "TapSet | None" = None) -> "TuneResult":
+        """Run `urtune.tune(spec)` where the robot is; the TuneResult, or the engine's error."""
+        ...
+
+
 class Driver(abc.ABC):
     """Base class of every driver. Subclasses set `name` and `Config` and implement
-    `connect`, `read`, `write`, `stop` and `close`; `info` is valid after `connect`."""
+    `connect`, `read`, `write`, `stop` and `close`; `info` is valid after `connect`. The
+    optional members below have defaults that mean "not supported"; a wrapping driver
+    (`TappedDriver`, the bridge's edge driver) forwards them to the driver it wraps."""
 
     name: ClassVar[str] = "driver"
     Config: ClassVar[type[DriverConfig]] = DriverConfig
+
+    #: The taps watching this driver (a `TappedDriver` sets its own; the engine reports
+    #: references, events and the result to them). None: nobody is watching.
+    taps: "TapSet | None" = None
 
     def __init__(self, config: DriverConfig | Mapping[str, Any] | None = None, **options: Any) -> None:
         if config is None or isinstance(config, Mapping):
@@ -122,6 +145,16 @@ class Driver(abc.ABC):
         """TuneSpec fields this driver recommends (the replay driver: the recorded spec)."""
         return None
 
+    def stats(self) -> dict[str, Any] | None:
+        """The driver's own counters for the result's `timing.driver` (the RTDE driver:
+        latency, missed cycles, packages); None: it keeps none."""
+        return None
+
+    def remote_tuner(self) -> RemoteTuner | None:
+        """Who runs a tune of this robot at the edge (see `RemoteTuner`), or None to be
+        driven cycle by cycle from here (every driver but a zenoh robot in real time)."""
+        return None
+
     @classmethod
     async def expand(cls, config: DriverConfig) -> list[DriverConfig]:
         """One config per robot the config names. A fleet driver (zenoh with a wildcard
@@ -146,7 +179,3 @@ class Driver(abc.ABC):
                 for hook in list(STOP_HOOKS):
                     hook()
                 await self.close()
-
-    def zero_command(self, t: float) -> JointCommand:
-        """A command that holds every joint (zero velocity)."""
-        return JointCommand(t, (0.0,) * self.info.n_joints)

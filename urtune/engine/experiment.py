@@ -473,12 +473,12 @@ def _timing(sess: Session, driver: Driver) -> dict[str, Any]:
     timing = sess.timing()
     if not timing:
         return {}
-    stats = getattr(driver, "stats", None) or getattr(getattr(driver, "inner", None), "stats", None)
-    if callable(stats):
-        try:
-            timing["driver"] = stats()
-        except Exception as exc:  # diagnostics only: never fail a run for them
-            timing["driver"] = {"error": str(exc)}
+    try:
+        stats = driver.stats()
+    except Exception as exc:  # diagnostics only: never fail a run for them
+        stats = {"error": str(exc)}
+    if stats is not None:
+        timing["driver"] = stats
     return timing
 
 

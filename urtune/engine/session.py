@@ -76,7 +76,7 @@ class Session:
         self.ts = self.info.period
         self.n = self.info.n_joints
         self.sink = events
-        self.taps = getattr(driver, "taps", None)
+        self.taps = driver.taps
         self.limits = spec.effective_limits(self.info)
         self.events: list[dict[str, Any]] = []
         self.traces: dict[str, Trace] = {}

@@ -15,7 +15,7 @@ from typing import Any, Callable, Iterable, Mapping
 import anyio
 import numpy as np
 
-from urtune.engine.driver import Driver
+from urtune.engine.driver import Driver, RemoteTuner
 from urtune.errors import DriverError
 from urtune.messages import DriverInfo, ExperimentEvent, JointCommand, JointState, Reference
 
@@ -171,6 +171,12 @@ class TappedDriver(Driver):
 
     def suggested_spec(self) -> dict[str, Any] | None:
         return self.inner.suggested_spec()
+
+    def stats(self) -> dict[str, Any] | None:
+        return self.inner.stats()
+
+    def remote_tuner(self) -> RemoteTuner | None:
+        return self.inner.remote_tuner()
 
     def __getattr__(self, item: str) -> Any:
         # driver-specific extras (e.g. the sim's model) stay reachable through the wrapper

@@ -15,12 +15,12 @@ import anyio
 from anyio.abc import SocketAttribute, SocketStream
 
 from . import protocol as p
-from .protocol import PackageType as T, ProtocolError, Recipe
+from .protocol import PackageType as T, RtdeProtocolError, Recipe
 
 __all__ = ["RtdeClient", "RtdeSetupError"]
 
 
-class RtdeSetupError(ProtocolError):
+class RtdeSetupError(RtdeProtocolError):
     """The controller refused a recipe (NOT_FOUND, IN_USE, bad frequency) or a request."""
 
 
@@ -47,7 +47,7 @@ class RtdeClient:
             with anyio.fail_after(self.timeout):
                 self.stream = await anyio.connect_tcp(self.host, self.port)
         except (OSError, TimeoutError) as exc:
-            raise ProtocolError(f"RTDE {self.host}:{self.port}: cannot connect ({exc or 'timed out'})") from None
+            raise RtdeProtocolError(f"RTDE {self.host}:{self.port}: cannot connect ({exc or 'timed out'})") from None
         sock = self.stream.extra(SocketAttribute.raw_socket)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
@@ -66,21 +66,21 @@ class RtdeClient:
 
     async def send_raw(self, data: bytes) -> None:
         if self.stream is None:
-            raise ProtocolError("RTDE: not connected")
+            raise RtdeProtocolError("RTDE: not connected")
         try:
             await self.stream.send(data)
         except (anyio.BrokenResourceError, anyio.ClosedResourceError, OSError) as exc:
-            raise ProtocolError(f"RTDE connection lost while sending ({exc or 'closed'})") from None
+            raise RtdeProtocolError(f"RTDE connection lost while sending ({exc or 'closed'})") from None
 
     async def _fill(self) -> None:
         """Receive once and parse whatever complete packages arrived."""
         if self.stream is None:
-            raise ProtocolError("RTDE: not connected")
+            raise RtdeProtocolError("RTDE: not connected")
         try:
             data = await self.stream.receive(65536)
         except (anyio.EndOfStream, anyio.BrokenResourceError, anyio.ClosedResourceError, OSError) as exc:
             self.reader.eof()
-            raise ProtocolError(f"RTDE connection closed by the controller ({type(exc).__name__})") from None
+            raise RtdeProtocolError(f"RTDE connection closed by the controller ({type(exc).__name__})") from None
         for ptype, payload in self.reader.feed(data):
             if ptype == T.TEXT_MESSAGE:
                 self.messages.append(p.decode_text_message(payload))
@@ -96,9 +96,9 @@ class RtdeClient:
                     if t == ptype:
                         return payload
                     if t != T.DATA_PACKAGE:
-                        raise ProtocolError(f"RTDE: unexpected package {chr(t)!r} while waiting for {what}")
+                        raise RtdeProtocolError(f"RTDE: unexpected package {chr(t)!r} while waiting for {what}")
                 await self._fill()
-        raise ProtocolError(f"RTDE: no reply to {what} within {self.timeout:g} s")
+        raise RtdeProtocolError(f"RTDE: no reply to {what} within {self.timeout:g} s")
 
     async def request(self, ptype: int, payload: bytes, what: str) -> bytes:
         await self.send(ptype, payload)
@@ -175,7 +175,7 @@ class RtdeClient:
             while pending:
                 t, payload = pending.popleft()
                 if t != T.DATA_PACKAGE:
-                    raise ProtocolError(f"RTDE: unexpected package {chr(t)!r} during synchronisation")
+                    raise RtdeProtocolError(f"RTDE: unexpected package {chr(t)!r} during synchronisation")
                 if newest and any(x[0] == T.DATA_PACKAGE for x in pending):
                     self.skipped += 1
                     continue

@@ -3,7 +3,7 @@
 Every package is `uint16 size | uint8 type | payload`, big-endian, `size` counting the
 header. A data package is `uint8 recipe id` followed by the recipe's values packed in
 order. This module only encodes and decodes bytes; sockets live in `client.py` and in the
-emulator. Malformed input always raises `ProtocolError` (a `DriverError`), never anything
+emulator. Malformed input always raises `RtdeProtocolError` (a `DriverError`), never anything
 else, and a reader never buffers more than one maximum-size package.
 """
 
@@ -17,7 +17,7 @@ from typing import Any, Iterator, Sequence
 from urtune.errors import DriverError
 
 __all__ = [
-    "ProtocolError", "PackageType", "TYPE_FORMATS", "TYPE_WIDTH", "Recipe", "PackageReader",
+    "RtdeProtocolError", "PackageType", "TYPE_FORMATS", "TYPE_WIDTH", "Recipe", "PackageReader",
     "encode", "encode_text_message", "decode_text_message", "encode_setup_outputs",
     "decode_setup_outputs", "encode_setup_reply", "decode_setup_reply", "encode_names",
     "decode_names", "encode_version_reply", "decode_version_reply", "encode_u8", "decode_u8",
@@ -31,7 +31,7 @@ HEADER_SIZE = HEADER.size
 MAX_PACKAGE = 0xFFFF
 
 
-class ProtocolError(DriverError):
+class RtdeProtocolError(DriverError):
     """Bytes that are not a valid RTDE package (or not the one expected)."""
 
 
@@ -81,7 +81,7 @@ def encode(ptype: int, payload: bytes = b"") -> bytes:
     """One whole package: header + payload."""
     size = HEADER_SIZE + len(payload)
     if size > MAX_PACKAGE:
-        raise ProtocolError(f"package of {size} bytes exceeds the RTDE maximum {MAX_PACKAGE}")
+        raise RtdeProtocolError(f"package of {size} bytes exceeds the RTDE maximum {MAX_PACKAGE}")
     return HEADER.pack(size, ptype) + payload
 
 
@@ -91,7 +91,7 @@ def encode_u8(v: int) -> bytes:
 
 def decode_u8(payload: bytes, what: str) -> int:
     if len(payload) != 1:
-        raise ProtocolError(f"{what}: expected 1 byte, got {len(payload)}")
+        raise RtdeProtocolError(f"{what}: expected 1 byte, got {len(payload)}")
     return payload[0]
 
 
@@ -101,7 +101,7 @@ def encode_u16(v: int) -> bytes:
 
 def decode_u16(payload: bytes, what: str) -> int:
     if len(payload) != 2:
-        raise ProtocolError(f"{what}: expected 2 bytes, got {len(payload)}")
+        raise RtdeProtocolError(f"{what}: expected 2 bytes, got {len(payload)}")
     return struct.unpack(">H", payload)[0]
 
 
@@ -111,7 +111,7 @@ def encode_version_reply(major: int, minor: int, bugfix: int, build: int) -> byt
 
 def decode_version_reply(payload: bytes) -> tuple[int, int, int, int]:
     if len(payload) != 16:
-        raise ProtocolError(f"controller version reply: expected 16 bytes, got {len(payload)}")
+        raise RtdeProtocolError(f"controller version reply: expected 16 bytes, got {len(payload)}")
     return struct.unpack(">IIII", payload)  # type: ignore[return-value]
 
 
@@ -119,7 +119,7 @@ def _ascii(data: bytes, what: str) -> str:
     try:
         return data.decode("ascii")
     except UnicodeDecodeError:
-        raise ProtocolError(f"{what}: not ASCII text") from None
+        raise RtdeProtocolError(f"{what}: not ASCII text") from None
 
 
 def encode_names(names: Sequence[str]) -> bytes:
@@ -130,7 +130,7 @@ def decode_names(payload: bytes, what: str = "variable names") -> list[str]:
     text = _ascii(payload, what)
     names = [n.strip() for n in text.rstrip(", \x00").split(",")]  # clients may end with a comma
     if not text or any(not n for n in names):
-        raise ProtocolError(f"{what}: empty name in {text[:80]!r}")
+        raise RtdeProtocolError(f"{what}: empty name in {text[:80]!r}")
     return names
 
 
@@ -140,7 +140,7 @@ def encode_setup_outputs(frequency: float, names: Sequence[str]) -> bytes:
 
 def decode_setup_outputs(payload: bytes) -> tuple[float, list[str]]:
     if len(payload) < 9:
-        raise ProtocolError(f"setup outputs: payload of {len(payload)} bytes is too short")
+        raise RtdeProtocolError(f"setup outputs: payload of {len(payload)} bytes is too short")
     (freq,) = struct.unpack_from(">d", payload)
     return freq, decode_names(payload[8:], "setup outputs")
 
@@ -151,7 +151,7 @@ def encode_setup_reply(recipe_id: int, types: Sequence[str]) -> bytes:
 
 def decode_setup_reply(payload: bytes) -> tuple[int, list[str]]:
     if len(payload) < 1:
-        raise ProtocolError("setup reply: empty payload")
+        raise RtdeProtocolError("setup reply: empty payload")
     text = _ascii(payload[1:], "setup reply")
     return payload[0], text.split(",") if text else []
 
@@ -172,9 +172,9 @@ def decode_text_message(payload: bytes) -> tuple[str, str, int]:
         src = payload[2 + n : 2 + n + k]
         level = payload[2 + n + k]
     except IndexError:
-        raise ProtocolError("text message: truncated") from None
+        raise RtdeProtocolError("text message: truncated") from None
     if len(msg) != n or len(src) != k or len(payload) != 3 + n + k:
-        raise ProtocolError("text message: lengths do not match the payload")
+        raise RtdeProtocolError("text message: lengths do not match the payload")
     return msg.decode("utf-8", "replace"), src.decode("utf-8", "replace"), level
 
 
@@ -188,24 +188,19 @@ class Recipe:
 
     def __post_init__(self) -> None:
         if len(self.names) != len(self.types):
-            raise ProtocolError("recipe: names and types differ in length")
+            raise RtdeProtocolError("recipe: names and types differ in length")
         fmt = ">B"
         slices: list[tuple[int, int, bool]] = []
         i = 0
         for name, t in zip(self.names, self.types):
             if t not in TYPE_FORMATS:
-                raise ProtocolError(f"recipe: variable {name!r} has unknown type {t!r}")
+                raise RtdeProtocolError(f"recipe: variable {name!r} has unknown type {t!r}")
             f, n = TYPE_FORMATS[t]
             fmt += f
             slices.append((i, i + n, n > 1))
             i += n
         object.__setattr__(self, "_struct", struct.Struct(fmt))
         object.__setattr__(self, "_slices", tuple(slices))
-
-    @property
-    def payload_size(self) -> int:
-        """Bytes of a data package payload (recipe id included)."""
-        return self._struct.size  # type: ignore[attr-defined]
 
     def index(self, name: str) -> int:
         return self.names.index(name)
@@ -216,25 +211,25 @@ class Recipe:
         for (a, b, vec), v in zip(self._slices, values):  # type: ignore[attr-defined]
             if vec:
                 if len(v) != b - a:
-                    raise ProtocolError(f"recipe: expected {b - a} values, got {len(v)}")
+                    raise RtdeProtocolError(f"recipe: expected {b - a} values, got {len(v)}")
                 flat.extend(v)
             else:
                 flat.append(v)
         try:
             body = self._struct.pack(*flat)  # type: ignore[attr-defined]
         except struct.error as exc:
-            raise ProtocolError(f"recipe {self.recipe_id}: cannot pack values ({exc})") from None
+            raise RtdeProtocolError(f"recipe {self.recipe_id}: cannot pack values ({exc})") from None
         return HEADER.pack(HEADER_SIZE + len(body), PackageType.DATA_PACKAGE) + body
 
     def unpack(self, payload: bytes) -> list[Any]:
         """Values of a DATA_PACKAGE payload (recipe id checked, vectors as tuples)."""
         s: struct.Struct = self._struct  # type: ignore[attr-defined]
         if len(payload) != s.size:
-            raise ProtocolError(
+            raise RtdeProtocolError(
                 f"data package for recipe {self.recipe_id}: {len(payload)} bytes, expected {s.size}")
         flat = s.unpack(payload)
         if flat[0] != self.recipe_id:
-            raise ProtocolError(f"data package has recipe id {flat[0]}, expected {self.recipe_id}")
+            raise RtdeProtocolError(f"data package has recipe id {flat[0]}, expected {self.recipe_id}")
         data = flat[1:]
         return [data[a:b] if vec else data[a] for a, b, vec in self._slices]  # type: ignore[attr-defined]
 
@@ -257,9 +252,9 @@ class PackageReader:
         while len(buf) >= HEADER_SIZE:
             size, ptype = HEADER.unpack_from(buf)
             if size < HEADER_SIZE:
-                raise ProtocolError(f"package header claims {size} bytes (less than the header)")
+                raise RtdeProtocolError(f"package header claims {size} bytes (less than the header)")
             if ptype not in self._known:
-                raise ProtocolError(f"unknown package type {ptype} ({chr(ptype)!r})")
+                raise RtdeProtocolError(f"unknown package type {ptype} ({chr(ptype)!r})")
             if len(buf) < size:
                 break
             payload = bytes(buf[HEADER_SIZE:size])
@@ -274,4 +269,4 @@ class PackageReader:
     def eof(self) -> None:
         """The stream ended: an incomplete package left over is an error."""
         if self._buf:
-            raise ProtocolError(f"connection closed inside a package ({len(self._buf)} bytes pending)")
+            raise RtdeProtocolError(f"connection closed inside a package ({len(self._buf)} bytes pending)")

@@ -4,7 +4,7 @@ A message is `int32 length | uint8 type | body` (big-endian, length counting the
 urtune reads the version message (ROBOT_MESSAGE, sub-type VERSION), text, key and
 runtime-exception messages, and the robot-state message (ROBOT_STATE, a list of
 `int32 length | uint8 type | body` sub-packages: robot mode data, joint data, masterboard
-data); every other message and sub-package is skipped by its length. Scripts are sent as plain text. Malformed input raises `ProtocolError`; no length
+data); every other message and sub-package is skipped by its length. Scripts are sent as plain text. Malformed input raises `RtdeProtocolError`; no length
 field can make the reader buffer more than `MAX_MESSAGE` bytes.
 """
 
@@ -20,7 +20,7 @@ from typing import Iterator
 
 import anyio
 
-from .protocol import ProtocolError
+from .protocol import RtdeProtocolError
 
 __all__ = [
     "MessageType", "RobotMessageType", "SubPackage", "SecondaryReader", "RobotModeData",
@@ -146,7 +146,7 @@ class RobotState:
 
 def _need(body: bytes, off: int, n: int, what: str) -> None:
     if off + n > len(body):
-        raise ProtocolError(f"secondary {what}: truncated ({len(body) - off} bytes, need {n})")
+        raise RtdeProtocolError(f"secondary {what}: truncated ({len(body) - off} bytes, need {n})")
 
 
 def _decode_robot_state(body: bytes) -> RobotState:
@@ -158,7 +158,7 @@ def _decode_robot_state(body: bytes) -> RobotState:
         _need(body, off, 5, "sub-package header")
         length, ptype = HEAD.unpack_from(body, off)
         if length < 5 or off + length > len(body):
-            raise ProtocolError(f"secondary sub-package {ptype}: length {length} outside the message")
+            raise RtdeProtocolError(f"secondary sub-package {ptype}: length {length} outside the message")
         sub = body[off + 5 : off + length]
         if ptype == SubPackage.ROBOT_MODE_DATA:
             _need(sub, 0, _MODE.size, "robot mode data")
@@ -185,7 +185,7 @@ def _decode_robot_message(body: bytes) -> VersionMessage | TextMessage | Runtime
         _need(rest, 0, 1, "version message")
         n = struct.unpack_from(">b", rest)[0]
         if n < 0:
-            raise ProtocolError("secondary version message: negative project name length")
+            raise RtdeProtocolError("secondary version message: negative project name length")
         _need(rest, 1, n + 10, "version message")
         project = rest[1 : 1 + n].decode("latin-1")
         major, minor, bugfix, build = struct.unpack_from(">BBii", rest, 1 + n)
@@ -229,7 +229,7 @@ class SecondaryReader:
         while len(buf) >= 5:
             length, mtype = HEAD.unpack_from(buf)
             if length < 5 or length > self._max:
-                raise ProtocolError(f"secondary message length {length} outside 5..{self._max}")
+                raise RtdeProtocolError(f"secondary message length {length} outside 5..{self._max}")
             if len(buf) < length:
                 break
             body = bytes(buf[5:length])
@@ -238,7 +238,7 @@ class SecondaryReader:
 
     def eof(self) -> None:
         if self._buf:
-            raise ProtocolError(f"secondary connection closed inside a message ({len(self._buf)} bytes)")
+            raise RtdeProtocolError(f"secondary connection closed inside a message ({len(self._buf)} bytes)")
 
 
 # -- encoding (used by the emulator and by tests) ------------------------------------
@@ -375,13 +375,13 @@ class SecondaryClient:
                 self._sock = await anyio.to_thread.run_sync(
                     lambda: socket.create_connection((self.host, self.port), timeout=self.timeout))
         except (OSError, TimeoutError) as exc:
-            raise ProtocolError(f"secondary interface {self.host}:{self.port}: cannot connect ({exc or 'timed out'})") from None
+            raise RtdeProtocolError(f"secondary interface {self.host}:{self.port}: cannot connect ({exc or 'timed out'})") from None
         self._sock.settimeout(0.2)
 
     def start(self) -> None:
         """Start reading messages in the background (until `aclose`)."""
         if self._sock is None:
-            raise ProtocolError("secondary interface: not connected")
+            raise RtdeProtocolError("secondary interface: not connected")
         if self._thread is None:
             self._thread = threading.Thread(target=self._read_loop, name="urtune-secondary", daemon=True)
             self._thread.start()
@@ -404,7 +404,7 @@ class SecondaryClient:
                     return
                 for mtype, body in self._reader.feed(data):
                     self._handle(decode_message(mtype, body))
-        except ProtocolError as exc:
+        except RtdeProtocolError as exc:
             self.state.error = str(exc)
 
     async def run(self) -> None:
@@ -434,23 +434,23 @@ class SecondaryClient:
             del st.runtime_exceptions[:-100]
 
     async def wait_for(self, predicate, timeout: float, what: str) -> None:
-        """Wait until `predicate(state)` holds; ProtocolError naming `what` after `timeout`."""
+        """Wait until `predicate(state)` holds; RtdeProtocolError naming `what` after `timeout`."""
         with anyio.move_on_after(timeout):
             while not predicate(self.state):
                 if self.state.error:
-                    raise ProtocolError(f"secondary interface: {self.state.error} while waiting for {what}")
+                    raise RtdeProtocolError(f"secondary interface: {self.state.error} while waiting for {what}")
                 await anyio.sleep(0.002)
             return
-        raise ProtocolError(f"secondary interface: no {what} within {timeout:g} s")
+        raise RtdeProtocolError(f"secondary interface: no {what} within {timeout:g} s")
 
     async def send_script(self, script: str) -> None:
         sock = self._sock
         if sock is None:
-            raise ProtocolError("secondary interface: not connected")
+            raise RtdeProtocolError("secondary interface: not connected")
         try:
             await anyio.to_thread.run_sync(sock.sendall, script.encode("ascii"))
         except OSError as exc:
-            raise ProtocolError(f"secondary interface: cannot send the script ({exc or 'closed'})") from None
+            raise RtdeProtocolError(f"secondary interface: cannot send the script ({exc or 'closed'})") from None
 
     async def aclose(self) -> None:
         self._stop.set()

@@ -18,7 +18,6 @@ from urtune.inputs import ArgParser
 __all__ = ["response", "sweep", "sweep_poses", "plot_sweep"]
 
 
-_Parser = ArgParser  # exit 2 with one line; empty values refused
 
 
 def _cx(z: complex) -> dict[str, float]:
@@ -46,7 +45,7 @@ def response(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune response: P and dP/dω of the linearised sampled model at the start pose."""
     from urtune.spec import joint_index
 
-    p = _Parser(prog=ctx.prog, description="The simulator's exact small-signal response, velocity command → "
+    p = ArgParser(prog=ctx.prog, description="The simulator's exact small-signal response, velocity command → "
                 "measured velocity of one joint, from the linearised sampled closed model (no experiment).")
     p.add_argument("--joint", default="2", help="UR name or the paper's 1-based number (default 2)")
     p.add_argument("--omega", type=float, default=22.0, help="frequency, rad/s (default 22)")
@@ -209,7 +208,7 @@ def sweep(ctx: CommandContext, argv: Sequence[str]) -> int:
 
     from .config import parse_pose
 
-    p = _Parser(prog=ctx.prog, description="Tune one joint at every pose of an N×N (q2, q3) grid and report "
+    p = ArgParser(prog=ctx.prog, description="Tune one joint at every pose of an N×N (q2, q3) grid and report "
                 "how Kp, Ti, Td and the true margins vary (simulator only).")
     spec_arguments(p)
     p.add_argument("--grid", type=int, default=3, help="N: grid points per axis (default 3)")

@@ -45,7 +45,7 @@ from urtune_wire.auth import AuthError, AuthTag, Signer, Verifier
 from urtune_wire.client import discover, query
 from urtune_wire.keys import LEAVES, is_pattern, key, validate_robot
 from urtune_wire.mailbox import Mailbox
-from urtune_wire.protocol import LeaseRequest, ProtocolError, StateTag, TuneRequest, dumps, loads_object
+from urtune_wire.protocol import LeaseRequest, WireProtocolError, StateTag, TuneRequest, dumps, loads_object
 from urtune_wire.session import DEFAULT_ENDPOINT, POOL, SessionOptions, check_endpoint, resolve_mode, undeclare_all
 
 from .edge import EdgeRun
@@ -183,7 +183,7 @@ class ZenohDriver(Driver):
                 info = DriverInfo.from_json(loads_object(ok[0][1], "info", bounded.REPLY))
                 status_replies = [r for r in await query(self._session, self._keys["status"], timeout=cfg.timeout) if r[2]]
                 self.bridge_status = loads_object(status_replies[0][1], "status", bounded.REPLY) if status_replies else {}
-            except (MessageError, ProtocolError) as exc:
+            except (MessageError, WireProtocolError) as exc:
                 raise DriverError(f"robot {cfg.robot!r}: the bridge sent a bad reply: {exc}") from None
             self.lockstep = self.bridge_status.get("mode") == "lockstep"
             self._entities.append(self._session.declare_subscriber(self._keys["error"], self._on_error))
@@ -220,7 +220,7 @@ class ZenohDriver(Driver):
                     return
                 verifier.check("state", tag.auth, payload)
             state = JointState.from_json(bounded.loads_object(payload, "state", bounded.REPLY, MessageError))
-        except (ProtocolError, MessageError, AuthError, ValueError):
+        except (WireProtocolError, MessageError, AuthError, ValueError):
             if self._verifier is not None:
                 self.forged += 1
             return  # not a state of ours: ignored (the read timeout catches silence)
@@ -240,7 +240,7 @@ class ZenohDriver(Driver):
                     return
                 att = sample.attachment
                 verifier.check("error", AuthTag.decode(att.to_bytes() if att is not None else None), payload)
-        except (ProtocolError, AuthError, ValueError):
+        except (WireProtocolError, AuthError, ValueError):
             self.forged += 1
             return
         if d.get("kind") == "closing":
@@ -326,7 +326,7 @@ class ZenohDriver(Driver):
                 raise DriverError(f"robot {self.robot!r}: true response failed: {d.get('message')}")
             P = np.array([complex(float(re), float(im)) for re, im in d["P"]])
             dP = np.array([complex(float(re), float(im)) for re, im in d["dP"]])
-        except (ProtocolError, KeyError, TypeError, ValueError) as exc:
+        except (WireProtocolError, KeyError, TypeError, ValueError) as exc:
             raise DriverError(f"robot {self.robot!r}: bad true-response reply: {exc}") from None
         return P, dP
 
@@ -385,7 +385,7 @@ class ZenohDriver(Driver):
             return ok, data, attachment
         try:
             return ok, loads_object(data, "tune reply", limits), attachment
-        except ProtocolError as exc:
+        except WireProtocolError as exc:
             raise DriverError(f"robot {self.robot!r}: bad tune reply: {exc}") from None
 
     def next_item(self) -> Mailbox:
@@ -436,7 +436,7 @@ class ZenohDriver(Driver):
             self.lockstep = d.get("mode") == "lockstep"
             timeout = float(d["timeout"])
             lease, secret = str(d["lease"]), bytes.fromhex(str(d["key"]))
-        except (ProtocolError, MessageError, KeyError, TypeError, ValueError) as exc:
+        except (WireProtocolError, MessageError, KeyError, TypeError, ValueError) as exc:
             raise DriverError(f"robot {self.robot!r}: bad lease reply: {exc}") from None
         self._seq, self._epoch = seq, epoch
         self._refusal = None
@@ -469,7 +469,7 @@ class ZenohDriver(Driver):
                     raw = reply.err.payload.to_bytes()
                     try:
                         other = loads_object(raw, "lease reply", bounded.REPLY).get("epoch")
-                    except ProtocolError:
+                    except WireProtocolError:
                         other = None
                     if isinstance(other, str) and other != self._epoch:  # another bridge run answers
                         box.put(("lost", self._void_message(other)))

@@ -3,7 +3,6 @@ session log recorded on the bridge host, collect (acknowledge) an outcome."""
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import json
 from pathlib import Path
@@ -13,18 +12,14 @@ import anyio
 
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError
+from urtune.inputs import ArgParser
 
 __all__ = ["jobs"]
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> Any:
-        raise ConfigError(f"{self.prog}: {message}")
-
-
 def jobs(ctx: CommandContext, argv: list[str]) -> int:
     """`urtune --driver zenoh --robot ID jobs [--result JOB --json PATH] [--log JOB --out PATH] [--collect JOB]`."""
-    p = _Parser(prog=ctx.prog, description="Edge tunes of a bridged robot: list, fetch outcome or session log, collect.")
+    p = ArgParser(prog=ctx.prog, description="Edge tunes of a bridged robot: list, fetch outcome or session log, collect.")
     p.add_argument("--result", metavar="JOB", help="write the outcome of JOB (TuneResult, or the error and partial record)")
     p.add_argument("--json", metavar="PATH", default="-", help="where --result writes ('-': stdout, the default)")
     p.add_argument("--log", metavar="JOB", help="fetch the session log of JOB (MCAP, recorded on the bridge host)")

@@ -22,7 +22,7 @@ from urtune.messages import ExperimentEvent, MessageError
 from urtune_wire import bounded
 from urtune_wire.auth import AuthError, AuthTag
 from urtune_wire.errors import raise_error
-from urtune_wire.protocol import ProtocolError, loads_object
+from urtune_wire.protocol import WireProtocolError, loads_object
 
 if TYPE_CHECKING:
     from . import ZenohDriver
@@ -87,7 +87,7 @@ class EdgeRun:
                 return
             drv._verifier.check("progress", AuthTag.decode(att.to_bytes() if att is not None else None), payload)
             d = loads_object(payload, "progress", bounded.REPLY)
-        except (AuthError, ProtocolError, ValueError):
+        except (AuthError, WireProtocolError, ValueError):
             drv.forged += 1
             return
         drv.next_item().put(("progress", d))
@@ -179,7 +179,7 @@ class EdgeRun:
                 try:
                     meta = loads_object(att, "log attachment", bounded.COMMAND)
                     total = int(meta["total"])
-                except (ProtocolError, KeyError, TypeError, ValueError) as exc:
+                except (WireProtocolError, KeyError, TypeError, ValueError) as exc:
                     raise DriverError(f"robot {self.driver.robot!r}: bad log reply: {exc}") from None
                 if not data and offset < total:
                     raise DriverError(f"robot {self.driver.robot!r}: job {job}: the log ended early at {offset} of {total} bytes")

@@ -54,7 +54,7 @@ from urtune_wire.auth import AuthError, AuthTag, Signer, Verifier, new_key
 from .lease import Lease
 from urtune_wire.keys import LEAVES, key, validate_robot
 from urtune_wire.mailbox import Mailbox
-from urtune_wire.protocol import LeaseRequest, ProtocolError, StateTag, TuneRequest, dumps, loads_object
+from urtune_wire.protocol import LeaseRequest, WireProtocolError, StateTag, TuneRequest, dumps, loads_object
 from urtune_wire.session import DEFAULT_ENDPOINT, SessionOptions, open_session, undeclare_all
 
 __all__ = ["Bridge", "COUNTERS", "MIN_LEASE_TIMEOUT"]
@@ -276,7 +276,7 @@ class Bridge:
         if kind != "truth":
             try:
                 req = LeaseRequest.decode(payload) if kind == "lease" else TuneRequest.decode(payload)
-            except ProtocolError as exc:
+            except WireProtocolError as exc:
                 self._count("malformed")
                 query.reply_err(dumps({"error": "malformed", "message": str(exc)[:200]}))
                 return
@@ -389,7 +389,7 @@ class Bridge:
                 await self._on_truth(query)
             else:
                 await self.service.on_query(query, req, lease, now)
-        except (ProtocolError, AuthError, MessageError, ValueError, TypeError, KeyError, RecursionError, OverflowError) as exc:
+        except (WireProtocolError, AuthError, MessageError, ValueError, TypeError, KeyError, RecursionError, OverflowError) as exc:
             # a request the handlers did not foresee: counted and answered, never fatal
             self.counters["malformed"] += 1
             try:
@@ -678,12 +678,12 @@ class Bridge:
             req = loads_object(query.payload.to_bytes() if query.payload is not None else None, "truth request")
             joint, omega = req.get("joint"), req.get("omega")
             if isinstance(joint, bool) or not isinstance(joint, int) or not 0 <= joint < 64:
-                raise ProtocolError("truth request.joint: expected a joint index")
+                raise WireProtocolError("truth request.joint: expected a joint index")
             if not isinstance(omega, list) or not all(isinstance(w, (int, float)) and not isinstance(w, bool) for w in omega):
-                raise ProtocolError("truth request.omega: expected a list of numbers")
+                raise WireProtocolError("truth request.omega: expected a list of numbers")
             if len(omega) > MAX_TRUTH_POINTS:
-                raise ProtocolError(f"truth request.omega: at most {MAX_TRUTH_POINTS} frequencies")
-        except ProtocolError as exc:
+                raise WireProtocolError(f"truth request.omega: at most {MAX_TRUTH_POINTS} frequencies")
+        except WireProtocolError as exc:
             self.counters["malformed"] += 1
             query.reply_err(dumps({"error": "malformed", "message": str(exc)[:200]}))
             return

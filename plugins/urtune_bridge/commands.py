@@ -20,7 +20,6 @@ from urtune_wire.session import DEFAULT_ENDPOINT, SessionOptions, check_endpoint
 __all__ = ["bridge", "robots"]
 
 
-_Parser = ArgParser  # bad arguments are bad input: exit 2 via ConfigError, one line
 
 
 def _endpoints(values: list[str] | None) -> tuple[str, ...]:
@@ -37,7 +36,7 @@ def _take_flag(ctx: CommandContext, name: str) -> Any:
 
 def bridge(ctx: CommandContext, argv: list[str]) -> int:
     """`urtune --driver NAME bridge --robot ID [...]`: serve the driver until Ctrl-C."""
-    p = _Parser(prog=ctx.prog, description="Serve a driver over zenoh as urtune/ROBOT/... (read-only unless --allow-commands).")
+    p = ArgParser(prog=ctx.prog, description="Serve a driver over zenoh as urtune/ROBOT/... (read-only unless --allow-commands).")
     p.add_argument("--robot", help="robot ID to serve as, e.g. cell1/r1")
     p.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT} unless --connect is given)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="endpoint to connect to, e.g. a zenoh router (repeatable)")
@@ -127,7 +126,7 @@ async def _stop_on_signals(scope: anyio.CancelScope, ctx: CommandContext) -> Non
 
 def robots(ctx: CommandContext, argv: list[str]) -> int:
     """`urtune robots [--connect ENDPOINT]`: the robots alive on the network and their drivers."""
-    p = _Parser(prog=ctx.prog, description="List the robots served by urtune bridges.")
+    p = ArgParser(prog=ctx.prog, description="List the robots served by urtune bridges.")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help=f"endpoint to connect to (repeatable; default {DEFAULT_ENDPOINT})")
     p.add_argument("--mode", choices=("auto", "peer", "client"), default="auto", help="zenoh session mode (default auto: client with one endpoint, peer with several)")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file")

@@ -15,7 +15,6 @@ from urtune.spec import TuneSpec
 
 __all__ = ["log", "analyze"]
 
-_Parser = ArgParser
 
 
 def _write_json(doc: Any, dest: str, ctx: CommandContext) -> None:
@@ -32,7 +31,7 @@ def _write_json(doc: Any, dest: str, ctx: CommandContext) -> None:
 
 def log(ctx: CommandContext, argv: list[str]) -> int:
     """`urtune log info PATH [--json PATH|-]` and `urtune log recover PATH [-o OUT]`."""
-    parser = _Parser(prog=ctx.prog or "urtune log", description="Inspect and repair urtune session logs (MCAP).")
+    parser = ArgParser(prog=ctx.prog or "urtune log", description="Inspect and repair urtune session logs (MCAP).")
     sub = parser.add_subparsers(dest="action", metavar="{info,recover}")
     p_info = sub.add_parser("info", help="summarise a log: duration, channels, counts, spec, result")
     p_info.add_argument("path", type=Path)
@@ -69,7 +68,7 @@ def log(ctx: CommandContext, argv: list[str]) -> int:
 
 def analyze(ctx: CommandContext, argv: list[str]) -> int:
     """`urtune analyze PATH`: identify and design from a recorded sine test, no robot."""
-    parser = _Parser(
+    parser = ArgParser(
         prog=ctx.prog or "urtune analyze",
         description="Identify P, dP/dω and design the KC PID from a recorded sine test: an urtune "
                     "session log, or a ROS 2 bag (MCAP) with JointState and a Float64MultiArray command.",

@@ -31,7 +31,7 @@ from . import bounded
 from .auth import AuthTag, MalformedTag
 
 __all__ = [
-    "ProtocolError",
+    "WireProtocolError",
     "LEASE_OPS",
     "TUNE_OPS",
     "ERROR_KINDS",
@@ -48,7 +48,7 @@ ERROR_KINDS = ("malformed", "read_only", "stale", "limits", "expired", "busy", "
 _JOB_ID = re.compile(r"^[0-9a-f]{6,32}$")
 
 
-class ProtocolError(ValueError):
+class WireProtocolError(ValueError):
     """A payload or attachment that is not what the protocol says."""
 
 
@@ -58,14 +58,14 @@ def dumps(obj: Any) -> bytes:
 
 
 def loads_object(raw: bytes | None, what: str, limits: bounded.Limits = bounded.QUERY) -> dict[str, Any]:
-    """Parse a JSON object within `limits` or raise ProtocolError naming `what`."""
-    return bounded.loads_object(raw, what, limits, ProtocolError)
+    """Parse a JSON object within `limits` or raise WireProtocolError naming `what`."""
+    return bounded.loads_object(raw, what, limits, WireProtocolError)
 
 
 def _int(d: dict[str, Any], name: str, what: str) -> int:
     v = d.get(name)
     if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 2**62:
-        raise ProtocolError(f"{what}.{name}: expected a non-negative integer, got {str(v)[:40]!r}")
+        raise WireProtocolError(f"{what}.{name}: expected a non-negative integer, got {str(v)[:40]!r}")
     return v
 
 
@@ -89,14 +89,14 @@ class StateTag:
         d = loads_object(raw, "state attachment", bounded.COMMAND)
         epoch = d.get("epoch")
         if not isinstance(epoch, str) or len(epoch) > 64:
-            raise ProtocolError("state attachment.epoch: expected a string")
+            raise WireProtocolError("state attachment.epoch: expected a string")
         seq = _int(d, "seq", "state attachment")
         auth = None
         if "mac" in d:
             try:
                 auth = AuthTag.from_dict({**d, "seq": seq}, "state attachment")
             except MalformedTag as exc:
-                raise ProtocolError(str(exc)) from None
+                raise WireProtocolError(str(exc)) from None
         return cls(seq, epoch, auth)
 
 
@@ -121,14 +121,14 @@ class LeaseRequest:
         d = loads_object(raw, "lease request")
         op = d.get("op")
         if op not in LEASE_OPS:
-            raise ProtocolError(f"lease request.op: expected one of {', '.join(LEASE_OPS)}, got {str(op)[:40]!r}")
+            raise WireProtocolError(f"lease request.op: expected one of {', '.join(LEASE_OPS)}, got {str(op)[:40]!r}")
         client = d.get("client", "")
         if not isinstance(client, str):
-            raise ProtocolError("lease request.client: expected a string")
+            raise WireProtocolError("lease request.client: expected a string")
         timeout = d.get("timeout")
         if timeout is not None:
             if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or not math.isfinite(timeout) or timeout <= 0:
-                raise ProtocolError(f"lease request.timeout: expected a positive number of seconds, got {str(timeout)[:40]!r}")
+                raise WireProtocolError(f"lease request.timeout: expected a positive number of seconds, got {str(timeout)[:40]!r}")
             timeout = float(timeout)
         return cls(op, client[:200], timeout)
 
@@ -157,12 +157,12 @@ class TuneRequest:
         d = loads_object(raw, "tune request")
         op = d.get("op")
         if op not in TUNE_OPS:
-            raise ProtocolError(f"tune request.op: expected one of {', '.join(TUNE_OPS)}, got {str(op)[:40]!r}")
+            raise WireProtocolError(f"tune request.op: expected one of {', '.join(TUNE_OPS)}, got {str(op)[:40]!r}")
         job = d.get("job", "")
         if op in ("result", "collect", "cancel", "log") and (not isinstance(job, str) or not _JOB_ID.match(job)):
-            raise ProtocolError(f"tune request.job: {op} needs a job id")
+            raise WireProtocolError(f"tune request.job: {op} needs a job id")
         spec = d.get("spec")
         if op == "start" and not isinstance(spec, dict):
-            raise ProtocolError("tune request.spec: start needs a TuneSpec object")
+            raise WireProtocolError("tune request.spec: start needs a TuneSpec object")
         offset = _int(d, "offset", "tune request") if "offset" in d else 0
         return cls(op, job if isinstance(job, str) else "", spec if op == "start" else None, offset)

@@ -1,5 +1,5 @@
 """RTDE and secondary codecs: round trips in every RTDE type, the variable table, the control
-program template, and property tests that malformed input ends in a clean ProtocolError."""
+program template, and property tests that malformed input ends in a clean RtdeProtocolError."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from urtune_rtde import protocol as p
 from urtune_rtde import script as S
 from urtune_rtde import secondary as sec
 from urtune_rtde import variables as V
-from urtune_rtde.protocol import PackageReader, PackageType as T, ProtocolError, Recipe
+from urtune_rtde.protocol import PackageReader, PackageType as T, RtdeProtocolError, Recipe
 
 ALL_TYPES = list(p.TYPE_FORMATS)
 
@@ -55,7 +55,7 @@ def test_control_messages_round_trip():
     assert p.decode_text_message(p.encode_text_message("hello", "me", p.TextLevel.WARNING)) == ("hello", "me", 2)
     assert p.decode_version_reply(p.encode_version_reply(5, 11, 2, 1234)) == (5, 11, 2, 1234)
     assert p.decode_names(b"a,b,") == ["a", "b"]  # ur_rtde ends its lists with a comma
-    with pytest.raises(ProtocolError):
+    with pytest.raises(RtdeProtocolError):
         p.decode_names(b"a,,b")
 
 
@@ -64,15 +64,15 @@ def test_reader_splits_byte_by_byte_and_rejects_bad_headers():
     r = PackageReader()
     got = [x for b in pkgs for x in r.feed(bytes([b]))]
     assert [t for t, _ in got] == [T.CONTROL_PACKAGE_START, T.TEXT_MESSAGE]
-    with pytest.raises(ProtocolError, match="less than the header"):
+    with pytest.raises(RtdeProtocolError, match="less than the header"):
         list(PackageReader().feed(b"\x00\x02U"))
-    with pytest.raises(ProtocolError, match="unknown package type"):
+    with pytest.raises(RtdeProtocolError, match="unknown package type"):
         list(PackageReader().feed(b"\x00\x03z"))
     r = PackageReader()
     list(r.feed(b"\x00\x10U\x01"))
-    with pytest.raises(ProtocolError, match="closed inside a package"):
+    with pytest.raises(RtdeProtocolError, match="closed inside a package"):
         r.eof()
-    assert issubclass(ProtocolError, DriverError)
+    assert issubclass(RtdeProtocolError, DriverError)
 
 
 def test_variable_table_matches_the_rtde_guide():
@@ -183,7 +183,7 @@ _settings = settings(max_examples=300, deadline=None, suppress_health_check=[Hea
 def test_rtde_parser_random_bytes(data, chunk):
     try:
         _parse_rtde(data, chunk)
-    except ProtocolError:
+    except RtdeProtocolError:
         pass
 
 
@@ -193,7 +193,7 @@ def test_rtde_parser_random_bytes(data, chunk):
 def test_rtde_parser_mutated_and_truncated(edits, cut, chunk):
     try:
         _parse_rtde(_mutate(_VALID_RTDE, edits, cut), chunk)
-    except ProtocolError:
+    except RtdeProtocolError:
         pass
 
 
@@ -207,7 +207,7 @@ _STATE = sec.encode_version_message("URControl", 5, 11, 0, 1) + sec.encode_robot
 def test_secondary_parser_random_bytes(data, chunk):
     try:
         _parse_secondary(data, chunk)
-    except ProtocolError:
+    except RtdeProtocolError:
         pass
 
 
@@ -217,7 +217,7 @@ def test_secondary_parser_random_bytes(data, chunk):
 def test_secondary_parser_mutated_and_truncated(edits, cut, chunk):
     try:
         _parse_secondary(_mutate(_STATE, edits, cut), chunk)
-    except ProtocolError:
+    except RtdeProtocolError:
         pass
 
 
@@ -225,7 +225,7 @@ def test_secondary_parser_mutated_and_truncated(edits, cut, chunk):
 def test_secondary_oversize_length_is_refused_without_allocating(length):
     tracemalloc.start()
     try:
-        with pytest.raises(ProtocolError, match="length"):
+        with pytest.raises(RtdeProtocolError, match="length"):
             list(sec.SecondaryReader().feed(struct.pack(">iB", length, 16) + b"x" * 100))
         _, peak = tracemalloc.get_traced_memory()
     finally:
@@ -240,5 +240,5 @@ def test_rtde_length_field_cannot_grow_the_buffer():
     for _ in range(65):
         list(r.feed(b"\x00" * 1000))
     assert r.pending <= p.MAX_PACKAGE + 1000
-    with pytest.raises(ProtocolError):  # the next header (zeros) is invalid
+    with pytest.raises(RtdeProtocolError):  # the next header (zeros) is invalid
         list(r.feed(b"\x00" * 1000))

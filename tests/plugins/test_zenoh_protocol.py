@@ -16,7 +16,7 @@ from urtune.errors import ConfigError, DriverError
 from urtune_wire.keys import is_pattern, key, robot_from_key, validate_robot
 from urtune_wire import bounded
 from urtune_wire.auth import AuthError, AuthTag, Signer, Verifier, mac, new_key
-from urtune_wire.protocol import LeaseRequest, ProtocolError, StateTag, TuneRequest
+from urtune_wire.protocol import LeaseRequest, WireProtocolError, StateTag, TuneRequest
 from urtune_wire.session import SessionOptions, resolve_mode
 from urtune_zenoh import ZenohConfig, ZenohDriver
 
@@ -57,10 +57,10 @@ def test_protocol_objects_round_trip_and_reject_garbage() -> None:
         with pytest.raises(AuthError):
             AuthTag.decode(raw)
     for raw in (b'{"op":"grab"}', b'{"op":"acquire","timeout":0}', b'{"op":"acquire","client":5}'):
-        with pytest.raises(ProtocolError):
+        with pytest.raises(WireProtocolError):
             LeaseRequest.decode(raw)
     for raw in (b'{"op":"start"}', b'{"op":"result"}', b'{"op":"log","job":"x/../.."}', b'{"op":"jobs","offset":-1}'):
-        with pytest.raises(ProtocolError):
+        with pytest.raises(WireProtocolError):
             TuneRequest.decode(raw)
 
 
@@ -77,8 +77,8 @@ NESTED = b"[" * 100_000 + b"]" * 100_000
     (b"x" * 300_000, "bytes, more than"),
 ])
 def test_bounded_parser_refuses_what_would_hurt(raw: bytes, why: str) -> None:
-    with pytest.raises(ProtocolError, match=why):
-        bounded.loads(raw, "payload", bounded.QUERY, ProtocolError)
+    with pytest.raises(WireProtocolError, match=why):
+        bounded.loads(raw, "payload", bounded.QUERY, WireProtocolError)
 
 
 def test_bounded_parser_depth_is_exact_and_ignores_strings() -> None:

@@ -49,7 +49,6 @@ EXIT_INTERRUPTED = 130
 INTERRUPT_GRACE = 1.0
 INTERRUPT_MAX_WAIT = 10.0
 
-_Parser = ArgParser
 
 
 class ConfigFile(InputModel):
@@ -68,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     extra = [r for r in registry.available(registry.COMMANDS) if r.name not in CORE_COMMANDS]
     lines = [f"  {name:<10} {text}" for name, text in CORE_COMMANDS.items()]
     lines += [f"  {r.name:<10} {r.summary}" for r in extra]
-    p = _Parser(
+    p = ArgParser(
         prog="urtune",
         description="Closed-loop single-sine identification and KC PID auto-tuning for Universal Robots arms.",
         epilog="commands:\n" + "\n".join(lines) + "\n\nRun 'urtune COMMAND --help' for a command's options,"
@@ -104,12 +103,9 @@ def _parse_options(items: Sequence[str]) -> dict[str, str]:
     return out
 
 
-_load_toml = load_toml  # the old private name
-
-
 def load_config(path: Path) -> dict[str, Any]:
     """The --config file, its shape checked (ConfigFile): a wrong shape is refused, named."""
-    data = _load_toml(path)
+    data = load_toml(path)
     try:
         return ConfigFile.model_validate(data).model_dump(exclude_unset=True)
     except ValidationError as exc:

@@ -28,7 +28,6 @@ from urtune.results import SUMMARY_POINTS, slim_result
 __all__ = ["cmd_tune", "cmd_validate", "cmd_kc", "cmd_drivers", "cmd_status", "spec_arguments", "spec_from_args"]
 
 
-_Parser = ArgParser
 
 
 def _omega_flag(text: str) -> str | float:
@@ -288,7 +287,7 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
 
 def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune tune: the whole experiment, with a summary, --json and --report."""
-    p = _Parser(prog=ctx.prog, description="Identify, design and validate a PID for one or more joints.")
+    p = ArgParser(prog=ctx.prog, description="Identify, design and validate a PID for one or more joints.")
     spec_arguments(p)
     p.add_argument("--json", metavar="PATH|-", help="write the TuneResult JSON (a list for several joints/robots)")
     p.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots and index.html")
@@ -411,7 +410,7 @@ def _load_pid_file(path: Path, joint: str | None) -> tuple[Any, dict[str, float]
 
 def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune validate --pid FILE: step tests of a saved PID versus the default controller."""
-    p = _Parser(prog=ctx.prog, description="Validation step tests with a PID saved by 'urtune tune --json'.")
+    p = ArgParser(prog=ctx.prog, description="Validation step tests with a PID saved by 'urtune tune --json'.")
     p.add_argument("--pid", type=Path, required=True, help="JSON from 'tune --json' (or {kp, ti, td})")
     spec_arguments(p)
     p.add_argument("--json", metavar="PATH|-", help="write the validation JSON")
@@ -480,7 +479,7 @@ def _complex(text: str, name: str, *, nonzero: bool = False) -> complex:
 def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune kc: design from a known point P, dP/dω at ω̄ (no robot)."""
     t = lambda name: field_type(TuneSpec, name)  # noqa: E731
-    p = _Parser(prog=ctx.prog, description="KC design from a known frequency point.")
+    p = ArgParser(prog=ctx.prog, description="KC design from a known frequency point.")
     p.add_argument("--omega", type=field_type(KcPoint, "omega"), required=True, help="frequency ω̄, rad/s")
     p.add_argument("--P", required=True, help="P(jω̄), e.g. -0.024+0.0145j")
     p.add_argument("--dP", required=True, help="dP/dω at ω̄, e.g. -3.86e-4+5.4e-4j")
@@ -522,7 +521,7 @@ def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
 def cmd_drivers(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune drivers [NAME]: what entry points provide, one line each, importing nothing;
     with NAME, that driver's -o options (its class is imported, nothing connects)."""
-    p = _Parser(prog=ctx.prog, description="List installed drivers, plugins and commands (importing none of them); "
+    p = ArgParser(prog=ctx.prog, description="List installed drivers, plugins and commands (importing none of them); "
                 "with NAME, that driver's -o options with their defaults, ranges and meaning.")
     p.add_argument("name", nargs="?", help="a driver: list its options (nothing connects)")
     ns = p.parse_args(list(argv))
@@ -558,7 +557,7 @@ def _driver_help(ctx: CommandContext, name: str) -> int:
 
 def cmd_status(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune status: connect, print the driver's info and one state, move nothing."""
-    p = _Parser(prog=ctx.prog, description="Connect, print what the driver reports, move nothing.")
+    p = ArgParser(prog=ctx.prog, description="Connect, print what the driver reports, move nothing.")
     p.add_argument("--json", metavar="PATH|-", help="write info and state as JSON")
     ns = p.parse_args(list(argv))
     ctx.record_by_default = False  # status moves nothing: recorded only when --record asks

@@ -27,6 +27,7 @@ from typing import Any, Mapping, Sequence
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError
 from urtune.inputs import ArgParser
+from urtune.messages import UR_JOINT_NAMES
 
 __all__ = ["cmd_export", "ROS2_JOINT_NAMES", "export_entries", "select", "ros2_controller_response", "to_ros2_yaml", "to_json", "ros2_gains",
            "MAX_RESULT_BYTES", "FORMAT_VERSION"]
@@ -34,8 +35,6 @@ __all__ = ["cmd_export", "ROS2_JOINT_NAMES", "export_entries", "select", "ros2_c
 #: UR ROS 2 driver joint names by joint index (Universal_Robots_ROS2_Driver, ur_controllers.yaml).
 ROS2_JOINT_NAMES = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
                     "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
-#: urtune's joint names by index (docs/cli.md).
-UR_JOINT_NAMES = ("base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3")
 #: A result file with its records is under a megabyte a joint; this bounds what is read.
 MAX_RESULT_BYTES = 256 << 20
 #: Version of the json export's layout.

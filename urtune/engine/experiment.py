@@ -560,7 +560,7 @@ def error_bound(fp: FrequencyPoint, picture: FrequencyPicture | None, pose_drift
     """Relative bounds on P and dP/dω meant to cover bias and noise (≥ 90 %): a noise term
     (2.5 standard errors), half (P) or a quarter (dP/dω) of the disagreement between the two
     independent measurements of the point (the sine test and the survey's coarser
-    interpolation; coefficients calibrated on the 144-case grid), twice the change of P between the
+    interpolation; coefficients calibrated on the 144-case grid), twice the change of S between the
     sine's start (where the slope is measured) and the start pose (where P is reported), and
     a floor for what none of them sees."""
     P, dP = complex(fp.P), complex(fp.dP)

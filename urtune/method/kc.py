@@ -584,12 +584,12 @@ def kc_design(
     α ∈ [0°, alpha_max] gives an exact tangency with a non-degenerate PID; its
     `omega_direction` says which way to move ω̄.
     """
-    return _design(P, dP, omega, gm=gm, pm_deg=pm_deg, third_condition=third_condition, ti_ratio=ti_ratio,
+    return _solve_design(P, dP, omega, gm=gm, pm_deg=pm_deg, third_condition=third_condition, ti_ratio=ti_ratio,
                    ti=ti, td=td, period=period, n_filter=n_filter, alpha_max_deg=alpha_max_deg,
                    grid_deg=grid_deg, probe=True)
 
 
-def _design(P: complex, dP: complex, omega: float, *, gm: float, pm_deg: float, third_condition: str,
+def _solve_design(P: complex, dP: complex, omega: float, *, gm: float, pm_deg: float, third_condition: str,
             ti_ratio: float, ti: float | None, td: float | None, period: float | None, n_filter: float,
             alpha_max_deg: float, grid_deg: float, probe: bool) -> PIDDesign:
     P, dP = complex(P), complex(dP)
@@ -704,7 +704,7 @@ def design_uncertainty(
     got: list[tuple[float, float, float]] = []
     for zp, zd in z:
         try:
-            d = _design(P + se_P * zp, dP + se_dP * zd, omega, probe=False, **kw)
+            d = _solve_design(P + se_P * zp, dP + se_dP * zd, omega, probe=False, **kw)
         except DesignError:
             continue
         got.append((d.kp, d.ti, d.td))

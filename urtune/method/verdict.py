@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["Check", "judge", "MARGIN_TOLERANCE"]
+__all__ = ["check_record", "judge", "MARGIN_TOLERANCE"]
 
 #: A predicted margin may fall this far below the specification before the design is
 #: rejected (the acceptance target is 0.9 of the specification on the true margins; the
@@ -36,8 +36,9 @@ OVERSHOOT_ALLOWANCE = 10.0
 BEATS_OVERSHOOT = 5.0
 
 
-def Check(value: float | None, limit: float, passed: bool, what: str) -> dict[str, Any]:
-    """One named check: the measured value, its limit, whether it passed, in words."""
+def check_record(value: float | None, limit: float, passed: bool, what: str) -> dict[str, Any]:
+    """One named check as the result records it (`urtune.results.Check`): the measured value
+    (None unless finite), its limit, whether it passed, in words."""
     v = None if value is None or not math.isfinite(value) else float(value)
     return {"value": v, "limit": float(limit), "passed": bool(passed), "what": what}
 
@@ -55,34 +56,34 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
         gm, pm, ms = predicted.get("gm"), predicted.get("pm_deg"), predicted.get("ms")
         gm_v = math.inf if gm is None else gm
         pm_v = math.inf if pm is None else pm
-        checks["predicted_gm"] = Check(gm, gm_lim, gm_v >= gm_lim, "gain margin predicted from the measured picture")
-        checks["predicted_pm"] = Check(pm, pm_lim, pm_v >= pm_lim, "phase margin predicted from the measured picture, °")
+        checks["predicted_gm"] = check_record(gm, gm_lim, gm_v >= gm_lim, "gain margin predicted from the measured picture")
+        checks["predicted_pm"] = check_record(pm, pm_lim, pm_v >= pm_lim, "phase margin predicted from the measured picture, °")
         ms_lim = 1.15 * _circle_ms(spec.gm, spec.pm)
-        checks["predicted_ms"] = Check(ms, ms_lim, ms is not None and ms <= ms_lim,
+        checks["predicted_ms"] = check_record(ms, ms_lim, ms is not None and ms <= ms_lim,
                                        "peak sensitivity predicted from the measured picture")
     mismatch = design.get("slope_mismatch_deg")
     if mismatch is not None:
-        checks["slope_mismatch"] = Check(abs(mismatch), 1.0, abs(mismatch) <= 1.0,
+        checks["slope_mismatch"] = check_record(abs(mismatch), 1.0, abs(mismatch) <= 1.0,
                                          "angle between the loop's Nyquist slope and the circle at ω̄, °")
     if bound is not None:
-        checks["P_error_bound"] = Check(bound["P_rel"], MAX_P_BOUND, bound["P_rel"] <= MAX_P_BOUND,
+        checks["P_error_bound"] = check_record(bound["P_rel"], MAX_P_BOUND, bound["P_rel"] <= MAX_P_BOUND,
                                         "error bound of P(jω̄), relative")
-        checks["dP_error_bound"] = Check(bound["dP_rel"], MAX_DP_BOUND, bound["dP_rel"] <= MAX_DP_BOUND,
+        checks["dP_error_bound"] = check_record(bound["dP_rel"], MAX_DP_BOUND, bound["dP_rel"] <= MAX_DP_BOUND,
                                          "error bound of dP/dω, relative")
     if survey_disagreement is not None:
-        checks["survey_agreement"] = Check(survey_disagreement, MAX_SURVEY_DISAGREEMENT,
+        checks["survey_agreement"] = check_record(survey_disagreement, MAX_SURVEY_DISAGREEMENT,
                                            survey_disagreement <= MAX_SURVEY_DISAGREEMENT,
                                            "sine test versus survey on P(jω̄), relative difference")
     if validation is not None and validation.get("pid"):
         d, p = validation["default"], validation["pid"]
         if d.get("iae") and p.get("iae") is not None:
-            checks["iae_vs_default"] = Check(p["iae"] / d["iae"], MAX_IAE_RATIO, p["iae"] <= MAX_IAE_RATIO * d["iae"],
+            checks["iae_vs_default"] = check_record(p["iae"] / d["iae"], MAX_IAE_RATIO, p["iae"] <= MAX_IAE_RATIO * d["iae"],
                                              "PID step IAE over the robot's own controller's")
         if d.get("overshoot_pct") is not None and p.get("overshoot_pct") is not None:
             lim = d["overshoot_pct"] + OVERSHOOT_ALLOWANCE
-            checks["overshoot_vs_default"] = Check(p["overshoot_pct"], lim, p["overshoot_pct"] <= lim,
+            checks["overshoot_vs_default"] = check_record(p["overshoot_pct"], lim, p["overshoot_pct"] <= lim,
                                                    "PID step overshoot, % (limit: the robot's own + 10 points)")
-        checks["settles"] = Check(p.get("settling_time"), spec.step_duration, p.get("settling_time") is not None,
+        checks["settles"] = check_record(p.get("settling_time"), spec.step_duration, p.get("settling_time") is not None,
                                   "PID step settles within the step, s")
     elif validation is not None and validation.get("skipped"):
         reasons.append(validation["skipped"])

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from typing import TYPE_CHECKING
 
-from .net import Listener, Session
+from .net import Listener, ClientConnection
 
 if TYPE_CHECKING:
     from . import Emulator
@@ -24,7 +24,7 @@ class ControlServer:
         self.listener = Listener(host, port, self._serve, "control")
         self.port = self.listener.port
 
-    def _serve(self, s: Session) -> None:
+    def _serve(self, s: ClientConnection) -> None:
         buf = b""
         while True:
             data = s.recv(4096)

@@ -14,7 +14,7 @@ from typing import Callable
 
 from .. import script as S
 from .controller import Controller, RobotMode, RuntimeState, SafetyMode
-from .net import Listener, Session
+from .net import Listener, ClientConnection
 
 __all__ = ["DashboardServer", "GREETING", "ROBOT_MODE_NAMES", "SAFETY_MODE_NAMES"]
 
@@ -66,7 +66,7 @@ class DashboardServer:
         }
 
     # -- protocol ------------------------------------------------------------------------
-    def _serve(self, s: Session) -> None:
+    def _serve(self, s: ClientConnection) -> None:
         s.send((GREETING + "\n").encode())
         buf = b""
         while True:

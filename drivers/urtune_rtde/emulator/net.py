@@ -8,12 +8,12 @@ import socket
 import threading
 from typing import Callable
 
-__all__ = ["Listener", "Session"]
+__all__ = ["Listener", "ClientConnection"]
 
 MAX_BACKLOG = 1 << 20
 
 
-class Session:
+class ClientConnection:
     """One connected client: thread-safe, non-blocking sends with a bounded backlog."""
 
     def __init__(self, sock: socket.socket, peer: tuple) -> None:
@@ -72,13 +72,13 @@ class Session:
 class Listener:
     """Accepts connections on (host, port) and runs `handler(session)` in a thread each."""
 
-    def __init__(self, host: str, port: int, handler: Callable[[Session], None], name: str) -> None:
+    def __init__(self, host: str, port: int, handler: Callable[[ClientConnection], None], name: str) -> None:
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self.sock = socket.create_server((host, port), family=family)  # SO_REUSEADDR set on POSIX
         self.port = self.sock.getsockname()[1]
         self.handler = handler
         self.name = name
-        self.sessions: list[Session] = []
+        self.sessions: list[ClientConnection] = []
         self._lock = threading.Lock()
         self._stopped = False
         self.thread = threading.Thread(target=self._run, name=f"{name}-accept", daemon=True)
@@ -92,18 +92,18 @@ class Listener:
                 if self._stopped or exc.errno in (errno.EBADF, errno.EINVAL):
                     return
                 continue
-            s = Session(sock, peer)
+            s = ClientConnection(sock, peer)
             with self._lock:
                 self.sessions = [x for x in self.sessions if not x.closed] + [s]
             threading.Thread(target=self._serve, args=(s,), name=f"{self.name}-client", daemon=True).start()
 
-    def _serve(self, s: Session) -> None:
+    def _serve(self, s: ClientConnection) -> None:
         try:
             self.handler(s)
         finally:
             s.close()
 
-    def live(self) -> list[Session]:
+    def live(self) -> list[ClientConnection]:
         with self._lock:
             return [s for s in self.sessions if not s.closed]
 

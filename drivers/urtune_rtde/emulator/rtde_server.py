@@ -11,9 +11,9 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from .. import protocol as p
-from ..protocol import PackageType as T, ProtocolError, Recipe, TextLevel
+from ..protocol import PackageType as T, RtdeProtocolError, Recipe, TextLevel
 from .controller import Controller
-from .net import Listener, Session
+from .net import Listener, ClientConnection
 
 __all__ = ["RtdeServer", "MAX_NAMES"]
 
@@ -31,7 +31,7 @@ class _Output:
 
 @dataclass
 class _Client:
-    session: Session
+    session: ClientConnection
     protocol: int = 0
     started: bool = False
     outputs: list[_Output] = field(default_factory=list)
@@ -55,7 +55,7 @@ class RtdeServer:
         self.port = self.listener.port
 
     # -- per client ------------------------------------------------------------------
-    def _serve(self, s: Session) -> None:
+    def _serve(self, s: ClientConnection) -> None:
         cl = _Client(s)
         with self._lock:
             self.clients.append(cl)
@@ -68,7 +68,7 @@ class RtdeServer:
                 try:
                     for ptype, payload in reader.feed(data):
                         self._handle(cl, ptype, payload)
-                except ProtocolError as exc:
+                except RtdeProtocolError as exc:
                     self.c.log(f"rtde client {s.peer}: protocol error: {exc}; disconnecting")
                     self._text(cl, f"protocol error: {exc}", TextLevel.EXCEPTION)
                     return
@@ -96,7 +96,7 @@ class RtdeServer:
             v = tuple(self.c.version) + (0,) * (4 - len(self.c.version))
             self._reply(cl, ptype, p.encode_version_reply(*v[:4]))
         elif cl.protocol != p.PROTOCOL_VERSION:
-            raise ProtocolError(f"package {chr(ptype)!r} before protocol version 2 was negotiated")
+            raise RtdeProtocolError(f"package {chr(ptype)!r} before protocol version 2 was negotiated")
         elif ptype == T.CONTROL_PACKAGE_SETUP_OUTPUTS:
             self._setup_outputs(cl, payload)
         elif ptype == T.CONTROL_PACKAGE_SETUP_INPUTS:
@@ -115,15 +115,15 @@ class RtdeServer:
             self.c.log(f"rtde text message from {msg[1]!r} (level {msg[2]}): {msg[0]}")
         elif ptype == T.DATA_PACKAGE:
             if not payload:
-                raise ProtocolError("empty data package")
+                raise RtdeProtocolError("empty data package")
             recipe = cl.inputs.get(payload[0])
             if recipe is None:
-                raise ProtocolError(f"data package for unknown input recipe {payload[0]}")
+                raise RtdeProtocolError(f"data package for unknown input recipe {payload[0]}")
             # applied whether or not START was sent, as a real controller does (ur_rtde's
             # RTDEIOInterface never starts its input recipes)
             self.c.set_inputs(recipe.names, recipe.unpack(payload))
         else:  # PackageReader only yields known types
-            raise ProtocolError(f"unexpected package {chr(ptype)!r}")
+            raise RtdeProtocolError(f"unexpected package {chr(ptype)!r}")
 
     def _setup_outputs(self, cl: _Client, payload: bytes) -> None:
         freq, names = p.decode_setup_outputs(payload)

@@ -9,7 +9,7 @@ import re
 
 from .. import secondary as sec
 from .controller import JOINT_RUNNING, Controller, SafetyMode
-from .net import Listener, Session
+from .net import Listener, ClientConnection
 
 __all__ = ["SecondaryServer", "split_programs"]
 
@@ -47,7 +47,7 @@ class SecondaryServer:
         v = tuple(controller.version) + (0,) * 4
         self._version = sec.encode_version_message("URControl", v[0], v[1], v[2], v[3])
 
-    def _serve(self, s: Session) -> None:
+    def _serve(self, s: ClientConnection) -> None:
         s.send(self._version)
         buf = ""
         while True:

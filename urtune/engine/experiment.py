@@ -37,7 +37,7 @@ from urtune.method.margins import loop_margins
 from urtune.method.pid import PID, pid_response
 from urtune.method.predict import OmegaChoice, choose_omega, choose_weights, predicted_margins
 from urtune.results import TuneResult
-from urtune.engine.session import Abort, EventSink, Session, Trace
+from urtune.engine.session import Abort, EventSink, CycleLoop, Trace
 from urtune.spec import STEP_SETTLE, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 from urtune.method.survey import FrequencyPicture, Multisine, fit_multisine, plan_multisine
 from urtune.engine.validation import step_test
@@ -50,7 +50,7 @@ def _cjson(z: complex) -> dict[str, float]:
     return {"re": float(z.real), "im": float(z.imag)}
 
 
-async def _baseline(sess: Session) -> tuple[float, float]:
+async def _baseline(sess: CycleLoop) -> tuple[float, float]:
     trace = sess.enter("pre_roll", "at rest: measuring baseline and noise")
     assert sess.state is not None
     ys = [sess.state.qd[sess.j]]
@@ -86,7 +86,7 @@ class _LateTransient(Exception):
     """The sine's transient ran late commands: start it again (see TRANSIENT_GUARD)."""
 
 
-def _restart_room(sess: Session, omega: float, A: float, n_total: int, v0: float) -> bool:
+def _restart_room(sess: CycleLoop, omega: float, A: float, n_total: int, v0: float) -> bool:
     """Whether a restart (the guard spent, a settle, the whole sine again, the ramp down)
     stays within 90 % of the excursion limit from where the joint is now."""
     if not v0:
@@ -97,7 +97,7 @@ def _restart_room(sess: Session, omega: float, A: float, n_total: int, v0: float
     return max(abs(now), abs(end)) + 2 * A / omega <= 0.9 * sess.limits["excursion"]
 
 
-async def _sine_test(sess: Session, baseline: float, omega: float, A: float, periods: int, v0: float = 0.0) -> Trace:
+async def _sine_test(sess: CycleLoop, baseline: float, omega: float, A: float, periods: int, v0: float = 0.0) -> Trace:
     """The closed-loop single sine w = A·sin(Ω·n) with the P test controller, from the
     steady state at travel velocity v0 (0: at rest, the paper's test). On a real-time robot
     whose client paused inside the transient (late commands there leave the slope to the
@@ -118,7 +118,7 @@ async def _sine_test(sess: Session, baseline: float, omega: float, A: float, per
     raise AssertionError("unreachable: the last attempt has no guard")
 
 
-async def _one_sine(sess: Session, baseline: float, omega: float, A: float, periods: int, v0: float,
+async def _one_sine(sess: CycleLoop, baseline: float, omega: float, A: float, periods: int, v0: float,
                     guard: bool) -> Trace:
     C, omega_d = sess.spec.test_gain, omega * sess.ts
     n_total = int(round(periods * 2 * math.pi / omega_d))
@@ -167,7 +167,7 @@ async def _one_sine(sess: Session, baseline: float, omega: float, A: float, peri
     return trace
 
 
-async def _travel(sess: Session, baseline: float, v_from: float, v_to: float, settle: float, name: str,
+async def _travel(sess: CycleLoop, baseline: float, v_from: float, v_to: float, settle: float, name: str,
                   ramp: float = TRAVEL_RAMP) -> Trace:
     """Ramp the commanded velocity from v_from to v_to (raised cosine over `ramp` s), then
     hold it for `settle` s: the robot's own controller alone, whose modes decay fast, so a
@@ -185,7 +185,7 @@ async def _travel(sess: Session, baseline: float, v_from: float, v_to: float, se
     return trace
 
 
-async def _survey(sess: Session, baseline: float, v0: float, ms: Multisine) -> Trace:
+async def _survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine) -> Trace:
     """The multisine frequency survey with the test controller (travelling at v0); the
     reference fades in over the lead-in base period, which the fit leaves out."""
     C = sess.spec.test_gain
@@ -218,7 +218,7 @@ def _running_S(trace: Trace, spp: float, omega_d: float, A: float) -> complex:
     return complex(1j * z / A)
 
 
-async def _post_roll(sess: Session, baseline: float) -> None:
+async def _post_roll(sess: CycleLoop, baseline: float) -> None:
     trace = sess.enter("post_roll", "test controller holding zero reference")
     C = sess.spec.test_gain
     for _ in range(int(round(sess.spec.post_roll / sess.ts))):
@@ -227,7 +227,7 @@ async def _post_roll(sess: Session, baseline: float) -> None:
         await sess.cycle(-C * y, 0.0, trace, y)
 
 
-async def _compute_holding(sess: Session, baseline: float, compute: Callable[[], Any], *,
+async def _compute_holding(sess: CycleLoop, baseline: float, compute: Callable[[], Any], *,
                            seconds: float | None = None, phase: str = "design",
                            message: str = "identification and KC design; holding the arm still") -> Any:
     """Identify and design while the arm holds still.
@@ -275,7 +275,7 @@ async def _compute_holding(sess: Session, baseline: float, compute: Callable[[],
     return box["value"]
 
 
-async def _compute_travelling(sess: Session, baseline: float, v_from: float, v_to: float,
+async def _compute_travelling(sess: CycleLoop, baseline: float, v_from: float, v_to: float,
                               compute: Callable[[], Any], name: str) -> Any:
     """Reverse the travel (ramp and `reverse_settle`, as `_travel`) while `compute` runs:
     inline on virtual-time drivers (deterministic), off the loop on real-time ones (`_offload`),
@@ -419,7 +419,7 @@ async def _offload(compute: Callable[[], Any]) -> Any:
     return value
 
 
-async def _return_to_start(sess: Session, baseline: float) -> None:
+async def _return_to_start(sess: CycleLoop, baseline: float) -> None:
     trace = sess.enter("return", "returning to the start pose")
     gain, tol = 2.0, 2e-4
     vmax = 0.5 * sess.limits["velocity"]
@@ -468,7 +468,7 @@ def _version() -> str:
     return __version__
 
 
-def _timing(sess: Session, driver: Driver) -> dict[str, Any]:
+def _timing(sess: CycleLoop, driver: Driver) -> dict[str, Any]:
     """Late and missed cycles per phase (real-time drivers), with the driver's own counts."""
     timing = sess.timing()
     if not timing:
@@ -497,7 +497,7 @@ def _interrupt_reason(exc: BaseException, stopped: bool) -> str:
     return what + ("; the arm was commanded to stop" if stopped else "; the stop command could not be delivered")
 
 
-def _emit_quietly(sess: Session, reason: str) -> None:
+def _emit_quietly(sess: CycleLoop, reason: str) -> None:
     """The abort event on an interrupt; a recorder that fails now must not hide the interrupt."""
     try:
         sess.emit("abort", reason)
@@ -505,7 +505,7 @@ def _emit_quietly(sess: Session, reason: str) -> None:
         pass
 
 
-def _partial(sess: Session, spec: TuneSpec, extra: dict[str, Any]) -> dict[str, Any]:
+def _partial(sess: CycleLoop, spec: TuneSpec, extra: dict[str, Any]) -> dict[str, Any]:
     timing = _timing(sess, sess.driver)
     return {
         "spec": spec.model_dump(mode="json"),
@@ -595,7 +595,7 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
     record on any abort or interrupt (after the stop)."""
     spec = spec or TuneSpec()
     spec.check_against(driver.info)
-    sess = Session(driver, spec, events)
+    sess = CycleLoop(driver, spec, events)
     j = sess.j
     sess.emit("info", "spec", spec=spec.model_dump(mode="json"))
     out: dict[str, Any] = {}
@@ -811,7 +811,7 @@ def _late_in(trace: Trace) -> int:
     return sum(1 for x in trace.lag if x > 0)
 
 
-async def _validation_steps(sess: Session, baseline: float, pid: PID | None, v0: float
+async def _validation_steps(sess: CycleLoop, baseline: float, pid: PID | None, v0: float
                             ) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """The robot's own controller, then the PID (if given), each stepping once: at rest, or
     travelling as the identification did (out at +v0 for the default, back at −v0 for the
@@ -852,7 +852,7 @@ async def _validation_steps(sess: Session, baseline: float, pid: PID | None, v0:
     return out["default"], out.get("pid")
 
 
-def _direction(sess: Session) -> float:
+def _direction(sess: CycleLoop) -> float:
     """Travel towards the side with more room to the joint's position limits (+1 or −1)."""
     if not sess._pos_lower:
         return 1.0
@@ -872,7 +872,7 @@ async def validate(driver: Driver, spec: TuneSpec, pid: dict[str, float], *, eve
                    on_abort: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Run only the validation step tests with a given PID ({kp, ti, td}); returns metrics."""
     spec.check_against(driver.info)
-    sess = Session(driver, spec, events)
+    sess = CycleLoop(driver, spec, events)
     try:
         await sess.first()
         baseline, noise = await _baseline(sess)

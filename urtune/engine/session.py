@@ -18,7 +18,7 @@ from urtune.errors import SafetyError
 from urtune.messages import ExperimentEvent, JointCommand, JointState, Reference
 from urtune.spec import TuneSpec
 
-__all__ = ["Session", "Trace", "Abort", "EventSink"]
+__all__ = ["CycleLoop", "Trace", "Abort", "EventSink"]
 
 EventSink = Callable[[ExperimentEvent], None]
 
@@ -65,7 +65,7 @@ class Trace:
         return command_deviation(self.u, self.lag)
 
 
-class Session:
+class CycleLoop:
     """The per-cycle machinery: write a command, read the next state, monitor, record."""
 
     def __init__(self, driver: Driver, spec: TuneSpec, events: EventSink | None) -> None:

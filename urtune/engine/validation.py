@@ -9,7 +9,7 @@ import numpy as np
 
 from urtune.method.pid import PID
 from urtune.method.steps import step_metrics
-from urtune.engine.session import Session
+from urtune.engine.session import CycleLoop
 from urtune.spec import STEP_REST, TuneSpec
 
 __all__ = ["step_profile", "step_test"]
@@ -26,7 +26,7 @@ def step_profile(spec: TuneSpec, ts: float, travelling: bool = False) -> np.ndar
     return np.concatenate([np.full(n1, spec.step), np.zeros(n2), np.full(n1, -spec.step), np.zeros(n2)])
 
 
-async def step_test(sess: Session, mode: str, pid: PID | None, baseline: float, v0: float = 0.0) -> dict[str, Any]:
+async def step_test(sess: CycleLoop, mode: str, pid: PID | None, baseline: float, v0: float = 0.0) -> dict[str, Any]:
     """One controller's velocity step (reference and measurement relative to the travel
     velocity v0, in its direction): the robot's own controller gets the reference as its
     command, the PID closes the loop around it; returns the step metrics."""

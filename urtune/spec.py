@@ -12,6 +12,7 @@ from typing import Any, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from urtune.calibration import AUTO_OMEGA_MIN, SURVEY_SECONDS
 from urtune.errors import ConfigError, SafetyError
 from urtune.inputs import InputModel, _is_number, format_validation_error, joint_index, shorten
 from urtune.messages import DriverInfo
@@ -20,10 +21,9 @@ __all__ = ["TuneSpec", "Limits", "joint_index", "load_spec"]
 
 #: The offset test's timeline (s): the ramp to/from the travel velocity, the settling at it
 #: before a test starts (the offset's transient must be dead: the slope sums the sine's
-#: transient alone), and the multisine survey (one lead-in and three fitted base periods).
+#: transient alone); the multisine survey's SURVEY_SECONDS is in urtune.calibration.
 TRAVEL_RAMP = 0.2
 TRAVEL_SETTLE = 0.8
-SURVEY_SECONDS = 2.0
 #: Travelling validation steps: the settling at the travel velocity before a step, and the
 #: rest at it after one (s).
 STEP_SETTLE = 0.3
@@ -31,8 +31,6 @@ STEP_REST = 0.4
 #: The default travel velocity (rad/s): fast enough that friction (a few mm/s wide) never
 #: sees a reversal with a useful sine on top, slow enough to fit the default excursion.
 DEFAULT_OFFSET = 0.04
-#: The lowest test frequency the automatic choice scans, rad/s (the survey's lowest tone).
-AUTO_OMEGA_MIN = 4 * 3.141592653589793
 
 
 class Limits(InputModel):

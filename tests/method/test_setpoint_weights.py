@@ -12,7 +12,8 @@ import pytest
 
 from urtune.app.cli import main
 from urtune.messages import DriverInfo
-from urtune.method.predict import TIE, _pick, choose_weights
+from urtune.calibration import TIE
+from urtune.method.predict import _pick, choose_weights
 from urtune.method.survey import FrequencyPicture
 from urtune.spec import load_spec
 

@@ -11,6 +11,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from urtune.calibration import (AUTO_MS_FACTOR, SURPLUS, TIE, WEIGHT_IAE_RATIO, WEIGHT_OVERSHOOT_ABOVE,
+                                WEIGHT_OVERSHOOT_FLOOR, WEIGHT_OVERSHOOT_MARGIN)
 from urtune.errors import DesignError
 from urtune.method.margins import Margins, loop_margins
 from urtune.method.pid import pid_response
@@ -144,12 +146,6 @@ def choose_weights(picture: FrequencyPicture, kp: float, ti: float, td: float, t
     return {"b": float(b), "c": float(c), "reason": why, "predicted": {"default": m_def, "pid": rows[k]}}
 
 
-#: Two predicted figures closer than this (relative) are a tie: the step simulations of weights
-#: the limits make equivalent (a c whose kick the velocity clamp cuts off) differ only in the
-#: last bits, which a different numpy/scipy build decides differently.
-TIE = 1e-6
-
-
 def _simplest(candidates: list[int], grid: list[tuple[float, float]], value: Callable[[int], float]) -> int:
     """The candidate with the least `value`; among those within `TIE` of it (a tie), the
     simplest weights: the smallest c (no derivative of the reference), then the largest b."""
@@ -163,21 +159,17 @@ def _pick(rows: list[dict[str, Any]], m_def: dict[str, Any], grid: list[tuple[fl
     decided by `_simplest`, never by the last bit of the arithmetic."""
     own = m_def["overshoot_pct"] or 0.0
     iae_def = m_def["iae"] or math.inf
-    # a margin of 1.5 points below the robot's own: the measured step reads a little above
-    tiers = ((max(own - 1.5, 1.0), 0.92 * iae_def, "overshoot below the robot's own, IAE at most 92 % of its"),
-             (own + 3.0, math.inf, "overshoot at most 3 points above the robot's own"))
+    # a margin below the robot's own: the measured step reads a little above the predicted one
+    tiers = ((max(own - WEIGHT_OVERSHOOT_MARGIN, WEIGHT_OVERSHOOT_FLOOR), WEIGHT_IAE_RATIO * iae_def,
+              f"overshoot below the robot's own, IAE at most {WEIGHT_IAE_RATIO * 100:.0f} % of its"),
+             (own + WEIGHT_OVERSHOOT_ABOVE, math.inf, f"overshoot at most {WEIGHT_OVERSHOOT_ABOVE:g} points above the robot's own"))
     for os_lim, iae_lim, what in tiers:
         ok = [i for i, r in enumerate(rows) if r["iae"] is not None and (r["overshoot_pct"] or 0.0) <= os_lim + TIE
               and r["iae"] <= iae_lim * (1 + TIE)]
         if ok:
             return _simplest(ok, grid, lambda i: rows[i]["iae"]), f"lowest predicted IAE with {what}"
     k = _simplest(list(range(len(rows))), grid, lambda i: rows[i]["overshoot_pct"] or 0.0)
-    return k, "no weights keep the overshoot within 3 points of the robot's own; the least overshoot"
-
-
-#: The automatic ω̄ needs this surplus on the predicted margins (the design from the sine's
-#: own P and dP/dω lands a little away from the picture's).
-SURPLUS = 1.02
+    return k, f"no weights keep the overshoot within {WEIGHT_OVERSHOOT_ABOVE:g} points of the robot's own; the least overshoot"
 
 
 @dataclass(frozen=True)
@@ -206,7 +198,7 @@ def choose_omega(picture: FrequencyPicture, design: Callable[[complex, complex, 
     if wmin >= wmax:
         return OmegaChoice(float(wmax), f"nothing to scan: the lowest allowed frequency {wmin:.3g} rad/s is above the "
                            f"highest {wmax:.3g} rad/s the survey supports (fewer --periods, or a larger --amplitude)", [])
-    ms_lim = 1.05 * _circle_ms(gm, pm)
+    ms_lim = AUTO_MS_FACTOR * _circle_ms(gm, pm)
 
     def evaluate(w: float, how: Callable[[complex, complex, float], Any]) -> dict[str, Any]:
         P, dP = picture.response(w)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from urtune.calibration import MAX_TONE_NOISE, ROLL_OFF, SURVEY_BASE_PERIOD, SURVEY_PERIODS
 from urtune.method.disturbance import fitted_columns
 from urtune.errors import IdentificationError
 
@@ -48,7 +49,7 @@ class Multisine:
 HARMONICS = (1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16)
 
 
-def plan_multisine(period: float, peak: float, *, base_period: float = 0.5, periods: int = 3,
+def plan_multisine(period: float, peak: float, *, base_period: float = SURVEY_BASE_PERIOD, periods: int = SURVEY_PERIODS,
                    max_fraction_of_nyquist: float = 0.5) -> Multisine:
     """Tones up to `max_fraction_of_nyquist`·π/Ts, amplitudes ∝ √harmonic, scaled so that
     the reference's peak is `peak` (rad/s)."""
@@ -69,10 +70,6 @@ def plan_multisine(period: float, peak: float, *, base_period: float = 0.5, peri
     return Multisine(omega, amp, phase, base_period, periods)
 
 
-#: Beyond the survey's band |P| falls at least as ω^−ROLL_OFF.
-ROLL_OFF = 2.0
-#: A tone whose P has a standard error above this fraction of |P| is left out of the picture.
-MAX_TONE_NOISE = 0.15
 
 
 @dataclass(frozen=True)

@@ -12,28 +12,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["check_record", "judge", "MARGIN_TOLERANCE"]
+__all__ = ["check_record", "judge", "beats_default"]
 
-#: A predicted margin may fall this far below the specification before the design is
-#: rejected (the acceptance target is 0.9 of the specification on the true margins; the
-#: prediction's own error is covered by the identification checks).
-MARGIN_TOLERANCE = 0.95
-#: Largest acceptable error bounds on P and dP/dω (relative). The margins are predicted with
-#: the PID as designed on the measured picture, so an error in the slope only moves the PID
-#: (whose margins are then checked): the slope's bound rejects only a slope barely measured.
-MAX_P_BOUND = 0.15
-MAX_DP_BOUND = 1.0
-#: The sine test and the survey must agree on P(jω̄) this well (relative): the picture the
-#: margins are predicted from is then within a few degrees of the truth (measured ±5°).
-MAX_SURVEY_DISAGREEMENT = 0.15
-#: A design is rejected when its validation step is worse than the robot's own controller's
-#: beyond the measurement's resolution: IAE above this ratio, or overshoot this many points
-#: above. Between "beats the default" (lower IAE, overshoot at most 5 points above) and these
-#: limits the design is accepted — it meets its specification — and the verdict says it
-#: does not beat the default.
-MAX_IAE_RATIO = 1.07
-OVERSHOOT_ALLOWANCE = 10.0
-BEATS_OVERSHOOT = 5.0
+from urtune.calibration import (BEATS_OVERSHOOT, MARGIN_TOLERANCE, MAX_DP_BOUND, MAX_IAE_RATIO, MAX_P_BOUND,
+                                MAX_SLOPE_MISMATCH_DEG, MAX_SURVEY_DISAGREEMENT, OVERSHOOT_ALLOWANCE, VERDICT_MS_FACTOR)
 
 
 def check_record(value: float | None, limit: float, passed: bool, what: str) -> dict[str, Any]:
@@ -58,12 +40,12 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
         pm_v = math.inf if pm is None else pm
         checks["predicted_gm"] = check_record(gm, gm_lim, gm_v >= gm_lim, "gain margin predicted from the measured picture")
         checks["predicted_pm"] = check_record(pm, pm_lim, pm_v >= pm_lim, "phase margin predicted from the measured picture, °")
-        ms_lim = 1.15 * _circle_ms(spec.gm, spec.pm)
+        ms_lim = VERDICT_MS_FACTOR * _circle_ms(spec.gm, spec.pm)
         checks["predicted_ms"] = check_record(ms, ms_lim, ms is not None and ms <= ms_lim,
                                        "peak sensitivity predicted from the measured picture")
     mismatch = design.get("slope_mismatch_deg")
     if mismatch is not None:
-        checks["slope_mismatch"] = check_record(abs(mismatch), 1.0, abs(mismatch) <= 1.0,
+        checks["slope_mismatch"] = check_record(abs(mismatch), MAX_SLOPE_MISMATCH_DEG, abs(mismatch) <= MAX_SLOPE_MISMATCH_DEG,
                                          "angle between the loop's Nyquist slope and the circle at ω̄, °")
     if bound is not None:
         checks["P_error_bound"] = check_record(bound["P_rel"], MAX_P_BOUND, bound["P_rel"] <= MAX_P_BOUND,
@@ -82,7 +64,7 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
         if d.get("overshoot_pct") is not None and p.get("overshoot_pct") is not None:
             lim = d["overshoot_pct"] + OVERSHOOT_ALLOWANCE
             checks["overshoot_vs_default"] = check_record(p["overshoot_pct"], lim, p["overshoot_pct"] <= lim,
-                                                   "PID step overshoot, % (limit: the robot's own + 10 points)")
+                                                   f"PID step overshoot, % (limit: the robot's own + {OVERSHOOT_ALLOWANCE:g} points)")
         checks["settles"] = check_record(p.get("settling_time"), spec.step_duration, p.get("settling_time") is not None,
                                   "PID step settles within the step, s")
     elif validation is not None and validation.get("skipped"):
@@ -95,7 +77,7 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
 
 
 def beats_default(validation: dict[str, Any] | None) -> bool | None:
-    """Lower step IAE than the robot's own controller and at most 5 points more overshoot
+    """Lower step IAE than the robot's own controller and at most BEATS_OVERSHOOT (5) points more overshoot
     (None without a validation)."""
     if not validation or not validation.get("pid"):
         return None

@@ -26,6 +26,8 @@ __all__ = [
     "json_schema",
     "result_json_schema",
     "load_object",
+    "complex_json",
+    "complex_value",
     "CHANNELS",
     "UR_JOINT_NAMES",
     "Capability",
@@ -61,6 +63,29 @@ SAFETY_MODES: tuple[str, ...] = (
 
 class MessageError(ValueError):
     """A payload that is not a valid message of the expected kind."""
+
+
+def complex_json(z: complex | None) -> dict[str, float] | None:
+    """A complex number as JSON, {"re", "im"} (the form of every complex in a result); None stays None."""
+    if z is None:
+        return None
+    z = complex(z)
+    return {"re": float(z.real), "im": float(z.imag)}
+
+
+def complex_value(d: Any) -> complex | None:
+    """The complex number of a JSON {"re", "im"} (or a plain number); None when absent or malformed."""
+    if d is None or isinstance(d, bool):
+        return None
+    if isinstance(d, Mapping):
+        try:
+            return complex(float(d["re"]), float(d["im"]))
+        except (KeyError, TypeError, ValueError):
+            return None
+    if isinstance(d, (int, float, complex)):
+        return complex(d)
+    re_im = (getattr(d, "re", None), getattr(d, "im", None))  # a results.Complex
+    return complex(*re_im) if all(isinstance(v, (int, float)) for v in re_im) else None
 
 
 def _floats(name: str, value: Any, n: int | None = None) -> tuple[float, ...]:

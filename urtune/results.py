@@ -59,6 +59,11 @@ class Complex(Section):
     re: float = Field(description="real part")
     im: float = Field(description="imaginary part")
 
+    @property
+    def value(self) -> complex:
+        """The number itself."""
+        return complex(self.re, self.im)
+
 
 # -- the inputs: spec and driver ------------------------------------------------------------
 

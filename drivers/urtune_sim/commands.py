@@ -14,14 +14,11 @@ import numpy as np
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, UrtuneError
 from urtune.inputs import ArgParser
+from urtune.messages import complex_json, complex_value
 
 __all__ = ["response", "sweep", "sweep_poses", "plot_sweep"]
 
 
-
-
-def _cx(z: complex) -> dict[str, float]:
-    return {"re": float(z.real), "im": float(z.imag)}
 
 
 def _dump(data: Any, target: str | None) -> None:
@@ -84,7 +81,7 @@ def response(ctx: CommandContext, argv: Sequence[str]) -> int:
                 "driver": ctx.driver_name, "model": info.model, "period": info.period,
                 "joint": j + 1, "joint_name": info.joint_names[j],
                 "pose_deg": [math.degrees(x) for x in state.q],
-                "omega": ns.omega, "P": _cx(complex(P[0])), "dP": _cx(complex(dP[0])),
+                "omega": ns.omega, "P": complex_json(P[0]), "dP": complex_json(dP[0]),
             }
             if ns.sweep:
                 wmax = ns.wmax if ns.wmax is not None else 0.98 * nyq
@@ -98,7 +95,7 @@ def response(ctx: CommandContext, argv: Sequence[str]) -> int:
 
     out = anyio.run(run)
     stream = sys.stderr if ns.json == "-" else ctx.stdout
-    P, dP = complex(out["P"]["re"], out["P"]["im"]), complex(out["dP"]["re"], out["dP"]["im"])
+    P, dP = complex_value(out["P"]), complex_value(out["dP"])
     stream.write(
         f"joint {out['joint']} ({out['joint_name']}) on {ctx.driver_name} ({out['model']}), Ts = {out['period']:g} s, "
         f"pose {', '.join(f'{x:.1f}' for x in out['pose_deg'])} deg\n"

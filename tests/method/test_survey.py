@@ -118,3 +118,21 @@ def test_predicted_margins_match_python_control_on_the_true_plant(plant):
     gm, pm, _, _ = control.margin(np.abs(L), np.degrees(np.unwrap(np.angle(L))), wgrid)
     assert m.pm_deg == pytest.approx(pm, abs=1.5)
     assert m.gm == pytest.approx(gm, rel=0.08)
+
+
+def test_a_recorded_picture_reads_back_as_the_picture_it_was():
+    import numpy as np
+
+    from urtune.method.survey import FrequencyPicture
+    from urtune.results import Picture
+
+    w = np.array([12.566, 25.13, 37.7, 50.27])
+    P = 1 / (1 + 0.05j * w)  # a first-order lag: |P| falls, the phase lags
+    rec = {"omega": w.tolist(), "P_re": P.real.tolist(), "P_im": P.imag.tolist(), "se_P": [1e-3] * 4, "dc_gain": 1.0}
+    for form in (rec, Picture.model_validate(rec)):
+        pic = FrequencyPicture.from_record(form)
+        assert pic is not None and pic.band == (12.566, 50.27)
+        np.testing.assert_allclose(pic.response(25.13)[0], 1 / (1 + 0.05j * 25.13), rtol=1e-12)
+    for broken in (None, {}, {**rec, "se_P": [1e-3] * 3}, {**rec, "P_re": [0.0] * 4, "P_im": [0.0] * 4},
+                   {**rec, "omega": [1.0], "P_re": [1.0], "P_im": [0.0], "se_P": [0.0]}, {k: v for k, v in rec.items() if k != "dc_gain"}):
+        assert FrequencyPicture.from_record(broken) is None

@@ -17,6 +17,7 @@ from urtune.app.cliio import dump_json, load_toml
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, DesignError
 from urtune.files import read_input_text
+from urtune.messages import complex_json
 from urtune.inputs import ArgParser, InputModel, field_type, finite_float, format_validation_error, parse_joint_list, shorten
 from urtune.engine.interrupts import interrupted_by
 from urtune.app.progress import Progress, planned_phases, planned_seconds
@@ -512,7 +513,7 @@ def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
     if not all(math.isfinite(v) and v >= 0 for v in (d.kp, d.ti, d.td)):
         raise ConfigError(f"no usable design: Kp {d.kp:.4g}, Ti {d.ti:.4g}, Td {d.td:.4g} are not finite and positive "
                           "(the point is outside what a PID can shape)")
-    data = {"omega": ns.omega, "P": {"re": P.real, "im": P.imag}, "dP": {"re": dP.real, "im": dP.imag}, "pid": d.to_dict()}
+    data = {"omega": ns.omega, "P": complex_json(P), "dP": complex_json(dP), "pid": d.to_dict()}
     (ctx.stderr if ns.json == "-" else ctx.stdout).write(format_kc(data) + "\n")
     dump_json(data, ns.json)
     return 0

@@ -98,22 +98,10 @@ def _entry(r: Mapping[str, Any], source: str, index: int) -> dict[str, Any]:
 
 def _picture(r: Mapping[str, Any]) -> Any:
     """The result's measured frequency picture (survey), or None."""
-    import numpy as np
-
     from urtune.method.survey import FrequencyPicture
 
-    pic = (r.get("survey") or {}).get("picture") if isinstance(r.get("survey"), Mapping) else None
-    if not isinstance(pic, Mapping):
-        return None
-    try:
-        w = np.asarray(pic["omega"], dtype=float)
-        P = np.asarray(pic["P_re"], dtype=float) + 1j * np.asarray(pic["P_im"], dtype=float)
-        se = np.asarray(pic["se_P"], dtype=float)
-        if w.size < 2 or not (w.size == P.size == se.size) or not np.all(np.isfinite(P)) or np.any(P == 0):
-            return None
-        return FrequencyPicture(w, P, se, float(pic["dc_gain"]))
-    except (KeyError, TypeError, ValueError):
-        return None
+    survey = r.get("survey")
+    return FrequencyPicture.from_record(survey.get("picture") if isinstance(survey, Mapping) else None)
 
 
 def _predicted(r: Mapping[str, Any], e: Mapping[str, Any]) -> dict[str, Any] | None:

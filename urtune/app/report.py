@@ -32,6 +32,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from urtune.app.export import ROS2_JOINT_NAMES
+from urtune.messages import complex_value
 
 __all__ = ["write_report", "write_reports", "bode_data", "nyquist_data", "sine_data", "step_data",
            "controller_response", "fmt", "report_dir_names"]
@@ -39,20 +40,6 @@ __all__ = ["write_report", "write_reports", "bode_data", "nyquist_data", "sine_d
 
 
 # -- reading the dict ---------------------------------------------------------------------
-
-def _c(value: Any) -> complex | None:
-    """{"re","im"} (or a number) → complex; None when absent."""
-    if value is None:
-        return None
-    if isinstance(value, Mapping):
-        try:
-            return complex(float(value["re"]), float(value["im"]))
-        except (KeyError, TypeError, ValueError):
-            return None
-    if isinstance(value, (int, float, complex)) and not isinstance(value, bool):
-        return complex(value)
-    return None
-
 
 def _get(d: Any, *keys: str) -> Any:
     for k in keys:
@@ -86,7 +73,7 @@ def fmt(value: Any, digits: int = 4) -> str:
             return "—"
         return f"{value:.{digits}g}".replace("-", "−")
     if isinstance(value, Mapping) and set(value) == {"re", "im"}:
-        return fmt(_c(value), digits)
+        return fmt(complex_value(value), digits)
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(fmt(v, digits) for v in value) + "]"
     return html.escape(str(value))
@@ -134,18 +121,7 @@ def _picture(result: Mapping[str, Any]) -> Any:
     """The survey's FrequencyPicture, or None."""
     from urtune.method.survey import FrequencyPicture
 
-    pic = _get(result, "survey", "picture")
-    if not isinstance(pic, Mapping):
-        return None
-    try:
-        w = np.asarray(pic["omega"], dtype=float)
-        P = np.asarray(pic["P_re"], dtype=float) + 1j * np.asarray(pic["P_im"], dtype=float)
-        se = np.asarray(pic.get("se_P") or [0.0] * w.size, dtype=float)
-        if w.size < 2 or w.size != P.size or se.size != w.size or not np.all(np.isfinite(P)) or np.any(P == 0):
-            return None
-        return FrequencyPicture(w, P, se, float(pic.get("dc_gain") or abs(P[0])))
-    except (KeyError, TypeError, ValueError):
-        return None
+    return FrequencyPicture.from_record(_get(result, "survey", "picture"))
 
 
 def bode_data(result: Mapping[str, Any]) -> dict[str, Any]:
@@ -181,7 +157,7 @@ def bode_data(result: Mapping[str, Any]) -> dict[str, Any]:
             entry["C"], entry["P"] = cr[0], L / cr[0]
         out["truth"] = entry
     ident = result.get("identification") if isinstance(result.get("identification"), Mapping) else {}
-    P0, w0 = _c(ident.get("P")), _num(ident.get("omega"))
+    P0, w0 = complex_value(ident.get("P")), _num(ident.get("omega"))
     if P0 is not None and w0:
         out["point"] = {"omega": w0, "P": P0, "P_rel": _num(_get(ident, "error_bound", "P_rel"))}
     return out
@@ -198,8 +174,8 @@ def nyquist_data(result: Mapping[str, Any]) -> dict[str, Any]:
     cc, r = _num(pid.get("Cc")), _num(pid.get("R"))
     if cc is not None and r is not None:
         out["circle"] = (cc, r)
-    P, dP, w0 = _c(ident.get("P")), _c(ident.get("dP")), _num(ident.get("omega"))
-    L = _c(pid.get("L"))
+    P, dP, w0 = complex_value(ident.get("P")), complex_value(ident.get("dP")), _num(ident.get("omega"))
+    L = complex_value(pid.get("L"))
     cr = controller_response(pid, np.array([w0])) if (pid and w0) else None
     if L is None and cr is not None and P is not None:
         L = P * complex(cr[0][0])
@@ -209,7 +185,7 @@ def nyquist_data(result: Mapping[str, Any]) -> dict[str, Any]:
         out["point"] = {"omega": w0, "L": L, "radius": None if p_rel is None else p_rel * abs(L)}
     if cr is not None and P is not None and dP is not None:
         C, dC = complex(cr[0][0]), complex(cr[1][0])
-        dL = _c(pid.get("dL")) or (P * dC + C * dP)
+        dL = complex_value(pid.get("dL")) or (P * dC + C * dP)
         dl_bound = None
         if p_rel is not None and dp_rel is not None:
             dl_bound = abs(dC) * p_rel * abs(P) + abs(C) * dp_rel * abs(dP)
@@ -617,10 +593,10 @@ def _summary_rows(result: Mapping[str, Any]) -> list[tuple[str, str]]:
         ("test frequency ω̄ (rad/s)", fmt(_num(ident.get("omega")))),
         ("test gain C", fmt(_num(ident.get("controller_gain")))),
         ("sine amplitude A (rad/s)", fmt(_num(dg.get("amplitude")))),
-        ("S(jω̄)", fmt(_c(ident.get("S")))),
-        ("dS/dω (s)", fmt(_c(ident.get("dS")))),
-        ("P(jω̄) identified", fmt(_c(ident.get("P"))) + (f" (± {fmt(_num(dg.get('se_P')), 2)} s.e.)" if dg.get("se_P") is not None else "")),
-        ("dP/dω identified (s)", fmt(_c(ident.get("dP"))) + (f" (± {fmt(_num(dg.get('se_dP')), 2)} s.e.)" if dg.get("se_dP") is not None else "")),
+        ("S(jω̄)", fmt(complex_value(ident.get("S")))),
+        ("dS/dω (s)", fmt(complex_value(ident.get("dS")))),
+        ("P(jω̄) identified", fmt(complex_value(ident.get("P"))) + (f" (± {fmt(_num(dg.get('se_P')), 2)} s.e.)" if dg.get("se_P") is not None else "")),
+        ("dP/dω identified (s)", fmt(complex_value(ident.get("dP"))) + (f" (± {fmt(_num(dg.get('se_dP')), 2)} s.e.)" if dg.get("se_dP") is not None else "")),
     ]
     if eb:
         rows.append(("error bound, bias + noise, ≥ 90 % (%)",
@@ -633,7 +609,7 @@ def _summary_rows(result: Mapping[str, Any]) -> list[tuple[str, str]]:
             ("derivative filter N, setpoint weights b, c", f"{fmt(_num(pid.get('n_filter')))}, {fmt(_num(pid.get('b')))}, {fmt(_num(pid.get('c')))}"),
             ("third condition", fmt(pid.get("rule"))),
             ("α (deg)", fmt(_num(pid.get("alpha_deg")))),
-            ("loop point L(jω̄)", fmt(_c(pid.get("L")))),
+            ("loop point L(jω̄)", fmt(complex_value(pid.get("L")))),
             ("slope mismatch (deg)", fmt(_num(pid.get("slope_mismatch_deg", pid.get("slope_mismatch"))))),
             ("specification GM, PM (deg)", f"{fmt(_num(pid.get('gm')))}, {fmt(_num(pid.get('pm_deg')))}"),
         ]
@@ -648,7 +624,7 @@ def _summary_rows(result: Mapping[str, Any]) -> list[tuple[str, str]]:
         rows.append(("PID", "no design"))
     truth = result.get("truth") if isinstance(result.get("truth"), Mapping) else {}
     if truth:
-        rows.append(("true P(jω̄), dP/dω (s) (driver's model)", f"{fmt(_c(truth.get('P')))}, {fmt(_c(truth.get('dP')))}"))
+        rows.append(("true P(jω̄), dP/dω (s) (driver's model)", f"{fmt(complex_value(truth.get('P')))}, {fmt(complex_value(truth.get('dP')))}"))
         if truth.get("P_rel_error") is not None:
             rows.append(("true identification error P, dP/dω (%)",
                          f"{fmt(_num(truth.get('P_rel_error')) * 100, 3)}, {fmt((_num(truth.get('dP_rel_error')) or 0) * 100, 3)}"

@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from urtune.messages import complex_value
+
 __all__ = ["format_tune", "format_kc", "format_validation", "sig", "complex_text"]
 
 #: How the PID is wired, for every summary that shows one.
@@ -48,9 +50,10 @@ def _digits(rel: float | None, default: int = 3) -> int:
 
 def complex_text(z: dict[str, float] | None, digits: int = 3) -> str:
     """A complex number {re, im} with `digits` significant digits of its modulus on both parts."""
-    if not z:
+    value = complex_value(z)
+    if value is None:
         return "-"
-    re_, im = float(z["re"]), float(z["im"])
+    re_, im = value.real, value.imag
     mod = math.hypot(re_, im)
     if mod == 0 or not math.isfinite(mod):
         return f"{re_:+g}{im:+g}j"

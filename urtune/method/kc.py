@@ -27,6 +27,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
+from urtune.messages import complex_json
 from urtune.errors import DesignError
 from urtune.method.pid import ideal_pid_response, pid_response
 
@@ -119,9 +120,9 @@ class PIDDesign:
             "kp": self.kp, "ti": self.ti, "td": self.td, "ki": self.ki, "kd": self.kd,
             "b": self.b, "c": self.c,
             "alpha_deg": self.alpha_deg,
-            "L": {"re": self.L.real, "im": self.L.imag},
-            "dL": {"re": self.dL.real, "im": self.dL.imag},
-            "C": {"re": self.C.real, "im": self.C.imag},
+            "L": complex_json(self.L),
+            "dL": complex_json(self.dL),
+            "C": complex_json(self.C),
             "slope_mismatch_deg": self.slope_mismatch_deg,
             "slope_mismatch": math.radians(self.slope_mismatch_deg),
             "omega": self.omega, "gm": self.gm, "pm_deg": self.pm_deg, "Cc": self.Cc, "R": self.R,

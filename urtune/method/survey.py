@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -91,6 +92,25 @@ class FrequencyPicture:
         # the phase is odd in ω, the log-magnitude even: clamp their slopes at ω = 0 to match
         object.__setattr__(self, "_mag", CubicSpline(w, mag, bc_type=((1, 0.0), "not-a-knot")))
         object.__setattr__(self, "_ph", CubicSpline(w, ph, bc_type=("not-a-knot", "not-a-knot")))
+
+    @classmethod
+    def from_record(cls, pic: Any) -> "FrequencyPicture | None":
+        """The picture a result records (`survey.picture`: omega, P_re, P_im, se_P, dc_gain,
+        every field required by `urtune.results.Picture`), or None when it is absent or
+        unusable (fewer than 2 tones, lengths that differ, a P not finite or zero)."""
+        if hasattr(pic, "model_dump"):
+            pic = pic.model_dump()
+        if not isinstance(pic, Mapping):
+            return None
+        try:
+            w = np.asarray(pic["omega"], dtype=float)
+            P = np.asarray(pic["P_re"], dtype=float) + 1j * np.asarray(pic["P_im"], dtype=float)
+            se = np.asarray(pic["se_P"], dtype=float)
+            if w.size < 2 or not (w.size == P.size == se.size) or not np.all(np.isfinite(P)) or np.any(P == 0):
+                return None
+            return cls(w, P, se, float(pic["dc_gain"]))
+        except (KeyError, TypeError, ValueError):
+            return None
 
     @property
     def band(self) -> tuple[float, float]:

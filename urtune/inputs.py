@@ -99,7 +99,7 @@ def field_type(model: type[BaseModel], name: str, flag: str | None = None) -> An
     args = typing.get_args(ann)
     if typing.get_origin(ann) in (typing.Union, types.UnionType) and type(None) in args:
         ann = next(a for a in args if a is not type(None))
-    target = Annotated[(ann, *info.metadata)] if info.metadata else ann  # type: ignore[valid-type]
+    target = Annotated[(ann, *info.metadata)] if info.metadata else ann  # type: ignore[syntax]
     adapter: TypeAdapter[Any] = TypeAdapter(target, config=ConfigDict(allow_inf_nan=False))
     label = flag or "--" + name.replace("_", "-")
     rng = allowed(name, info)
@@ -148,7 +148,7 @@ class ArgParser(argparse.ArgumentParser):
     """argparse for urtune commands: a usage error raises ConfigError (exit 2, one line,
     never the whole usage), and an option given an empty value is refused."""
 
-    def error(self, message: str) -> typing.NoReturn:  # type: ignore[override]
+    def error(self, message: str) -> typing.NoReturn:
         raise ConfigError(one_line(f"{self.prog}: {message}"))
 
     def parse_known_args(self, args: Sequence[str] | None = None, namespace: Any = None) -> Any:  # type: ignore[override]

@@ -84,8 +84,8 @@ def complex_value(d: Any) -> complex | None:
             return None
     if isinstance(d, (int, float, complex)):
         return complex(d)
-    re_im = (getattr(d, "re", None), getattr(d, "im", None))  # a results.Complex
-    return complex(*re_im) if all(isinstance(v, (int, float)) for v in re_im) else None
+    re, im = getattr(d, "re", None), getattr(d, "im", None)  # a results.Complex
+    return complex(re, im) if isinstance(re, (int, float)) and isinstance(im, (int, float)) else None
 
 
 def _floats(name: str, value: Any, n: int | None = None) -> tuple[float, ...]:
@@ -141,7 +141,8 @@ class _Json:
     KIND: ClassVar[str]
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)  # type: ignore[call-overload]
+        out: dict[str, Any] = asdict(self)  # type: ignore[call-overload]
+        return out
 
     def to_json(self) -> bytes:
         return _encode(self.to_dict()).encode()

@@ -45,7 +45,7 @@ class Section(BaseModel):
                 alias = type(self).model_fields[name].alias
                 if alias:
                     data.pop(alias, None)
-        return data
+        return dict(data)
 
 
 def _opt(description: str, default: Any = None) -> Any:
@@ -439,7 +439,7 @@ class Records(Section):
 
     OPTIONAL = frozenset({"sine", "steps", "pre_roll", "travel_out", "survey", "travel_back", "travel_end",
                           "post_roll", "design", "return_"})
-    __pydantic_extra__: dict[str, Trace] = Field(init=False)  # type: ignore[assignment]
+    __pydantic_extra__: dict[str, Trace] = Field(init=False)
 
     sine: SineTrace | None = _opt("the closed-loop sine test")
     steps: dict[str, Trace] | None = _opt("the validation phases: travel, default, reverse, pid, stop")

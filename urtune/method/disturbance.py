@@ -34,7 +34,8 @@ def command_deviation(u: Sequence[float], lag: Sequence[int]) -> np.ndarray:
     m = min(len(lag), uu.size)
     lg[:m] = np.asarray(lag[:m], dtype=int)
     idx = np.maximum(np.arange(uu.size) - lg, 0)
-    return uu[idx] - uu
+    out: np.ndarray = uu[idx] - uu
+    return out
 
 
 def laguerre_columns(d: np.ndarray, period: float, pole: float, order: int = ORDER) -> np.ndarray:

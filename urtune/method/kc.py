@@ -270,7 +270,10 @@ class _Problem:
         best = np.argmin(score, axis=1)
         rows = np.arange(n)
         ok = ok_c & np.isfinite(score[rows, best])
-        pick = lambda a: np.where(ok, a[rows, best], np.nan)  # noqa: E731
+
+        def pick(a: np.ndarray) -> np.ndarray:
+            return np.where(ok, a[rows, best], np.nan)
+
         return ok, pick(kp), pick(ti), pick(td), F[rows, best], dF[rows, best]
 
     def evaluate(self, alpha: np.ndarray) -> _Eval:
@@ -479,7 +482,7 @@ def _search(prob: _Problem, amax: float, step: float) -> _Found:
         else:
             rejected.append((float(roots[k]), why))
     preferred = [k for k in good if ev.clockwise[k]]
-    chosen = (preferred or good or [None])[0]
+    chosen = (preferred or good)[0] if (preferred or good) else None
     return _Found(feasible, roots, chosen, tuple(rejected), ev)
 
 
@@ -662,7 +665,7 @@ def _failure(prob: _Problem, found: _Found, amax: float, step: float, alpha_max_
         what = (f"every tangency ({form} PID) {where} gives a degenerate PID: "
                 + "; ".join(f"{math.degrees(a):.2f}°: {why}" for a, why in found.rejected))
     direction, w_new = _probe_direction(prob, amax, step) if probe else (0, None)
-    if direction:
+    if direction and w_new is not None:
         move = "higher" if direction > 0 else "lower"
         why = (f"try a {move} test frequency (omega): the first-order extrapolation P(ω) ≈ P + dP/dω·(ω − ω̄) "
                f"has an acceptable tangency at ω ≈ {w_new:.3g} rad/s ({(w_new / w - 1) * 100:+.0f} %)")

@@ -81,7 +81,8 @@ def setpoint_response(
     dz = 1j * ts * z
     integ = (ts * _inverse_ti(ti)) * z / (z - 1)
     der, _ = _derivative_path(td, z, dz, ts, n_filter)
-    return kp * (b + integ + c * der)
+    out: np.ndarray = kp * (b + integ + c * der)
+    return out
 
 
 def _check_weight(name: str, value: float) -> float:

@@ -57,4 +57,5 @@ def _centred_mean(x: np.ndarray, half: int) -> np.ndarray:
     c = np.concatenate([[0.0], np.cumsum(x, dtype=float)])
     k = np.arange(x.size)
     lo, hi = np.maximum(k - half, 0), np.minimum(k + half + 1, x.size)
-    return (c[hi] - c[lo]) / (hi - lo)
+    out: np.ndarray = (c[hi] - c[lo]) / (hi - lo)
+    return out

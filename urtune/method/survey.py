@@ -41,7 +41,7 @@ class Multisine:
     def duration(self) -> float:
         return self.base_period * (self.periods + 1)
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"omega": self.omega.tolist(), "amplitude": self.amplitude.tolist(), "phase": self.phase.tolist(),
                 "base_period": self.base_period, "periods": self.periods}
 
@@ -154,7 +154,7 @@ class FrequencyPicture:
             loo = 0.5 * abs(complex(d1) - complex(d0))
         return float(math.hypot(noise, loo))
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"omega": self.omega.tolist(), "P_re": self.P.real.tolist(), "P_im": self.P.imag.tolist(),
                 "se_P": self.se_P.tolist(), "dc_gain": self.dc_gain}
 

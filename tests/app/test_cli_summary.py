@@ -121,15 +121,34 @@ def test_kc_summary_echoes_the_point_and_gives_four_digits():
     assert "centre −1.8107, radius 1.3107" in text and "slope mismatch < 0.01°" in text and "e-15" not in text
 
 
-def test_fleet_summaries_label_every_line():
+def _lti_tune(spec):
+    import anyio
+    import urtune
+    from urtune_lti import LtiDriver
+
+    async def go():
+        async with LtiDriver() as d:
+            return await urtune.tune(d, spec)
+
+    return anyio.run(go)
+
+
+@pytest.fixture(scope="module")
+def lti_rejected():
+    """A real lti tune whose verdict rejects it (no design: Td fixed far too long)."""
+    import urtune
+
+    return _lti_tune(urtune.TuneSpec(third_condition="fixed_td", td=5.0))
+
+
+def test_fleet_summaries_label_every_line(lti_rejected):
     from urtune.app.summary import format_tune
 
-    # a minimal result: every line carries the robot's label
-    res = {"joint": 2, "joint_name": "shoulder", "driver": {"name": "lti", "period": 0.002}, "verdict": {"accepted": False,
-           "reasons": ["a reason"]}, "identification": {"omega": 20.0, "S": {"re": 1, "im": 0}, "dS": {"re": 0, "im": 0.01},
-           "P": {"re": 1, "im": -1}, "dP": {"re": 0, "im": 0.01}, "controller_gain": 0.5, "diagnostics": {}}, "pid": None}
+    res = lti_rejected.model_copy(update={"robot": "c/r1"})
     lines = [ln for ln in format_tune(res, "[c/r1] ").splitlines() if ln]
-    assert all(ln.startswith("[c/r1] ") for ln in lines) and lines[0].startswith("[c/r1] joint 2 (shoulder) on lti: REJECTED")
+    assert len(lines) > 5 and all(ln.startswith("[c/r1] ") for ln in lines)
+    assert lines[0] == "[c/r1] joint 2 (shoulder) on lti: REJECTED — do not use this PID as it is:"
+    assert lines[1].startswith("[c/r1]   - no design: ") and "[c/r1]   no PID was designed (see the reasons above)" in lines
 
 
 def test_validate_runs_a_saved_pid_with_its_setpoint_weights(tmp_path, capsys):

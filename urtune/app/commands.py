@@ -15,6 +15,7 @@ from pydantic import Field, ValidationError
 from urtune.engine import registry
 from urtune.app.cliio import dump_json, load_toml
 from urtune.app.context import CommandContext
+from urtune.app.failure import FailedRun
 from urtune.errors import ConfigError, DesignError
 from urtune.files import read_input_text
 from urtune.messages import complex_json
@@ -24,7 +25,7 @@ from urtune.app.progress import Progress, planned_phases, planned_seconds
 from urtune.spec import Limits, TuneSpec, joint_index, load_spec
 from urtune.app.summary import format_kc, format_tune, format_validation
 from urtune.app.export import cmd_export  # noqa: F401  (cli dispatches core commands by name from here)
-from urtune.results import SUMMARY_POINTS, slim_result
+from urtune.results import SUMMARY_POINTS, TuneResult, slim_result
 
 __all__ = ["cmd_tune", "cmd_validate", "cmd_kc", "cmd_drivers", "cmd_status", "spec_arguments", "spec_from_args"]
 
@@ -234,18 +235,28 @@ def _partial_of(exc: BaseException) -> dict[str, Any]:
     return {"stopped": getattr(exc, "stopped", True), **partial}
 
 
-def _write_outputs(ctx: CommandContext, results: list[dict[str, Any]], json_target: str | None, report: Path | None) -> None:
+#: What a tune run leaves per robot and joint: its TuneResult, or the record of its failure.
+RunOutcome = TuneResult | FailedRun
+
+
+def _json_of(r: RunOutcome) -> dict[str, Any]:
+    """The JSON dict of one outcome (the output edge: nothing before it dumps a result)."""
+    return r.model_dump(mode="json") if isinstance(r, TuneResult) else r.to_json()
+
+
+def _write_outputs(ctx: CommandContext, results: list[RunOutcome], json_target: str | None, report: Path | None) -> None:
     if json_target:
-        slim = [slim_result(r, ctx.flags.get("records", RECORDS_DEFAULT)) for r in results]  # the report keeps all
+        level = ctx.flags.get("records", RECORDS_DEFAULT)
+        slim = [slim_result(_json_of(r), level) for r in results]  # the report keeps all
         dump_json(slim[0] if len(slim) == 1 else slim, json_target)
-    if report is not None and any("pid" in r for r in results):
+    if report is not None and any(isinstance(r, TuneResult) for r in results):
         from urtune.app.report import write_reports
 
-        ctx.say(f"report: {write_reports(results, report)}")
+        ctx.say(f"report: {write_reports([_json_of(r) for r in results], report)}")
 
 
 async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label: str, out: Any,
-                    results: list[dict[str, Any]], aborted: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+                    results: list[RunOutcome], aborted: dict[str, Any] | None = None) -> list[RunOutcome]:
     """Tune each spec in turn on one robot, appending to `results` as each finishes (so a
     later joint's failure loses nothing of the earlier ones); `aborted` receives the
     partial record of a joint that was aborted or interrupted."""
@@ -277,11 +288,10 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
                 progress.end_line()  # the error that follows gets a line of its own
                 raise
             progress.done()
-            d = res.model_dump(mode="json")
             if label:
-                d["robot"] = label.strip(" :[]")
-            results.append(d)
-            out.write(format_tune(d, label) + "\n")
+                res.robot = label.strip(" :[]")
+            results.append(res)
+            out.write(format_tune(res, label) + "\n")
             out.flush()
     return results
 
@@ -302,10 +312,10 @@ def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
     config = ctx.driver_config()
     ctx.check_outputs(json=ns.json, report=ns.report)  # before anything connects or moves
 
-    results: list[dict[str, Any]] = []
+    results: list[RunOutcome] = []
     aborted: dict[str, Any] = {}
 
-    async def run() -> list[dict[str, Any]]:
+    async def run() -> list[RunOutcome]:
         configs = await cls.expand(config)
         if len(configs) == 1:
             return await _tune_one(ctx, configs[0], specs, "", out, results, aborted)
@@ -316,13 +326,12 @@ def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
                 await _tune_one(ctx, c, specs, label, out, results)
             except Exception as exc:  # one robot's failure does not stop the others
                 out.write(f"{label}failed: {exc}\n")
-                results.append({"robot": getattr(c, "robot", "?"), "error": str(exc),
-                                **_partial_of(exc)})
+                results.append(FailedRun.of_robot(getattr(c, "robot", "?"), str(exc), _partial_of(exc)))
 
         async with anyio.create_task_group() as tg:
             for c in configs:
                 tg.start_soon(one, c)
-        return sorted(results, key=lambda r: str(r.get("robot", "")))
+        return sorted(results, key=lambda r: str(r.robot if r.robot is not None else ""))
 
     try:
         results = anyio.run(run)
@@ -335,16 +344,16 @@ def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
     return exit_status(results)
 
 
-def exit_status(results: list[dict[str, Any]]) -> int:
+def exit_status(results: list[RunOutcome]) -> int:
     """1 when any robot or joint failed, 3 when any design was rejected by its verdict, else 0."""
-    if any("error" in r for r in results):
+    if any(isinstance(r, FailedRun) for r in results):
         return 1
-    if any(not (r.get("verdict") or {}).get("accepted", False) for r in results):
+    if any(not r.verdict.accepted for r in results if isinstance(r, TuneResult)):
         return 3
     return 0
 
 
-def _write_partial(ctx: CommandContext, exc: BaseException, results: list[dict[str, Any]],
+def _write_partial(ctx: CommandContext, exc: BaseException, results: list[RunOutcome],
                    aborted: dict[str, Any], target: str) -> None:
     """The partial record of an aborted or interrupted run (with the reason and every
     sample recorded so far), after the results of the joints already done; to stdout too."""
@@ -357,7 +366,7 @@ def _write_partial(ctx: CommandContext, exc: BaseException, results: list[dict[s
                              else str(getattr(exc, "reason", exc) or type(exc).__name__))
     failed = {"aborted": failed.pop("aborted"), **failed}
     try:
-        dump_json(failed if not results else [*results, failed], target)
+        dump_json(failed if not results else [*map(_json_of, results), failed], target)
     except (OSError, ValueError) as err:
         ctx.say(f"urtune: the partial record could not be written to {target}: {err}")
         return

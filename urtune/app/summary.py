@@ -13,6 +13,7 @@ import math
 from typing import Any
 
 from urtune.messages import complex_value
+from urtune.results import PidResult, TuneResult, Validation
 
 __all__ = ["format_tune", "format_kc", "format_validation", "sig", "complex_text"]
 
@@ -48,8 +49,8 @@ def _digits(rel: float | None, default: int = 3) -> int:
     return max(2, min(5, 1 + math.ceil(-math.log10(rel))))
 
 
-def complex_text(z: dict[str, float] | None, digits: int = 3) -> str:
-    """A complex number {re, im} with `digits` significant digits of its modulus on both parts."""
+def complex_text(z: Any, digits: int = 3) -> str:
+    """A complex number ({re, im}, a results.Complex or a number) with `digits` significant digits of its modulus on both parts."""
     value = complex_value(z)
     if value is None:
         return "-"
@@ -102,65 +103,61 @@ def _seconds(t: float | None) -> str:
 
 # -- the parts of a summary ---------------------------------------------------------------
 
-def _verdict_line(r: dict[str, Any]) -> list[str]:
-    v = r.get("verdict") or {}
-    head = f"joint {r['joint']} ({r['joint_name']}) on {r['driver']['name']}"
-    if not v:
-        return [f"{head}: no verdict"]
-    if v.get("accepted"):
-        beats = v.get("beats_default")
+def _verdict_line(r: TuneResult) -> list[str]:
+    v = r.verdict
+    head = f"joint {r.joint} ({r.joint_name}) on {r.driver.name}"
+    if v.accepted:
+        beats = v.beats_default
         tail = ("; the PID tracks better than the robot's own controller" if beats
                 else "; but it does not beat the robot's own controller's step: keep the default unless you need the margins"
                 if beats is False else "")
         return [f"{head}: ACCEPTED — every check on the measured data passed{tail}"]
     lines = [f"{head}: REJECTED — do not use this PID as it is:"]
-    lines += [f"  - {why}" for why in v.get("reasons", [])]
+    lines += [f"  - {why}" for why in v.reasons]
     return lines
 
 
-def _gain_lines(pid: dict[str, Any], n: int, *, velocity: bool = True) -> list[str]:
+def _gain_lines(kp: float, ti: float, td: float, ki: float, kd: float, n: int, *, velocity: bool = True) -> list[str]:
     """Kp, Ti, Td with units and their parallel-form equivalents."""
     kp_unit = ", (rad/s) of command per (rad/s) of velocity error" if velocity else " (the output per unit of error)"
     ki_unit = ": (rad/s) per rad of integrated error" if velocity else ""
     kd_unit = ": (rad/s) per (rad/s²)" if velocity else ""
     return [
-        f"  Kp = {sig(pid['kp'], n):<10} proportional gain{kp_unit}",
-        f"  Ti = {sig(pid['ti'], n) + ' s':<10} integral time    (parallel form: Ki = Kp/Ti = {sig(pid['ki'], n)} 1/s{ki_unit})",
-        f"  Td = {sig(pid['td'], n) + ' s':<10} derivative time  (parallel form: Kd = Kp·Td = {sig(pid['kd'], n)} s{kd_unit})",
+        f"  Kp = {sig(kp, n):<10} proportional gain{kp_unit}",
+        f"  Ti = {sig(ti, n) + ' s':<10} integral time    (parallel form: Ki = Kp/Ti = {sig(ki, n)} 1/s{ki_unit})",
+        f"  Td = {sig(td, n) + ' s':<10} derivative time  (parallel form: Kd = Kp·Td = {sig(kd, n)} s{kd_unit})",
     ]
 
 
-def _form_lines(pid: dict[str, Any], r: dict[str, Any]) -> list[str]:
-    ts = pid.get("period")
-    nf = pid.get("n_filter") or (r.get("spec") or {}).get("n_filter")
-    b, c = pid.get("b", 1.0), pid.get("c", 0.0)
-    lines = []
-    if b is not None:
-        why = (pid.get("setpoint_weight") or {}).get("reason")
-        lines.append(f"  b = {b:g}, c = {c:g}   setpoint weights on the proportional and the derivative term"
-                     + (f" ({why})" if why else "") + ("; c = 0: the derivative acts on the measurement only" if c == 0 else ""))
+def _form_lines(pid: PidResult, r: TuneResult) -> list[str]:
+    ts = pid.period
+    nf = pid.n_filter or r.spec.n_filter
+    b, c = pid.b, pid.c
+    why = pid.setpoint_weight.reason
+    lines = [f"  b = {b:g}, c = {c:g}   setpoint weights on the proportional and the derivative term"
+             + (f" ({why})" if why else "") + ("; c = 0: the derivative acts on the measurement only" if c == 0 else "")]
     if ts:
         lines.append(f"  Ts = {_seconds(ts)}  the period it was designed for and must run at ({1 / ts:g} Hz);"
-                     f" N = {nf:g}: derivative filter time constant Td/N = {_seconds(pid['td'] / nf)}")
+                     f" N = {nf:g}: derivative filter time constant Td/N = {_seconds(pid.td / nf)}")
     else:
         lines.append(f"  designed as the ideal continuous PID (no period); derivative filter N = {nf:g} when it runs")
-    lines.append(f"  form: ISA, two degrees of freedom: {PID_FORM}; KC third condition {pid.get('rule', '-')}")
+    lines.append(f"  form: ISA, two degrees of freedom: {PID_FORM}; KC third condition {pid.rule}")
     return lines
 
 
-def _where_lines(r: dict[str, Any], pid: dict[str, Any]) -> list[str]:
-    j = int(r["joint"]) - 1
-    ts = pid.get("period") or r["driver"].get("period")
+def _where_lines(r: TuneResult, pid: PidResult) -> list[str]:
+    j = r.joint - 1
+    ts = pid.period or r.driver.period
     vlim = None
     try:
-        vlim = min(float(r["spec"]["limits"]["max_velocity"]), float(r["driver"]["limits"]["velocity"][j]))
-    except (KeyError, IndexError, TypeError, ValueError):
+        vlim = min(float(r.spec.limits.max_velocity), float(r.driver.limits.velocity[j]))
+    except IndexError:
         pass
     lim = f", limited to ±{vlim:.3g} rad/s" if vlim else ""
     return [
         "where it runs: on the PC, as an outer velocity loop around the robot's own joint servo, every Ts"
         + (f" ({_seconds(ts)})" if ts else ""),
-        f"  in:  the velocity reference r and the measured velocity y of joint {r['joint']} ({r['joint_name']}), rad/s",
+        f"  in:  the velocity reference r and the measured velocity y of joint {r.joint} ({r.joint_name}), rad/s",
         f"  out: the joint velocity command u, rad/s{lim}, sent as speedj over RTDE on a real UR"
         " (the driver's velocity command elsewhere)",
         "  UR's own servo gains cannot be changed: this PID wraps around them."
@@ -168,13 +165,13 @@ def _where_lines(r: dict[str, Any], pid: dict[str, Any]) -> list[str]:
     ]
 
 
-def _validation_lines(val: dict[str, Any], own: str = "robot's own") -> list[str]:
-    step = float(val.get("step") or 0.05)
-    travel = val.get("travelling")
+def _validation_lines(val: Validation, own: str = "robot's own") -> list[str]:
+    step = float(val.step or 0.05)
+    travel = val.travelling
     head = (f"validation: a {step:g} rad/s velocity step" + (f" while travelling at {travel:g} rad/s" if travel else "")
             + f", the {own} controller alone vs with the PID")
     rows = [head, f"  {'':<20}{own:>15}{'PID':>15}"]
-    d, p = val.get("default") or {}, val.get("pid") or {}
+    d, p = val.default, val.pid
     for key, label, fmt in (
         ("overshoot_pct", "overshoot", _overshoot),
         ("rise_time", "rise time 10–90 %", lambda x: "-" if x is None else f"{sig(x, 2)} s"),
@@ -182,77 +179,69 @@ def _validation_lines(val: dict[str, Any], own: str = "robot's own") -> list[str
         ("iae", "IAE", lambda x: "-" if x is None else f"{sig(x, 2)} rad"),
         ("final_error", "final error", lambda x: "-" if x is None else f"{_fixed(x, step / 100)} rad/s"),
     ):
-        rows.append(f"  {label:<20}{fmt(d.get(key)):>15}{fmt(p.get(key)) if p else '(not run)':>15}")
-    if val.get("skipped"):
-        rows.append(f"  {val['skipped']}")
+        rows.append(f"  {label:<20}{fmt(getattr(d, key)):>15}{fmt(getattr(p, key)) if p else '(not run)':>15}")
+    if val.skipped:
+        rows.append(f"  {val.skipped}")
     return rows
 
 
-def _detail_lines(r: dict[str, Any]) -> list[str]:
-    ident, pid = r["identification"], r.get("pid")
-    dg = ident.get("diagnostics") or {}
-    eb = ident.get("error_bound") or {}
-    nP, ndP = _digits(eb.get("P_rel")), _digits(eb.get("dP_rel"))
+def _detail_lines(r: TuneResult) -> list[str]:
+    ident, pid = r.identification, r.pid
+    dg, eb = ident.diagnostics, ident.error_bound
+    nP, ndP = _digits(eb.P_rel), _digits(eb.dP_rel)
     lines = ["details (how it was measured and designed):"]
-    ch = r.get("omega_choice")
+    ch = r.omega_choice
     if ch:
-        lines.append(f"  test frequency ω̄ = {sig(ch['omega'], 3)} rad/s, chosen automatically: {ch['reason']}")
+        lines.append(f"  test frequency ω̄ = {sig(ch.omega, 3)} rad/s, chosen automatically: {ch.reason}")
     else:
-        lines.append(f"  test frequency ω̄ = {ident['omega']:g} rad/s, as given")
-    A = dg.get("amplitude")
+        lines.append(f"  test frequency ω̄ = {ident.omega:g} rad/s, as given")
+    A = dg.amplitude
     lines.append(f"  sine test: amplitude {sig(A, 2) if A else '-'} rad/s of velocity reference, test gain"
-                 f" C = {ident['controller_gain']:g} (the P controller that closes the loop during the test)")
-    lines.append(f"  P(jω̄)  = {complex_text(ident['P'], nP)}"
-                 + (f" ± {_pct(eb['P_rel'])}" if eb.get("P_rel") is not None else "")
-                 + "   the joint's frequency response at ω̄: measured velocity per commanded velocity")
-    lines.append(f"  dP/dω  = {complex_text(ident['dP'], ndP)} s"
-                 + (f" ± {_pct(eb['dP_rel'])}" if eb.get("dP_rel") is not None else "")
-                 + "   how P changes with frequency (from the sine's start-up transient and the survey)")
-    lines.append(f"  S(jω̄)  = {complex_text(ident['S'], nP)}   the test loop's sensitivity 1/(1 + P·C):"
+                 f" C = {ident.controller_gain:g} (the P controller that closes the loop during the test)")
+    lines.append(f"  P(jω̄)  = {complex_text(ident.P, nP)} ± {_pct(eb.P_rel)}"
+                 "   the joint's frequency response at ω̄: measured velocity per commanded velocity")
+    lines.append(f"  dP/dω  = {complex_text(ident.dP, ndP)} s ± {_pct(eb.dP_rel)}"
+                 "   how P changes with frequency (from the sine's start-up transient and the survey)")
+    lines.append(f"  S(jω̄)  = {complex_text(ident.S, nP)}   the test loop's sensitivity 1/(1 + P·C):"
                  " tracking error per reference at ω̄")
-    lines.append(f"  dS/dω  = {complex_text(ident['dS'], ndP)} s   its slope, summed from the start-up transient")
-    if eb:
-        lines.append("  (± : error bounds meant to cover bias and noise with ≥ 90 % probability)")
-    K, Ks = dg.get("transient_length"), dg.get("transient_length_s")
-    if K is not None:
-        lines.append(f"  transient: K = {K} samples" + (f" ({sig(Ks, 2)} s)" if Ks is not None else "")
-                     + " of the sine's start summed for the slope, cut where it has died into the noise")
-    if dg.get("noise_std") is not None:
-        floor = 1e-6 * float(A or 0.1)  # below this a "noise" is float rounding
-        noise = float(dg["noise_std"])
-        lines.append(("  noise: none measurable" if noise < floor else f"  noise {sig(noise, 2)} rad/s rms")
-                     + f"; bias {_fixed(dg.get('bias'), max(noise / 10, floor))} rad/s"
-                     " (the constant part of the error, fitted with the sine)")
+    lines.append(f"  dS/dω  = {complex_text(ident.dS, ndP)} s   its slope, summed from the start-up transient")
+    lines.append("  (± : error bounds meant to cover bias and noise with ≥ 90 % probability)")
+    K, Ks = dg.transient_length, dg.transient_length_s
+    lines.append(f"  transient: K = {K} samples ({sig(Ks, 2)} s)"
+                 " of the sine's start summed for the slope, cut where it has died into the noise")
+    floor = 1e-6 * float(A or 0.1)  # below this a "noise" is float rounding
+    noise = float(dg.noise_std)
+    lines.append(("  noise: none measurable" if noise < floor else f"  noise {sig(noise, 2)} rad/s rms")
+                 + f"; bias {_fixed(dg.bias, max(noise / 10, floor))} rad/s"
+                 " (the constant part of the error, fitted with the sine)")
     if pid:
-        gm, pm = pid.get("gm"), pid.get("pm_deg")
         lines.append(f"  KC design: the loop L = P·C is placed on the circle round −1 whose points all have gain margin"
-                     f" {gm:g} and phase margin {pm:g}° (centre −{sig(pid['Cc'], 3)}, radius {sig(pid['R'], 3)}), at"
-                     f" α = {pid['alpha_deg']:.1f}° along it, L(jω̄) = {complex_text(pid['L'], 3)}")
-        mis = abs(float(pid.get("slope_mismatch_deg") or 0.0))
+                     f" {pid.gm:g} and phase margin {pid.pm_deg:g}° (centre −{sig(pid.Cc, 3)}, radius {sig(pid.R, 3)}), at"
+                     f" α = {pid.alpha_deg:.1f}° along it, L(jω̄) = {complex_text(pid.L, 3)}")
+        mis = abs(float(pid.slope_mismatch_deg or 0.0))
         lines.append("  the loop is tangent to the circle there, as KC asks: "
                      + ("slope mismatch < 0.01°" if mis < 0.01 else f"slope mismatch {mis:.2f}° (limit 1°)"))
-        pr = pid.get("predicted")
+        pr = pid.predicted
         if pr:
             lines.append(f"  predicted with the PID as it runs, from the measured frequency picture: gain margin"
-                         f" {sig(pr.get('gm'), 2)}, phase margin {_deg(pr.get('pm_deg'))}, peak sensitivity Ms"
-                         f" {sig(pr.get('ms'), 3)} (how much the loop amplifies disturbances at worst)")
-        u = pid.get("uncertainty") or {}
-        if u.get("kp_rel_std") is not None:
-            lines.append(f"  noise sensitivity: Kp {_pm(u['kp_rel_std'])}, Ti {_pm(u['ti_rel_std'])},"
-                         f" Td {_pm(u['td_rel_std'])} (1σ, redesigning from P and dP/dω within their standard errors)"
-                         + (f"; {u['infeasible_fraction'] * 100:.0f} % of those had no design"
-                            if u.get("infeasible_fraction") else ""))
-        for note in pid.get("notes") or []:
+                         f" {sig(pr.gm, 2)}, phase margin {_deg(pr.pm_deg)}, peak sensitivity Ms"
+                         f" {sig(pr.ms, 3)} (how much the loop amplifies disturbances at worst)")
+        u = pid.uncertainty
+        if u.kp_rel_std is not None:
+            lines.append(f"  noise sensitivity: Kp {_pm(u.kp_rel_std)}, Ti {_pm(u.ti_rel_std)},"
+                         f" Td {_pm(u.td_rel_std)} (1σ, redesigning from P and dP/dω within their standard errors)"
+                         + (f"; {u.infeasible_fraction * 100:.0f} % of those had no design"
+                            if u.infeasible_fraction else ""))
+        for note in pid.notes:
             lines.append(f"  design note: {note}")
-    t = r.get("truth")
-    if t and pid and t.get("gm") is not None:
+    t = r.truth
+    if t and pid and t.gm is not None:
         lines.append(f"  true loop (from the driver's own model, for comparison only: the verdict never uses it):"
-                     f" gain margin {sig(t.get('gm'), 2)}, phase margin {_deg(t.get('pm_deg'))}, Ms {sig(t.get('ms'), 3)}")
-    if t and t.get("P_rel_error") is not None:
-        lines.append(f"  true identification error: P {_pct(t['P_rel_error'])}, dP/dω {_pct(t['dP_rel_error'])}")
-    if r.get("motion_time") is not None:
-        lines.append(f"  robot motion time {r['motion_time']:.1f} s")
-    for n in r.get("notes") or []:
+                     f" gain margin {sig(t.gm, 2)}, phase margin {_deg(t.pm_deg)}, Ms {sig(t.ms, 3)}")
+    if t:
+        lines.append(f"  true identification error: P {_pct(t.P_rel_error)}, dP/dω {_pct(t.dP_rel_error)}")
+    lines.append(f"  robot motion time {r.motion_time:.1f} s")
+    for n in r.notes:
         lines.append(f"  note: {n}")
     return lines
 
@@ -268,18 +257,19 @@ def _deg(x: float | None) -> str:
 
 # -- the summaries ------------------------------------------------------------------------
 
-def format_tune(r: dict[str, Any], label: str = "") -> str:
-    """The terminal summary of one TuneResult (its JSON dict): verdict, PID, where it runs,
-    validation, then the technical details."""
-    pid = r.get("pid")
+def format_tune(r: TuneResult, label: str = "") -> str:
+    """The terminal summary of one TuneResult: verdict, PID, where it runs, validation,
+    then the technical details."""
+    pid = r.pid
     lines = [*_verdict_line(r)]
     if pid:
-        lines += ["", f"the tuned PID for joint {r['joint']} ({r['joint_name']}):"] + _gain_lines(pid, 3) + _form_lines(pid, r)
+        lines += ["", f"the tuned PID for joint {r.joint} ({r.joint_name}):"]
+        lines += _gain_lines(pid.kp, pid.ti, pid.td, pid.ki, pid.kd, 3) + _form_lines(pid, r)
         lines += [""] + _where_lines(r, pid)
     else:
         lines.append("  no PID was designed (see the reasons above)")
-    if r.get("validation") and (r["validation"].get("pid") or r["validation"].get("default")):
-        lines += [""] + _validation_lines(r["validation"])
+    if r.validation:
+        lines += [""] + _validation_lines(r.validation)
     lines += [""] + _detail_lines(r)
     return "\n".join(f"{label}{x}" if x else x for x in lines)
 
@@ -294,7 +284,7 @@ def format_kc(d: dict[str, Any]) -> str:
     return "\n".join([
         f"KC design at ω̄ = {d['omega']:g} rad/s from P(jω̄) = {_given(d['P'])}, dP/dω = {_given(d['dP'])} s;"
         f" {how}, ISA form, third condition {pid.get('rule', '-')}:",
-        *_gain_lines(pid, 4, velocity=False),
+        *_gain_lines(pid["kp"], pid["ti"], pid["td"], pid["ki"], pid["kd"], 4, velocity=False),
         f"  the loop L = P·C sits on the circle round −1 of gain margin {pid['gm']:g} and phase margin {pid['pm_deg']:g}°"
         f" (centre −{sig(pid['Cc'], 5)}, radius {sig(pid['R'], 5)}) at α = {pid['alpha_deg']:.1f}°,"
         f" L(jω̄) = {complex_text(pid['L'], 4)}, tangent to it ("
@@ -309,4 +299,4 @@ def format_validation(r: dict[str, Any]) -> str:
             f" Td = {sig(p['td'], 3)} s, b = {p.get('b', 1):g}, c = {p.get('c', 0):g}"
             f" (ISA form{', derivative on the measurement' if not p.get('c') else ''},"
             f" at Ts = {_seconds(r['driver']['period'])})")
-    return "\n".join([head, *_validation_lines(r["validation"])])
+    return "\n".join([head, *_validation_lines(Validation.model_validate(r["validation"]))])

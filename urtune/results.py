@@ -15,7 +15,7 @@ from typing import Any, ClassVar, Literal
 from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, model_serializer
 
 __all__ = [
-    "TuneResult", "Complex", "SpecRecord", "LimitsRecord", "DriverRecord", "JointLimitsRecord", "Baseline",
+    "TuneResult", "ValidateResult", "ValidatedPid", "Complex", "SpecRecord", "LimitsRecord", "DriverRecord", "JointLimitsRecord", "Baseline",
     "Diagnostics", "ErrorBound", "ErrorBoundTerms", "Identification", "Margins", "StepMetrics",
     "SetpointWeight", "PredictedSteps", "Uncertainty", "PidResult", "Check", "Verdict", "Multisine",
     "Picture", "Survey", "Candidate", "OmegaChoice", "Validation", "Truth", "Trace", "SineTrace",
@@ -514,6 +514,33 @@ class TuneResult(Section):
     def to_json(self, **kw: Any) -> str:
         """The result as a JSON string (keywords as `model_dump_json`)."""
         return self.model_dump_json(**kw)
+
+
+class ValidatedPid(Section):
+    """The PID `urtune validate` ran (ISA form, setpoint weights)."""
+
+    kp: float = Field(description="proportional gain Kp")
+    ti: float = Field(description="integral time Ti, s")
+    td: float = Field(description="derivative time Td, s")
+    b: float = Field(description="setpoint weight on the proportional term")
+    c: float = Field(description="setpoint weight on the derivative term")
+
+
+class ValidateResult(Section):
+    """What `urtune validate` produced: a given PID's step tests against the robot's own controller."""
+
+    OPTIONAL = frozenset({"timing"})
+
+    urtune_version: str = Field(description="the urtune version that ran the validation")
+    spec: SpecRecord = Field(description="the TuneSpec as run (its step and limits)")
+    driver: DriverRecord = Field(description="the driver")
+    joint: int = Field(description="joint under test, the paper's 1-based number")
+    pid: ValidatedPid = Field(description="the PID validated")
+    baseline: Baseline = Field(description="velocity offset and noise at rest")
+    validation: Validation = Field(description="the step tests")
+    records: Records = Field(description="per-cycle records of the steps")
+    events: list[Event] = Field(description="every experiment event, in order")
+    timing: Timing | None = _opt("late and missed cycles (real-time drivers only)")
 
 
 # -- slimming ------------------------------------------------------------------------------------

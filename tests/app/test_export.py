@@ -4,6 +4,8 @@ export, with the gains computed here from the result's ISA gains; names, limits,
 from __future__ import annotations
 
 import cmath
+import copy
+import functools
 import json
 import math
 from pathlib import Path
@@ -11,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from urtune.app.cli import main
+from urtune.results import TuneResult
 
 yaml = pytest.importorskip("yaml")
 
@@ -24,18 +27,40 @@ GAIN_PARAMS = {"p", "i", "d", "u_clamp_max", "u_clamp_min", "antiwindup", "i_cla
 STRATEGIES = {"back_calculation", "conditional_integration", "none"}
 
 
+@functools.cache
+def _tuned() -> dict:
+    """A real lti tune (records dropped), the complete TuneResult every test result is built from."""
+    import anyio
+
+    import urtune
+    from urtune.results import slim_result
+    from urtune_lti import LtiDriver
+
+    async def go():
+        async with LtiDriver() as d:
+            return await urtune.tune(d, urtune.TuneSpec())
+
+    return slim_result(anyio.run(go).model_dump(mode="json"), "none")
+
+
+NAMES = ["base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3"]
+
+
 def result(joint: int = 2, *, kp=1.7, ti=0.09, td=0.012, b=0.85, c=0.0, accepted=True, robot=None) -> dict:
-    r = {
-        "spec": {"joint": joint, "limits": {"max_velocity": 0.5}, "n_filter": 10.0},
-        "driver": {"name": "sim", "period": 0.002, "joint_names": ["base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3"],
-                   "limits": {"velocity": [2.0, 2.0, 3.1, 0.4, 3.1, 3.1]}},
-        "joint": joint, "joint_name": ["base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3"][joint - 1],
-        "identification": {"omega": 25.0},
-        "pid": {"kp": kp, "ti": ti, "td": td, "b": b, "c": c, "period": 0.002, "n_filter": 10.0},
-        "verdict": {"accepted": accepted, "reasons": [] if accepted else ["predicted PM 30° below 42.75°"]},
-    }
+    """A complete TuneResult (validated by the model) with this PID, at 500 Hz, ω̄ = 25 rad/s,
+    max_velocity 0.5 and these joint velocity limits; no survey (so no predicted margins)."""
+    r = copy.deepcopy(_tuned())
+    r["spec"].update(joint=joint, n_filter=10.0)
+    r["spec"]["limits"]["max_velocity"] = 0.5
+    r["driver"].update(name="sim", period=0.002, joint_names=NAMES)
+    r["driver"]["limits"]["velocity"] = [2.0, 2.0, 3.1, 0.4, 3.1, 3.1]
+    r.update(joint=joint, joint_name=NAMES[joint - 1], survey=None)
+    r["identification"]["omega"] = 25.0
+    r["pid"].update(kp=kp, ti=ti, td=td, ki=kp / ti, kd=kp * td, b=b, c=c, period=0.002, n_filter=10.0)
+    r["verdict"].update(accepted=accepted, reasons=[] if accepted else ["predicted PM 30° below 42.75°"])
     if robot:
         r["robot"] = robot
+    assert TuneResult.model_validate(r).model_dump(mode="json") == r
     return r
 
 
@@ -221,15 +246,27 @@ def test_joint_and_robot_selection(tmp_path, capsys):
 
 
 def test_a_validate_result_exports(tmp_path, capsys):
-    """`urtune validate --json` writes pid {kp, ti, td, b, c} and the driver's period."""
-    r = {"joint": 3, "driver": {"name": "sim", "period": 0.008, "limits": {"velocity": [3.0] * 6}},
-         "spec": {"limits": {"max_velocity": 0.5}},
-         "pid": {"kp": 1.2, "ti": 0.1, "td": 0.01, "b": 1.0, "c": 0.0}, "validation": {}}
-    rc, out, _ = export(capsys, write(tmp_path, r), "--format", "json")
+    """`urtune validate --json` writes pid {kp, ti, td, b, c} and the driver's period (no
+    pid.period): the export runs at the driver's rate."""
+    saved = tmp_path / "pid.json"
+    saved.write_text(json.dumps({"joint": 3, "pid": {"kp": 1.2, "ti": 0.1, "td": 0.01, "b": 1.0, "c": 0.0}}))
+    v = tmp_path / "v.json"
+    assert main(["--no-record", "--driver", "lti", "validate", "--pid", str(saved), "--max-velocity", "0.5",
+                 "--records", "none", "--json", str(v)]) == 0
+    capsys.readouterr()
+    rc, out, _ = export(capsys, v, "--format", "json")
     (g,) = json.loads(out)["joints"]
-    assert rc == 0 and g["period_s"] == 0.008 and g["ros2_name"] == "elbow_joint" and g["accepted"] is None
-    rc, out, _ = export(capsys, write(tmp_path, r), "--format", "ros2")
-    assert "125 Hz" in out
+    assert rc == 0 and g["period_s"] == 0.002 and g["ros2_name"] == "elbow_joint" and g["accepted"] is None
+    assert g["isa"] == {"kp": 1.2, "ti_s": 0.1, "td_s": 0.01} and g["limits"]["u_max_rad_s"] == 0.5
+    rc, out, _ = export(capsys, v, "--format", "ros2")
+    assert rc == 0 and "500 Hz" in out
+
+
+def test_a_result_missing_a_field_is_refused_naming_it(tmp_path, capsys):
+    r = result()
+    del r["pid"]["ti"]
+    rc, out, err = export(capsys, write(tmp_path, r), "--format", "json")
+    assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1 and "pid.ti: Field required" in err
 
 
 def test_every_number_is_written_as_a_double(tmp_path, capsys):

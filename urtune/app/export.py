@@ -25,11 +25,14 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from urtune.app.context import CommandContext
-from urtune.errors import ConfigError
+from pydantic import ValidationError
+
+from urtune.errors import ConfigError, format_validation_error
 from urtune.inputs import ArgParser
 from urtune.messages import UR_JOINT_NAMES
+from urtune.results import TuneResult, ValidateResult
 
-__all__ = ["cmd_export", "ROS2_JOINT_NAMES", "export_entries", "select", "ros2_controller_response", "to_ros2_yaml", "to_json", "ros2_gains",
+__all__ = ["cmd_export", "ROS2_JOINT_NAMES", "load_results", "export_entries", "select", "ros2_controller_response", "to_ros2_yaml", "to_json", "ros2_gains",
            "MAX_RESULT_BYTES", "FORMAT_VERSION"]
 
 #: UR ROS 2 driver joint names by joint index (Universal_Robots_ROS2_Driver, ur_controllers.yaml).
@@ -47,40 +50,34 @@ def _num(value: Any) -> float | None:
     return float(value)
 
 
-def _entry(r: Mapping[str, Any], source: str, index: int) -> dict[str, Any]:
-    """One joint's exported PID from one result dict; ConfigError when it holds no usable PID."""
+def _entry(r: TuneResult | ValidateResult, source: str, index: int) -> dict[str, Any]:
+    """One joint's exported PID from one result; ConfigError when it holds no usable PID."""
     where = f"{source}" + (f" [{index}]" if index >= 0 else "")
-    j = r.get("joint")
-    if isinstance(j, bool) or not isinstance(j, int) or not 1 <= j <= 6:
+    j = r.joint
+    if not 1 <= j <= 6:
         raise ConfigError(f"{where}: not a urtune result (no joint 1–6)")
-    pid = r.get("pid")
-    if not isinstance(pid, Mapping):
-        why = r.get("aborted") or (_reasons(r) or "no PID was designed")
-        raise ConfigError(f"{where}: joint {j} has no PID to export ({why})")
-    kp, ti, td = (_num(pid.get(k)) for k in ("kp", "ti", "td"))
+    tuned = r if isinstance(r, TuneResult) else None
+    pid = r.pid
+    if pid is None:
+        raise ConfigError(f"{where}: joint {j} has no PID to export ({_reasons(r) or 'no PID was designed'})")
+    kp, ti, td = (_num(v) for v in (pid.kp, pid.ti, pid.td))
     if kp is None or kp <= 0 or ti is None or ti <= 0 or td is None or td < 0:
         raise ConfigError(f"{where}: joint {j}: pid needs finite kp > 0, ti > 0, td ≥ 0 "
-                          f"(got kp={pid.get('kp')!r}, ti={pid.get('ti')!r}, td={pid.get('td')!r})")
-    drv = r.get("driver") if isinstance(r.get("driver"), Mapping) else {}
-    ts = _num(pid.get("period")) or _num(drv.get("period"))
+                          f"(got kp={pid.kp!r}, ti={pid.ti!r}, td={pid.td!r})")
+    ts = _num(getattr(pid, "period", None)) or _num(r.driver.period)
     if ts is None or ts <= 0:
         raise ConfigError(f"{where}: joint {j}: no sample period (pid.period or driver.period)")
-    b = _num(pid.get("b"))
-    c = _num(pid.get("c"))
-    b = 1.0 if b is None else b
-    c = 0.0 if c is None else c
+    b, c = pid.b, pid.c
     if not (0 <= b <= 1 and 0 <= c <= 1):
         raise ConfigError(f"{where}: joint {j}: setpoint weights b, c must be in [0, 1] (got {b}, {c})")
-    n = _num(pid.get("n_filter")) or _num((r.get("spec") or {}).get("n_filter") if isinstance(r.get("spec"), Mapping) else None) or 10.0
+    n = _num(getattr(pid, "n_filter", None)) or _num(r.spec.n_filter) or 10.0
     vmax = _velocity_limit(r, j - 1)
-    names = drv.get("joint_names") if isinstance(drv.get("joint_names"), list) else None
-    v = r.get("verdict") if isinstance(r.get("verdict"), Mapping) else None
-    ident = r.get("identification") if isinstance(r.get("identification"), Mapping) else {}
+    names = r.driver.joint_names
     entry = {
         "joint": j,
-        "joint_name": str(r.get("joint_name") or (names[j - 1] if names and len(names) >= j else UR_JOINT_NAMES[j - 1])),
+        "joint_name": str((tuned.joint_name if tuned else None) or (names[j - 1] if len(names) >= j else UR_JOINT_NAMES[j - 1])),
         "ros2_name": ROS2_JOINT_NAMES[j - 1],
-        "robot": r.get("robot") or None,
+        "robot": (tuned.robot if tuned else None) or None,
         "period_s": ts,
         "isa": {"kp": kp, "ti_s": ti, "td_s": td},
         "parallel": {"kp": kp, "ki_per_s": kp / ti, "kd_s": kp * td},
@@ -88,31 +85,24 @@ def _entry(r: Mapping[str, Any], source: str, index: int) -> dict[str, Any]:
         "b": b,
         "c": c,
         "limits": {"u_min_rad_s": -vmax, "u_max_rad_s": vmax} if vmax is not None else None,
-        "omega_rad_s": _num(ident.get("omega")) or _num(r.get("omega")),
-        "accepted": None if v is None else bool(v.get("accepted")),
-        "reasons": _reason_list(v),
+        "omega_rad_s": (_num(tuned.identification.omega) or _num(tuned.omega)) if tuned else None,
+        "accepted": tuned.verdict.accepted if tuned else None,
+        "reasons": list(tuned.verdict.reasons) if tuned else [],
     }
-    entry["predicted"] = _predicted(r, entry)
+    entry["predicted"] = _predicted(tuned, entry) if tuned else None
     return entry
 
 
-def _picture(r: Mapping[str, Any]) -> Any:
-    """The result's measured frequency picture (survey), or None."""
-    from urtune.method.survey import FrequencyPicture
-
-    survey = r.get("survey")
-    return FrequencyPicture.from_record(survey.get("picture") if isinstance(survey, Mapping) else None)
-
-
-def _predicted(r: Mapping[str, Any], e: Mapping[str, Any]) -> dict[str, Any] | None:
+def _predicted(r: TuneResult, e: Mapping[str, Any]) -> dict[str, Any] | None:
     """GM, PM (deg) and Ms of the loop with the measured picture, for the PID as tuned
     (urtune.PID) and as pid_controller runs it: what the export's form costs in margin."""
     import numpy as np
 
     from urtune.method.margins import loop_margins
     from urtune.method.pid import pid_response
+    from urtune.method.survey import FrequencyPicture
 
-    pic = _picture(r)
+    pic = FrequencyPicture.from_record(r.survey.picture if r.survey else None)
     if pic is None:
         return None
     ts = e["period_s"]
@@ -124,40 +114,54 @@ def _predicted(r: Mapping[str, Any], e: Mapping[str, Any]) -> dict[str, Any] | N
     return {k: {m: v[m] for m in ("gm", "pm_deg", "ms")} for k, v in out.items()}
 
 
-def _reason_list(v: Mapping[str, Any] | None) -> list[str]:
-    reasons = (v or {}).get("reasons") or []
-    return [str(x) for x in reasons] if isinstance(reasons, list) else [str(reasons)]
+def _reasons(r: TuneResult | ValidateResult) -> str:
+    return "; ".join(r.verdict.reasons) if isinstance(r, TuneResult) else ""
 
 
-def _reasons(r: Mapping[str, Any]) -> str:
-    v = r.get("verdict") if isinstance(r.get("verdict"), Mapping) else {}
-    return "; ".join(str(x) for x in (v.get("reasons") or []))
-
-
-def _velocity_limit(r: Mapping[str, Any], j: int) -> float | None:
+def _velocity_limit(r: TuneResult | ValidateResult, j: int) -> float | None:
     """The output limit the PID was validated with: the tighter of the spec's max_velocity
     and the driver's joint velocity limit (TuneSpec.effective_limits)."""
     lim = []
-    spec = r.get("spec") if isinstance(r.get("spec"), Mapping) else {}
-    v = _num((spec.get("limits") or {}).get("max_velocity")) if isinstance(spec.get("limits"), Mapping) else None
+    v = _num(r.spec.limits.max_velocity)
     if v is not None and v > 0:
         lim.append(v)
-    drv = r.get("driver") if isinstance(r.get("driver"), Mapping) else {}
-    dl = (drv.get("limits") or {}).get("velocity") if isinstance(drv.get("limits"), Mapping) else None
-    if isinstance(dl, list) and len(dl) > j and _num(dl[j]) is not None and dl[j] > 0:
+    dl = r.driver.limits.velocity
+    if len(dl) > j and _num(dl[j]) is not None and dl[j] > 0:
         lim.append(float(dl[j]))
     return min(lim) if lim else None
 
 
-def export_entries(data: Any, source: str = "RESULT") -> list[dict[str, Any]]:
-    """Every joint's exported PID in a loaded result (a dict or a list of dicts)."""
+def load_results(data: Any, source: str = "RESULT") -> list[TuneResult | ValidateResult]:
+    """A loaded result file (one result or a list) as typed results: a `tune --json`
+    entry as a TuneResult, a `validate --json` one as a ValidateResult. ConfigError, one
+    line naming the entry and the field, for anything else."""
     if isinstance(data, Mapping):
         items, indexed = [data], False
     elif isinstance(data, list) and data and all(isinstance(x, Mapping) for x in data):
         items, indexed = list(data), True
     else:
         raise ConfigError(f"{source}: not a urtune result (expected a JSON object or a list of them)")
-    entries = [_entry(r, source, i if indexed else -1) for i, r in enumerate(items)]
+    out: list[TuneResult | ValidateResult] = []
+    for i, r in enumerate(items):
+        where = f"{source}" + (f" [{i}]" if indexed else "")
+        j = r.get("joint")
+        if isinstance(j, bool) or not isinstance(j, int) or not 1 <= j <= 6:
+            raise ConfigError(f"{where}: not a urtune result (no joint 1–6)")
+        if r.get("aborted") or r.get("error"):
+            raise ConfigError(f"{where}: joint {j} has no PID to export ({r.get('aborted') or r.get('error')})")
+        model: type[TuneResult] | type[ValidateResult] = TuneResult if "identification" in r else ValidateResult
+        try:
+            out.append(model.model_validate(r))
+        except ValidationError as exc:
+            raise ConfigError(format_validation_error(exc, prefix=f"{where}: ", model=model)) from None
+    return out
+
+
+def export_entries(results: Sequence[TuneResult | ValidateResult], source: str = "RESULT", *,
+                   indexed: bool = False) -> list[dict[str, Any]]:
+    """Every joint's exported PID in these results (`load_results` of a file; `indexed`:
+    the file held a list, and an error names the entry's index)."""
+    entries = [_entry(r, source, i if indexed else -1) for i, r in enumerate(results)]
     seen: dict[tuple[Any, int], int] = {}
     for e in entries:
         key = (e["robot"], e["joint"])
@@ -353,7 +357,8 @@ def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
 
         wanted = {joint_index(j) + 1 for j in parse_joint_list(ns.joint)}
     data = _load(ns.result)
-    entries = select(export_entries(data, f"RESULT {ns.result}"), joints=wanted, robot=ns.robot,
+    entries = select(export_entries(load_results(data, f"RESULT {ns.result}"), f"RESULT {ns.result}",
+                                    indexed=isinstance(data, list)), joints=wanted, robot=ns.robot,
                      one_robot=ns.format == "ros2", source=f"RESULT {ns.result}")
     periods = sorted({e["period_s"] for e in entries})
     if ns.format == "ros2" and len(periods) > 1:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import functools
 import json
 import math
 import struct
@@ -12,7 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from urtune.app.failure import FailedRun
 from urtune.app.report import write_report
+from urtune.results import TuneResult, Verdict
 
 PNG_SIG = b"\x89PNG\r\n\x1a\n"
 
@@ -54,10 +58,37 @@ def pid_c(w):
     return KP * (1 + TS / TI * z / (z - 1) + g * (1 - 1 / z) / (1 - beta / z))
 
 
-def synthetic_result(*, truth: bool = True, steps: bool = True) -> dict:
-    """A realistic TuneResult dict: a first-order-plus-delay velocity loop at 500 Hz, tested
+@functools.cache
+def _tuned() -> dict:
+    """A real lti tune (records dropped): the complete TuneResult the synthetic one is laid over."""
+    import anyio
+
+    import urtune
+    from urtune.results import slim_result
+    from urtune_lti import LtiDriver
+
+    async def go():
+        async with LtiDriver() as d:
+            return await urtune.tune(d, urtune.TuneSpec())
+
+    return slim_result(anyio.run(go).model_dump(mode="json"), "none")
+
+
+def _laid_over(base: dict, top: dict) -> dict:
+    """`base` with every key of `top` in it, objects merged key by key (anything else replaced)."""
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _laid_over(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
+    return out
+
+
+def synthetic_result(*, truth: bool = True, steps: bool = True, design: bool = True, survey: bool = True,
+                     records: bool = True) -> TuneResult:
+    """A realistic, complete TuneResult: a first-order-plus-delay velocity loop at 500 Hz, tested
     with a P controller (C = 2), the paper's circle for GM 2 / PM 45°, and a discrete PID;
-    the sine recorded at absolute times from 18 s, the PID's step travelling at −0.04 rad/s."""
+    the sine recorded at absolute times from 18 s, the PID's step travelling at −0.04 rad/s.
+    Every number a plot draws is set here from the analytic plant; the fields no plot reads
+    (and the ones the schema requires besides) are a real lti tune's."""
     ts, omega, c_test, amp = TS, OMEGA, C_TEST, AMP
     a = math.exp(-ts / TAU)
     n = int(30 * 2 * math.pi / omega / ts)
@@ -78,6 +109,8 @@ def synthetic_result(*, truth: bool = True, steps: bool = True) -> dict:
     R = Cc - 1 / gm
     C0 = complex(pid_c(omega))
     L = P * C0
+    h = 1e-5
+    dL = P * complex((pid_c(omega + h) - pid_c(omega - h)) / (2 * h)) + C0 * (-0.004 + 0.01j)
     wgrid = np.logspace(-1, math.log10(0.98 * math.pi / ts), 300)
     Lg = pid_c(wgrid) * plant(wgrid)
     tones = 2 * math.pi / 0.5 * np.array([1, 2, 3, 4, 5, 6, 7, 8, 10, 12])
@@ -102,6 +135,8 @@ def synthetic_result(*, truth: bool = True, steps: bool = True) -> dict:
                                            "window": [286, n], "window_s": [0.571999999999937, n * ts],
                                            "se_P": 0.0014361498217195067, "amplitude": amp}},
         "pid": {"kp": KP, "ti": TI, "td": TD, "ki": KP / TI, "kd": KP * TD, "alpha_deg": 40.0, "L": cx(L),
+                "dL": cx(dL), "C": cx(C0), "omega": omega, "third_condition": "ti_ratio",
+                "setpoint_weight": {"b": 0.85, "c": 0.0, "reason": "given"},
                 "slope_mismatch": 1e-4, "slope_mismatch_deg": 1e-4, "rule": "ti=4td", "gm": 2.0, "pm_deg": 45.0,
                 "Cc": Cc, "R": R, "period": ts, "n_filter": NF, "b": 0.85, "c": 0.0, "notes": ["another tangency at α = 61°"],
                 "uncertainty": {"samples": 40, "infeasible_fraction": 0.0, "kp_rel_std": 0.04143459950427913,
@@ -132,7 +167,16 @@ def synthetic_result(*, truth: bool = True, steps: bool = True) -> dict:
                                "u": [-travel - 0.05 - 0.02 * math.exp(-t / 0.02) for t in t_step]}} if steps else {}),
         },
     }
-    return json.loads(json.dumps(result))  # exactly what a JSON file holds
+    top = json.loads(json.dumps(result))  # exactly what a JSON file holds
+    typed = _laid_over(copy.deepcopy(_tuned()), top)
+    typed["records"] = top["records"] if records else {}
+    if not design:
+        typed["pid"] = None
+    if not survey:
+        typed["survey"] = None
+    if not records:
+        typed["validation"] = None
+    return TuneResult.model_validate(typed)
 
 
 def check_png(path: Path) -> np.ndarray:
@@ -174,8 +218,10 @@ def test_missing_parts_are_tolerated(tmp_path):
     page = index.read_text()
     assert 'src="steps.png"' not in page and not (tmp_path / "steps.png").exists()
     assert 'src="nyquist.png"' in page and "true GM" not in page
-    index = write_report({"joint": 3}, tmp_path / "bare")
-    assert index.exists() and "<img" not in index.read_text()
+    bare = synthetic_result(truth=False, design=False, survey=False, records=False)
+    page = write_report(bare, tmp_path / "bare").read_text()
+    assert page.count("<img") == 1 and 'src="bode.png"' in page  # the identified point alone
+    assert "no design" in page and "Validation (step tests)" not in page and "Noise sensitivity" not in page
 
 
 def test_report_imports_matplotlib_only_when_called():
@@ -217,7 +263,7 @@ def test_nyquist_disc_and_tangent_from_first_principles():
     assert abs(d["tangent"]["dL"] - (P * dC + C * dP)) < 1e-6 * abs(P * dC + C * dP)
     bound = abs(dC) * 0.05 * abs(P) + abs(C) * 0.2 * abs(dP)
     assert d["tangent"]["dL_bound"] == pytest.approx(bound, rel=1e-6)
-    assert d["circle"] == (r["pid"]["Cc"], r["pid"]["R"])
+    assert d["circle"] == (r.pid.Cc, r.pid.R)
     assert set(d["curves"]) == {"truth", "picture"}
 
 
@@ -238,7 +284,7 @@ def test_sine_is_in_time_from_its_start_and_u_less_the_travel():
     assert s["window_s"] == pytest.approx((286 * TS, len(s["t"]) * TS))
     assert s["K_s"] == pytest.approx(286 * TS)
     assert s["u_offset"] == pytest.approx(-0.04, abs=1e-12)
-    e = np.asarray(r["records"]["sine"]["e"])
+    e = np.asarray(r.records.sine.e)
     np.testing.assert_allclose(s["u"][:-1], C_TEST * e[:-1], atol=1e-12)  # u = v0 + C·e
 
 
@@ -302,8 +348,8 @@ def test_the_digit_check_catches_float_noise():
 
 def test_rejected_verdict_shows_reasons_and_failed_checks(tmp_path):
     r = synthetic_result()
-    r["verdict"] = {"accepted": False, "reasons": ["predicted PM 30° below 42.75°"], "checks": {
-        "predicted_pm": {"value": 30.0, "limit": 42.75, "passed": False, "what": "phase margin, °"}}}
+    r.verdict = Verdict.model_validate({"accepted": False, "reasons": ["predicted PM 30° below 42.75°"], "checks": {
+        "predicted_pm": {"value": 30.0, "limit": 42.75, "passed": False, "what": "phase margin, °"}}})
     text = _text(write_report(r, tmp_path).read_text())
     assert "REJECTED" in text and "predicted PM 30° below 42.75°" in text and "FAIL" in text
 
@@ -316,12 +362,12 @@ def _links(page: str) -> list[str]:
 
 def test_several_results_get_an_index_whose_links_resolve(tmp_path):
     a, b = synthetic_result(), synthetic_result()
-    b["joint"], b["joint_name"] = 3, "elbow"
+    b.joint, b.joint_name = 3, "elbow"
     c = synthetic_result()
-    c["start_pose"] = [0.0, -1.0, 0.5, 0.0, 1.0, 0.0]  # joint 2 again, at another pose
+    c.start_pose = [0.0, -1.0, 0.5, 0.0, 1.0, 0.0]  # joint 2 again, at another pose
     fleet = synthetic_result()
-    fleet["robot"] = "cell1/ur10"
-    aborted = {"joint": 4, "joint_name": "wrist1", "aborted": "velocity beyond the limit"}
+    fleet.robot = "cell1/ur10"
+    aborted = FailedRun({"joint": 4, "joint_name": "wrist1", "aborted": "velocity beyond the limit"})
     index = write_reports([a, b, c, fleet, aborted], tmp_path / "out")
     assert index == tmp_path / "out" / "index.html"
     page = index.read_text()

@@ -252,7 +252,7 @@ def _write_outputs(ctx: CommandContext, results: list[RunOutcome], json_target: 
     if report is not None and any(isinstance(r, TuneResult) for r in results):
         from urtune.app.report import write_reports
 
-        ctx.say(f"report: {write_reports([_json_of(r) for r in results], report)}")
+        ctx.say(f"report: {write_reports(results, report)}")
 
 
 async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label: str, out: Any,

@@ -32,22 +32,16 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from urtune.app.export import ROS2_JOINT_NAMES
+from urtune.app.failure import FailedRun
 from urtune.messages import complex_value
+from urtune.results import PidResult, TuneResult
 
 __all__ = ["write_report", "write_reports", "bode_data", "nyquist_data", "sine_data", "step_data",
            "controller_response", "fmt", "report_dir_names"]
 
 
 
-# -- reading the dict ---------------------------------------------------------------------
-
-def _get(d: Any, *keys: str) -> Any:
-    for k in keys:
-        if not isinstance(d, Mapping) or k not in d or d[k] is None:
-            return None
-        d = d[k]
-    return d
-
+# -- reading the result ---------------------------------------------------------------------
 
 def _num(value: Any) -> float | None:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -79,58 +73,53 @@ def fmt(value: Any, digits: int = 4) -> str:
     return html.escape(str(value))
 
 
-def _pose_deg(result: Mapping[str, Any]) -> list[float] | None:
-    q = result.get("start_pose")
-    if isinstance(q, list) and q and all(_num(v) is not None for v in q):
-        return [math.degrees(float(v)) for v in q]
-    q = _get(result, "driver", "extra", "pose_deg")
+def _pose_deg(result: TuneResult) -> list[float] | None:
+    if result.start_pose:
+        return [math.degrees(v) for v in result.start_pose]
+    q = result.driver.extra.get("pose_deg")
     if isinstance(q, list) and q and all(_num(v) is not None for v in q):
         return [float(v) for v in q]
     return None
 
 
-def _pose_text(result: Mapping[str, Any]) -> str:
+def _pose_text(result: TuneResult) -> str:
     q = _pose_deg(result)
     return "—" if q is None else "(" + ", ".join(f"{v:.0f}" for v in q) + ")°"
 
 
-def _period(result: Mapping[str, Any]) -> float | None:
-    return _num(_get(result, "pid", "period")) or _num(_get(result, "driver", "period"))
+def _period(result: TuneResult) -> float | None:
+    return (result.pid.period if result.pid else None) or result.driver.period
 
 
 # -- frequency responses --------------------------------------------------------------------
 
-def controller_response(pid: Mapping[str, Any], omega: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+def controller_response(pid: PidResult, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """C(jω) and dC/dω of the result's PID (feedback path): the discrete PID as it runs when
-    the design was discrete (`pid.period`), the ideal one otherwise; None without gains."""
+    the design was discrete (`pid.period`), the ideal one otherwise."""
     from urtune.method.pid import ideal_pid_response, pid_response
 
-    kp, ti, td = (_num(pid.get(k)) for k in ("kp", "ti", "td"))
-    if kp is None or ti is None or td is None:
-        return None
     w = np.asarray(omega, dtype=float)
-    period = _num(pid.get("period"))
-    if period:
-        C, dC = pid_response(kp, ti, td, w, period=period, n_filter=_num(pid.get("n_filter")) or 10.0)
+    if pid.period:
+        C, dC = pid_response(pid.kp, pid.ti, pid.td, w, period=pid.period, n_filter=pid.n_filter or 10.0)
     else:
-        C, dC = ideal_pid_response(kp, ti, td, w)
+        C, dC = ideal_pid_response(pid.kp, pid.ti, pid.td, w)
     return np.asarray(C, dtype=complex), np.asarray(dC, dtype=complex)
 
 
-def _picture(result: Mapping[str, Any]) -> Any:
+def _picture(result: TuneResult) -> Any:
     """The survey's FrequencyPicture, or None."""
     from urtune.method.survey import FrequencyPicture
 
-    return FrequencyPicture.from_record(_get(result, "survey", "picture"))
+    return FrequencyPicture.from_record(result.survey.picture if result.survey else None)
 
 
-def bode_data(result: Mapping[str, Any]) -> dict[str, Any]:
+def bode_data(result: TuneResult) -> dict[str, Any]:
     """What bode.png draws: frequency grids (rad/s) and complex responses. Keys (each present
     only when the result has it): `tones` {omega, P, se}; `picture` {omega, P, C, L, band}; `truth`
     {omega, P, C, L} (true P = true L / C, the driver's truth being the loop with this PID);
     `point` {omega, P, P_rel} (the identified point and its error bound)."""
     out: dict[str, Any] = {}
-    pid = result.get("pid") if isinstance(result.get("pid"), Mapping) else {}
+    pid = result.pid
     ts = _period(result)
     pic = _picture(result)
     if pic is not None:
@@ -142,54 +131,44 @@ def bode_data(result: Mapping[str, Any]) -> dict[str, Any]:
         w = np.logspace(math.log10(max(float(pic.omega[0]) / 10, 1e-3)), math.log10(top), 400)
         P, _ = pic.response(w)
         entry: dict[str, Any] = {"omega": w, "P": np.asarray(P, dtype=complex), "band": entry_band}
-        cr = controller_response(pid, w) if pid else None
-        if cr is not None:
-            entry["C"], entry["L"] = cr[0], entry["P"] * cr[0]
+        if pid:
+            C = controller_response(pid, w)[0]
+            entry["C"], entry["L"] = C, entry["P"] * C
         out["picture"] = entry
-    truth = result.get("truth") if isinstance(result.get("truth"), Mapping) else {}
-    tw, lre, lim = truth.get("omega"), truth.get("L_re"), truth.get("L_im")
-    if isinstance(tw, list) and isinstance(lre, list) and isinstance(lim, list) and tw and len(tw) == len(lre) == len(lim):
+    truth = result.truth
+    tw, lre, lim = (truth.omega, truth.L_re, truth.L_im) if truth else (None, None, None)
+    if tw and lre is not None and lim is not None and len(tw) == len(lre) == len(lim):
         w = np.asarray(tw, dtype=float)
         L = np.asarray(lre, dtype=float) + 1j * np.asarray(lim, dtype=float)
         entry = {"omega": w, "L": L}
-        cr = controller_response(pid, w) if pid else None
-        if cr is not None:
-            entry["C"], entry["P"] = cr[0], L / cr[0]
+        if pid:
+            C = controller_response(pid, w)[0]
+            entry["C"], entry["P"] = C, L / C
         out["truth"] = entry
-    ident = result.get("identification") if isinstance(result.get("identification"), Mapping) else {}
-    P0, w0 = complex_value(ident.get("P")), _num(ident.get("omega"))
-    if P0 is not None and w0:
-        out["point"] = {"omega": w0, "P": P0, "P_rel": _num(_get(ident, "error_bound", "P_rel"))}
+    ident = result.identification
+    if ident.omega:
+        out["point"] = {"omega": ident.omega, "P": ident.P.value, "P_rel": ident.error_bound.P_rel}
     return out
 
 
-def nyquist_data(result: Mapping[str, Any]) -> dict[str, Any]:
+def nyquist_data(result: TuneResult) -> dict[str, Any]:
     """What nyquist.png draws: `circle` (Cc, R); `point` {omega, L, radius} — the loop point
     and its uncertainty disc, radius P_rel·|L| (|ΔL| = |C|·|ΔP| ≤ P_rel·|P·C|); `tangent`
     {dL, dL_bound} — dL/dω = P·dC/dω + C·dP/dω and its bound |dC|·P_rel·|P| + |C|·dP_rel·|dP|;
     `curves` (from `bode_data`: the loop L(jω) from the picture and from the truth)."""
-    pid = result.get("pid") if isinstance(result.get("pid"), Mapping) else {}
-    ident = result.get("identification") if isinstance(result.get("identification"), Mapping) else {}
+    pid, ident = result.pid, result.identification
     out: dict[str, Any] = {}
-    cc, r = _num(pid.get("Cc")), _num(pid.get("R"))
-    if cc is not None and r is not None:
-        out["circle"] = (cc, r)
-    P, dP, w0 = complex_value(ident.get("P")), complex_value(ident.get("dP")), _num(ident.get("omega"))
-    L = complex_value(pid.get("L"))
-    cr = controller_response(pid, np.array([w0])) if (pid and w0) else None
-    if L is None and cr is not None and P is not None:
-        L = P * complex(cr[0][0])
-    bound = _get(ident, "error_bound") or {}
-    p_rel, dp_rel = _num(bound.get("P_rel")), _num(bound.get("dP_rel"))
-    if L is not None:
-        out["point"] = {"omega": w0, "L": L, "radius": None if p_rel is None else p_rel * abs(L)}
-    if cr is not None and P is not None and dP is not None:
-        C, dC = complex(cr[0][0]), complex(cr[1][0])
-        dL = complex_value(pid.get("dL")) or (P * dC + C * dP)
-        dl_bound = None
-        if p_rel is not None and dp_rel is not None:
-            dl_bound = abs(dC) * p_rel * abs(P) + abs(C) * dp_rel * abs(dP)
-        out["tangent"] = {"dL": dL, "dL_bound": dl_bound}
+    if pid:
+        out["circle"] = (pid.Cc, pid.R)
+        P, dP, w0 = ident.P.value, ident.dP.value, ident.omega
+        L = pid.L.value
+        p_rel, dp_rel = ident.error_bound.P_rel, ident.error_bound.dP_rel
+        out["point"] = {"omega": w0, "L": L, "radius": p_rel * abs(L)}
+        if w0:
+            cr = controller_response(pid, np.array([w0]))
+            C, dC = complex(cr[0][0]), complex(cr[1][0])
+            dL = pid.dL.value or (P * dC + C * dP)
+            out["tangent"] = {"dL": dL, "dL_bound": abs(dC) * p_rel * abs(P) + abs(C) * dp_rel * abs(dP)}
     curves = {}
     bd = bode_data(result)
     for key in ("picture", "truth"):
@@ -223,63 +202,62 @@ def frequency_ticks(omega: np.ndarray, values: np.ndarray, lo: float | None = No
 
 # -- time records ---------------------------------------------------------------------------
 
-def sine_data(result: Mapping[str, Any]) -> dict[str, Any] | None:
+def sine_data(result: TuneResult) -> dict[str, Any] | None:
     """The sine test in time from its first sample (s): t, w, y, u, e, e_tr (rad/s; w, y,
     e, e_tr as recorded, deviations from the operating point; u less the travel velocity,
     `u_offset`, read from u − C·e of the P test controller), and the steady-state window
     and transient length K from the identification's diagnostics, in the same time base.
     None without a record."""
-    s = _get(result, "records", "sine")
-    if not isinstance(s, Mapping) or not s.get("t"):
+    s = result.records.sine
+    if s is None or not s.t:
         return None
-    t = np.asarray(s["t"], dtype=float)
+    t = np.asarray(s.t, dtype=float)
     out: dict[str, Any] = {"t": t - t[0]}
     for key in ("w", "y", "u", "e", "e_tr"):
-        v = s.get(key)
-        if isinstance(v, list) and v:
+        v = getattr(s, key)
+        if v:
             out[key] = np.asarray(v, dtype=float)[: t.size]
-    dg = _get(result, "identification", "diagnostics") or {}
+    dg = result.identification.diagnostics
     ts = float(t[1] - t[0]) if t.size > 1 else (_period(result) or 0.0)
-    win = dg.get("window")
-    if isinstance(win, list) and len(win) == 2 and all(_num(v) is not None for v in win):
+    win = dg.window
+    if len(win) == 2:
         out["window_s"] = (float(win[0]) * ts, float(win[1]) * ts)
-    C = _num(_get(result, "identification", "controller_gain"))
+    C = result.identification.controller_gain
     if "u" in out and "e" in out and C is not None and out["u"].size == out["e"].size:
         # u = v0 + C·e (the P test controller): the recorded command less the travel velocity
         out["u_offset"] = float(np.median(out["u"] - C * out["e"]))
         out["u"] = out["u"] - out["u_offset"]
-    K = _num(dg.get("transient_length"))
-    if K is not None:
-        out["K_s"] = K * ts
+    out["K_s"] = dg.transient_length * ts
     return out
 
 
-def step_data(result: Mapping[str, Any]) -> list[dict[str, Any]]:
+def step_data(result: TuneResult) -> list[dict[str, Any]]:
     """The validation steps ("default", "pid"), each from its own start (s), as deviations
     in the step's direction (rad/s): reference w, response y and command u (the recorded
     command less the travel velocity), so the two overlay although the PID's step runs the
-    other way. Each entry: name, label, t, w, y, u (when recorded), sign, metrics."""
-    steps = _get(result, "records", "steps")
-    if not isinstance(steps, Mapping):
+    other way. Each entry: name, label, t, w, y, u (when recorded), sign, metrics (the
+    validation's StepMetrics, None without validation)."""
+    steps = result.records.steps
+    if steps is None:
         return []
-    travelling = _num(_get(result, "validation", "travelling")) or 0.0
+    val = result.validation
+    travelling = (val.travelling if val else None) or 0.0
     out = []
     for name in ("default", "pid"):
         rec = steps.get(name)
-        if not isinstance(rec, Mapping) or not rec.get("t") or not rec.get("y"):
+        if rec is None or not rec.t or not rec.y:
             continue
-        t = np.asarray(rec["t"], dtype=float)
-        w = np.asarray(rec.get("w") or [0.0] * t.size, dtype=float)
+        t = np.asarray(rec.t, dtype=float)
+        w = np.asarray(rec.w or [0.0] * t.size, dtype=float)
         nz = w[np.abs(w) > 0]
         sign = float(np.sign(nz[0])) if nz.size else 1.0
         item: dict[str, Any] = {
             "name": name, "label": "robot's own controller" if name == "default" else "tuned PID",
-            "t": t - t[0], "w": sign * w, "y": sign * np.asarray(rec["y"], dtype=float)[: t.size], "sign": sign,
-            "metrics": _get(result, "validation", name) or {},
+            "t": t - t[0], "w": sign * w, "y": sign * np.asarray(rec.y, dtype=float)[: t.size], "sign": sign,
+            "metrics": getattr(val, name) if val else None,
         }
-        u = rec.get("u")
-        if isinstance(u, list) and u:
-            item["u"] = sign * (np.asarray(u, dtype=float)[: t.size] - sign * travelling)
+        if rec.u:
+            item["u"] = sign * (np.asarray(rec.u, dtype=float)[: t.size] - sign * travelling)
         out.append(item)
     return out
 
@@ -294,7 +272,7 @@ def _save(fig, path: Path) -> None:
     plt.close(fig)
 
 
-def _plot_bode(plt, result: Mapping[str, Any], path: Path) -> bool:
+def _plot_bode(plt, result: TuneResult, path: Path) -> bool:
     d = bode_data(result)
     if not any(k in d for k in ("picture", "truth", "point")):
         return False
@@ -372,7 +350,7 @@ def _plot_bode(plt, result: Mapping[str, Any], path: Path) -> bool:
     return True
 
 
-def _plot_nyquist(plt, result: Mapping[str, Any], path: Path) -> bool:
+def _plot_nyquist(plt, result: TuneResult, path: Path) -> bool:
     d = nyquist_data(result)
     if not any(k in d for k in ("circle", "point")) and not d["curves"]:
         return False
@@ -473,7 +451,7 @@ def _nyquist_inset(ax, d: Mapping[str, Any], span: float) -> None:
     ins.grid(True, alpha=0.3)
 
 
-def _plot_sine(plt, result: Mapping[str, Any], path: Path) -> bool:
+def _plot_sine(plt, result: TuneResult, path: Path) -> bool:
     s = sine_data(result)
     if s is None:
         return False
@@ -503,7 +481,7 @@ def _plot_sine(plt, result: Mapping[str, Any], path: Path) -> bool:
     return True
 
 
-def _plot_steps(plt, result: Mapping[str, Any], path: Path) -> bool:
+def _plot_steps(plt, result: TuneResult, path: Path) -> bool:
     steps = step_data(result)
     if not steps:
         return False
@@ -512,7 +490,7 @@ def _plot_steps(plt, result: Mapping[str, Any], path: Path) -> bool:
     colors = {"default": "tab:gray", "pid": "tab:blue"}
     for s in steps:
         m = s["metrics"]
-        extra = f" (overshoot {fmt(_num(m.get('overshoot_pct')), 3)} %, IAE {fmt(_num(m.get('iae')), 3)} rad)" if m else ""
+        extra = f" (overshoot {fmt(m.overshoot_pct, 3)} %, IAE {fmt(m.iae, 3)} rad)" if m else ""
         a1.plot(s["t"][: s["y"].size], s["y"], lw=1.3, color=colors[s["name"]], label=s["label"] + extra)
         if "u" in s:
             a2.plot(s["t"][: s["u"].size], s["u"], lw=1.1, color=colors[s["name"]], label=f"command u, {s['label']}")
@@ -548,166 +526,142 @@ def _rows(rows: Sequence[tuple[str, str]]) -> str:
     return "".join(f"<tr><td>{k}</td><td>{v}</td></tr>" for k, v in rows)
 
 
-def _verdict_html(result: Mapping[str, Any]) -> str:
-    v = result.get("verdict")
-    if not isinstance(v, Mapping):
-        return ""
-    ok = bool(v.get("accepted"))
+def _verdict_html(result: TuneResult) -> str:
+    v = result.verdict
+    ok = v.accepted
     head = f'<p class="{"ok" if ok else "bad"}"><b>Verdict: {"ACCEPTED" if ok else "REJECTED"}</b>'
-    if v.get("beats_default") is not None:
-        head += " — " + ("tracks better than the robot's own controller" if v["beats_default"]
+    if v.beats_default is not None:
+        head += " — " + ("tracks better than the robot's own controller" if v.beats_default
                          else "does not beat the robot's own controller (keep the default unless these margins are wanted)")
     head += "</p>"
-    reasons = v.get("reasons") or []
-    if reasons:
-        head += "<ul>" + "".join(f"<li>{html.escape(str(r))}</li>" for r in reasons) + "</ul>"
-    checks = v.get("checks") if isinstance(v.get("checks"), Mapping) else {}
+    if v.reasons:
+        head += "<ul>" + "".join(f"<li>{html.escape(r)}</li>" for r in v.reasons) + "</ul>"
     body = ""
-    for name, c in checks.items():
-        if not isinstance(c, Mapping):
-            continue
-        passed = c.get("passed")
-        mark = '<span class="ok">pass</span>' if passed else '<span class="bad">FAIL</span>'
-        body += (f"<tr><td>{html.escape(name)}</td><td>{fmt(c.get('what'))}</td><td class=n>{fmt(_num(c.get('value')))}</td>"
-                 f"<td class=n>{fmt(_num(c.get('limit')))}</td><td>{mark}</td></tr>")
+    for name, c in v.checks.items():
+        mark = '<span class="ok">pass</span>' if c.passed else '<span class="bad">FAIL</span>'
+        body += (f"<tr><td>{html.escape(name)}</td><td>{fmt(c.what)}</td><td class=n>{fmt(c.value)}</td>"
+                 f"<td class=n>{fmt(c.limit)}</td><td>{mark}</td></tr>")
     if body:
         head += ("<table><tr><th>check</th><th>what (unit)</th><th>value</th><th>limit</th><th>result</th></tr>"
                  f"{body}</table>")
     return "<h2>Verdict</h2>" + head
 
 
-def _summary_rows(result: Mapping[str, Any]) -> list[tuple[str, str]]:
-    ident = result.get("identification") if isinstance(result.get("identification"), Mapping) else {}
-    pid = result.get("pid") if isinstance(result.get("pid"), Mapping) else {}
-    drv = result.get("driver")
-    j = result.get("joint")
-    ros = ROS2_JOINT_NAMES[j - 1] if isinstance(j, int) and 1 <= j <= 6 else None
-    eb = ident.get("error_bound") or {}
-    dg = ident.get("diagnostics") or {}
+def _summary_rows(result: TuneResult) -> list[tuple[str, str]]:
+    ident, pid = result.identification, result.pid
+    j = result.joint
+    ros = ROS2_JOINT_NAMES[j - 1] if 1 <= j <= 6 else None
+    eb, dg = ident.error_bound, ident.diagnostics
     rows = [
-        ("robot", fmt(result.get("robot")) if result.get("robot") else "—"),
-        ("driver", fmt(drv.get("name") if isinstance(drv, Mapping) else drv)),
-        ("joint", f"{fmt(j)} ({fmt(result.get('joint_name'))}; UR ROS 2: {fmt(ros)})"),
+        ("robot", fmt(result.robot) if result.robot else "—"),
+        ("driver", fmt(result.driver.name)),
+        ("joint", f"{fmt(j)} ({fmt(result.joint_name)}; UR ROS 2: {fmt(ros)})"),
         ("start pose", _pose_text(result)),
         ("sample period Ts (s)", fmt(_period(result))),
-        ("test frequency ω̄ (rad/s)", fmt(_num(ident.get("omega")))),
-        ("test gain C", fmt(_num(ident.get("controller_gain")))),
-        ("sine amplitude A (rad/s)", fmt(_num(dg.get("amplitude")))),
-        ("S(jω̄)", fmt(complex_value(ident.get("S")))),
-        ("dS/dω (s)", fmt(complex_value(ident.get("dS")))),
-        ("P(jω̄) identified", fmt(complex_value(ident.get("P"))) + (f" (± {fmt(_num(dg.get('se_P')), 2)} s.e.)" if dg.get("se_P") is not None else "")),
-        ("dP/dω identified (s)", fmt(complex_value(ident.get("dP"))) + (f" (± {fmt(_num(dg.get('se_dP')), 2)} s.e.)" if dg.get("se_dP") is not None else "")),
+        ("test frequency ω̄ (rad/s)", fmt(ident.omega)),
+        ("test gain C", fmt(ident.controller_gain)),
+        ("sine amplitude A (rad/s)", fmt(dg.amplitude)),
+        ("S(jω̄)", fmt(complex_value(ident.S))),
+        ("dS/dω (s)", fmt(complex_value(ident.dS))),
+        ("P(jω̄) identified", f"{fmt(ident.P.value)} (± {fmt(dg.se_P, 2)} s.e.)"),
+        ("dP/dω identified (s)", f"{fmt(ident.dP.value)} (± {fmt(dg.se_dP, 2)} s.e.)"),
+        ("error bound, bias + noise, ≥ 90 % (%)", f"P ± {fmt(eb.P_rel * 100, 3)}, dP/dω ± {fmt(eb.dP_rel * 100, 3)}"),
     ]
-    if eb:
-        rows.append(("error bound, bias + noise, ≥ 90 % (%)",
-                     f"P ± {fmt(_num(eb.get('P_rel')) * 100 if _num(eb.get('P_rel')) is not None else None, 3)}, "
-                     f"dP/dω ± {fmt(_num(eb.get('dP_rel')) * 100 if _num(eb.get('dP_rel')) is not None else None, 3)}"))
     if pid:
         rows += [
-            ("PID (ISA) Kp, Ti (s), Td (s)", f"{fmt(_num(pid.get('kp')))}, {fmt(_num(pid.get('ti')))}, {fmt(_num(pid.get('td')))}"),
-            ("parallel Ki (1/s), Kd (s)", f"{fmt(_num(pid.get('ki')))}, {fmt(_num(pid.get('kd')))}"),
-            ("derivative filter N, setpoint weights b, c", f"{fmt(_num(pid.get('n_filter')))}, {fmt(_num(pid.get('b')))}, {fmt(_num(pid.get('c')))}"),
-            ("third condition", fmt(pid.get("rule"))),
-            ("α (deg)", fmt(_num(pid.get("alpha_deg")))),
-            ("loop point L(jω̄)", fmt(complex_value(pid.get("L")))),
-            ("slope mismatch (deg)", fmt(_num(pid.get("slope_mismatch_deg", pid.get("slope_mismatch"))))),
-            ("specification GM, PM (deg)", f"{fmt(_num(pid.get('gm')))}, {fmt(_num(pid.get('pm_deg')))}"),
+            ("PID (ISA) Kp, Ti (s), Td (s)", f"{fmt(pid.kp)}, {fmt(pid.ti)}, {fmt(pid.td)}"),
+            ("parallel Ki (1/s), Kd (s)", f"{fmt(pid.ki)}, {fmt(pid.kd)}"),
+            ("derivative filter N, setpoint weights b, c", f"{fmt(pid.n_filter)}, {fmt(pid.b)}, {fmt(pid.c)}"),
+            ("third condition", fmt(pid.rule)),
+            ("α (deg)", fmt(pid.alpha_deg)),
+            ("loop point L(jω̄)", fmt(pid.L.value)),
+            ("slope mismatch (deg)", fmt(pid.slope_mismatch_deg)),
+            ("specification GM, PM (deg)", f"{fmt(pid.gm)}, {fmt(pid.pm_deg)}"),
         ]
-        pr = pid.get("predicted") if isinstance(pid.get("predicted"), Mapping) else {}
+        pr = pid.predicted
         if pr:
             rows.append(("predicted from the measured picture: GM, PM (deg), Ms",
-                         f"{fmt(_num(pr.get('gm')))}, {fmt(_num(pr.get('pm_deg')))}, {fmt(_num(pr.get('ms')))}"))
-        sw = pid.get("setpoint_weight") if isinstance(pid.get("setpoint_weight"), Mapping) else {}
-        if sw.get("reason"):
-            rows.append(("setpoint weight b: why", fmt(sw.get("reason"))))
-    elif "pid" in result:
+                         f"{fmt(pr.gm)}, {fmt(pr.pm_deg)}, {fmt(pr.ms)}"))
+        if pid.setpoint_weight.reason:
+            rows.append(("setpoint weight b: why", fmt(pid.setpoint_weight.reason)))
+    else:
         rows.append(("PID", "no design"))
-    truth = result.get("truth") if isinstance(result.get("truth"), Mapping) else {}
+    truth = result.truth
     if truth:
-        rows.append(("true P(jω̄), dP/dω (s) (driver's model)", f"{fmt(complex_value(truth.get('P')))}, {fmt(complex_value(truth.get('dP')))}"))
-        if truth.get("P_rel_error") is not None:
-            rows.append(("true identification error P, dP/dω (%)",
-                         f"{fmt(_num(truth.get('P_rel_error')) * 100, 3)}, {fmt((_num(truth.get('dP_rel_error')) or 0) * 100, 3)}"
-                         " (for comparison only: the verdict never uses the truth)"))
-        if truth.get("gm") is not None or truth.get("pm_deg") is not None:
-            rows.append(("true GM, PM (deg), Ms", f"{fmt(_num(truth.get('gm')))}, {fmt(_num(truth.get('pm_deg')))}, {fmt(_num(truth.get('ms')))}"))
-    oc = result.get("omega_choice") if isinstance(result.get("omega_choice"), Mapping) else {}
-    if oc.get("reason"):
-        rows.append(("ω̄ chosen", fmt(oc.get("reason"))))
-    if _num(result.get("motion_time")) is not None:
-        rows.append(("robot motion time (s)", fmt(_num(result.get("motion_time")), 3)))
+        rows.append(("true P(jω̄), dP/dω (s) (driver's model)", f"{fmt(truth.P.value)}, {fmt(truth.dP.value)}"))
+        rows.append(("true identification error P, dP/dω (%)",
+                     f"{fmt(truth.P_rel_error * 100, 3)}, {fmt((truth.dP_rel_error or 0) * 100, 3)}"
+                     " (for comparison only: the verdict never uses the truth)"))
+        if truth.gm is not None or truth.pm_deg is not None:
+            rows.append(("true GM, PM (deg), Ms", f"{fmt(truth.gm)}, {fmt(truth.pm_deg)}, {fmt(truth.ms)}"))
+    oc = result.omega_choice
+    if oc and oc.reason:
+        rows.append(("ω̄ chosen", fmt(oc.reason)))
+    rows.append(("robot motion time (s)", fmt(result.motion_time, 3)))
     return rows
 
 
-def _noise_html(result: Mapping[str, Any]) -> str:
-    u = _get(result, "pid", "uncertainty")
-    if not isinstance(u, Mapping):
+def _noise_html(result: TuneResult) -> str:
+    if result.pid is None:
         return ""
+    u = result.pid.uncertainty
 
-    def pct(key: str) -> str:
-        v = _num(u.get(key))
+    def pct(v: float | None) -> str:
         return fmt(None if v is None else v * 100, 2)
 
-    rows = [("Kp (%)", pct("kp_rel_std")), ("Ti (%)", pct("ti_rel_std")), ("Td (%)", pct("td_rel_std")),
-            ("perturbed points with no acceptable design (%)", pct("infeasible_fraction")),
-            ("Monte Carlo samples", fmt(u.get("samples")))]
+    rows = [("Kp (%)", pct(u.kp_rel_std)), ("Ti (%)", pct(u.ti_rel_std)), ("Td (%)", pct(u.td_rel_std)),
+            ("perturbed points with no acceptable design (%)", pct(u.infeasible_fraction)),
+            ("Monte Carlo samples", fmt(u.samples))]
     return ("<h2>Noise sensitivity</h2><p>Relative standard deviation (1σ) of the PID over KC designs from P and "
             f"dP/dω perturbed by their standard errors.</p><table>{_rows(rows)}</table>")
 
 
-def _validation_html(result: Mapping[str, Any]) -> str:
-    val = result.get("validation") if isinstance(result.get("validation"), Mapping) else {}
-    names = [n for n in ("default", "pid") if isinstance(val.get(n), Mapping)]
-    if not names:
+def _validation_html(result: TuneResult) -> str:
+    val = result.validation
+    if val is None:
         return ""
+    steps = {n: m for n, m in (("default", val.default), ("pid", val.pid)) if m is not None}
     metrics = [("overshoot_pct", "overshoot (%)"), ("rise_time", "rise time 10–90 % (s)"),
                ("settling_time", "settling time (s)"), ("iae", "IAE (rad)"), ("final_error", "final error (rad/s)"),
                ("band_pct", "settling band (%)")]
     label = {"default": "robot's own controller", "pid": "tuned PID"}
-    head = "".join(f"<th>{label[n]}</th>" for n in names)
+    head = "".join(f"<th>{label[n]}</th>" for n in steps)
     body = "".join(
-        f"<tr><td>{text}</td>" + "".join(f"<td class=n>{fmt(_num(val[n].get(key)))}</td>" for n in names) + "</tr>"
+        f"<tr><td>{text}</td>" + "".join(f"<td class=n>{fmt(getattr(m, key))}</td>" for m in steps.values()) + "</tr>"
         for key, text in metrics
     )
-    step = _num(val.get("step"))
-    trav = _num(val.get("travelling"))
-    intro = f"<p>Velocity step {fmt(step)} rad/s" + (f", travelling at {fmt(trav)} rad/s" if trav else "") + ".</p>"
-    skipped = f"<p class=bad>{html.escape(str(val['skipped']))}</p>" if val.get("skipped") else ""
+    intro = f"<p>Velocity step {fmt(val.step)} rad/s" + (f", travelling at {fmt(val.travelling)} rad/s" if val.travelling else "") + ".</p>"
+    skipped = f"<p class=bad>{html.escape(val.skipped)}</p>" if val.skipped else ""
     return f"<h2>Validation (step tests)</h2>{intro}{skipped}<table><tr><th>metric</th>{head}</tr>{body}</table>"
 
 
-def _notes_html(result: Mapping[str, Any]) -> str:
-    notes = [str(n) for n in (result.get("notes") or []) if n]
-    notes += [f"design: {n}" for n in (_get(result, "pid", "notes") or []) if n]
-    if result.get("aborted"):
-        notes.insert(0, f"aborted: {result['aborted']}")
+def _notes_html(result: TuneResult) -> str:
+    notes = [n for n in result.notes if n]
+    notes += [f"design: {n}" for n in (result.pid.notes if result.pid else []) if n]
     if not notes:
         return ""
     return "<h2>Notes</h2><ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>"
 
 
-def _diag_html(result: Mapping[str, Any]) -> str:
-    diag = _get(result, "identification", "diagnostics")
-    if not isinstance(diag, Mapping) or not diag:
-        return ""
+def _diag_html(result: TuneResult) -> str:
+    """Every diagnostic the identification recorded, with its unit, then the error bound's terms."""
     rows = []
-    for k, v in diag.items():
+    for k, v in result.identification.diagnostics.model_dump(mode="json").items():
         unit = _DIAG_UNITS.get(k)
         name = f"{html.escape(str(k))} ({unit})" if unit else html.escape(str(k))
         rows.append((name, fmt(v)))
-    terms = _get(result, "identification", "error_bound_terms")
-    if isinstance(terms, Mapping):
-        rows += [(f"error bound term {html.escape(str(k))} (relative)", fmt(v)) for k, v in terms.items()]
+    terms = result.identification.error_bound_terms.model_dump(mode="json")
+    rows += [(f"error bound term {html.escape(str(k))} (relative)", fmt(v)) for k, v in terms.items()]
     return f"<h2>Identification diagnostics</h2><table>{_rows(rows)}</table>"
 
 
-def _title(result: Mapping[str, Any]) -> str:
-    robot = f"{result['robot']} " if result.get("robot") else ""
-    return f"urtune report — {robot}joint {fmt(result.get('joint'))} ({fmt(result.get('joint_name'))})"
+def _title(result: TuneResult) -> str:
+    robot = f"{result.robot} " if result.robot else ""
+    return f"urtune report — {robot}joint {fmt(result.joint)} ({fmt(result.joint_name)})"
 
 
-def write_report(result: Mapping[str, Any], directory: str | Path, *, up: str | None = None) -> Path:
-    """Write one joint's plots and index.html (from its result dict); returns index.html.
+def write_report(result: TuneResult, directory: str | Path, *, up: str | None = None) -> Path:
+    """Write one joint's plots and index.html; returns index.html.
     `up`: a link back to the top-level index, when there is one."""
     import matplotlib
 
@@ -753,16 +707,36 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("._") or "robot"
 
 
-def report_dir_names(results: Sequence[Mapping[str, Any]]) -> list[str]:
+def _failed_pose_deg(r: FailedRun) -> list[float] | None:
+    """The start pose a failed run's partial record holds (degrees), if any."""
+    q = r.record.get("start_pose")
+    if isinstance(q, list) and q and all(_num(v) is not None for v in q):
+        return [math.degrees(float(v)) for v in q]
+    driver = r.record.get("driver")
+    q = driver.get("extra", {}).get("pose_deg") if isinstance(driver, dict) and isinstance(driver.get("extra"), dict) else None
+    if isinstance(q, list) and q and all(_num(v) is not None for v in q):
+        return [float(v) for v in q]
+    return None
+
+
+def _any_pose_deg(r: TuneResult | FailedRun) -> list[float] | None:
+    return _pose_deg(r) if isinstance(r, TuneResult) else _failed_pose_deg(r)
+
+
+def _any_pose_text(r: TuneResult | FailedRun) -> str:
+    q = _any_pose_deg(r)
+    return "—" if q is None else "(" + ", ".join(f"{v:.0f}" for v in q) + ")°"
+
+
+def report_dir_names(results: Sequence[TuneResult | FailedRun]) -> list[str]:
     """The relative directory of each result's page in a multi-result report:
     `[robot/]joint<N>-<name>`, with `-pose<k>` when one robot's joint appears at more than
     one pose (k counts that joint's poses in order), and `-<i>` for any remaining clash."""
     keys = []
     for r in results:
-        robot = "/".join(_slug(p) for p in str(r.get("robot") or "").split("/") if p)
-        j = r.get("joint")
-        base = f"joint{j}" + (f"-{_slug(str(r['joint_name']))}" if r.get("joint_name") else "")
-        pose = tuple(round(v, 3) for v in (_pose_deg(r) or []))
+        robot = "/".join(_slug(p) for p in str(r.robot or "").split("/") if p)
+        base = f"joint{r.joint}" + (f"-{_slug(str(r.joint_name))}" if r.joint_name else "")
+        pose = tuple(round(v, 3) for v in (_any_pose_deg(r) or []))
         keys.append((robot, base, pose))
     names, seen = [], set()
     for i, (robot, base, pose) in enumerate(keys):
@@ -776,37 +750,39 @@ def report_dir_names(results: Sequence[Mapping[str, Any]]) -> list[str]:
     return names
 
 
-def write_reports(results: Sequence[Mapping[str, Any]], directory: str | Path) -> Path:
+def _index_row(r: TuneResult | FailedRun, link: str) -> str:
+    """One row of the multi-result index: a TuneResult's gains and verdict, or a failed run's reason."""
+    if isinstance(r, TuneResult):
+        verdict = '<span class="ok">accepted</span>' if r.verdict.accepted else '<span class="bad">rejected</span>'
+        omega, pid, val = r.omega, r.pid, r.validation
+        gains = [fmt(getattr(pid, k)) if pid else "—" for k in ("kp", "ti", "td", "b")]
+        iae = [fmt(m.iae) if m else "—" for m in ((val.pid, val.default) if val else (None, None))]
+    else:
+        verdict = f'<span class="bad">aborted: {html.escape(str(r.aborted))}</span>' if r.aborted else "—"
+        omega, gains, iae = _num(r.record.get("omega")), ["—"] * 4, ["—", "—"]
+    return (f"<tr><td>{fmt(r.robot) if r.robot else '—'}</td><td>{fmt(r.joint)} ({fmt(r.joint_name)})</td>"
+            f"<td>{_any_pose_text(r)}</td><td class=n>{fmt(omega)}</td>"
+            + "".join(f"<td class=n>{g}</td>" for g in gains)
+            + f"<td class=n>{iae[0]} / {iae[1]}</td><td>{verdict}</td><td>{link}</td></tr>")
+
+
+def write_reports(results: Sequence[TuneResult | FailedRun], directory: str | Path) -> Path:
     """Write the report of every result and return the top-level index.html. One result:
     its page is DIR/index.html. Several: DIR/index.html links each joint's page, written to
-    the subdirectory `report_dir_names` gives. Results without a "pid" key (an aborted
-    joint's partial record) get no page but a row saying so."""
+    the subdirectory `report_dir_names` gives. A FailedRun (a failed robot, an aborted
+    joint's partial record) gets no page but a row saying so."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
-    results = [r for r in results if isinstance(r, Mapping)]
-    if len(results) == 1 and "pid" in results[0]:
+    if len(results) == 1 and isinstance(results[0], TuneResult):
         return write_report(results[0], out)
     rows = []
     for r, name in zip(results, report_dir_names(results)):
         link = "—"
-        if "pid" in r:
+        if isinstance(r, TuneResult):
             depth = name.count("/") + 1
             page = write_report(r, out / name, up="../" * depth + "index.html")
             link = f'<a href="{html.escape(page.relative_to(out).as_posix())}">report</a>'
-        v = r.get("verdict") if isinstance(r.get("verdict"), Mapping) else {}
-        verdict = ("—" if not v else ('<span class="ok">accepted</span>' if v.get("accepted") else '<span class="bad">rejected</span>'))
-        if r.get("aborted"):
-            verdict = f'<span class="bad">aborted: {html.escape(str(r["aborted"]))}</span>'
-        pid = r.get("pid") if isinstance(r.get("pid"), Mapping) else {}
-        val = r.get("validation") if isinstance(r.get("validation"), Mapping) else {}
-        iae = [(_get(val, n, "iae")) for n in ("pid", "default")]
-        rows.append(
-            f"<tr><td>{fmt(r.get('robot')) if r.get('robot') else '—'}</td><td>{fmt(r.get('joint'))} ({fmt(r.get('joint_name'))})</td>"
-            f"<td>{_pose_text(r)}</td><td class=n>{fmt(_num(r.get('omega')))}</td>"
-            f"<td class=n>{fmt(_num(pid.get('kp')))}</td><td class=n>{fmt(_num(pid.get('ti')))}</td>"
-            f"<td class=n>{fmt(_num(pid.get('td')))}</td><td class=n>{fmt(_num(pid.get('b')))}</td>"
-            f"<td class=n>{fmt(_num(iae[0]))} / {fmt(_num(iae[1]))}</td><td>{verdict}</td><td>{link}</td></tr>"
-        )
+        rows.append(_index_row(r, link))
     page = f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>urtune report</title><style>{_CSS}</style></head><body>
 <h1>urtune report — {len(results)} joint{'s' if len(results) != 1 else ''}</h1>

@@ -88,6 +88,8 @@ def _read_spec_file(path: Path) -> dict[str, Any]:
             raise ConfigError(f"--spec {path}: not valid JSON ({shorten(str(exc))})") from None
         where = "the file"
         if isinstance(data, dict) and "spec" in data:  # a saved result: its spec, and the pose it ran at
+            if "identification" in data:  # a tune's result: the whole of it is checked here, at the edge
+                _saved_result(data, f"--spec {path}")
             saved, where, data = data, "spec", data["spec"]
             pose = _saved_pose(saved)
             if isinstance(data, dict) and pose is not None and "pose" not in data:
@@ -98,6 +100,15 @@ def _read_spec_file(path: Path) -> dict[str, Any]:
         raise ConfigError(f"--spec {path}: pose must be 'paper1', 'paper2' or 'q1,…,q6' in degrees, "
                           f"not {shorten(data['pose'])}")
     return data
+
+
+def _saved_result(data: Any, what: str) -> TuneResult:
+    """A saved tune result read as input, validated at the edge: a ConfigError (one line
+    naming the field) when it is not a complete TuneResult."""
+    try:
+        return TuneResult.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, prefix=f"{what}: ", model=TuneResult)) from None
 
 
 def _saved_pose(result: dict[str, Any]) -> str | None:
@@ -409,6 +420,12 @@ def _load_pid_file(path: Path, joint: str | None) -> tuple[Any, dict[str, float]
     if not isinstance(saved, dict):
         raise ConfigError(f"--pid {path}: must be a JSON object ({{kp, ti, td}} or a saved result), not {_json_kind(saved)}")
     pid = saved.get("pid", saved)
+    if "identification" in saved:  # a tune's result: the whole of it is checked here, at the edge
+        result = _saved_result(saved, f"--pid {path}")
+        if result.pid is None:
+            raise ConfigError(f"--pid {path}: joint {result.joint} has no PID to validate "
+                              f"({'; '.join(result.verdict.reasons) or 'see its verdict'})")
+        pid = result.pid.model_dump(mode="json")
     if not isinstance(pid, dict):
         raise ConfigError(f"--pid {path}: pid must be an object {{kp, ti, td}}, not {_json_kind(pid)}")
     try:

@@ -1,9 +1,9 @@
-"""A tuning report a control engineer can read: PNG plots and HTML pages, from result dicts.
+"""A tuning report a control engineer can read: PNG plots and HTML pages, from TuneResults.
 
 `write_reports(results, directory)` writes one page per tuned joint and a top-level
-`index.html` linking them; `write_report(result, directory)` writes one joint's page. Both
-take TuneResults as JSON dicts (`TuneResult.model_dump(mode="json")` or a loaded `--json`
-file), so a saved result can be re-reported without the robot.
+`index.html` linking them (a `FailedRun` gets a row, no page); `write_report(result,
+directory)` writes one joint's page. Both take `urtune.results.TuneResult`s (a saved
+`--json` file re-reports without the robot once validated: `TuneResult.model_validate`).
 
 Layout. One result: `DIR/index.html` is that joint's page, its plots beside it. Several:
 `DIR/index.html` is an index (robot, joint, pose, verdict, gains, link) and each joint's

@@ -149,7 +149,7 @@ def load_results(data: Any, source: str = "RESULT") -> list[TuneResult | Validat
             raise ConfigError(f"{where}: not a urtune result (no joint 1–6)")
         if r.get("aborted") or r.get("error"):
             raise ConfigError(f"{where}: joint {j} has no PID to export ({r.get('aborted') or r.get('error')})")
-        model: type[TuneResult] | type[ValidateResult] = TuneResult if "identification" in r else ValidateResult
+        model: type[TuneResult | ValidateResult] = TuneResult if "identification" in r else ValidateResult
         try:
             out.append(model.model_validate(r))
         except ValidationError as exc:

@@ -17,7 +17,7 @@ class FailedRun:
     record: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def of_robot(cls, robot: str, error: str, partial: dict[str, Any]) -> "FailedRun":
+    def of_robot(cls, robot: str, error: str, partial: dict[str, Any]) -> FailedRun:
         """A fleet robot's failure: its name, the error, then its partial record."""
         return cls({"robot": robot, "error": error, **partial})
 

@@ -754,7 +754,8 @@ def _index_row(r: TuneResult | FailedRun, link: str) -> str:
     """One row of the multi-result index: a TuneResult's gains and verdict, or a failed run's reason."""
     if isinstance(r, TuneResult):
         verdict = '<span class="ok">accepted</span>' if r.verdict.accepted else '<span class="bad">rejected</span>'
-        omega, pid, val = r.omega, r.pid, r.validation
+        omega: float | None = r.omega
+        pid, val = r.pid, r.validation
         gains = [fmt(getattr(pid, k)) if pid else "—" for k in ("kp", "ti", "td", "b")]
         iae = [fmt(m.iae) if m else "—" for m in ((val.pid, val.default) if val else (None, None))]
     else:
@@ -780,8 +781,8 @@ def write_reports(results: Sequence[TuneResult | FailedRun], directory: str | Pa
         link = "—"
         if isinstance(r, TuneResult):
             depth = name.count("/") + 1
-            page = write_report(r, out / name, up="../" * depth + "index.html")
-            link = f'<a href="{html.escape(page.relative_to(out).as_posix())}">report</a>'
+            joint_page = write_report(r, out / name, up="../" * depth + "index.html")
+            link = f'<a href="{html.escape(joint_page.relative_to(out).as_posix())}">report</a>'
         rows.append(_index_row(r, link))
     page = f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>urtune report</title><style>{_CSS}</style></head><body>

@@ -135,7 +135,8 @@ def _a_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 def test_the_graph_sees_the_layers_and_the_packages():
     assert {"urtune.method.kc", "urtune.engine.experiment", "urtune.app.cli", "urtune.results"} <= set(GRAPH)
-    assert "urtune.method.kc" in GRAPH["urtune.engine.experiment"]
+    assert "urtune.method.pipeline" in GRAPH["urtune.engine.experiment"]
+    assert "urtune.method.kc" in GRAPH["urtune.method.pipeline"]
     assert {"urtune_sim", "urtune_mcap.recorder", "urtune_bridge"} <= set(GRAPH)
 
 

@@ -16,7 +16,8 @@ from urtune.app.commands import cmd_tune
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, ExperimentAborted
 from urtune.messages import ExperimentEvent
-from urtune.app.progress import Progress, format_eta, planned_phases
+from urtune.app.progress import Progress, format_eta
+from urtune.engine.plan import planned_phases
 from urtune.spec import TuneSpec
 
 LINE = re.compile(r"^\[joint (\d)/(\d) (\w+)\] · (\w+): .*?(?: \(ETA (\d+):(\d\d)\))?$")

@@ -19,7 +19,8 @@ from urtune.errors import ConfigError, DesignError
 from urtune.files import read_input_text
 from urtune.inputs import ArgParser, InputModel, field_type, finite_float, format_validation_error, parse_joint_list, shorten
 from urtune.engine.interrupts import interrupted_by
-from urtune.app.progress import Progress, planned_phases, planned_seconds
+from urtune.app.progress import Progress
+from urtune.engine.plan import planned_phases, planned_seconds
 from urtune.spec import Limits, TuneSpec, joint_index, load_spec
 from urtune.app.summary import format_kc, format_tune, format_validation
 from urtune.app.export import cmd_export  # noqa: F401  (cli dispatches core commands by name from here)

@@ -1,7 +1,7 @@
 """Live progress of a run on the terminal: which joint of how many, which phase, and an ETA.
 
-The ETA is planned, not guessed: each phase's length follows from the TuneSpec (the same
-constants the engine runs on, `planned_phases`), the sine's and the survey's exactly once
+The ETA is planned, not guessed: each phase's length follows from the TuneSpec through the
+engine's own phase plan (`urtune.engine.plan`), the sine's and the survey's exactly once
 their phase starts (their events carry the sample count). ETA = what is left of this
 joint's plan + the plans of the joints after it, in robot time, scaled to the wall clock by
 how fast robot time has run so far (a simulation runs faster than real time; a robot, a
@@ -16,65 +16,13 @@ anything else — an abort, a warning, the summary — starts on a line of its o
 
 from __future__ import annotations
 
-import math
 import shutil
 import time
 from typing import Callable, Sequence, TextIO
 
-from urtune.messages import DriverInfo, ExperimentEvent
-from urtune.spec import STEP_REST, STEP_SETTLE, SURVEY_SECONDS, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
+from urtune.messages import ExperimentEvent
 
-__all__ = ["Progress", "planned_phases", "planned_seconds", "format_eta"]
-
-#: The return to the start pose: a P move (gain 1/s) to within TOL rad (as the engine's).
-RETURN_GAIN = 2.0
-RETURN_TOL = 2e-4
-#: Planned length of the last return (the validation steps end near the start pose), s.
-FINAL_RETURN = 0.7
-
-
-def _return_seconds(offset_rad: float) -> float:
-    """How long the return from `offset_rad` away takes: an exponential approach."""
-    return math.log(max(abs(offset_rad), RETURN_TOL) / RETURN_TOL) / RETURN_GAIN
-
-
-def planned_phases(spec: TuneSpec, info: DriverInfo, *, validate_only: bool = False) -> list[tuple[str, float]]:
-    """The phases `urtune.tune` (or `urtune.validate`) runs for `spec` on this driver, in
-    order, with their planned robot-time lengths in seconds (the sine's at ω̄ = 'auto' is
-    `sine_seconds` until the sine starts)."""
-    v0 = spec.travel_velocity(info)
-    ramp = TRAVEL_RAMP
-    phases: list[tuple[str, float]] = [("pre_roll", spec.pre_roll)]
-    if not validate_only:
-        sine = spec.sine_duration(float(spec.omega)) if not spec.auto_omega else (
-            spec.sine_duration(spec.auto_omega_min()) if spec.periods is not None else spec.sine_seconds)
-        if spec.survey or spec.auto_omega:
-            phases += [("travel_out", ramp + TRAVEL_SETTLE), ("survey", SURVEY_SECONDS),
-                       ("travel_back", 2 * ramp + spec.reverse_settle)]
-        elif v0:
-            phases.append(("travel_back", 2 * ramp + spec.reverse_settle))
-        phases.append(("sine", sine))
-        if v0:
-            phases.append(("travel_end", ramp))
-        phases += [("post_roll", spec.post_roll), ("design", spec.design_hold)]
-    if spec.step > 0:
-        if spec.return_to_start and not validate_only:
-            phases.append(("return", _return_seconds(spec.travel_plan(info.period, v0)["end"]) if v0 else 0.1))
-        T = spec.step_duration
-        if v0:
-            phases += [("validate_travel", ramp + STEP_SETTLE), ("validate_default", T + STEP_REST),
-                       ("validate_reverse", 2 * ramp + STEP_SETTLE), ("validate_pid", T + STEP_REST),
-                       ("validate_stop", ramp)]
-        else:
-            phases += [("validate_default", 3 * T + 0.3), ("validate_pid", 3 * T + 0.3)]
-    if spec.return_to_start:
-        phases.append(("return", FINAL_RETURN if v0 else 0.1))
-    return phases
-
-
-def planned_seconds(spec: TuneSpec, info: DriverInfo, *, validate_only: bool = False) -> float:
-    """The planned robot time of one joint's run, s."""
-    return sum(d for _, d in planned_phases(spec, info, validate_only=validate_only))
+__all__ = ["Progress", "format_eta"]
 
 
 def format_eta(seconds: float) -> str:

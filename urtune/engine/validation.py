@@ -1,5 +1,6 @@
 """Validation step tests (paper §4, Figs. 19–22): the robot's own controller alone versus
-the designed PID in the loop, and the metrics that compare them."""
+the designed PID in the loop, the metrics that compare them, and the rounds that measure a
+step again when late commands spoiled it."""
 
 from __future__ import annotations
 
@@ -7,13 +8,14 @@ from typing import Any
 
 import numpy as np
 
+from urtune.engine.motion import travel
+from urtune.engine.plan import STEP_TAIL
+from urtune.engine.session import Session, Trace
 from urtune.method.pid import PID
 from urtune.method.steps import step_metrics
-from urtune.engine.session import Session
-from urtune.spec import STEP_REST, TuneSpec
+from urtune.spec import STEP_REST, STEP_SETTLE, TRAVEL_RAMP, TuneSpec
 
-__all__ = ["step_profile", "step_test"]
-
+__all__ = ["step_profile", "step_test", "validation_steps", "VALIDATION_ROUNDS"]
 
 def step_profile(spec: TuneSpec, ts: float, travelling: bool = False) -> np.ndarray:
     """At rest: +step for T, rest T/2, −step for T, rest T/2 (the joint ends where it
@@ -46,6 +48,58 @@ async def step_test(sess: Session, mode: str, pid: PID | None, baseline: float, 
         if pid is not None:
             pid.track(sess.u_prev - v0)  # what was sent: the engine's acceleration limit may have cut it
     if not v0:
-        await sess.rest(0.3, trace, baseline)
+        await sess.rest(STEP_TAIL, trace, baseline)
     n1 = int(round(spec.step_duration / sess.ts))
     return step_metrics(np.asarray(trace.t[:n1]), sign * np.asarray(trace.y[:n1]), spec.step, sess.noise)
+
+
+#: validation rounds at most: a round whose step ran late commands (the client paused) is
+#: no fair comparison, so the pair of steps is repeated — travelling out and back again, a
+#: round ends where it began (travelling with the default step alone it does not: one round)
+VALIDATION_ROUNDS = 3
+
+
+def _late_in(trace: Trace) -> int:
+    """Cycles of a step test whose command came late (the robot ran an older one)."""
+    return sum(1 for x in trace.lag if x > 0)
+
+
+async def validation_steps(sess: Session, baseline: float, pid: PID | None, v0: float
+                            ) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """The robot's own controller, then the PID (if given), each stepping once: at rest, or
+    travelling as the identification did (out at +v0 for the default, back at −v0 for the
+    PID: friction is a constant torque there, at standstill it would stick). A step that
+    ran late commands is measured again in another round (up to VALIDATION_ROUNDS); each
+    result says how many late cycles it had and in which round it was measured."""
+    chosen: dict[str, tuple[dict[str, Any], Trace]] = {}
+    last: dict[str, tuple[dict[str, Any], Trace]] = {}
+    modes = ("default", "pid") if pid is not None else ("default",)
+    for round_ in range(1, VALIDATION_ROUNDS + 1):
+        if round_ > 1:
+            sess.emit("info", f"validation round {round_}: a step ran late commands, measuring it again",
+                      round=round_)
+        for mode in modes:
+            if not v0:
+                metrics = await step_test(sess, mode, pid if mode == "pid" else None, baseline)
+            elif mode == "default":
+                await travel(sess, baseline, 0.0, v0, STEP_SETTLE, "validate_travel")
+                metrics = await step_test(sess, "default", None, baseline, v0)
+            else:
+                await travel(sess, baseline, v0, -v0, STEP_SETTLE, "validate_reverse", ramp=2 * TRAVEL_RAMP)
+                metrics = await step_test(sess, "pid", pid, baseline, -v0)
+            trace = sess.traces[f"validate_{mode}"]
+            metrics = {**metrics, "late_cycles": _late_in(trace), "round": round_}
+            last[mode] = (metrics, trace)
+            if mode not in chosen and not metrics["late_cycles"]:
+                chosen[mode] = (metrics, trace)
+        if v0:
+            end = -v0 if pid is not None else v0
+            await travel(sess, baseline, end, 0.0, 0.0, "validate_stop")
+        if all(m in chosen for m in modes) or (v0 and pid is None):
+            break  # (travelling without the PID step a round does not come back: no second one)
+    out: dict[str, Any] = {}
+    for mode in modes:
+        metrics, trace = chosen.get(mode) or last[mode]
+        sess.traces[f"validate_{mode}"] = trace  # the records show the step the metrics are from
+        out[mode] = metrics
+    return out["default"], out.get("pid")

@@ -1,0 +1,258 @@
+"""The arm's motion in the phases of an experiment: the pre-roll at rest, travel at a
+velocity offset, the multisine survey, the closed-loop single sine (restarted in place when
+late commands spoil its transient), the post-roll, holding still or reversing while a
+computation runs, and the return to the start pose. Each runs cycle by cycle through the
+`Session` (which monitors every cycle) and records its own trace.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, TypeVar
+
+import numpy as np
+
+from urtune.engine.offload import compute_while_moving
+from urtune.engine.plan import RETURN_GAIN, RETURN_LONGEST, RETURN_TOL
+from urtune.engine.session import Abort, Session, Trace
+from urtune.method.survey import Multisine
+from urtune.spec import TRAVEL_RAMP
+
+__all__ = ["Baseline", "measure_baseline", "travel", "run_survey", "sine_test", "post_roll", "compute_holding",
+           "compute_travelling", "return_to_start"]
+
+T = TypeVar("T")
+
+
+def _cjson(z: complex) -> dict[str, float]:
+    return {"re": float(z.real), "im": float(z.imag)}
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """The joint's velocity at rest before the test (what every measurement is taken
+    relative to) and its noise, rad/s."""
+
+    velocity: float
+    noise: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {"velocity": self.velocity, "noise_std": self.noise}
+
+
+async def measure_baseline(sess: Session) -> Baseline:
+    """The pre-roll at rest: the baseline velocity and noise (the monitor's noise allowance)."""
+    trace = sess.enter("pre_roll", "at rest: measuring baseline and noise")
+    assert sess.state is not None
+    ys = [sess.state.qd[sess.j]]
+    for _ in range(max(int(round(sess.spec.pre_roll / sess.ts)), 2)):
+        s = await sess.cycle(0.0, 0.0, trace, sess.state.qd[sess.j])
+        ys.append(s.qd[sess.j])
+    arr = np.asarray(ys)
+    base, noise = float(np.mean(arr)), float(np.std(arr))
+    sess.noise = noise
+    return Baseline(base, noise)
+
+
+#: The sine test aborts when |e| exceeds this many times the amplitude: |S| that large means
+#: the test loop is unstable or nearly so (a closed-loop sensitivity peak above 6).
+MAX_SENSITIVITY = 6.0
+#: a sine whose first TRANSIENT_GUARD seconds (where the slope's transient sum lies) ran late
+#: commands is started again, in place, at most SINE_RESTARTS times — when the excursion allows
+TRANSIENT_GUARD = 1.0
+SINE_RESTARTS = 2
+
+
+class _LateTransient(Exception):
+    """The sine's transient ran late commands: start it again (see TRANSIENT_GUARD)."""
+
+
+def _restart_room(sess: Session, omega: float, A: float, n_total: int, v0: float) -> bool:
+    """Whether a restart (the guard spent, a settle, the whole sine again, the ramp down)
+    stays within 90 % of the excursion limit from where the joint is now."""
+    if not v0:
+        return True  # at rest the sine returns where it began
+    assert sess.state is not None
+    now = sess.state.q[sess.j] - sess.q0[sess.j]  # signed: the joint may be on the far side, coming back
+    end = now + v0 * (TRANSIENT_GUARD + sess.spec.reverse_settle + n_total * sess.ts + TRAVEL_RAMP / 2)
+    return max(abs(now), abs(end)) + 2 * A / omega <= 0.9 * sess.limits["excursion"]
+
+
+async def sine_test(sess: Session, baseline: float, omega: float, A: float, periods: int, v0: float = 0.0) -> Trace:
+    """The closed-loop single sine w = A·sin(Ω·n) with the P test controller, from the
+    steady state at travel velocity v0 (0: at rest, the paper's test). On a real-time robot
+    whose client paused inside the transient (late commands there leave the slope to the
+    survey alone), the test loop is opened, the robot's own controller settles at v0, and
+    the sine starts again — up to SINE_RESTARTS times, while the excursion allows."""
+    n_total = int(round(periods * 2 * math.pi / (omega * sess.ts)))
+    for attempt in range(SINE_RESTARTS + 1):
+        guard = attempt < SINE_RESTARTS and _restart_room(sess, omega, A, n_total, v0)
+        try:
+            return await _one_sine(sess, baseline, omega, A, periods, v0, guard)
+        except _LateTransient as late:
+            name = f"sine_late{attempt + 1}"
+            sess.traces[name] = given_up = sess.traces.pop("sine")  # kept in the records
+            sess.relabel(len(given_up.t), name)  # and so named in the timing
+            sess.emit("info", f"late commands in the sine's transient ({late}): settling and starting it again",
+                      attempt=attempt + 1)
+            await travel(sess, baseline, v0, v0, sess.spec.reverse_settle, f"sine_restart{attempt + 1}", ramp=sess.ts)
+    raise AssertionError("unreachable: the last attempt has no guard")
+
+
+async def _one_sine(sess: Session, baseline: float, omega: float, A: float, periods: int, v0: float,
+                    guard: bool) -> Trace:
+    C, omega_d = sess.spec.test_gain, omega * sess.ts
+    n_total = int(round(periods * 2 * math.pi / omega_d))
+    trace = sess.enter("sine", f"closed-loop sine: A={A:.3g} rad/s at {omega:.4g} rad/s, C={C:g}"
+                       + (f", travelling at {v0:+.3g} rad/s" if v0 else ""), samples=n_total, periods=periods)
+    n_guard = int(round(TRANSIENT_GUARD / sess.ts)) if guard else 0
+    spp = 2 * math.pi / omega_d
+    next_period = 1
+    peaks: list[float] = []
+    peak = 0.0
+    limited_before = sess.limited
+    e_max = MAX_SENSITIVITY * A
+    for n in range(n_total):
+        assert sess.state is not None
+        w = A * math.sin(omega_d * n)
+        y = sess.measured(sess.state, baseline + v0)
+        e = w - y
+        peak = max(peak, abs(e))
+        if peak > e_max:
+            raise Abort(
+                f"the test loop amplifies the reference {peak / A:.1f}× (|e| {peak:.3g} rad/s > {MAX_SENSITIVITY:g}·A): "
+                f"it is unstable or nearly so at test gain {C:g}; lower --test-gain"
+            )
+        trace.q.append(sess.state.q[sess.j])
+        await sess.cycle(v0 + C * e, w, trace, y)
+        if n < n_guard and trace.lag[-1]:
+            raise _LateTransient(f"{n * sess.ts:.2f} s after its start")
+        if sess.limited != limited_before:
+            raise Abort(
+                f"the test command C·e = {C * e:+.3g} rad/s hit the {sess.last_limit} limit, so u ≠ C·e and "
+                f"the sine test would be invalid; lower --test-gain or --amplitude"
+            )
+        if n + 1 >= next_period * spp:
+            peaks.append(peak)
+            peak = 0.0
+            if len(peaks) >= 3 and peaks[-1] > 1.5 * A and all(
+                peaks[-k] > 1.15 * peaks[-k - 1] for k in range(1, 3)
+            ):
+                raise Abort(
+                    f"growing oscillation: error peak rose {peaks[-3]:.3g} → {peaks[-1]:.3g} rad/s over 2 periods; "
+                    f"the test loop is unstable at test gain {C:g} (lower --test-gain)"
+                )
+            sess.emit("progress", "", periods_done=next_period, periods=periods,
+                      running_S=_cjson(_running_S(trace, spp, omega_d, A)))
+            next_period += 1
+    return trace
+
+
+async def travel(sess: Session, baseline: float, v_from: float, v_to: float, settle: float, name: str,
+                  ramp: float = TRAVEL_RAMP) -> Trace:
+    """Ramp the commanded velocity from v_from to v_to (raised cosine over `ramp` s), then
+    hold it for `settle` s: the robot's own controller alone, whose modes decay fast, so a
+    test that follows starts from a steady state (the slope sums the test's transient
+    alone; the test loop's slower mode is never excited by the ramp)."""
+    trace = sess.enter(name, f"travel velocity {v_from:+.3g} → {v_to:+.3g} rad/s")
+    n_ramp = max(int(round(ramp / sess.ts)), 1)
+    for k in range(1, n_ramp + 1):
+        assert sess.state is not None
+        v = v_from + (v_to - v_from) * 0.5 * (1 - math.cos(math.pi * k / n_ramp))
+        await sess.cycle(v, 0.0, trace, sess.measured(sess.state, baseline + v))
+    for _ in range(int(round(settle / sess.ts))):
+        assert sess.state is not None
+        await sess.cycle(v_to, 0.0, trace, sess.measured(sess.state, baseline + v_to))
+    return trace
+
+
+async def run_survey(sess: Session, baseline: float, v0: float, ms: Multisine) -> Trace:
+    """The multisine frequency survey with the test controller (travelling at v0); the
+    reference fades in over the lead-in base period, which the fit leaves out."""
+    C = sess.spec.test_gain
+    n_total = int(round(ms.duration / sess.ts))
+    peak = float(np.sum(ms.amplitude))
+    trace = sess.enter("survey", f"frequency survey: {ms.omega.size} tones {ms.omega[0]:.3g}–{ms.omega[-1]:.3g} rad/s",
+                       samples=n_total, tones=ms.omega.size)
+    for n in range(n_total):
+        assert sess.state is not None
+        t = n * sess.ts
+        fade = 0.5 * (1 - math.cos(math.pi * t / ms.base_period)) if t < ms.base_period else 1.0
+        w = fade * ms.value(t)
+        y = sess.measured(sess.state, baseline + v0)
+        e = w - y
+        if abs(e) > MAX_SENSITIVITY * peak:
+            raise Abort(f"the test loop amplifies the reference (survey) {abs(e) / peak:.1f}× (> {MAX_SENSITIVITY:g}): "
+                        f"it is unstable or nearly so at test gain {C:g}; lower --test-gain")
+        await sess.cycle(v0 + C * e, w, trace, y)
+    return trace
+
+
+def _running_S(trace: Trace, spp: float, omega_d: float, A: float) -> complex:
+    """S over the last whole period (cheap estimate for the progress display)."""
+    m = int(round(spp))
+    if len(trace.w) < m:
+        return complex(0.0)
+    n = np.arange(len(trace.w) - m, len(trace.w))
+    e = np.asarray(trace.w[-m:]) - np.asarray(trace.y[-m:])
+    z = 2 / m * np.sum(e * np.exp(-1j * omega_d * n))
+    return complex(1j * z / A)
+
+
+async def post_roll(sess: Session, baseline: float) -> None:
+    trace = sess.enter("post_roll", "test controller holding zero reference")
+    C = sess.spec.test_gain
+    for _ in range(int(round(sess.spec.post_roll / sess.ts))):
+        assert sess.state is not None
+        y = sess.measured(sess.state, baseline)
+        await sess.cycle(-C * y, 0.0, trace, y)
+
+
+async def compute_holding(sess: Session, baseline: float, compute: Callable[[], T], *, phase: str = "design",
+                          message: str = "identification and KC design; holding the arm still") -> T:
+    """`compute()` while the arm holds still for `spec.design_hold` seconds (a fixed count:
+    virtual-time runs stay deterministic), and longer on a real-time driver if the
+    computation needs it (see `compute_while_moving`)."""
+    trace = sess.enter(phase, message)
+    n_hold = int(round(sess.spec.design_hold / sess.ts))
+
+    async def hold() -> None:
+        assert sess.state is not None
+        await sess.cycle(0.0, 0.0, trace, sess.measured(sess.state, baseline))
+
+    async def planned() -> None:
+        for _ in range(n_hold):
+            await hold()
+
+    return await compute_while_moving(sess, compute, planned, hold)
+
+
+async def compute_travelling(sess: Session, baseline: float, v_from: float, v_to: float, compute: Callable[[], T],
+                             name: str) -> T:
+    """`compute()` while the travel reverses (ramp and `reverse_settle`, as `travel`), the
+    settle extended at the new velocity on a real-time driver until the computation is done
+    (a replay of the session sets `reverse_settle` to what was recorded)."""
+    traces: list[Trace] = []
+
+    async def planned() -> None:
+        traces.append(await travel(sess, baseline, v_from, v_to, sess.spec.reverse_settle, name, ramp=2 * TRAVEL_RAMP))
+
+    async def more() -> None:
+        assert sess.state is not None
+        await sess.cycle(v_to, 0.0, traces[0], sess.measured(sess.state, baseline + v_to))
+
+    return await compute_while_moving(sess, compute, planned, more)
+
+
+async def return_to_start(sess: Session, baseline: float) -> None:
+    trace = sess.enter("return", "returning to the start pose")
+    vmax = 0.5 * sess.limits["velocity"]
+    for _ in range(int(round(RETURN_LONGEST / sess.ts))):
+        s = sess.state
+        assert s is not None
+        err = [s.q[i] - sess.q0[i] for i in range(sess.n)]
+        if max(abs(e) for e in err) < RETURN_TOL and abs(s.qd[sess.j] - baseline) < 0.01:
+            break
+        hold = tuple(max(min(-RETURN_GAIN * e, vmax), -vmax) for e in err)
+        await sess.cycle(hold[sess.j], 0.0, trace, sess.measured(s, baseline), hold=hold)

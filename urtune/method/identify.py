@@ -186,7 +186,7 @@ def _active_sine(x: np.ndarray, omega_d: float) -> tuple[int, int, float]:
     return start, stop, amp
 
 
-def _design(n: np.ndarray, omega_d: float, bias: bool, drift: float = 0.0) -> np.ndarray:
+def _sine_columns(n: np.ndarray, omega_d: float, bias: bool, drift: float = 0.0) -> np.ndarray:
     """Columns sin, cos[, 1][, τ·sin, τ·cos, τ] with τ = n/drift: with `drift` (a time scale
     in samples) the steady state may vary linearly along the record — a test made while the
     joint travels sees its plant change slowly with the pose."""
@@ -235,24 +235,19 @@ def fit_single_sine(
     `disturbance` (per sample of the record, 0 where on time) is how far the input the
     system actually ran differed from the recorded one — a real-time robot that ran an older
     command because the new one came late (`urtune.method.disturbance.command_deviation`). Its
-    response is fitted with Laguerre columns beside the sines (urtune/disturbance.py), so it
-    is taken out of the fit, the quiet-block test and the transient sum; a late sample
+    response is fitted with Laguerre columns beside the sines (urtune/method/disturbance.py),
+    so it is taken out of the fit, the quiet-block test and the transient sum; a late sample
     inside the transient sum (n < K) still makes the slope unusable, which `slope_disturbed`
     reports (G stays valid).
+
+    The steps: check the record (`_sample_period`), find the sine (`_active_sine`), build
+    the regressors (`_regressors`), fit the steady state on a given or settled window
+    (`_fit_window`, `_settled_window`), the transient length K, the slope from the transient
+    sum (`_slope`), G at the pose asked for (`_at_pose`), and the standard errors.
     """
-    t = np.asarray(t, dtype=float)
-    x = np.asarray(x, dtype=float)
-    y = np.asarray(y, dtype=float)
-    if not (t.shape == x.shape == y.shape):
-        raise IdentificationError(f"t, input and output must have equal lengths (got {t.size}, {x.size}, {y.size})")
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-        raise IdentificationError("input/output contain NaN or infinite samples")
-    if not (omega > 0 and math.isfinite(omega)):
-        raise IdentificationError(f"omega must be a positive frequency in rad/s (got {omega})")
-    ts = _period(t)
+    t, x, y = (np.asarray(a, dtype=float) for a in (t, x, y))
+    ts = _checked_period(t, x, y, omega)
     omega_d = omega * ts
-    if omega_d >= math.pi:
-        raise IdentificationError(f"omega {omega} rad/s is above the Nyquist frequency {math.pi / ts:.4g} rad/s")
     start, stop, amp = _active_sine(x, omega_d)
     yy = y[start:stop]
     N = yy.size
@@ -262,124 +257,202 @@ def fit_single_sine(
         raise IdentificationError(
             f"record too short: {N / spp:.1f} periods of the sine; need at least {min_window_periods + 1:.0f}"
         )
-    n = np.arange(N, dtype=float)
-    X_full = _design(n, omega_d, fit_bias, float(N) if drift else 0.0)
+    reg = _regressors(t, yy, ts, omega_d, start, stop, fit_bias, drift, disturbance)
+    if window is not None:
+        w0, w1 = _given_window(window, N, fit_bias, reg.X.shape[1])
+        fit = _fit(reg.X, yy, w0, w1)
+    else:
+        w0, w1, fit = _settled_window(reg, yy, omega_d, amp, block, spp, min_window_periods)
+    K = _transient_length(transient_length, N, w0, block)
+    G = complex(fit.coef[0], fit.coef[1]) / amp
+    wG, wIm = _weights_of_G(fit, N, w0, w1, amp)
+    dG, w_dG = _slope(reg.X, yy, fit, N, w0, w1, K, omega_d, omega, ts, amp, G, wIm, slope_method)
+    G_start, wG_start = G, wG
+    if drift and at is not None:
+        G, wG = _at_pose(fit, at, N, w0, w1, amp, fit_bias)
+    se_G = fit.sigma * float(np.sqrt(np.sum(np.abs(wG) ** 2)))
+    se_dG = fit.sigma * float(np.sqrt(np.sum(np.abs(w_dG) ** 2)))
+    return SineFit(
+        G=G, dG=complex(dG), omega=float(omega), period=ts, amplitude=amp, start=start, stop=stop,
+        window=(w0, w1), transient_length=K, bias=float(fit.coef[2]) if fit_bias else 0.0, noise_std=fit.sigma,
+        se_G=se_G, se_dG=se_dG, slope_method=slope_method, weights_G=wG, weights_dG=w_dG, G_start=G_start,
+        weights_G_start=wG_start, disturbed=int(reg.late.sum()), disturbance_pole=reg.pole,
+        slope_disturbed=bool(reg.late[:K].any()),
+    )
 
-    bad = np.zeros(N, dtype=bool)
+
+def _checked_period(t: np.ndarray, x: np.ndarray, y: np.ndarray, omega: float) -> float:
+    """The record's sample period, after checking lengths, finiteness and the frequency."""
+    if not (t.shape == x.shape == y.shape):
+        raise IdentificationError(f"t, input and output must have equal lengths (got {t.size}, {x.size}, {y.size})")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise IdentificationError("input/output contain NaN or infinite samples")
+    if not (omega > 0 and math.isfinite(omega)):
+        raise IdentificationError(f"omega must be a positive frequency in rad/s (got {omega})")
+    ts = _period(t)
+    if omega * ts >= math.pi:
+        raise IdentificationError(f"omega {omega} rad/s is above the Nyquist frequency {math.pi / ts:.4g} rad/s")
+    return ts
+
+
+@dataclass(frozen=True)
+class _Regressors:
+    """The fit's columns over the sine (sines, bias, drift, late-command response), which
+    samples ran late, and the pole of the late-command basis (None: nothing late)."""
+
+    X: np.ndarray
+    late: np.ndarray
+    pole: float | None
+
+
+def _regressors(t: np.ndarray, yy: np.ndarray, ts: float, omega_d: float, start: int, stop: int, fit_bias: bool,
+                drift: bool, disturbance: np.ndarray | None) -> _Regressors:
+    N = yy.size
+    n = np.arange(N, dtype=float)
+    X = _sine_columns(n, omega_d, fit_bias, float(N) if drift else 0.0)
+    late = np.zeros(N, dtype=bool)
     pole = None
     if disturbance is not None:
         dv = np.asarray(disturbance, dtype=float)
         if dv.shape != t.shape or not np.all(np.isfinite(dv)):
             raise IdentificationError(f"disturbance: expected one finite value per sample ({t.size}), got {dv.size}")
-        bad = dv[start:stop] != 0
-
+        late = dv[start:stop] != 0
         half = slice(N // 2, N)  # the pole is chosen on the second half, where the sine has settled
-        found = fitted_columns(dv, ts, X_full[half], yy[half], slice(start + N // 2, stop))
+        found = fitted_columns(dv, ts, X[half], yy[half], slice(start + N // 2, stop))
         if found is not None:
             cols, pole = found
-            X_full = np.column_stack([X_full, cols[start:stop]])
+            X = np.column_stack([X, cols[start:stop]])
+    return _Regressors(X, late, pole)
 
-    def fit(w0: int, w1: int) -> tuple[np.ndarray, np.ndarray, float]:
-        Xw = X_full[w0:w1]
-        pinv = np.linalg.pinv(Xw)  # (p, Nw)
-        coef = pinv @ yy[w0:w1]
-        r = yy[w0:w1] - Xw @ coef
-        dof = max(w1 - w0 - Xw.shape[1], 1)
-        return coef, pinv, float(np.sqrt(np.dot(r, r) / dof))
 
+@dataclass(frozen=True)
+class _Fit:
+    """A least-squares fit on a window: coefficients, the pseudo-inverse (the coefficients'
+    weights on the window's samples) and the residual noise level."""
+
+    coef: np.ndarray
+    pinv: np.ndarray  # (p, Nw)
+    sigma: float
+
+
+def _fit(X: np.ndarray, yy: np.ndarray, w0: int, w1: int) -> _Fit:
+    Xw = X[w0:w1]
+    pinv = np.linalg.pinv(Xw)
+    coef = pinv @ yy[w0:w1]
+    r = yy[w0:w1] - Xw @ coef
+    dof = max(w1 - w0 - Xw.shape[1], 1)
+    return _Fit(coef, pinv, float(np.sqrt(np.dot(r, r) / dof)))
+
+
+def _given_window(window: tuple[int, int], N: int, fit_bias: bool, columns: int) -> tuple[int, int]:
+    w0, w1 = int(window[0]), int(window[1])
+    if not (0 <= w0 < w1 <= N and w1 - w0 >= 3 + int(fit_bias)):
+        raise IdentificationError(f"window {window} is outside the sine (0..{N}) or too small")
+    if w1 - w0 < columns + 2:
+        raise IdentificationError(f"window {window} is too small for the fit")
+    return w0, w1
+
+
+def _settled_window(reg: _Regressors, yy: np.ndarray, omega_d: float, amp: float, block: int, spp: float,
+                    min_window_periods: float) -> tuple[int, int, _Fit]:
+    """The steady-state window from the first two quiet periods to the end (see
+    `fit_single_sine`), refitted until its start stops moving; raises when the transient
+    has not died out before the last `min_window_periods`."""
+    X, N = reg.X, yy.size
     min_w = int(math.ceil(min_window_periods * spp))
-    if window is not None:
-        w0, w1 = int(window[0]), int(window[1])
-        if not (0 <= w0 < w1 <= N and w1 - w0 >= 3 + int(fit_bias)):
-            raise IdentificationError(f"window {window} is outside the sine (0..{N}) or too small")
-        if w1 - w0 < X_full.shape[1] + 2:
-            raise IdentificationError(f"window {window} is too small for the fit")
-        coef, pinv, sigma = fit(w0, w1)
+    w0, w1 = N // 2, N
+    for _ in range(3):
+        fit = _fit(X, yy, w0, w1)
+        k_dead = _first_quiet(yy - X @ fit.coef, fit.sigma, omega_d, amp, block, yy)
+        settled = k_dead <= N - min_w
+        new_w0 = min(max(k_dead, 0), N - min_w)
+        if new_w0 == w0:
+            break
+        w0 = new_w0
     else:
-        w0, w1 = N // 2, N
-        for _ in range(3):
-            coef, pinv, sigma = fit(w0, w1)
-            resid = yy - X_full @ coef
-            nb = N // block
-            blocks = resid[: nb * block].reshape(nb, block)
-            rms = np.sqrt(np.mean(blocks**2, axis=1))
-            # a block whose residual is below 1e-9·A is dead whatever the noise estimate says
-            # (noise-free records: its effect on P and dP/dω is far below the 1e-6 target)
-            floor = 1e-9 * amp + 8 * np.finfo(float).eps * float(np.max(np.abs(yy)))
-            thr = sigma * (1.0 + 3.0 / math.sqrt(2.0 * block)) + floor
-            # what the slope sums is the residual's projection on e^{−jΩn}: a transient tail
-            # too small to lift a block's rms out of the noise can still be coherent there.
-            # under noise alone |projection|/(σ·√(block/2)) is Rayleigh(1); see COHERENCE_LIMIT
-            proj = np.abs(blocks @ np.exp(-1j * omega_d * np.arange(block))) / (sigma * math.sqrt(block / 2) + floor)
-            quiet = (rms <= floor) | ((rms <= thr) & (proj <= COHERENCE_LIMIT))
-            # the first block that starts a run of two quiet blocks: a late noise block
-            # that happens to exceed the band must not push K to the end of the record
-            runs = np.flatnonzero(quiet[:-1] & quiet[1:]) if nb > 1 else np.flatnonzero(quiet)
-            k_dead = int(runs[0] * block) if runs.size else N
-            settled = k_dead <= N - min_w
-            new_w0 = min(max(k_dead, 0), N - min_w)
-            if new_w0 == w0:
-                break
-            w0 = new_w0
-        else:
-            coef, pinv, sigma = fit(w0, w1)
-        if not settled:
-            raise IdentificationError(
-                f"the transient has not died out within the record ({N / spp:.1f} periods; no two quiet periods "
-                f"before the last {min_window_periods:g}): P and dP/dω would be wrong. The test loop settles too "
-                "slowly: use more periods, or a test gain that damps it better"
-                + (f" ({int(bad.sum())} samples ran a late command: the client paused; rerun on a less loaded host)"
-                   if bad.any() else "")
-            )
-    if transient_length is not None:
-        K = int(transient_length)
-        if not 0 <= K <= N:
-            raise IdentificationError(f"transient_length {K} outside 0..{N}")
-    else:
-        K = max(w0, block)  # the transient ends where the steady-state window starts; ≥ one period
-    c, d = coef[0], coef[1]
-    b = float(coef[2]) if fit_bias else 0.0
-    G = complex(c, d) / amp
-    # weights of G and dG/dω as linear functionals of yy (for the standard errors)
+        fit = _fit(X, yy, w0, w1)
+    if not settled:
+        raise IdentificationError(
+            f"the transient has not died out within the record ({N / spp:.1f} periods; no two quiet periods "
+            f"before the last {min_window_periods:g}): P and dP/dω would be wrong. The test loop settles too "
+            "slowly: use more periods, or a test gain that damps it better"
+            + (f" ({int(reg.late.sum())} samples ran a late command: the client paused; rerun on a less loaded host)"
+               if reg.late.any() else "")
+        )
+    return w0, w1, fit
+
+
+def _first_quiet(resid: np.ndarray, sigma: float, omega_d: float, amp: float, block: int, yy: np.ndarray) -> int:
+    """The first sample of the first two consecutive quiet one-period blocks of the residual
+    (the record's length when there are none)."""
+    N = resid.size
+    nb = N // block
+    blocks = resid[: nb * block].reshape(nb, block)
+    rms = np.sqrt(np.mean(blocks**2, axis=1))
+    # a block whose residual is below 1e-9·A is dead whatever the noise estimate says
+    # (noise-free records: its effect on P and dP/dω is far below the 1e-6 target)
+    floor = 1e-9 * amp + 8 * np.finfo(float).eps * float(np.max(np.abs(yy)))
+    thr = sigma * (1.0 + 3.0 / math.sqrt(2.0 * block)) + floor
+    # what the slope sums is the residual's projection on e^{−jΩn}: a transient tail
+    # too small to lift a block's rms out of the noise can still be coherent there.
+    # under noise alone |projection|/(σ·√(block/2)) is Rayleigh(1); see COHERENCE_LIMIT
+    proj = np.abs(blocks @ np.exp(-1j * omega_d * np.arange(block))) / (sigma * math.sqrt(block / 2) + floor)
+    quiet = (rms <= floor) | ((rms <= thr) & (proj <= COHERENCE_LIMIT))
+    # the first block that starts a run of two quiet blocks: a late noise block
+    # that happens to exceed the band must not push K to the end of the record
+    runs = np.flatnonzero(quiet[:-1] & quiet[1:]) if nb > 1 else np.flatnonzero(quiet)
+    return int(runs[0] * block) if runs.size else N
+
+
+def _transient_length(given: int | None, N: int, w0: int, block: int) -> int:
+    """K: as given, else where the steady-state window starts (at least one period)."""
+    if given is None:
+        return max(w0, block)
+    K = int(given)
+    if not 0 <= K <= N:
+        raise IdentificationError(f"transient_length {K} outside 0..{N}")
+    return K
+
+
+def _weights_of_G(fit: _Fit, N: int, w0: int, w1: int, amp: float) -> tuple[np.ndarray, np.ndarray]:
+    """G and Im G as linear functionals of the sine's samples (for the standard errors)."""
     wG = np.zeros(N, dtype=complex)
-    wG[w0:w1] = (pinv[0] + 1j * pinv[1]) / amp
+    wG[w0:w1] = (fit.pinv[0] + 1j * fit.pinv[1]) / amp
     wIm = np.zeros(N)
-    wIm[w0:w1] = pinv[1] / amp
-    nk = n[:K]
-    ek = np.exp(-1j * omega_d * nk)
-    # transient sum Σ_{n<K} (y − c sin − d cos − b) e^{−jΩn}
-    resid_k = yy[:K] - X_full[:K] @ coef
-    trans = complex(np.dot(resid_k, ek))
+    wIm[w0:w1] = fit.pinv[1] / amp
+    return wG, wIm
+
+
+def _slope(X: np.ndarray, yy: np.ndarray, fit: _Fit, N: int, w0: int, w1: int, K: int, omega_d: float,
+           omega: float, ts: float, amp: float, G: complex, wIm: np.ndarray, slope_method: str
+           ) -> tuple[complex, np.ndarray]:
+    """dG/dω from the transient sum Σ_{n<K} (y − c sin − d cos − b)·e^{−jΩn} (sampled
+    kernel, or the paper's continuous formula), and its weights on the samples."""
+    ek = np.exp(-1j * omega_d * np.arange(N, dtype=float)[:K])
+    trans = complex(np.dot(yy[:K] - X[:K] @ fit.coef, ek))
     w_tr = np.zeros(N, dtype=complex)
     w_tr[:K] = ek
-    proj = X_full[:K].T @ ek  # Σ sin·e, Σ cos·e, Σ 1·e over n<K
-    coef_w = np.zeros((pinv.shape[0], N))
-    coef_w[:, w0:w1] = pinv
+    proj = X[:K].T @ ek  # Σ sin·e, Σ cos·e, Σ 1·e over n<K
+    coef_w = np.zeros((fit.pinv.shape[0], N))
+    coef_w[:, w0:w1] = fit.pinv
     w_tr = w_tr - proj @ coef_w
     if slope_method == "sampled":
         kern = 2 * ts / (1 - np.exp(-2j * omega_d))
-        dG = -(2 * ts / amp) * trans - kern * G.imag
-        w_dG = -(2 * ts / amp) * w_tr - kern * wIm
-    elif slope_method == "continuous":
-        dG = -(2 * ts / amp) * trans + 1j * G.imag / omega
-        w_dG = -(2 * ts / amp) * w_tr + (1j / omega) * wIm
-    else:
-        raise IdentificationError(f"slope_method must be 'sampled' or 'continuous' (got {slope_method!r})")
-    G_start, wG_start = G, wG
-    if drift and at is not None:
-        x = min(max(int(at), 0), N - 1) / float(N)
-        k = 3 if fit_bias else 2  # the τ·sin, τ·cos columns
-        G = complex(c + x * coef[k], d + x * coef[k + 1]) / amp
-        wG = np.zeros(N, dtype=complex)
-        wG[w0:w1] = (pinv[0] + x * pinv[k] + 1j * (pinv[1] + x * pinv[k + 1])) / amp
-    se_G = sigma * float(np.sqrt(np.sum(np.abs(wG) ** 2)))
-    se_dG = sigma * float(np.sqrt(np.sum(np.abs(w_dG) ** 2)))
-    return SineFit(
-        G=G, dG=complex(dG), omega=float(omega), period=ts, amplitude=amp, start=start, stop=stop,
-        window=(w0, w1), transient_length=K, bias=b, noise_std=sigma, se_G=se_G, se_dG=se_dG,
-        slope_method=slope_method, weights_G=wG, weights_dG=w_dG, G_start=G_start, weights_G_start=wG_start,
-        disturbed=int(bad.sum()), disturbance_pole=pole, slope_disturbed=bool(bad[:K].any()),
-    )
+        return -(2 * ts / amp) * trans - kern * G.imag, -(2 * ts / amp) * w_tr - kern * wIm
+    if slope_method == "continuous":
+        return -(2 * ts / amp) * trans + 1j * G.imag / omega, -(2 * ts / amp) * w_tr + (1j / omega) * wIm
+    raise IdentificationError(f"slope_method must be 'sampled' or 'continuous' (got {slope_method!r})")
+
+
+def _at_pose(fit: _Fit, at: int, N: int, w0: int, w1: int, amp: float, fit_bias: bool) -> tuple[complex, np.ndarray]:
+    """With a drift fit, G at sample `at` of the sine (and its weights) instead of at its start."""
+    c, d = fit.coef[0], fit.coef[1]
+    x = min(max(int(at), 0), N - 1) / float(N)
+    k = 3 if fit_bias else 2  # the τ·sin, τ·cos columns
+    G = complex(c + x * fit.coef[k], d + x * fit.coef[k + 1]) / amp
+    wG = np.zeros(N, dtype=complex)
+    wG[w0:w1] = (fit.pinv[0] + x * fit.pinv[k] + 1j * (fit.pinv[1] + x * fit.pinv[k + 1])) / amp
+    return G, wG
 
 
 def process_from_sensitivity(S: complex, dS: complex, controller_gain: float) -> tuple[complex, complex]:

@@ -92,7 +92,7 @@ class SpecRecord(Section):
     ti: float | None = Field(description="Ti, s, when third_condition='fixed_ti'")
     td: float | None = Field(description="Td, s, when third_condition='fixed_td'")
     n_filter: float = Field(description="derivative filter N (Td/N time constant)")
-    discrete_design: bool = Field(description="design with the discrete PID as it runs (falls back to ideal)")
+    discrete_design: bool = Field(description="design with the discrete PID as it runs (false: the ideal PID); no fallback: a discrete design that fails is no design")
     pre_roll: float = Field(description="rest before the test (baseline, noise), s")
     post_roll: float = Field(description="rest after the test, s")
     design_hold: float = Field(description="arm held still while identifying and designing, s")

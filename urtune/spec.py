@@ -66,7 +66,7 @@ class TuneSpec(InputModel):
     ti: float | None = Field(None, ge=1e-3, le=100.0, description="Ti, s, when third_condition='fixed_ti'")
     td: float | None = Field(None, ge=1e-4, le=10.0, description="Td, s, when third_condition='fixed_td'")
     n_filter: float = Field(10.0, ge=2.0, le=100.0, description="derivative filter N (Td/N time constant)")
-    discrete_design: bool = Field(True, description="design with the discrete PID as it runs (falls back to ideal)")
+    discrete_design: bool = Field(True, description="design with the discrete PID as it runs (false: the ideal PID); no fallback: a discrete design that fails is no design")
     pre_roll: float = Field(0.5, ge=0.05, le=10.0, description="rest before the test (baseline, noise), s")
     post_roll: float = Field(0.5, ge=0.0, le=10.0, description="rest after the test, s")
     design_hold: float = Field(0.5, ge=0.0, le=10.0, description="arm held still while identifying and designing, s")

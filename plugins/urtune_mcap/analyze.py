@@ -34,7 +34,6 @@ ROS_UR_JOINTS = (
     "shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
     "wrist_1_joint", "wrist_2_joint", "wrist_3_joint",
 )
-_DESIGN_KEYS = ("gm", "pm", "third_condition", "ti_ratio", "ti", "td", "n_filter", "discrete_design")
 
 
 @dataclass
@@ -50,11 +49,12 @@ class SineRecord:
     test_gain: float | None  # None: open-loop test
     amplitude: float
     start: int  # index of the sine's first sample
-    design: dict[str, Any] = field(default_factory=dict)  # gm, pm, ... from the spec
+    spec: dict[str, Any] = field(default_factory=dict)  # the recorded TuneSpec (a ROS 2 bag: none, tune's defaults)
     notes: list[str] = field(default_factory=list)  # how each quantity was found
     drift: bool = False  # the joint travelled through the test (urtune's velocity offset)
     at: int | None = None  # where P is read: the sample where the joint passed its start pose
     complete: bool = True  # False: the window is shorter than the recorded spec planned
+    step_limits: tuple[float, float] | None = None  # the engine's velocity and acceleration limits (urtune logs)
 
     @property
     def period(self) -> float:
@@ -338,7 +338,6 @@ def from_session_log(log: Any, *, joint: str | int | None = None, omega: float |
         else:
             raise ConfigError(f"{log.path}: no test gain recorded: give --test-gain")
     start, _, amp = locate_sine(w_a, omega * period)
-    design = {k: spec[k] for k in _DESIGN_KEYS if k in spec and spec[k] is not None}
     # a travelling test (a velocity offset): the fit follows the slow change with the pose, and
     # P is read where the joint passed its start pose, as the engine did
     travelled = abs(float(np.median(y_a))) > 0.5 * abs(float(np.max(np.abs(w_a))))
@@ -348,8 +347,21 @@ def from_session_log(log: Any, *, joint: str | int | None = None, omega: float |
         if qs and log.states:
             at = int(np.argmin(np.abs(np.asarray(qs) - log.states[0].q[j])))
         notes.append("the joint travelled through the test: drift fit, P at the start pose")
+    lim = _step_limits(spec, info)
     return SineRecord("urtune log", names[j], t_a, w_a, y_a, float(omega), float(test_gain), amp, start,
-                      design, notes, drift=travelled, at=at, complete=complete)
+                      spec, notes, drift=travelled, at=at, complete=complete, step_limits=lim)
+
+
+def _step_limits(spec: dict[str, Any], info: Any) -> tuple[float, float] | None:
+    """The velocity and acceleration limits the engine ran the recorded spec under (None
+    when the recorded spec is not a valid one)."""
+    from urtune.spec import load_spec
+
+    try:
+        lim = load_spec(spec).effective_limits(info)
+    except ConfigError:
+        return None
+    return lim["velocity"], lim["acceleration"]
 
 
 # -- rosbag2 -------------------------------------------------------------------------------
@@ -510,30 +522,25 @@ def from_rosbag(path: str | Path, *, state_topic: str = "/joint_states",
 # -- analysis ------------------------------------------------------------------------------
 
 def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None = None) -> dict[str, Any]:
-    """Identify P and dP/dω from the record and design the KC PID; a JSON-ready dict."""
-    from urtune.method.identify import identify_closed_loop, identify_open_loop
-    from urtune.method.kc import kc_design
+    """Identify P and dP/dω from the record and design the KC PID with the one design
+    pipeline `tune` runs (`urtune.method.pipeline`): the record's spec (a ROS 2 bag: tune's
+    defaults), `gm`/`pm` overriding it; a JSON-ready dict."""
+    from urtune.method.identify import identify_open_loop
+    from urtune.method.pipeline import SineTest, StepLimits, design_from_point, design_pipeline
 
-    design = dict(rec.design)
-    if gm is not None:
-        design["gm"] = gm
-    if pm is not None:
-        design["pm"] = pm
+    spec = _design_spec(rec, gm, pm)
+    lim = spec.limits
+    limits = StepLimits(*rec.step_limits) if rec.step_limits else StepLimits(lim.max_velocity, lim.max_acceleration)
     try:
         if rec.test_gain is None:
             fp = identify_open_loop(rec.t, rec.reference, rec.measurement, rec.omega)
+            outcome = design_from_point(spec, fp, rec.period, None, limits)
         else:
-            error = rec.reference - rec.measurement
-            fp = identify_closed_loop(rec.t, rec.reference, error, rec.omega, rec.test_gain,
-                                      **({"drift": True, "at": rec.at} if rec.drift else {}))
+            sine = SineTest(rec.t, rec.reference, rec.reference - rec.measurement, rec.omega, rec.test_gain,
+                            drift=rec.drift, at=rec.at if rec.drift else None)
+            outcome = design_pipeline(spec, sine, rec.period, None, limits)
     except IdentificationError as exc:
         raise ConfigError(f"identification failed: {exc}") from None
-    kwargs: dict[str, Any] = {"gm": float(design.get("gm", 2.0)), "pm_deg": float(design.get("pm", 45.0))}
-    for key in ("third_condition", "ti_ratio", "ti", "td", "n_filter"):
-        if key in design:
-            kwargs[key] = design[key]
-    if design.get("discrete_design", True):
-        kwargs["period"] = rec.period
     out: dict[str, Any] = {
         "source": rec.source,
         "joint": rec.joint,
@@ -544,23 +551,27 @@ def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None
         "start_s": float(rec.t[min(rec.start, rec.t.size - 1)]),  # driver time of the sine start
         "notes": list(rec.notes),
         "complete": rec.complete,
-        "identification": fp.to_dict(),
+        "design": {"gm": spec.gm, "pm": spec.pm, "third_condition": spec.third_condition,
+                   "ti_ratio": spec.ti_ratio, "discrete_design": spec.discrete_design, "n_filter": spec.n_filter},
+        "identification": outcome.identification(),
+        "pid": outcome.pid,
     }
-    from urtune.errors import DesignError
-
-    try:
-        out["pid"] = kc_design(fp.P, fp.dP, rec.omega, **kwargs).to_dict()
-    except DesignError as exc:
-        if "period" not in kwargs:
-            raise
-        kwargs.pop("period")
-        try:
-            out["pid"] = kc_design(fp.P, fp.dP, rec.omega, **kwargs).to_dict()
-            out["notes"].append(f"discrete design infeasible ({exc}); ideal PID design used")
-        except DesignError as exc2:
-            out["pid"] = None
-            out["design_error"] = str(exc2)
+    if outcome.error is not None:
+        out["design_error"] = outcome.error
     return out
+
+
+def _design_spec(rec: SineRecord, gm: float | None, pm: float | None) -> Any:
+    """The TuneSpec the design runs on: the recorded one (an urtune log) or tune's defaults
+    (a ROS 2 bag), with `gm`/`pm` given on the command line taking its place."""
+    from urtune.spec import load_spec
+
+    data = dict(rec.spec)
+    if gm is not None:
+        data["gm"] = gm
+    if pm is not None:
+        data["pm"] = pm
+    return load_spec(data)
 
 
 def load_record(path: str | Path, **options: Any) -> SineRecord:

@@ -249,3 +249,28 @@ def test_analyze_an_rtde_session_recorded_against_the_emulator(tmp_path):
     if dg.get("dP_transient") is None:
         for key in ("kp", "ti", "td"):
             assert r["pid"][key] == pytest.approx(recorded["pid"][key], rel=1e-9), key
+
+
+@pytest.mark.parametrize("margins", [{}, {"gm": 2.5, "pm": 50.0}])
+def test_rosbag_designs_with_tunes_defaults_and_the_given_margins(tmp_path, plant, margins):
+    """A ROS 2 bag carries no spec: the design is tune's (TuneSpec's defaults: Ti = 8·Td,
+    N = 10, the discrete PID at the bag's period), GM/PM as given — the KC design of the
+    plant's exact P and dP/dω (scipy-built), to the identification's accuracy."""
+    from urtune.method.kc import kc_design
+    from urtune.spec import TuneSpec
+
+    bag = tmp_path / "cl.mcap"
+    closed_loop_bag(bag, plant)
+    r = analyze_path(bag, joint="2", omega=OMEGA, test_gain=C, **margins)
+    want = TuneSpec(**margins)
+    assert r["design"] == {"gm": want.gm, "pm": want.pm, "third_condition": "ti_ratio", "ti_ratio": want.ti_ratio,
+                           "discrete_design": True, "n_filter": want.n_filter}
+    P, dP = plant.response(OMEGA)
+    exact = kc_design(P[0], dP[0], OMEGA, gm=want.gm, pm_deg=want.pm, ti_ratio=want.ti_ratio, period=TS,
+                      n_filter=want.n_filter)
+    pid = r["pid"]
+    assert pid["ti"] / pid["td"] == pytest.approx(want.ti_ratio, rel=1e-9)
+    for key in ("kp", "ti", "td"):
+        assert pid[key] == pytest.approx(getattr(exact, key), rel=1e-6), key
+    assert pid["period"] == pytest.approx(TS) and pid["b"] == 1.0  # no survey: nothing to choose b from
+    assert not any("ideal" in n for n in r["notes"])  # no fallback to the ideal PID

@@ -24,8 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from urtune.engine.plan import travel_direction, travel_velocities
 from urtune.errors import ConfigError, IdentificationError
 from urtune.messages import UR_JOINT_NAMES
+from urtune.method.pipeline import SineTest
 
 __all__ = ["SineRecord", "from_session_log", "from_rosbag", "analyze_record", "analyze_path", "load_record", "ROS_UR_JOINTS"]
 
@@ -55,10 +57,14 @@ class SineRecord:
     at: int | None = None  # where P is read: the sample where the joint passed its start pose
     complete: bool = True  # False: the window is shorter than the recorded spec planned
     step_limits: tuple[float, float] | None = None  # the engine's velocity and acceleration limits (urtune logs)
+    late: np.ndarray | None = None  # per sample: the command the robot ran minus the recorded one (urtune logs)
+    survey: Any = None  # the survey before the sine, as its fit reads it (urtune.method.pipeline.SurveyTest)
+    sample_period: float | None = None  # the controller's period as the driver declared it (urtune logs)
 
     @property
     def period(self) -> float:
-        return float(self.t[1] - self.t[0])
+        """The sample period: the driver's (urtune logs: the engine designed with it), else the grid's step."""
+        return self.sample_period if self.sample_period is not None else float(self.t[1] - self.t[0])
 
 
 # -- sine detection ------------------------------------------------------------------------
@@ -194,20 +200,6 @@ def _check_spacing(path: Any, t: np.ndarray, phase: str, unmatched: int) -> None
     )
 
 
-def _baseline(log: Any, j: int, refs: list[Any], by_t: dict[float, Any], t0: float) -> float:
-    """The velocity baseline the engine subtracted: from the recorded result, else the mean
-    of the pre-roll states and the first sine state (what the engine averaged)."""
-    for res in reversed(log.results):  # the result of this joint's tuning
-        b = res.get("baseline") if isinstance(res, dict) else None
-        if res.get("joint") == j and isinstance(b, dict) and isinstance(b.get("velocity"), (int, float)) \
-                and math.isfinite(b["velocity"]):
-            return float(b["velocity"])
-    pre = [by_t[r.t].qd[j] for r in refs if r.phase == "pre_roll" and r.t in by_t and r.t < t0]
-    if not pre:
-        return 0.0
-    return float(np.mean(pre + [by_t[t0].qd[j]]))
-
-
 def _finite_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
 
@@ -255,82 +247,47 @@ def _check_complete(log: Any, phase: str, t0: float, spec: dict[str, Any], n: in
 
 def from_session_log(log: Any, *, joint: str | int | None = None, omega: float | None = None,
                      test_gain: float | None = None, allow_incomplete: bool = False) -> SineRecord:
-    """The sine test of an urtune log (`urtune_mcap.log.SessionLog`), all read from the log;
-    a sine window shorter than the recorded spec planned is refused unless `allow_incomplete`."""
+    """The sine test of an urtune log (`urtune_mcap.log.SessionLog`), all read from the log:
+    the engine's own inputs rebuilt cycle by cycle (`loop.phase_runs`) — the baseline from
+    the pre-roll, the measurement relative to it and to the travel velocity, the late
+    commands, the survey before the sine — so the pipeline sees what `tune` saw. A sine
+    window shorter than the recorded spec planned is refused unless `allow_incomplete`."""
+    from .loop import phase_runs
+
     info = log.driver_info
     names = info.joint_names
     notes: list[str] = []
     if not log.references:
         raise ConfigError(f"{log.path}: the log has no reference channel data: no sine test recorded")
-    j = _joint_index(joint, names)
-    spec = log.spec or {}
-    if j is not None:  # a multi-joint session: the spec of that joint
-        for cand in log.specs:
-            try:
-                if "joint" in cand and _joint_index(cand["joint"], names) == j:
-                    spec = cand
-                    break
-            except ConfigError:
-                continue
-    if j is None:
-        if "joint" in spec:
-            j = _joint_index(spec["joint"], names)
-            notes.append(f"joint {names[j]} from the recorded spec")
-        else:
-            j = log.references[0].joint
-            notes.append(f"joint {names[j]} from the reference channel")
-    # the sine window: the references of the sine phase only, as the engine identified
-    # them (pre-roll, post-roll and the rest may have gaps: arming a real robot drops
-    # packages inside the pre-roll)
-    refs = [r for r in log.references if r.joint == j]
-    if not refs:
+    j, spec = _joint_and_spec(log, joint, names, notes)
+    runs = phase_runs(log, j)
+    if not runs:
         raise ConfigError(f"{log.path}: no reference recorded for joint {names[j]}")
-    phases: list[str] = []
-    for r in refs:
-        if not phases or phases[-1] != r.phase:
-            phases.append(r.phase)
-    sine_i = next((i for i, p in enumerate(phases) if p.lower() == "sine"), None)
-    if sine_i is None:
-        sine_i = next((i for i, p in enumerate(phases) if "sine" in p.lower() or "test" in p.lower()), 0)
-    sine_phase = phases[sine_i]
-    run: list[Any] = []  # the first contiguous run of the sine phase
-    for r in refs:
-        if r.phase == sine_phase:
-            run.append(r)
-        elif run:
-            break
-    by_t = {s.t: s for s in log.states}
-    t, w, y = [], [], []
-    unmatched = 0
-    for r in run:
-        st = by_t.get(r.t)
-        if st is None:
-            unmatched += 1
-            continue
-        t.append(r.t)
-        w.append(r.value)
-        y.append(st.qd[j])
-    if len(t) < 8:
-        raise ConfigError(f"{log.path}: too few reference samples matched to joint states ({len(t)})")
-    _check_spacing(log.path, np.asarray(t), sine_phase, unmatched)
-    complete = _check_complete(log, sine_phase, run[0].t, spec, len(t), info.period, allow_incomplete, notes)
-    notes.append(f"sine window: phase {sine_phase!r}, {len(t)} samples from t = {t[0]:.4f} s")
-    # the engine measures y from the pre-roll baseline: the recorded one, else recomputed
-    baseline = _baseline(log, j, refs, by_t, t[0])
-    y = [v - baseline for v in y]
-    t_a, w_a, y_a = np.asarray(t), np.asarray(w), np.asarray(y)
+    k_sine = _sine_run(runs)
+    sine = runs[k_sine]
+    k_pre = next((k for k in range(k_sine - 1, -1, -1) if runs[k].phase == "pre_roll"), None)
+    before = runs[(k_pre + 1 if k_pre is not None else 0):k_sine]
+    if len(sine.t) < 8:
+        raise ConfigError(f"{log.path}: too few reference samples matched to joint states ({len(sine.t)})")
+    _check_spacing(log.path, np.asarray(sine.t), sine.phase, sine.unmatched)
+    complete = _check_complete(log, sine.phase, sine.t[0], spec, len(sine.t), info.period, allow_incomplete, notes)
+    notes.append(f"sine window: phase {sine.phase!r}, {len(sine.t)} samples from t = {sine.t[0]:.4f} s"
+                 + (f" (the last of {sum(r.phase == sine.phase for r in runs)}: late commands restarted it)"
+                    if sum(r.phase == sine.phase for r in runs) > 1 else ""))
+    pre = runs[k_pre] if k_pre is not None else None
+    baseline = _baseline(pre)
+    q0 = pre.q0 if pre is not None else tuple(log.states[0].q)
+    tuned = _tune_spec(spec)
+    # the engine travels (a velocity offset) when its spec says so on this driver; a log of
+    # another writer (no travel phase) is taken at rest
+    reversed_ = any(r.phase == "travel_back" for r in before)
+    v0 = tuned.travel_velocity(info) * travel_direction(info, q0, j) if reversed_ and tuned is not None else 0.0
+    travelled = bool(v0)
+    sine_v = -v0  # the sine runs travelling back
+    y_a = np.asarray(sine.relative(baseline + sine_v))
+    t_a, w_a = np.asarray(sine.t), np.asarray(sine.w)
     period = info.period
-    chosen = next((r.get("omega") for r in reversed(log.results) if isinstance(r, dict) and r.get("joint") == j + 1), None)
-    if omega is None:
-        if _finite_number(spec.get("omega")):
-            omega = float(spec["omega"])
-            notes.append(f"ω̄ = {omega:g} rad/s from the recorded spec")
-        elif _finite_number(chosen):  # the spec said 'auto': the frequency the run chose
-            omega = float(chosen)
-            notes.append(f"ω̄ = {omega:g} rad/s from the recorded result (the spec chose it automatically)")
-        else:
-            omega = estimate_frequency(w_a[w_a != 0] if np.count_nonzero(w_a) > 16 else w_a, period)
-            notes.append(f"ω̄ = {omega:.6g} rad/s found from the reference")
+    omega = _test_omega(log, j, spec, sine.t[0], w_a, period, omega, notes)
     if test_gain is None:
         if "test_gain" in spec:
             test_gain = float(spec["test_gain"])
@@ -338,18 +295,116 @@ def from_session_log(log: Any, *, joint: str | int | None = None, omega: float |
         else:
             raise ConfigError(f"{log.path}: no test gain recorded: give --test-gain")
     start, _, amp = locate_sine(w_a, omega * period)
-    # a travelling test (a velocity offset): the fit follows the slow change with the pose, and
-    # P is read where the joint passed its start pose, as the engine did
-    travelled = abs(float(np.median(y_a))) > 0.5 * abs(float(np.max(np.abs(w_a))))
-    at = None
+    test = SineTest.from_loop(sine.t, sine.w, y_a, sine.u, sine.lag, sine.q, q0[j], omega, test_gain, travelled)
     if travelled:
-        qs = [by_t[r.t].q[j] for r in run if r.t in by_t]
-        if qs and log.states:
-            at = int(np.argmin(np.abs(np.asarray(qs) - log.states[0].q[j])))
-        notes.append("the joint travelled through the test: drift fit, P at the start pose")
+        notes.append(f"the joint travelled through the test at {sine_v:+.3g} rad/s: drift fit, P at the start pose")
+    late = int(np.count_nonzero(test.late)) if test.late is not None else 0
+    if late:
+        notes.append(f"{late} sine samples ran a late command: their response is modelled out, as tune does")
+    survey = _survey(before, baseline, v0, tuned, period, test_gain, notes) if tuned is not None else None
     lim = _step_limits(spec, info)
     return SineRecord("urtune log", names[j], t_a, w_a, y_a, float(omega), float(test_gain), amp, start,
-                      spec, notes, drift=travelled, at=at, complete=complete, step_limits=lim)
+                      spec, notes, drift=travelled, at=test.at, complete=complete, step_limits=lim, late=test.late,
+                      survey=survey, sample_period=period)
+
+
+def _joint_and_spec(log: Any, joint: str | int | None, names: tuple[str, ...],
+                    notes: list[str]) -> tuple[int, dict[str, Any]]:
+    """The joint to analyse (given, else the recorded spec's, else the first referenced) and
+    its recorded spec (a multi-joint session records one per joint)."""
+    j = _joint_index(joint, names)
+    spec = log.spec or {}
+    if j is not None:
+        for cand in log.specs:
+            try:
+                if "joint" in cand and _joint_index(cand["joint"], names) == j:
+                    return j, cand
+            except ConfigError:
+                continue
+        return j, spec
+    if "joint" in spec:
+        j = _joint_index(spec["joint"], names)
+        assert j is not None
+        notes.append(f"joint {names[j]} from the recorded spec")
+        return j, spec
+    j = log.references[0].joint
+    notes.append(f"joint {names[j]} from the reference channel")
+    return j, spec
+
+
+def _sine_run(runs: list[Any]) -> int:
+    """The run the engine identified from: the last 'sine' (a sine restarted after late
+    commands in its transient is identified from its last attempt), else the first run whose
+    phase names a sine or a test."""
+    k = next((k for k in range(len(runs) - 1, -1, -1) if runs[k].phase.lower() == "sine"), None)
+    if k is not None:
+        return k
+    return next((k for k, r in enumerate(runs) if "sine" in r.phase.lower() or "test" in r.phase.lower()), 0)
+
+
+def _baseline(pre: Any) -> float:
+    """The velocity baseline the engine subtracted: the mean of the pre-roll's states and
+    the state after them, as the engine averaged (0 without a pre-roll)."""
+    if pre is None or not pre.qd:
+        return 0.0
+    ys = list(pre.qd) + ([pre.next_qd] if pre.next_qd is not None else [])
+    return float(np.mean(np.asarray(ys)))
+
+
+def _tune_spec(spec: dict[str, Any]) -> Any:
+    """The recorded spec as a TuneSpec (None when it is not one: a log not written by tune)."""
+    from urtune.spec import load_spec
+
+    try:
+        return load_spec(spec)
+    except ConfigError:
+        return None
+
+
+def _test_omega(log: Any, j: int, spec: dict[str, Any], t0: float, w: np.ndarray, period: float,
+                omega: float | None, notes: list[str]) -> float:
+    """ω̄: given, else the recorded spec's, else the one the run chose (its 'omega' event or
+    its result), else found from the reference."""
+    if omega is not None:
+        return float(omega)
+    if _finite_number(spec.get("omega")):
+        notes.append(f"ω̄ = {float(spec['omega']):g} rad/s from the recorded spec")
+        return float(spec["omega"])
+    chosen = None
+    for ev in log.events:  # the choice this joint's run announced before its sine
+        if ev.kind == "info" and ev.message == "omega" and ev.t <= t0 and _finite_number(ev.data.get("omega")):
+            chosen = float(ev.data["omega"])
+    if chosen is None:
+        chosen = next((r.get("omega") for r in reversed(log.results) if isinstance(r, dict)
+                       and r.get("joint") == j + 1 and _finite_number(r.get("omega"))), None)
+    if chosen is not None:
+        notes.append(f"ω̄ = {chosen:g} rad/s as the run chose it (the spec said 'auto')")
+        return float(chosen)
+    found = estimate_frequency(w[w != 0] if np.count_nonzero(w) > 16 else w, period)
+    notes.append(f"ω̄ = {found:.6g} rad/s found from the reference")
+    return found
+
+
+def _survey(before: list[Any], baseline: float, v0: float, spec: Any, period: float, test_gain: float,
+            notes: list[str]) -> Any:
+    """The survey the run made before its sine, as its fit reads it (None when there was
+    none, or it is not whole): the slope is then combined with the survey's, as tune does."""
+    from urtune.method.pipeline import SurveyTest, survey_multisine
+    from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE
+
+    k = next((k for k in range(len(before) - 1, -1, -1) if before[k].phase == "survey"), None)
+    if k is None or k == 0 or before[k - 1].phase != "travel_out":
+        return None
+    survey, settle = before[k], before[k - 1]
+    ms = survey_multisine(spec, period)
+    speeds = travel_velocities(0.0, v0, TRAVEL_RAMP, TRAVEL_SETTLE, period)
+    if len(survey.t) != int(round(ms.duration / period)) or len(settle.t) != len(speeds) or survey.unmatched:
+        notes.append("the survey in the log is not whole: the slope is the transient's alone")
+        return None
+    settle_y = settle.relative([baseline + v for v in speeds])
+    notes.append("the survey refitted from the log: its slope combined with the transient's, as tune does")
+    return SurveyTest.from_loop(settle.u, settle_y, survey.t, survey.w, survey.relative(baseline + v0), survey.u,
+                                survey.lag, v0, ms, test_gain)
 
 
 def _step_limits(spec: dict[str, Any], info: Any) -> tuple[float, float] | None:
@@ -526,7 +581,7 @@ def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None
     pipeline `tune` runs (`urtune.method.pipeline`): the record's spec (a ROS 2 bag: tune's
     defaults), `gm`/`pm` overriding it; a JSON-ready dict."""
     from urtune.method.identify import identify_open_loop
-    from urtune.method.pipeline import SineTest, StepLimits, design_from_point, design_pipeline
+    from urtune.method.pipeline import StepLimits, design_from_point, design_pipeline, fit_survey
 
     spec = _design_spec(rec, gm, pm)
     lim = spec.limits
@@ -537,8 +592,9 @@ def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None
             outcome = design_from_point(spec, fp, rec.period, None, limits)
         else:
             sine = SineTest(rec.t, rec.reference, rec.reference - rec.measurement, rec.omega, rec.test_gain,
-                            drift=rec.drift, at=rec.at if rec.drift else None)
-            outcome = design_pipeline(spec, sine, rec.period, None, limits)
+                            drift=rec.drift, at=rec.at if rec.drift else None, late=rec.late)
+            picture = fit_survey(rec.survey) if rec.survey is not None else None
+            outcome = design_pipeline(spec, sine, rec.period, picture, limits)
     except IdentificationError as exc:
         raise ConfigError(f"identification failed: {exc}") from None
     out: dict[str, Any] = {

@@ -49,15 +49,9 @@ def test_log_info_and_analyze_through_the_cli(recorded, capsys):
     assert main(["analyze", str(log), "--json", "-"]) == 0
     ana = json.loads(capsys.readouterr().out)
     rec = json.loads(r1.read_text())
-    # analyze identifies from the sine alone: the engine's P, S, dS/dω and its transient slope
-    # (tune then combines that slope with the survey's, which analyze does not refit)
-    dg = rec["identification"]["diagnostics"]
-    for k, b in (("P", rec["identification"]["P"]), ("S", rec["identification"]["S"]),
-                 ("dS", rec["identification"]["dS"]), ("dP", dg.get("dP_transient") or rec["identification"]["dP"])):
-        a = ana["identification"][k]
-        assert complex(a["re"], a["im"]) == pytest.approx(complex(b["re"], b["im"]), rel=1e-9)
-    if dg.get("dP_transient") is None:  # the same slope: the same design
-        assert ana["pid"]["kp"] == pytest.approx(rec["pid"]["kp"], rel=1e-9)
+    # analyze rebuilds the engine's inputs from the log and runs the same pipeline (the
+    # survey refitted, the slopes combined): the recorded identification and design exactly
+    assert ana["identification"] == rec["identification"] and ana["pid"] == rec["pid"]
 
 
 def test_replay_driver_bad_log_is_exit_2(tmp_path, capsys):
@@ -79,9 +73,8 @@ def test_multi_joint_session_replays_and_analyses_per_joint(tmp_path, capsys):
     capsys.readouterr()
     assert main(["analyze", str(log), "--joint", "3", "--json", "-"]) == 0
     ana = json.loads(capsys.readouterr().out)
-    a, b = ana["identification"]["P"], recorded[1]["identification"]["P"]
     assert ana["joint"] == "elbow"
-    assert complex(a["re"], a["im"]) == pytest.approx(complex(b["re"], b["im"]), rel=1e-9)
+    assert ana["identification"] == recorded[1]["identification"] and ana["pid"] == recorded[1]["pid"]
 
 
 @pytest.mark.realtime

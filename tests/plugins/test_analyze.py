@@ -210,8 +210,8 @@ def test_a_gap_inside_the_sine_window_is_named_with_what_to_do(tmp_path):
 
 def test_analyze_an_rtde_session_recorded_against_the_emulator(tmp_path):
     """`urtune --driver rtde --record` against `urtune emulate`: arming in the first write
-    drops packages inside the pre-roll; analyze reads the sine window and reproduces the
-    identification and design the engine made on the robot."""
+    drops packages inside the pre-roll; analyze reads the sine window (and the survey) and
+    reproduces the identification and design the engine made on the robot, bit for bit."""
     import subprocess
 
     from emulator_support import URTUNE, Emulate
@@ -241,14 +241,10 @@ def test_analyze_an_rtde_session_recorded_against_the_emulator(tmp_path):
     r = json.loads(text)
     assert r["source"] == "urtune log" and r["omega"] == pytest.approx(recorded["omega"], rel=1e-9)
     assert r["start_s"] == pytest.approx(rlog.references[[x.phase for x in rlog.references].index("sine")].t)
-    # analyze identifies from the sine alone; tune combined the transient slope with the survey's
-    dg = recorded["identification"]["diagnostics"]
-    for key, want in (("P", recorded["identification"]["P"]), ("S", recorded["identification"]["S"]),
-                      ("dP", dg.get("dP_transient") or recorded["identification"]["dP"])):
-        assert rel(cx(r["identification"][key]), cx(want)) < 1e-12, key
-    if dg.get("dP_transient") is None:
-        for key in ("kp", "ti", "td"):
-            assert r["pid"][key] == pytest.approx(recorded["pid"][key], rel=1e-9), key
+    # analyze rebuilds the engine's inputs from the log (baseline, travel, late commands, the
+    # survey) and runs the same pipeline: the same identification and design, to the last bit
+    assert r["identification"] == recorded["identification"]
+    assert r["pid"] == recorded["pid"]
 
 
 @pytest.mark.parametrize("margins", [{}, {"gm": 2.5, "pm": 50.0}])

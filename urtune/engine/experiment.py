@@ -33,7 +33,7 @@ from urtune.engine.motion import (
     sine_test,
     travel,
 )
-from urtune.engine.plan import TunePlan
+from urtune.engine.plan import TunePlan, travel_direction
 from urtune.engine.session import EventSink, Session, Trace
 from urtune.engine.validation import validation_steps
 from urtune.method.pid import PID
@@ -253,10 +253,7 @@ async def validate_design(sess: Session, plan: TunePlan, baseline: float, outcom
 
 def _direction(sess: Session) -> float:
     """Travel towards the side with more room to the joint's position limits (+1 or −1)."""
-    if not sess._pos_lower:
-        return 1.0
-    q = sess.q0[sess.j]
-    return 1.0 if sess._pos_upper[sess.j] - q >= q - sess._pos_lower[sess.j] else -1.0
+    return travel_direction(sess.info, sess.q0, sess.j)
 
 
 # -- validate ---------------------------------------------------------------------------

@@ -14,7 +14,7 @@ from typing import Callable, TypeVar
 import numpy as np
 
 from urtune.engine.offload import compute_while_moving
-from urtune.engine.plan import RETURN_GAIN, RETURN_LONGEST, RETURN_TOL
+from urtune.engine.plan import RETURN_GAIN, RETURN_LONGEST, RETURN_TOL, travel_velocities
 from urtune.engine.session import Abort, Session, Trace
 from urtune.method.survey import Multisine
 from urtune.spec import TRAVEL_RAMP
@@ -156,14 +156,9 @@ async def travel(sess: Session, baseline: float, v_from: float, v_to: float, set
     test that follows starts from a steady state (the slope sums the test's transient
     alone; the test loop's slower mode is never excited by the ramp)."""
     trace = sess.enter(name, f"travel velocity {v_from:+.3g} → {v_to:+.3g} rad/s")
-    n_ramp = max(int(round(ramp / sess.ts)), 1)
-    for k in range(1, n_ramp + 1):
+    for v in travel_velocities(v_from, v_to, ramp, settle, sess.ts):
         assert sess.state is not None
-        v = v_from + (v_to - v_from) * 0.5 * (1 - math.cos(math.pi * k / n_ramp))
         await sess.cycle(v, 0.0, trace, sess.measured(sess.state, baseline + v))
-    for _ in range(int(round(settle / sess.ts))):
-        assert sess.state is not None
-        await sess.cycle(v_to, 0.0, trace, sess.measured(sess.state, baseline + v_to))
     return trace
 
 

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 from urtune.messages import DriverInfo
 from urtune.spec import STEP_REST, STEP_SETTLE, SURVEY_SECONDS, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 
-__all__ = ["TunePlan", "planned_phases", "planned_seconds", "RETURN_GAIN", "RETURN_TOL", "RETURN_LONGEST",
-           "STEP_TAIL"]
+__all__ = ["TunePlan", "planned_phases", "planned_seconds", "travel_velocities", "travel_direction", "RETURN_GAIN",
+           "RETURN_TOL", "RETURN_LONGEST", "STEP_TAIL"]
 
 #: The return to the start pose (`motion.return_to_start`): a P move (gain 1/s, all joints)
 #: to within RETURN_TOL rad, for at most RETURN_LONGEST s.
@@ -108,6 +109,26 @@ class TunePlan:
     def seconds(self) -> float:
         """The planned robot time of the run, s."""
         return sum(d for _, d in self.phases())
+
+
+def travel_velocities(v_from: float, v_to: float, ramp: float, settle: float, ts: float) -> list[float]:
+    """The commanded velocity of each cycle of a travel (`motion.travel`): a raised-cosine
+    ramp from v_from to v_to over `ramp` s, then v_to for `settle` s. What a log's reader
+    needs to recover the measurement the engine recorded in that phase."""
+    n_ramp = max(int(round(ramp / ts)), 1)
+    ramp_v = [v_from + (v_to - v_from) * 0.5 * (1 - math.cos(math.pi * k / n_ramp)) for k in range(1, n_ramp + 1)]
+    return ramp_v + [v_to] * int(round(settle / ts))
+
+
+def travel_direction(info: DriverInfo, q0: Sequence[float], j: int) -> float:
+    """The way the joint travels from its start position q0[j]: towards the side with more
+    room to its position limits (+1 or −1; +1 when the driver declares none)."""
+    lim = info.limits
+    n = info.n_joints
+    if not (len(lim.position_lower) == n and len(lim.position_upper) == n):
+        return 1.0
+    q = q0[j]
+    return 1.0 if lim.position_upper[j] - q >= q - lim.position_lower[j] else -1.0
 
 
 def planned_phases(spec: TuneSpec, info: DriverInfo, *, validate_only: bool = False) -> list[tuple[str, float]]:

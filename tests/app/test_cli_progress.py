@@ -39,7 +39,8 @@ def _phase_lengths(events: list[dict[str, Any]], end: float) -> list[tuple[str, 
     return [(p, (starts[i + 1][1] if i + 1 < len(starts) else end) - t) for i, (p, t) in enumerate(starts)]
 
 
-@pytest.mark.parametrize("driver,args", [("lti", []), ("sim", ["-o", "rate=125"]), ("lti", ["--omega", "30", "--periods", "12"])])
+@pytest.mark.parametrize("driver,args", [("lti", []), ("sim", ["-o", "rate=125"]), ("lti", ["--omega", "30", "--periods", "12"]),
+                                         ("sim", ["--step", "0"]), ("sim", ["--offset", "0"])])
 def test_the_plan_matches_the_phases_the_engine_runs(driver, args, tmp_path):
     """The planned phases are the recorded ones, in order, each as long as it ran (to a
     cycle), except the return moves, whose length depends on the path (estimated)."""

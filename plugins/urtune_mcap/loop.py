@@ -32,7 +32,7 @@ class PhaseRun:
         one offset for the run or one per cycle."""
         if isinstance(offsets, (int, float)):
             return [v - offsets for v in self.qd]
-        return [v - o for v, o in zip(self.qd, offsets)]
+        return [v - o for v, o in zip(self.qd, offsets, strict=True)]
 
 
 def phase_runs(log: Any, j: int) -> list[PhaseRun]:

@@ -27,6 +27,7 @@ from typing import Any, Mapping, Sequence
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError
 from urtune.inputs import ArgParser
+from urtune.messages import UR_JOINT_NAMES
 
 __all__ = ["cmd_export", "ROS2_JOINT_NAMES", "export_entries", "select", "ros2_controller_response", "to_ros2_yaml", "to_json", "ros2_gains",
            "MAX_RESULT_BYTES", "FORMAT_VERSION"]
@@ -34,8 +35,6 @@ __all__ = ["cmd_export", "ROS2_JOINT_NAMES", "export_entries", "select", "ros2_c
 #: UR ROS 2 driver joint names by joint index (Universal_Robots_ROS2_Driver, ur_controllers.yaml).
 ROS2_JOINT_NAMES = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
                     "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
-#: urtune's joint names by index (docs/cli.md).
-UR_JOINT_NAMES = ("base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3")
 #: A result file with its records is under a megabyte a joint; this bounds what is read.
 MAX_RESULT_BYTES = 256 << 20
 #: Version of the json export's layout.
@@ -99,22 +98,10 @@ def _entry(r: Mapping[str, Any], source: str, index: int) -> dict[str, Any]:
 
 def _picture(r: Mapping[str, Any]) -> Any:
     """The result's measured frequency picture (survey), or None."""
-    import numpy as np
-
     from urtune.method.survey import FrequencyPicture
 
-    pic = (r.get("survey") or {}).get("picture") if isinstance(r.get("survey"), Mapping) else None
-    if not isinstance(pic, Mapping):
-        return None
-    try:
-        w = np.asarray(pic["omega"], dtype=float)
-        P = np.asarray(pic["P_re"], dtype=float) + 1j * np.asarray(pic["P_im"], dtype=float)
-        se = np.asarray(pic["se_P"], dtype=float)
-        if w.size < 2 or not (w.size == P.size == se.size) or not np.all(np.isfinite(P)) or np.any(P == 0):
-            return None
-        return FrequencyPicture(w, P, se, float(pic["dc_gain"]))
-    except (KeyError, TypeError, ValueError):
-        return None
+    survey = r.get("survey")
+    return FrequencyPicture.from_record(survey.get("picture") if isinstance(survey, Mapping) else None)
 
 
 def _predicted(r: Mapping[str, Any], e: Mapping[str, Any]) -> dict[str, Any] | None:

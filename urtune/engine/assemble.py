@@ -11,7 +11,8 @@ import numpy as np
 
 from urtune.engine.driver import Driver
 from urtune.engine.guard import timing
-from urtune.engine.session import Session, Trace
+from urtune.engine.session import CycleLoop, Trace
+from urtune.messages import complex_json
 from urtune.method.kc import PIDDesign
 from urtune.method.margins import loop_margins
 from urtune.method.pid import pid_response
@@ -21,9 +22,6 @@ from urtune.results import TuneResult
 __all__ = ["assemble_result", "version"]
 
 
-def _cjson(z: complex) -> dict[str, float]:
-    return {"re": float(z.real), "im": float(z.imag)}
-
 
 def version() -> str:
     from urtune import __version__
@@ -31,7 +29,7 @@ def version() -> str:
     return __version__
 
 
-async def assemble_result(sess: Session, driver: Driver, sine: Trace, omega: float, amplitude: float,
+async def assemble_result(sess: CycleLoop, driver: Driver, sine: Trace, omega: float, amplitude: float,
                           outcome: DesignOutcome, sections: dict[str, Any], notes: list[str]) -> TuneResult:
     """The TuneResult of a finished run (`sections`: baseline, survey, identification, pid,
     validation, verdict as the phases found them)."""
@@ -76,7 +74,7 @@ async def assemble_result(sess: Session, driver: Driver, sine: Trace, omega: flo
     return result
 
 
-def _records(sess: Session, sine: Trace, omega: float, amplitude: float, outcome: DesignOutcome) -> dict[str, Any]:
+def _records(sess: CycleLoop, sine: Trace, omega: float, amplitude: float, outcome: DesignOutcome) -> dict[str, Any]:
     """Every phase's trace; the sine's with its error and the error's transient part."""
     fp = outcome.point
     sine_rec: dict[str, Any] = dict(sine.to_dict())
@@ -101,7 +99,7 @@ async def _truth(driver: Driver, j: int, omega: float, design: PIDDesign | None,
     P, dP = await driver.true_response(j, grid)
     P, dP = np.asarray(P), np.asarray(dP)
     k = int(np.flatnonzero(grid == omega)[0])
-    out: dict[str, Any] = {"P": _cjson(complex(P[k])), "dP": _cjson(complex(dP[k])), "omega_bar": omega}
+    out: dict[str, Any] = {"P": complex_json(complex(P[k])), "dP": complex_json(complex(dP[k])), "omega_bar": omega}
     if design is None:
         return out
     C, _ = pid_response(design.kp, design.ti, design.td, grid, period=ts, n_filter=nf)

@@ -34,7 +34,7 @@ from urtune.engine.motion import (
     travel,
 )
 from urtune.engine.plan import TunePlan, travel_direction
-from urtune.engine.session import EventSink, Session, Trace
+from urtune.engine.session import EventSink, CycleLoop, Trace
 from urtune.engine.validation import validation_steps
 from urtune.method.pid import PID
 from urtune.method.pipeline import (
@@ -130,7 +130,7 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
     record on any abort or interrupt (after the stop)."""
     spec = spec or TuneSpec()
     spec.check_against(driver.info)
-    sess = Session(driver, spec, events)
+    sess = CycleLoop(driver, spec, events)
     sess.emit("info", "spec", spec=spec.model_dump(mode="json"))
     plan = TunePlan(spec, driver.info)
     run = TuneRun()
@@ -160,7 +160,7 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
 
 # -- the phases of tune ---------------------------------------------------------------
 
-async def survey(sess: Session, baseline: float, v0: float) -> SurveyOutcome:
+async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
     """Travel out at v0, run the multisine survey, then reverse to −v0 while the picture is
     fitted and (ω̄ = 'auto') the test frequency chosen on it (the test loop is off)."""
     spec = sess.spec
@@ -177,7 +177,7 @@ async def survey(sess: Session, baseline: float, v0: float) -> SurveyOutcome:
     return SurveyOutcome(ms, picture, choice)
 
 
-def choose_test_point(sess: Session, survey: SurveyOutcome | None, v0: float) -> TestPoint:
+def choose_test_point(sess: CycleLoop, survey: SurveyOutcome | None, v0: float) -> TestPoint:
     """ω̄ (the survey's choice, or the spec's) and the sine amplitude: the spec's, lowered so
     that while travelling the joint's velocity deviation |T(jω̄)|·A stays REVERSAL_MARGIN
     short of the offset (it never reverses). The sine runs travelling back, at −v0."""
@@ -199,7 +199,7 @@ def choose_test_point(sess: Session, survey: SurveyOutcome | None, v0: float) ->
     return TestPoint(omega, A, -v0, note)
 
 
-async def sine(sess: Session, baseline: float, point: TestPoint) -> Trace:
+async def sine(sess: CycleLoop, baseline: float, point: TestPoint) -> Trace:
     """The closed-loop single sine at the test point, then the travel's end and the post-roll."""
     trace = await sine_test(sess, baseline, point.omega, point.amplitude, sess.spec.sine_periods(point.omega),
                             point.velocity)
@@ -209,7 +209,7 @@ async def sine(sess: Session, baseline: float, point: TestPoint) -> Trace:
     return trace
 
 
-async def identify_and_design(sess: Session, baseline: float, trace: Trace, point: TestPoint,
+async def identify_and_design(sess: CycleLoop, baseline: float, trace: Trace, point: TestPoint,
                               survey: SurveyOutcome | None) -> DesignOutcome:
     """The design pipeline on the sine just measured, computed while the arm holds still —
     all of it in one computation off the loop (seconds on a busy host: never inline on a
@@ -230,7 +230,7 @@ async def identify_and_design(sess: Session, baseline: float, trace: Trace, poin
     return outcome
 
 
-async def validate_design(sess: Session, plan: TunePlan, baseline: float, outcome: DesignOutcome,
+async def validate_design(sess: CycleLoop, plan: TunePlan, baseline: float, outcome: DesignOutcome,
                           v0: float) -> dict[str, Any] | None:
     """The validation steps of a design (none without one, or with `step` 0), from the
     start pose: the robot's own controller, then the PID — which a real robot runs only
@@ -251,7 +251,7 @@ async def validate_design(sess: Session, plan: TunePlan, baseline: float, outcom
     return validation
 
 
-def _direction(sess: Session) -> float:
+def _direction(sess: CycleLoop) -> float:
     """Travel towards the side with more room to the joint's position limits (+1 or −1)."""
     return travel_direction(sess.info, sess.q0, sess.j)
 
@@ -262,7 +262,7 @@ async def validate(driver: Driver, spec: TuneSpec, pid: dict[str, float], *, eve
                    on_abort: AbortSink | None = None) -> dict[str, Any]:
     """Run only the validation step tests with a given PID ({kp, ti, td}); returns metrics."""
     spec.check_against(driver.info)
-    sess = Session(driver, spec, events)
+    sess = CycleLoop(driver, spec, events)
     plan = TunePlan(spec, driver.info, validate_only=True)
     b, c = float(pid.get("b", 1.0)), float(pid.get("c", 0.0))
     async with stop_on_abort(sess, on_abort, dict):

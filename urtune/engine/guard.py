@@ -9,7 +9,7 @@ from typing import Any, AsyncIterator, Callable
 
 from urtune.engine.driver import Driver
 from urtune.engine.interrupts import interrupted_by
-from urtune.engine.session import Abort, Session
+from urtune.engine.session import Abort, CycleLoop
 from urtune.errors import DesignError, DriverError, ExperimentAborted, IdentificationError
 
 __all__ = ["stop_on_abort", "timing", "AbortSink"]
@@ -22,7 +22,7 @@ ABORTS = (Abort, DriverError, IdentificationError, DesignError, OSError)
 
 
 @contextlib.asynccontextmanager
-async def stop_on_abort(sess: Session, on_abort: AbortSink | None,
+async def stop_on_abort(sess: CycleLoop, on_abort: AbortSink | None,
                         sections: Callable[[], dict[str, Any]]) -> AsyncIterator[None]:
     """Run the experiment's phases inside: a fault (`ABORTS`) stops the arm, says why and
     raises ExperimentAborted with the partial record (`sections()`: what was found so far);
@@ -53,17 +53,17 @@ async def stop_on_abort(sess: Session, on_abort: AbortSink | None,
         raise
 
 
-def timing(sess: Session, driver: Driver) -> dict[str, Any]:
+def timing(sess: CycleLoop, driver: Driver) -> dict[str, Any]:
     """Late and missed cycles per phase (real-time drivers), with the driver's own counts."""
     found = sess.timing()
     if not found:
         return {}
-    stats = getattr(driver, "stats", None) or getattr(getattr(driver, "inner", None), "stats", None)
-    if callable(stats):
-        try:
-            found["driver"] = stats()
-        except Exception as exc:  # diagnostics only: never fail a run for them
-            found["driver"] = {"error": str(exc)}
+    try:
+        stats = driver.stats()
+    except Exception as exc:  # diagnostics only: never fail a run for them
+        stats = {"error": str(exc)}
+    if stats is not None:
+        found["driver"] = stats
     return found
 
 
@@ -74,7 +74,7 @@ def _interrupt_reason(exc: BaseException, stopped: bool) -> str:
     return what + ("; the arm was commanded to stop" if stopped else "; the stop command could not be delivered")
 
 
-def _emit_quietly(sess: Session, reason: str) -> None:
+def _emit_quietly(sess: CycleLoop, reason: str) -> None:
     """The abort event on an interrupt; a recorder that fails now must not hide the interrupt."""
     try:
         sess.emit("abort", reason)
@@ -82,7 +82,7 @@ def _emit_quietly(sess: Session, reason: str) -> None:
         pass
 
 
-def _partial(sess: Session, extra: dict[str, Any]) -> dict[str, Any]:
+def _partial(sess: CycleLoop, extra: dict[str, Any]) -> dict[str, Any]:
     found = timing(sess, sess.driver)
     return {
         "spec": sess.spec.model_dump(mode="json"),

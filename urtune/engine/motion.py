@@ -2,7 +2,7 @@
 velocity offset, the multisine survey, the closed-loop single sine (restarted in place when
 late commands spoil its transient), the post-roll, holding still or reversing while a
 computation runs, and the return to the start pose. Each runs cycle by cycle through the
-`Session` (which monitors every cycle) and records its own trace.
+`CycleLoop` (which monitors every cycle) and records its own trace.
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ import numpy as np
 
 from urtune.engine.offload import compute_while_moving
 from urtune.engine.plan import RETURN_GAIN, RETURN_LONGEST, RETURN_TOL, travel_velocities
-from urtune.engine.session import Abort, Session, Trace
+from urtune.engine.session import Abort, CycleLoop, Trace
+from urtune.messages import complex_json
 from urtune.method.survey import Multisine
 from urtune.spec import TRAVEL_RAMP
 
@@ -23,10 +24,6 @@ __all__ = ["Baseline", "measure_baseline", "travel", "run_survey", "sine_test", 
            "compute_travelling", "return_to_start"]
 
 T = TypeVar("T")
-
-
-def _cjson(z: complex) -> dict[str, float]:
-    return {"re": float(z.real), "im": float(z.imag)}
 
 
 @dataclass(frozen=True)
@@ -41,7 +38,7 @@ class Baseline:
         return {"velocity": self.velocity, "noise_std": self.noise}
 
 
-async def measure_baseline(sess: Session) -> Baseline:
+async def measure_baseline(sess: CycleLoop) -> Baseline:
     """The pre-roll at rest: the baseline velocity and noise (the monitor's noise allowance)."""
     trace = sess.enter("pre_roll", "at rest: measuring baseline and noise")
     assert sess.state is not None
@@ -68,7 +65,7 @@ class _LateTransient(Exception):
     """The sine's transient ran late commands: start it again (see TRANSIENT_GUARD)."""
 
 
-def _restart_room(sess: Session, omega: float, A: float, n_total: int, v0: float) -> bool:
+def _restart_room(sess: CycleLoop, omega: float, A: float, n_total: int, v0: float) -> bool:
     """Whether a restart (the guard spent, a settle, the whole sine again, the ramp down)
     stays within 90 % of the excursion limit from where the joint is now."""
     if not v0:
@@ -79,7 +76,7 @@ def _restart_room(sess: Session, omega: float, A: float, n_total: int, v0: float
     return max(abs(now), abs(end)) + 2 * A / omega <= 0.9 * sess.limits["excursion"]
 
 
-async def sine_test(sess: Session, baseline: float, omega: float, A: float, periods: int, v0: float = 0.0) -> Trace:
+async def sine_test(sess: CycleLoop, baseline: float, omega: float, A: float, periods: int, v0: float = 0.0) -> Trace:
     """The closed-loop single sine w = A·sin(Ω·n) with the P test controller, from the
     steady state at travel velocity v0 (0: at rest, the paper's test). On a real-time robot
     whose client paused inside the transient (late commands there leave the slope to the
@@ -100,7 +97,7 @@ async def sine_test(sess: Session, baseline: float, omega: float, A: float, peri
     raise AssertionError("unreachable: the last attempt has no guard")
 
 
-async def _one_sine(sess: Session, baseline: float, omega: float, A: float, periods: int, v0: float,
+async def _one_sine(sess: CycleLoop, baseline: float, omega: float, A: float, periods: int, v0: float,
                     guard: bool) -> Trace:
     C, omega_d = sess.spec.test_gain, omega * sess.ts
     n_total = int(round(periods * 2 * math.pi / omega_d))
@@ -144,12 +141,12 @@ async def _one_sine(sess: Session, baseline: float, omega: float, A: float, peri
                     f"the test loop is unstable at test gain {C:g} (lower --test-gain)"
                 )
             sess.emit("progress", "", periods_done=next_period, periods=periods,
-                      running_S=_cjson(_running_S(trace, spp, omega_d, A)))
+                      running_S=complex_json(_running_S(trace, spp, omega_d, A)))
             next_period += 1
     return trace
 
 
-async def travel(sess: Session, baseline: float, v_from: float, v_to: float, settle: float, name: str,
+async def travel(sess: CycleLoop, baseline: float, v_from: float, v_to: float, settle: float, name: str,
                   ramp: float = TRAVEL_RAMP) -> Trace:
     """Ramp the commanded velocity from v_from to v_to (raised cosine over `ramp` s), then
     hold it for `settle` s: the robot's own controller alone, whose modes decay fast, so a
@@ -162,7 +159,7 @@ async def travel(sess: Session, baseline: float, v_from: float, v_to: float, set
     return trace
 
 
-async def run_survey(sess: Session, baseline: float, v0: float, ms: Multisine) -> Trace:
+async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine) -> Trace:
     """The multisine frequency survey with the test controller (travelling at v0); the
     reference fades in over the lead-in base period, which the fit leaves out."""
     C = sess.spec.test_gain
@@ -195,7 +192,7 @@ def _running_S(trace: Trace, spp: float, omega_d: float, A: float) -> complex:
     return complex(1j * z / A)
 
 
-async def post_roll(sess: Session, baseline: float) -> None:
+async def post_roll(sess: CycleLoop, baseline: float) -> None:
     trace = sess.enter("post_roll", "test controller holding zero reference")
     C = sess.spec.test_gain
     for _ in range(int(round(sess.spec.post_roll / sess.ts))):
@@ -204,7 +201,7 @@ async def post_roll(sess: Session, baseline: float) -> None:
         await sess.cycle(-C * y, 0.0, trace, y)
 
 
-async def compute_holding(sess: Session, baseline: float, compute: Callable[[], T], *, phase: str = "design",
+async def compute_holding(sess: CycleLoop, baseline: float, compute: Callable[[], T], *, phase: str = "design",
                           message: str = "identification and KC design; holding the arm still") -> T:
     """`compute()` while the arm holds still for `spec.design_hold` seconds (a fixed count:
     virtual-time runs stay deterministic), and longer on a real-time driver if the
@@ -223,7 +220,7 @@ async def compute_holding(sess: Session, baseline: float, compute: Callable[[], 
     return await compute_while_moving(sess, compute, planned, hold)
 
 
-async def compute_travelling(sess: Session, baseline: float, v_from: float, v_to: float, compute: Callable[[], T],
+async def compute_travelling(sess: CycleLoop, baseline: float, v_from: float, v_to: float, compute: Callable[[], T],
                              name: str) -> T:
     """`compute()` while the travel reverses (ramp and `reverse_settle`, as `travel`), the
     settle extended at the new velocity on a real-time driver until the computation is done
@@ -240,7 +237,7 @@ async def compute_travelling(sess: Session, baseline: float, v_from: float, v_to
     return await compute_while_moving(sess, compute, planned, more)
 
 
-async def return_to_start(sess: Session, baseline: float) -> None:
+async def return_to_start(sess: CycleLoop, baseline: float) -> None:
     trace = sess.enter("return", "returning to the start pose")
     vmax = 0.5 * sess.limits["velocity"]
     for _ in range(int(round(RETURN_LONGEST / sess.ts))):

@@ -20,14 +20,14 @@ if sys.version_info < (3, 11):
 
 import anyio
 
-from urtune.engine.session import Session
+from urtune.engine.session import CycleLoop
 
 __all__ = ["compute_while_moving", "offload", "plain_errors"]
 
 T = TypeVar("T")
 
 
-async def compute_while_moving(sess: Session, compute: Callable[[], T], planned: Callable[[], Awaitable[None]],
+async def compute_while_moving(sess: CycleLoop, compute: Callable[[], T], planned: Callable[[], Awaitable[None]],
                                more: Callable[[], Awaitable[None]]) -> T:
     """`compute()` while the arm runs the `planned` motion (a fixed number of cycles, so
     virtual-time runs stay deterministic), then `more` cycle by cycle until the answer is in
@@ -163,8 +163,8 @@ async def offload(compute: Callable[[], T]) -> T:
         raise
     finally:
         parent.close()
-        with anyio.CancelScope(shield=True):
-            while os.waitpid(pid, os.WNOHANG) == (0, 0):
+        with anyio.CancelScope(shield=True):  # reap the child: WNOHANG never blocks, and no event tells its exit
+            while os.waitpid(pid, os.WNOHANG) == (0, 0):  # noqa: ASYNC110, ASYNC222
                 await anyio.sleep(0.001)
     if not chunks:  # the child died (or hung) without an answer: compute here after all
         return await anyio.to_thread.run_sync(compute)

@@ -13,8 +13,9 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
+from urtune.calibration import SURVEY_SECONDS
 from urtune.messages import DriverInfo
-from urtune.spec import STEP_REST, STEP_SETTLE, SURVEY_SECONDS, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
+from urtune.spec import STEP_REST, STEP_SETTLE, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 
 __all__ = ["TunePlan", "planned_phases", "planned_seconds", "travel_velocities", "travel_direction", "RETURN_GAIN",
            "RETURN_TOL", "RETURN_LONGEST", "STEP_TAIL"]

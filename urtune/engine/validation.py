@@ -10,7 +10,7 @@ import numpy as np
 
 from urtune.engine.motion import travel
 from urtune.engine.plan import STEP_TAIL
-from urtune.engine.session import Session, Trace
+from urtune.engine.session import CycleLoop, Trace
 from urtune.method.pid import PID
 from urtune.method.steps import step_metrics
 from urtune.spec import STEP_REST, STEP_SETTLE, TRAVEL_RAMP, TuneSpec
@@ -28,7 +28,7 @@ def step_profile(spec: TuneSpec, ts: float, travelling: bool = False) -> np.ndar
     return np.concatenate([np.full(n1, spec.step), np.zeros(n2), np.full(n1, -spec.step), np.zeros(n2)])
 
 
-async def step_test(sess: Session, mode: str, pid: PID | None, baseline: float, v0: float = 0.0) -> dict[str, Any]:
+async def step_test(sess: CycleLoop, mode: str, pid: PID | None, baseline: float, v0: float = 0.0) -> dict[str, Any]:
     """One controller's velocity step (reference and measurement relative to the travel
     velocity v0, in its direction): the robot's own controller gets the reference as its
     command, the PID closes the loop around it; returns the step metrics."""
@@ -64,7 +64,7 @@ def _late_in(trace: Trace) -> int:
     return sum(1 for x in trace.lag if x > 0)
 
 
-async def validation_steps(sess: Session, baseline: float, pid: PID | None, v0: float
+async def validation_steps(sess: CycleLoop, baseline: float, pid: PID | None, v0: float
                             ) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """The robot's own controller, then the PID (if given), each stepping once: at rest, or
     travelling as the identification did (out at +v0 for the default, back at −v0 for the

@@ -29,6 +29,7 @@ import numpy as np
 
 from urtune.method.disturbance import fitted_columns
 from urtune.errors import IdentificationError
+from urtune.messages import complex_json
 
 __all__ = [
     "FrequencyPoint",
@@ -46,9 +47,6 @@ __all__ = [
 #: a period too long (≈ 4–5 units on the friction sim) is rarely missed.
 COHERENCE_LIMIT = 2.5
 
-
-def _cjson(z: complex | None) -> dict[str, float] | None:
-    return None if z is None else {"re": float(z.real), "im": float(z.imag)}
 
 
 @dataclass(frozen=True)
@@ -128,9 +126,9 @@ class FrequencyPoint:
             "se_S": self.se_S,
             "se_dS": self.se_dS,
             "slope_method": self.slope_method,
-            "dP_transient": _cjson(self.dP_transient),
+            "dP_transient": complex_json(self.dP_transient),
             "se_dP_transient": self.se_dP_transient,
-            "dP_survey": _cjson(self.dP_survey),
+            "dP_survey": complex_json(self.dP_survey),
             "se_dP_survey": self.se_dP_survey,
             "amplitude": self.amplitude,
             "period": self.period,
@@ -143,10 +141,10 @@ class FrequencyPoint:
         """JSON form: complex numbers as {"re", "im"}."""
         return {
             "omega": self.omega,
-            "S": _cjson(self.S),
-            "dS": _cjson(self.dS),
-            "P": _cjson(self.P),
-            "dP": _cjson(self.dP),
+            "S": complex_json(self.S),
+            "dS": complex_json(self.dS),
+            "P": complex_json(self.P),
+            "dP": complex_json(self.dP),
             "controller_gain": self.controller_gain,
             "diagnostics": self.diagnostics,
         }

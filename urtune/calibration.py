@@ -17,6 +17,8 @@ __all__ = [
     "TIE", "WEIGHT_OVERSHOOT_MARGIN", "WEIGHT_OVERSHOOT_FLOOR", "WEIGHT_IAE_RATIO", "WEIGHT_OVERSHOOT_ABOVE",
     "SURPLUS", "AUTO_MS_FACTOR",
     "SURVEY_BASE_PERIOD", "SURVEY_PERIODS", "SURVEY_SECONDS", "AUTO_OMEGA_MIN", "MAX_TONE_NOISE", "ROLL_OFF",
+    "SURVEY_PEAK", "BOUND_NOISE_SIGMAS", "BOUND_GAP_P", "BOUND_GAP_DP", "BOUND_DRIFT", "BOUND_FLOOR_P", "BOUND_FLOOR_DP",
+    "COHERENCE_LIMIT", "MAX_SENSITIVITY",
 ]
 
 # -- the verdict (urtune/method/verdict.py) ------------------------------------------------
@@ -103,3 +105,35 @@ MAX_TONE_NOISE = 0.15
 #: Beyond the survey's band |P| is assumed to fall at least as ω^−ROLL_OFF (the joint servo's
 #: low-pass). Figures: the predicted GM (the phase crossover often lies beyond the band).
 ROLL_OFF = 2.0
+#: Peak of the survey's multisine reference, rad/s (the joint moves |T|·that: ≈ 0.02 rad/s).
+#: Chosen on the grid so the 12 tones stand above the default noise at 125 Hz while the joint
+#: never reverses. Figures: the survey's tones in every case table, the ω̄ column.
+SURVEY_PEAK = 0.1
+
+# -- the error bounds on P and dP/dω (urtune/method/pipeline.py, error_bound) ---------------
+
+#: bound = BOUND_NOISE_SIGMAS standard errors + BOUND_GAP_P (P) or BOUND_GAP_DP (dP/dω) of the
+#: disagreement between the sine test and the survey + BOUND_DRIFT times the change of S between
+#: where the slope is measured and where P is reported + a floor for what neither sees.
+#: Calibrated on the grid so the bounds cover the true error (P 144/144, dP/dω 143/144).
+#: Figures: "P bound coverage", "dP/dω bound coverage", the P/dP bound columns, and the
+#: verdict wherever a bound limit binds (MAX_P_BOUND, MAX_DP_BOUND).
+BOUND_NOISE_SIGMAS = 2.5
+BOUND_GAP_P = 0.5
+BOUND_GAP_DP = 0.25
+BOUND_DRIFT = 2.0
+BOUND_FLOOR_P = 0.01
+BOUND_FLOOR_DP = 0.03
+
+# -- the single-sine test (urtune/method/identify.py, urtune/engine/motion.py) ---------------
+
+#: A block's projection on e^{−jΩn}, in units of its noise-only scale, above which the
+#: transient is taken to be still alive (the transient length K). Under noise alone the ratio is
+#: Rayleigh(1): 2.5 is exceeded with p ≈ 4 % (a false alarm costs one more period in the sum),
+#: while a real tail a period too long (≈ 4–5 units on the friction sim) is rarely missed.
+#: Figures: the dP/dω error and bound columns, "dP/dω bound coverage".
+COHERENCE_LIMIT = 2.5
+#: The sine test aborts when |e| exceeds this many times the amplitude: |S| that large means the
+#: test loop is unstable or nearly so (a closed-loop sensitivity peak above 6). A safety limit;
+#: never reached on the grid. Figures: none.
+MAX_SENSITIVITY = 6.0

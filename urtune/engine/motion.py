@@ -13,6 +13,7 @@ from typing import Callable, TypeVar
 
 import numpy as np
 
+from urtune.calibration import MAX_SENSITIVITY
 from urtune.engine.offload import compute_while_moving
 from urtune.engine.plan import RETURN_GAIN, RETURN_LONGEST, RETURN_TOL, travel_velocities
 from urtune.engine.session import Abort, CycleLoop, Trace
@@ -52,9 +53,6 @@ async def measure_baseline(sess: CycleLoop) -> Baseline:
     return Baseline(base, noise)
 
 
-#: The sine test aborts when |e| exceeds this many times the amplitude: |S| that large means
-#: the test loop is unstable or nearly so (a closed-loop sensitivity peak above 6).
-MAX_SENSITIVITY = 6.0
 #: a sine whose first TRANSIENT_GUARD seconds (where the slope's transient sum lies) ran late
 #: commands is started again, in place, at most SINE_RESTARTS times — when the excursion allows
 TRANSIENT_GUARD = 1.0

@@ -27,6 +27,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from urtune.calibration import COHERENCE_LIMIT
 from urtune.method.disturbance import fitted_columns
 from urtune.errors import IdentificationError
 from urtune.messages import complex_json
@@ -41,11 +42,6 @@ __all__ = [
 ]
 
 
-#: A block's projection on e^{−jΩn}, in units of its noise-only scale, above which the
-#: transient is taken to be still alive. Under noise alone the ratio is Rayleigh(1): 2.5 is
-#: exceeded with p ≈ 4 % (a false alarm costs one more period in the sum), while a real tail
-#: a period too long (≈ 4–5 units on the friction sim) is rarely missed.
-COHERENCE_LIMIT = 2.5
 
 
 

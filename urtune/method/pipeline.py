@@ -15,6 +15,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from urtune.calibration import (BOUND_DRIFT, BOUND_FLOOR_DP, BOUND_FLOOR_P, BOUND_GAP_DP, BOUND_GAP_P, BOUND_NOISE_SIGMAS,
+                                SURVEY_PEAK)
 from urtune.errors import DesignError, IdentificationError
 from urtune.method.disturbance import command_deviation
 from urtune.method.identify import FrequencyPoint, identify_closed_loop
@@ -29,12 +31,6 @@ __all__ = ["SineTest", "SurveyTest", "StepLimits", "DesignOutcome", "identify_si
            "design_pipeline", "survey_multisine", "fit_survey", "choose_test_omega", "combine_slope", "error_bound",
            "kc_options"]
 
-#: Peak of the survey's multisine reference, rad/s (the joint moves |T|·that: ≈ 0.02 rad/s).
-SURVEY_PEAK = 0.1
-
-#: Error-bound floors (relative) for what neither measurement sees.
-BOUND_FLOOR_P = 0.01
-BOUND_FLOOR_DP = 0.03
 #: The step size the setpoint weights are chosen for when the spec runs no validation step, rad/s.
 WEIGHT_STEP = 0.05
 
@@ -273,13 +269,13 @@ def error_bound(fp: FrequencyPoint, picture: FrequencyPicture | None, pose_drift
     """Relative bounds on P and dP/dω meant to cover bias and noise (≥ 90 %): a noise term
     (2.5 standard errors), half (P) or a quarter (dP/dω) of the disagreement between the two
     independent measurements of the point (the sine test and the survey's coarser
-    interpolation; coefficients calibrated on the 144-case grid), twice the change of S between
+    interpolation; the coefficients are urtune.calibration's BOUND_*), twice the change of S between
     the sine's start (where the slope is measured) and where P is reported (the start pose),
     and a floor for what none of them sees. Also returns the disagreement on P (None
     without a survey)."""
     P, dP = complex(fp.P), complex(fp.dP)
-    noise_P = 2.5 * fp.se_P / abs(P)
-    noise_dP = 2.5 * fp.se_dP / abs(dP)
+    noise_P = BOUND_NOISE_SIGMAS * fp.se_P / abs(P)
+    noise_dP = BOUND_NOISE_SIGMAS * fp.se_dP / abs(dP)
     gap_P = gap_dP = 0.0
     disagreement = None
     if picture is not None:
@@ -288,7 +284,7 @@ def error_bound(fp: FrequencyPoint, picture: FrequencyPicture | None, pose_drift
         ref = complex(fp.dP_transient) if fp.dP_transient is not None else dP
         gap_dP = abs(complex(dPs) - ref) / abs(dP)
         disagreement = gap_P
-    return ({"P_rel": float(noise_P + 0.5 * gap_P + BOUND_FLOOR_P),
-             "dP_rel": float(noise_dP + 0.25 * gap_dP + 2 * pose_drift + BOUND_FLOOR_DP),
+    return ({"P_rel": float(noise_P + BOUND_GAP_P * gap_P + BOUND_FLOOR_P),
+             "dP_rel": float(noise_dP + BOUND_GAP_DP * gap_dP + BOUND_DRIFT * pose_drift + BOUND_FLOOR_DP),
              "noise_P_rel": float(noise_P), "noise_dP_rel": float(noise_dP), "pose_drift_rel": float(pose_drift),
              "survey_gap_P_rel": float(gap_P), "survey_gap_dP_rel": float(gap_dP)}, disagreement)

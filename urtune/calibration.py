@@ -17,8 +17,9 @@ __all__ = [
     "TIE", "WEIGHT_OVERSHOOT_MARGIN", "WEIGHT_OVERSHOOT_FLOOR", "WEIGHT_IAE_RATIO", "WEIGHT_OVERSHOOT_ABOVE",
     "SURPLUS", "AUTO_MS_FACTOR",
     "SURVEY_BASE_PERIOD", "SURVEY_PERIODS", "SURVEY_SECONDS", "AUTO_OMEGA_MIN", "MAX_TONE_NOISE", "ROLL_OFF",
-    "SURVEY_PEAK", "BOUND_NOISE_SIGMAS", "BOUND_GAP_P", "BOUND_GAP_DP", "BOUND_DRIFT", "BOUND_FLOOR_P", "BOUND_FLOOR_DP",
-    "COHERENCE_LIMIT", "MAX_SENSITIVITY",
+    "SURVEY_PEAK", "RESONANCE_PEAK", "ENVELOPE_ROLL_OFF", "TONE_BOUND_SIGMAS", "HIGH_TONE_TOP", "HIGH_TONE_ACCELERATION", "BOUND_NOISE_SIGMAS", "BOUND_GAP_P", "BOUND_GAP_DP", "BOUND_DRIFT", "BOUND_FLOOR_P", "BOUND_FLOOR_DP",
+    "COHERENCE_LIMIT", "MAX_SENSITIVITY", "SURVEY_SOFT_SENSITIVITY", "SURVEY_GROWTH", "SURVEY_GROWING",
+    "SURVEY_GROWTH_FLOOR", "SURVEY_RING_FLOOR", "SURVEY_GAIN_STEP", "SURVEY_RETRIES", "TEST_MS_LIMIT", "TEST_MS_TARGET",
 ]
 
 # -- the verdict (urtune/method/verdict.py) ------------------------------------------------
@@ -40,8 +41,8 @@ MAX_SLOPE_MISMATCH_DEG = 1.0
 #: (whose margins are then checked): the slope's bound rejects only a slope barely measured.
 #: Calibrated on the grid (P bound median 4 %, worst 8 %; dP/dω bound up to 58 %). Figures:
 #: "accepted designs" and the by-rate acceptance row.
-MAX_P_BOUND = 0.15
-MAX_DP_BOUND = 1.0
+MAX_P_BOUND = 0.2
+MAX_DP_BOUND = 2.0
 #: The sine test and the survey must agree on P(jω̄) this well (relative): the picture the
 #: margins are predicted from is then within a few degrees of the truth (measured ±5° on the
 #: grid). Figures: "accepted designs", "accepted with true PM < 40.5°".
@@ -105,6 +106,26 @@ MAX_TONE_NOISE = 0.15
 #: Beyond the survey's band |P| is assumed to fall at least as ω^−ROLL_OFF (the joint servo's
 #: low-pass). Figures: the predicted GM (the phase crossover often lies beyond the band).
 ROLL_OFF = 2.0
+#: The survey's high tones (urtune/method/survey.py HIGH_HARMONICS) reach HIGH_TONE_TOP of the
+#: Nyquist frequency (1257 rad/s at 500 Hz, 314 at 125 Hz), sharing the reference acceleration
+#: Σ a·ω = HIGH_TONE_ACCELERATION rad/s² equally (8 tones at 500 Hz, 3 at 125 Hz; the joint
+#: barely moves there, the command C·w does, and stays well inside the acceleration limit).
+#: Calibrated on issue 21's resonance family (resonances at 300–450 rad/s measured, not
+#: extrapolated) against the default grid's acceptance. Figures: "resonance family", the
+#: `unmeasured_gain` check, "accepted designs".
+HIGH_TONE_TOP = 0.8
+HIGH_TONE_ACCELERATION = 12.0
+#: The certified margins above the picture's band (urtune/method/certify.py): the stated
+#: assumption is that the joint's |P| keeps falling at least as ω^−ENVELOPE_ROLL_OFF beyond the
+#: picture's top tone and that a resonance the survey's high tones cannot see (below their
+#: noise) lifts it at most RESONANCE_PEAK above that (ζ ≈ 0.17); a high tone that shows more
+#: than that by TONE_BOUND_SIGMAS standard errors replaces the assumption by its own upper bound.
+#: Calibrated on the resonance family (true GM 1.5–2.8 rejected) and the default grid
+#: (acceptance kept). Figures: the `unmeasured_gain` check, "accepted designs", the resonance
+#: family's rows, predicted GM everywhere (no longer ∞ because the band ends).
+RESONANCE_PEAK = 2.0
+ENVELOPE_ROLL_OFF = 1.0
+TONE_BOUND_SIGMAS = 2.5
 #: Peak of the survey's multisine reference, rad/s (the joint moves |T|·that: ≈ 0.02 rad/s).
 #: Chosen on the grid so the 12 tones stand above the default noise at 125 Hz while the joint
 #: never reverses. Figures: the survey's tones in every case table, the ω̄ column.
@@ -112,15 +133,17 @@ SURVEY_PEAK = 0.1
 
 # -- the error bounds on P and dP/dω (urtune/method/pipeline.py, error_bound) ---------------
 
-#: bound = BOUND_NOISE_SIGMAS standard errors + BOUND_GAP_P (P) or BOUND_GAP_DP (dP/dω) of the
-#: disagreement between the sine test and the survey + BOUND_DRIFT times the change of S between
-#: where the slope is measured and where P is reported + a floor for what neither sees.
-#: Calibrated on the grid so the bounds cover the true error (P 144/144, dP/dω 143/144).
-#: Figures: "P bound coverage", "dP/dω bound coverage", the P/dP bound columns, and the
-#: verdict wherever a bound limit binds (MAX_P_BOUND, MAX_DP_BOUND).
+#: bound = BOUND_NOISE_SIGMAS standard errors + BOUND_GAP_P (P) or BOUND_GAP_DP (dP/dω) times the
+#: disagreement between the sine test and the survey, measured so that the bound reaches the
+#: other estimate (|x − x_other|/|x_other|: whichever is right is covered; issue 21 — before, half
+#: and a quarter of the gap, calibrated on the grid, left a 71 % disagreement with a 25 % bound)
+#: + BOUND_DRIFT times the change of S between where the slope is measured and where P is
+#: reported + a floor for what neither sees. Figures: "P bound coverage", "dP/dω bound
+#: coverage", the P/dP bound columns, and the verdict wherever a bound limit binds
+#: (MAX_P_BOUND, MAX_DP_BOUND).
 BOUND_NOISE_SIGMAS = 2.5
-BOUND_GAP_P = 0.5
-BOUND_GAP_DP = 0.25
+BOUND_GAP_P = 1.0
+BOUND_GAP_DP = 1.0
 BOUND_DRIFT = 2.0
 BOUND_FLOOR_P = 0.01
 BOUND_FLOOR_DP = 0.03
@@ -133,6 +156,29 @@ BOUND_FLOOR_DP = 0.03
 #: while a real tail a period too long (≈ 4–5 units on the friction sim) is rarely missed.
 #: Figures: the dP/dω error and bound columns, "dP/dω bound coverage".
 COHERENCE_LIMIT = 2.5
+#: The survey's watchdog (urtune/engine/motion.py SurveyWatch): the survey is given up (and run
+#: again at a lower test gain, SURVEY_GAIN_STEP lower, when the excursion allows) when |e|
+#: exceeds SURVEY_SOFT_SENSITIVITY × the reference's peak, or when the error's change from one
+#: base period to the next grows by SURVEY_GROWTH in each of SURVEY_GROWING quarter periods
+#: above the noise (4√2σ) and SURVEY_GROWTH_FLOOR × the peak. Calibrated on the light-damping
+#: family (|z| = 1.0006–1.005 caught before any limit) against the default grid (never trips).
+#: Figures: the light-damping family's rows; none on the default grid.
+SURVEY_SOFT_SENSITIVITY = 2.5
+SURVEY_GROWTH = 1.15
+SURVEY_GROWING = 3
+SURVEY_GROWTH_FLOOR = 0.02
+SURVEY_GAIN_STEP = 2.0
+#: At the survey's end, a period-to-period change of its error above the noise (4√2σ) and
+#: SURVEY_RING_FLOOR × the peak means the test loop still rings: at rest the survey runs again
+#: at a lower gain. Figures: the light-damping family (noise-free rows).
+SURVEY_RING_FLOOR = 0.01
+SURVEY_RETRIES = 3
+#: The sine's test gain is lowered from the survey's when the test loop's sensitivity at the
+#: survey's tones, max|1/(1 + C·P_i)|, exceeds TEST_MS_LIMIT: to the largest gain that keeps it
+#: within TEST_MS_TARGET (lightly damped modes lower it; `test_gain.reason` says so). Figures:
+#: the light-damping family; none on the default grid (its test loops have Ms ≈ 1.1–1.6).
+TEST_MS_LIMIT = 2.0
+TEST_MS_TARGET = 1.7
 #: The sine test aborts when |e| exceeds this many times the amplitude: |S| that large means the
 #: test loop is unstable or nearly so (a closed-loop sensitivity peak above 6). A safety limit;
 #: never reached on the grid. Figures: none.

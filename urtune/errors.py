@@ -19,6 +19,7 @@ __all__ = [
     "UrtuneError",
     "ConfigError",
     "DesignError",
+    "TransientTooLong",
     "DriverError",
     "DriverNotFound",
     "SafetyError",
@@ -47,6 +48,11 @@ class DesignError(UrtuneError, ValueError):
 
 class IdentificationError(UrtuneError, ValueError):
     """The record cannot give a frequency point (too short, no sine found, diverged)."""
+
+
+class TransientTooLong(IdentificationError):
+    """The sine's transient had not died out within the record: a longer sine would do
+    (`tune` runs one itself where the excursion allows)."""
 
 
 class DriverNotFound(ConfigError):

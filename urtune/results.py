@@ -203,12 +203,18 @@ class Identification(Section):
 class Margins(Section):
     """Stability margins of a loop L = P·C (null: no crossing)."""
 
+    OPTIONAL = frozenset({"band", "unmeasured_gain", "w_unmeasured"})
+
     gm: float | None = Field(description="gain margin (×)")
     pm_deg: float | None = Field(description="phase margin, degrees")
     ms: float | None = Field(description="peak sensitivity max |1/(1 + L)|")
     w_gm: float | None = Field(description="phase crossover frequency, rad/s")
     w_pm: float | None = Field(description="gain crossover frequency, rad/s")
     w_ms: float | None = Field(description="frequency of the sensitivity peak, rad/s")
+    band: list[float] | None = _opt("predicted: the measured band the crossings were searched over, rad/s")
+    unmeasured_gain: float | None = _opt("predicted: the largest |L| above the band the survey cannot exclude "
+                                         "(its high tones, then the stated roll-off assumption)")
+    w_unmeasured: float | None = _opt("predicted: where that largest |L| is, rad/s")
 
 
 class StepMetrics(Section):
@@ -325,14 +331,37 @@ class Multisine(Section):
     periods: int = Field(description="base periods fitted (after one lead-in period)")
 
 
+class Tones(Section):
+    """P at every tone of the survey with its standard error."""
+
+    omega: list[float] = Field(description="tone frequencies, rad/s")
+    P_re: list[float] = Field(description="real part of P(jωᵢ)")
+    P_im: list[float] = Field(description="imaginary part of P(jωᵢ)")
+    se_P: list[float] = Field(description="standard error of each P(jωᵢ)")
+
+
+class TestGain(Section):
+    """The test controller's gain: the survey's (the spec's, or lower after its watchdog
+    tripped) and the sine's (lowered when the test loop's |S| peaks too high), and why."""
+
+    survey: float = Field(description="P gain the survey ran at")
+    sine: float = Field(description="P gain the sine test ran at")
+    reason: str = Field(description="why")
+    surveys_given_up: list[str] = Field(description="why each survey given up was stopped (its watchdog)")
+
+
 class Picture(Section):
     """The measured frequency picture: P at the tones above the noise."""
+
+    OPTIONAL = frozenset({"tones"})
 
     omega: list[float] = Field(description="tone frequencies kept, rad/s")
     P_re: list[float] = Field(description="real part of P(jωᵢ)")
     P_im: list[float] = Field(description="imaginary part of P(jωᵢ)")
     se_P: list[float] = Field(description="standard error of each P(jωᵢ)")
     dc_gain: float = Field(description="static gain (the travel's y/u; at rest the lowest tone's |P|)")
+    tones: Tones | None = _opt("every tone the survey measured, also those too noisy to interpolate: the band "
+                               "the margins are certified over")
 
 
 class Survey(Section):
@@ -487,7 +516,7 @@ class Timing(Section):
 class TuneResult(Section):
     """Everything a tune produced, JSON-serialisable (complex numbers as {"re","im"})."""
 
-    OPTIONAL = frozenset({"timing", "robot"})
+    OPTIONAL = frozenset({"timing", "robot", "test_gain"})
 
     urtune_version: str = Field(description="the urtune version that ran the tune")
     spec: SpecRecord = Field(description="the TuneSpec as run")
@@ -503,6 +532,7 @@ class TuneResult(Section):
     motion_time: float = Field(description="time the robot was driven by the experiment, s")
     survey: Survey | None = Field(None, description="the frequency survey (null: none)")
     omega_choice: OmegaChoice | None = Field(None, description="the automatic ω̄ choice (null: ω̄ given)")
+    test_gain: TestGain | None = _opt("the test gains the survey and the sine ran at, and why (with a survey)")
     validation: Validation | None = Field(None, description="the validation steps (null: none run)")
     truth: Truth | None = Field(None, description="the simulator's exact answer (null: driver has no truth)")
     records: Records = Field(description="per-cycle records of every phase (see slim_result)")

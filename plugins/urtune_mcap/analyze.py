@@ -288,6 +288,10 @@ def from_session_log(log: Any, *, joint: str | int | None = None, omega: float |
     t_a, w_a = np.asarray(sine.t), np.asarray(sine.w)
     period = info.period
     omega = _test_omega(log, j, spec, sine.t[0], w_a, period, omega, notes)
+    survey_gain, sine_gain = _recorded_gains(log, sine.t[0])
+    if test_gain is None and sine_gain is not None:
+        test_gain = sine_gain
+        notes.append(f"test gain C = {test_gain:g} as the run chose it (its 'test gain' event)")
     if test_gain is None:
         if "test_gain" in spec:
             test_gain = float(spec["test_gain"])
@@ -301,7 +305,8 @@ def from_session_log(log: Any, *, joint: str | int | None = None, omega: float |
     late = int(np.count_nonzero(test.late)) if test.late is not None else 0
     if late:
         notes.append(f"{late} sine samples ran a late command: their response is modelled out, as tune does")
-    survey = _survey(before, baseline, v0, tuned, period, test_gain, notes) if tuned is not None else None
+    survey = (_survey(before, baseline, v0, tuned, period, survey_gain if survey_gain is not None else test_gain, notes)
+              if tuned is not None else None)
     lim = _step_limits(spec, info)
     return SineRecord("urtune log", names[j], t_a, w_a, y_a, float(omega), float(test_gain), amp, start,
                       spec, notes, drift=travelled, at=test.at, complete=complete, step_limits=lim, late=test.late,
@@ -361,6 +366,17 @@ def _tune_spec(spec: dict[str, Any]) -> Any:
         return None
 
 
+def _recorded_gains(log: Any, t0: float) -> tuple[float | None, float | None]:
+    """The test gains the run's survey and sine ran at (its last 'test gain' event before the
+    sine; (None, None) for a log without one)."""
+    found: tuple[float | None, float | None] = (None, None)
+    for ev in log.events:
+        if ev.kind == "info" and ev.message == "test gain" and ev.t <= t0 and _finite_number(ev.data.get("sine")) \
+                and _finite_number(ev.data.get("survey")):
+            found = (float(ev.data["survey"]), float(ev.data["sine"]))
+    return found
+
+
 def _test_omega(log: Any, j: int, spec: dict[str, Any], t0: float, w: np.ndarray, period: float,
                 omega: float | None, notes: list[str]) -> float:
     """ω̄: given, else the recorded spec's, else the one the run chose (its 'omega' event or
@@ -393,10 +409,13 @@ def _survey(before: list[Any], baseline: float, v0: float, spec: Any, period: fl
     from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE
 
     k = next((k for k in range(len(before) - 1, -1, -1) if before[k].phase == "survey"), None)
-    if k is None or k == 0 or before[k - 1].phase != "travel_out":
+    # the travel out before it (surveys given up by their watchdog and their settles between)
+    k_out = next((i for i in range(k - 1, -1, -1) if before[i].phase == "travel_out"), None) if k else None
+    if k is None or k_out is None or any(not (r.phase.startswith("survey_unstable") or r.phase.startswith("survey_settle"))
+                                         for r in before[k_out + 1:k]):
         return None
-    survey, settle = before[k], before[k - 1]
-    ms = survey_multisine(spec, period)
+    survey, settle = before[k], before[k_out]
+    ms = survey_multisine(spec, period, test_gain)
     speeds = travel_velocities(0.0, v0, TRAVEL_RAMP, TRAVEL_SETTLE, period)
     if len(survey.t) != int(round(ms.duration / period)) or len(settle.t) != len(speeds) or survey.unmatched:
         notes.append("the survey in the log is not whole: the slope is the transient's alone")

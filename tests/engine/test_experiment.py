@@ -134,12 +134,13 @@ def test_test_gain_that_would_saturate_is_refused_before_motion():
 
 def test_slowly_growing_oscillation_is_caught():
     # closed-loop pole at |z| = 1.0032: the oscillation grows ~60 % per test period
-    reason = _abort_reason(dict(delay=0.02), test_gain=2.3, amplitude=0.05)
+    # (the sine's own watchdog: without the survey, which would have lowered the gain first)
+    reason = _abort_reason(dict(delay=0.02), test_gain=2.3, amplitude=0.05, survey=False, omega=22.0)
     assert "growing oscillation" in reason and "lower --test-gain" in reason
 
 
 def test_fast_instability_is_caught_by_the_sensitivity_bound():
-    reason = _abort_reason(dict(delay=0.05), test_gain=2.4, amplitude=0.05,
+    reason = _abort_reason(dict(delay=0.05), test_gain=2.4, amplitude=0.05, survey=False, omega=22.0,
                            limits=dict(max_velocity=3.0, max_acceleration=40.0, max_excursion=0.5))
     assert "amplifies the reference" in reason
 

@@ -16,6 +16,7 @@ shared with `validate`).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,6 +25,7 @@ from urtune.engine.driver import Driver
 from urtune.engine.guard import AbortSink, stop_on_abort, timing
 from urtune.engine.motion import (
     Baseline,
+    SurveyUnstable,
     compute_holding,
     compute_travelling,
     measure_baseline,
@@ -34,7 +36,7 @@ from urtune.engine.motion import (
     travel,
 )
 from urtune.engine.plan import TunePlan, travel_direction
-from urtune.engine.session import EventSink, CycleLoop, Trace
+from urtune.engine.session import Abort, EventSink, CycleLoop, Trace
 from urtune.engine.validation import validation_steps
 from urtune.method.pid import PID
 from urtune.method.pipeline import (
@@ -48,38 +50,57 @@ from urtune.method.pipeline import (
     survey_multisine,
 )
 from urtune.method.predict import OmegaChoice
-from urtune.method.survey import FrequencyPicture, Multisine
+from urtune.method.survey import FrequencyPicture, Multisine, sine_test_gain
 from urtune.results import TuneResult
-from urtune.spec import TRAVEL_SETTLE, TuneSpec
+from urtune.calibration import SURVEY_GAIN_STEP, SURVEY_RETRIES
+from urtune.errors import TransientTooLong
+from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 
 __all__ = ["tune", "validate", "TuneResult", "EventSink"]
 
 #: While travelling, the joint's velocity deviation stays this far short of the offset, so
 #: friction (whose smooth region is a few mm/s wide) never sees a reversal, rad/s.
 REVERSAL_MARGIN = 0.025
+#: at rest, a sine whose transient outlasted it runs again this many times as long, at most LONGER_SINES times
+LONGER_SINE = 2
+LONGER_SINES = 2
 
 
 @dataclass(frozen=True)
 class SurveyOutcome:
-    """The survey's multisine, the picture fitted from it and (ω̄ = 'auto') the frequency chosen on it."""
+    """The survey's multisine, the picture fitted from it, (ω̄ = 'auto') the frequency chosen
+    on it, and the test gains: the one the survey ran at (the spec's, or lower after its
+    watchdog tripped) and the one the sine will run at (`sine_test_gain`), with why."""
 
     multisine: Multisine
     picture: FrequencyPicture
     choice: OmegaChoice | None
+    survey_gain: float = 0.0
+    sine_gain: float = 0.0
+    gain_reason: str = ""
+    given_up: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {"multisine": self.multisine.to_dict(), "picture": self.picture.to_dict()}
 
+    def test_gain(self) -> dict[str, Any]:
+        """The result's `test_gain` section."""
+        return {"survey": self.survey_gain, "sine": self.sine_gain, "reason": self.gain_reason,
+                "surveys_given_up": list(self.given_up)}
+
 
 @dataclass(frozen=True)
 class TestPoint:
-    """Where the sine runs: ω̄, the amplitude (lowered so a travelling joint never reverses)
-    and the travel velocity (signed; 0 at rest), with a note when the amplitude was lowered."""
+    """Where the sine runs: ω̄, the amplitude (lowered so a travelling joint never reverses),
+    the travel velocity (signed; 0 at rest) and the test gain, with a note when the amplitude
+    was lowered."""
 
     omega: float
     amplitude: float
     velocity: float
     note: str = ""
+    test_gain: float = 0.0
+    periods: int = 0  # 0: the spec's for ω̄
 
 
 @dataclass
@@ -105,6 +126,7 @@ class TuneRun:
             out["survey"] = self.survey.to_dict()
             if self.survey.choice is not None:
                 out["omega_choice"] = self.survey.choice.to_dict()
+            out["test_gain"] = self.survey.test_gain()
         if self.outcome is not None:
             out["identification"] = self.outcome.identification()
             out["pid"] = self.outcome.pid
@@ -147,7 +169,7 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
         if run.point.note:
             run.notes.append(run.point.note)
         run.sine = await sine(sess, base, run.point)
-        run.outcome = await identify_and_design(sess, base, run.sine, run.point, run.survey)
+        run.outcome, run.sine = await identify_with_longer_sine(sess, run, base)
         run.validation = await validate_design(sess, plan, base, run.outcome, v0)
         run.verdict = run.outcome.verdict(spec, run.validation)
         if plan.returns:
@@ -162,19 +184,63 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
 
 async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
     """Travel out at v0, run the multisine survey, then reverse to −v0 while the picture is
-    fitted and (ω̄ = 'auto') the test frequency chosen on it (the test loop is off)."""
+    fitted, the sine's test gain checked on it and (ω̄ = 'auto') the test frequency chosen
+    (the test loop is off). When the survey's watchdog trips (the test loop amplifies or
+    grows), the test loop is opened, the robot's own controller settles, and the survey runs
+    again at a test gain SURVEY_GAIN_STEP lower — while the excursion allows, at most
+    SURVEY_RETRIES times; else the tune stops with the gain to try."""
     spec = sess.spec
     ms = survey_multisine(spec, sess.ts)
     settle = await travel(sess, baseline, 0.0, v0, TRAVEL_SETTLE, "travel_out")
-    sv = await run_survey(sess, baseline, v0, ms)
-    test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, spec.test_gain)
+    gain = spec.test_gain
+    given_up: list[str] = []
+    while True:
+        try:
+            sv, ringing = await run_survey(sess, baseline, v0, ms, gain)
+            if ringing is None or len(given_up) >= SURVEY_RETRIES or not _survey_room(sess, ms, v0):
+                if ringing is not None:
+                    sess.emit("info", f"{ringing} at test gain {gain:g}; no survey left to try a lower gain")
+                break
+            raise SurveyUnstable(f"{ringing} at test gain {gain:g}")
+        except SurveyUnstable as why:
+            name = f"survey_unstable{len(given_up) + 1}"
+            sess.traces[name] = dropped = sess.traces.pop("survey")
+            sess.relabel(len(dropped.t), name)
+            given_up.append(str(why))
+            lower = gain / SURVEY_GAIN_STEP
+            if len(given_up) > SURVEY_RETRIES or not _survey_room(sess, ms, v0):
+                raise Abort(f"{why}; the test loop opened. Run again with --test-gain {lower:.3g} (or lower)"
+                            + ("" if len(given_up) > SURVEY_RETRIES else
+                               " — no room left in the excursion to try it here"))
+            sess.emit("info", f"survey given up ({why}): the test loop opened; settling, then the survey again "
+                      f"at test gain {lower:.3g}", attempt=len(given_up), test_gain=lower)
+            await travel(sess, baseline, v0, v0, spec.reverse_settle, f"survey_settle{len(given_up)}", ramp=sess.ts)
+            gain = lower
+            ms = survey_multisine(spec, sess.ts, gain)
+    test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, gain)
 
     def fit_and_choose() -> tuple[FrequencyPicture, OmegaChoice | None]:
         picture = fit_survey(test)
         return picture, (choose_test_omega(spec, picture, sess.ts) if spec.auto_omega else None)
 
     picture, choice = await compute_travelling(sess, baseline, v0, -v0, fit_and_choose, "travel_back")
-    return SurveyOutcome(ms, picture, choice)
+    sine_gain, reason = sine_test_gain(picture, gain)
+    if given_up:
+        reason = f"the survey ran at {gain:g} after its watchdog tripped at higher gains; " + reason
+    sess.emit("info", "test gain", survey=gain, sine=sine_gain, reason=reason)
+    return SurveyOutcome(ms, picture, choice, gain, sine_gain, reason, tuple(given_up))
+
+
+def _survey_room(sess: CycleLoop, ms: Multisine, v0: float) -> bool:
+    """Whether another survey (a settle, then the whole multisine, travelling on at v0) and
+    the planned way back keep the joint within 90 % of its excursion limit."""
+    if not v0:
+        return True
+    assert sess.state is not None
+    now = sess.state.q[sess.j] - sess.q0[sess.j]
+    out = now + v0 * (sess.spec.reverse_settle + ms.duration + 2 * TRAVEL_RAMP)
+    back = sess.spec.travel_plan(sess.ts, abs(v0))["back"] * (1 if v0 > 0 else -1)
+    return max(abs(out), abs(out - back)) <= 0.9 * sess.limits["excursion"]
 
 
 def choose_test_point(sess: CycleLoop, survey: SurveyOutcome | None, v0: float) -> TestPoint:
@@ -188,25 +254,57 @@ def choose_test_point(sess: CycleLoop, survey: SurveyOutcome | None, v0: float) 
     else:
         omega = float(spec.omega)
     A, note = spec.amplitude, ""
+    gain = survey.sine_gain if survey is not None else spec.test_gain
+    if survey is not None and gain < spec.test_gain:
+        # a lower test gain: a larger reference keeps the command C·A (and P's noise) as planned,
+        # while the joint moves no more than the spec's amplitude
+        P, _ = survey.picture.response(omega)
+        T = abs(gain * complex(P) / (1 + gain * complex(P)))
+        A = min(spec.amplitude * spec.test_gain / gain, spec.amplitude / max(T, 1e-9))
+        note = f"sine amplitude {A:.3g} rad/s at the lowered test gain {gain:.3g} (command C·A as planned)"
     if v0 and survey is not None:
         P, _ = survey.picture.response(omega)
-        CP = spec.test_gain * complex(P)
+        CP = gain * complex(P)
         T = abs(CP / (1 + CP))
         room = abs(v0) - REVERSAL_MARGIN
         if T * A > room:
             A2 = max(room / T, 0.2 * A)
             A, note = A2, f"sine amplitude lowered to {A2:.3g} rad/s so the joint never reverses (|T(jω̄)| = {T:.2f})"
-    return TestPoint(omega, A, -v0, note)
+    return TestPoint(omega, A, -v0, note, gain)
 
 
 async def sine(sess: CycleLoop, baseline: float, point: TestPoint) -> Trace:
     """The closed-loop single sine at the test point, then the travel's end and the post-roll."""
-    trace = await sine_test(sess, baseline, point.omega, point.amplitude, sess.spec.sine_periods(point.omega),
-                            point.velocity)
+    trace = await sine_test(sess, baseline, point.omega, point.amplitude,
+                            point.periods or sess.spec.sine_periods(point.omega), point.velocity, point.test_gain)
     if point.velocity:
         await travel(sess, baseline, point.velocity, 0.0, 0.0, "travel_end")
-    await post_roll(sess, baseline)
+    await post_roll(sess, baseline, point.test_gain)
     return trace
+
+
+async def identify_with_longer_sine(sess: CycleLoop, run: TuneRun, baseline: float) -> tuple[DesignOutcome, Trace]:
+    """`identify_and_design` on the sine just run; when its transient had not died out within
+    the record (a lightly damped test loop rings for seconds), at rest the sine runs again
+    LONGER_SINE times as long, at most LONGER_SINES times (the attempts stay in the records
+    as `sine_short1`, …); travelling, or past that, the error stands with what to do."""
+    assert run.point is not None and run.sine is not None
+    for attempt in range(LONGER_SINES + 1):
+        try:
+            return await identify_and_design(sess, baseline, run.sine, run.point, run.survey), run.sine
+        except TransientTooLong as why:
+            periods = run.point.periods or sess.spec.sine_periods(run.point.omega)
+            if attempt == LONGER_SINES or run.point.velocity:
+                longer = periods * LONGER_SINE
+                raise TransientTooLong(f"{why} (run again with --periods {longer})") from None
+            name = f"sine_short{attempt + 1}"
+            sess.traces[name] = short = sess.traces.pop("sine")
+            sess.relabel(len(short.t), name)
+            run.point = dataclasses.replace(run.point, periods=periods * LONGER_SINE)
+            sess.emit("info", f"the sine's transient outlasted its {periods} periods: running it again with "
+                      f"{run.point.periods}", attempt=attempt + 1)
+            run.sine = await sine(sess, baseline, run.point)
+    raise AssertionError("unreachable")
 
 
 async def identify_and_design(sess: CycleLoop, baseline: float, trace: Trace, point: TestPoint,
@@ -216,7 +314,7 @@ async def identify_and_design(sess: CycleLoop, baseline: float, trace: Trace, po
     real-time driver), so the design phase holds the same cycles in a replay."""
     spec = sess.spec
     test = SineTest.from_loop(trace.t, trace.w, trace.y, trace.u, trace.lag, trace.q, sess.q0[sess.j], point.omega,
-                              spec.test_gain, travelling=bool(point.velocity))
+                              point.test_gain, travelling=bool(point.velocity))
     picture = survey.picture if survey is not None else None
     limits = StepLimits(sess.limits["velocity"], sess.limits["acceleration"])
     outcome = await compute_holding(sess, baseline, lambda: design_pipeline(spec, test, sess.ts, picture, limits))

@@ -8,12 +8,13 @@ computation runs, and the return to the start pose. Each runs cycle by cycle thr
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, TypeVar
 
 import numpy as np
 
-from urtune.calibration import MAX_SENSITIVITY
+from urtune.calibration import (MAX_SENSITIVITY, SURVEY_GROWING, SURVEY_GROWTH, SURVEY_GROWTH_FLOOR,
+                                SURVEY_RING_FLOOR, SURVEY_SOFT_SENSITIVITY)
 from urtune.engine.offload import compute_while_moving
 from urtune.engine.plan import RETURN_GAIN, RETURN_LONGEST, RETURN_TOL, travel_velocities
 from urtune.engine.session import Abort, CycleLoop, Trace
@@ -21,7 +22,7 @@ from urtune.messages import complex_json
 from urtune.method.survey import Multisine
 from urtune.spec import TRAVEL_RAMP
 
-__all__ = ["Baseline", "measure_baseline", "travel", "run_survey", "sine_test", "post_roll", "compute_holding",
+__all__ = ["Baseline", "measure_baseline", "travel", "run_survey", "SurveyUnstable", "SurveyWatch", "sine_test", "post_roll", "compute_holding",
            "compute_travelling", "return_to_start"]
 
 T = TypeVar("T")
@@ -74,7 +75,8 @@ def _restart_room(sess: CycleLoop, omega: float, A: float, n_total: int, v0: flo
     return max(abs(now), abs(end)) + 2 * A / omega <= 0.9 * sess.limits["excursion"]
 
 
-async def sine_test(sess: CycleLoop, baseline: float, omega: float, A: float, periods: int, v0: float = 0.0) -> Trace:
+async def sine_test(sess: CycleLoop, baseline: float, omega: float, A: float, periods: int, v0: float = 0.0,
+                    gain: float | None = None) -> Trace:
     """The closed-loop single sine w = A·sin(Ω·n) with the P test controller, from the
     steady state at travel velocity v0 (0: at rest, the paper's test). On a real-time robot
     whose client paused inside the transient (late commands there leave the slope to the
@@ -84,7 +86,8 @@ async def sine_test(sess: CycleLoop, baseline: float, omega: float, A: float, pe
     for attempt in range(SINE_RESTARTS + 1):
         guard = attempt < SINE_RESTARTS and _restart_room(sess, omega, A, n_total, v0)
         try:
-            return await _one_sine(sess, baseline, omega, A, periods, v0, guard)
+            return await _one_sine(sess, baseline, omega, A, periods, v0, guard,
+                                   sess.spec.test_gain if gain is None else gain)
         except _LateTransient as late:
             name = f"sine_late{attempt + 1}"
             sess.traces[name] = given_up = sess.traces.pop("sine")  # kept in the records
@@ -96,8 +99,8 @@ async def sine_test(sess: CycleLoop, baseline: float, omega: float, A: float, pe
 
 
 async def _one_sine(sess: CycleLoop, baseline: float, omega: float, A: float, periods: int, v0: float,
-                    guard: bool) -> Trace:
-    C, omega_d = sess.spec.test_gain, omega * sess.ts
+                    guard: bool, C: float) -> Trace:
+    omega_d = omega * sess.ts
     n_total = int(round(periods * 2 * math.pi / omega_d))
     trace = sess.enter("sine", f"closed-loop sine: A={A:.3g} rad/s at {omega:.4g} rad/s, C={C:g}"
                        + (f", travelling at {v0:+.3g} rad/s" if v0 else ""), samples=n_total, periods=periods)
@@ -157,14 +160,85 @@ async def travel(sess: CycleLoop, baseline: float, v_from: float, v_to: float, s
     return trace
 
 
-async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine) -> Trace:
-    """The multisine frequency survey with the test controller (travelling at v0); the
-    reference fades in over the lead-in base period, which the fit leaves out."""
-    C = sess.spec.test_gain
+class SurveyUnstable(Exception):
+    """The survey's watchdog saw the test loop amplify or grow (see `SurveyWatch`): the
+    survey is given up, the test loop opened, and it may run again at a lower test gain."""
+
+
+@dataclass
+class SurveyWatch:
+    """The survey's growing-oscillation watchdog. The reference is periodic in the base
+    period N_b, so a stable loop's error is too, once the lead-in has faded in: the error's
+    change from one base period to the next, d[n] = e[n] − e[n − N_b], is only noise. It
+    trips (1) when |e| exceeds SURVEY_SOFT_SENSITIVITY × the reference's peak — a test loop
+    that amplifies the reference that much has too little margin to be measured (a stable loop
+    with Ms ≤ 2 never does) — or (2), from the second whole base period on, when the rms of d over
+    a quarter base period is above the noise floor and has grown by SURVEY_GROWTH in each of the
+    last SURVEY_GROWING quarters, or is above half the reference's peak: a mode that is
+    growing (or ringing far above the noise) is no steady state to fit."""
+
+    base: int  # samples per base period
+    peak: float  # the reference's peak, rad/s
+    noise: float  # the pre-roll's noise std, rad/s
+    _e: list[float] = field(default_factory=list)
+    _sq: float = 0.0
+    _rms: list[float] = field(default_factory=list)
+
+    def update(self, n: int, e: float) -> str | None:
+        self._e.append(e)
+        if abs(e) > SURVEY_SOFT_SENSITIVITY * self.peak:
+            return (f"the test loop amplifies the survey's reference {abs(e) / self.peak:.1f}× "
+                    f"(> {SURVEY_SOFT_SENSITIVITY:g}): too little stability margin to measure")
+        if n < 2 * self.base:
+            return None
+        d = e - self._e[n - self.base]
+        self._sq += d * d
+        quarter = max(self.base // 4, 1)
+        if (n + 1) % quarter:
+            return None
+        rms = math.sqrt(self._sq / quarter)
+        self._sq = 0.0
+        self._rms.append(rms)
+        floor = max(4.0 * math.sqrt(2.0) * self.noise, SURVEY_GROWTH_FLOOR * self.peak)
+        r = self._rms
+        if rms > 0.5 * self.peak:
+            return (f"the survey's error changes by {rms:.3g} rad/s rms from one base period to the next "
+                    "(more than half the reference's peak): the test loop is not in a steady state")
+        if len(r) > SURVEY_GROWING and rms > floor and all(
+                r[-k] > SURVEY_GROWTH * r[-k - 1] for k in range(1, SURVEY_GROWING + 1)):
+            return (f"growing oscillation in the survey: the error's period-to-period change grew "
+                    f"{r[-SURVEY_GROWING - 1]:.3g} → {rms:.3g} rad/s rms")
+        return None
+
+    def ringing(self) -> str | None:
+        """At the survey's end: why its error is not yet periodic (a ringing test loop whose
+        transient outlasts the lead-in; the fit would take it for noise), or None. The limit
+        is the noise's own (4√2σ) or SURVEY_RING_FLOOR × the reference's peak (a noise-free
+        record), the level the default noise adds anyway."""
+        if not self._rms:
+            return None
+        rms = self._rms[-1]
+        floor = max(4.0 * math.sqrt(2.0) * self.noise, SURVEY_RING_FLOOR * self.peak)
+        if rms > floor:
+            return (f"the test loop still rings at the survey's end: its error changes by {rms:.3g} rad/s rms from "
+                    f"one base period to the next (noise allows {floor:.3g})")
+        return None
+
+
+async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine,
+                     gain: float | None = None) -> tuple[Trace, str | None]:
+    """The multisine frequency survey with the test controller of gain `gain` (the spec's
+    by default; travelling at v0); the reference fades in over the lead-in base period, which
+    the fit leaves out. Raises SurveyUnstable when the watchdog (`SurveyWatch`) trips; returns
+    the trace and, when the test loop still rings at the end, why (`SurveyWatch.ringing`)."""
+    C = sess.spec.test_gain if gain is None else gain
     n_total = int(round(ms.duration / sess.ts))
     peak = float(np.sum(ms.amplitude))
-    trace = sess.enter("survey", f"frequency survey: {ms.omega.size} tones {ms.omega[0]:.3g}–{ms.omega[-1]:.3g} rad/s",
-                       samples=n_total, tones=ms.omega.size)
+    tb = np.arange(0.0, ms.base_period, sess.ts)
+    ref_peak = float(np.max(np.abs(np.sin(np.outer(tb, ms.omega) + ms.phase) @ ms.amplitude)))
+    watch = SurveyWatch(int(round(ms.base_period / sess.ts)), ref_peak, sess.noise)
+    trace = sess.enter("survey", f"frequency survey: {ms.omega.size} tones {ms.omega[0]:.3g}–{ms.omega[-1]:.3g} rad/s"
+                       f", C={C:g}", samples=n_total, tones=ms.omega.size, test_gain=C)
     for n in range(n_total):
         assert sess.state is not None
         t = n * sess.ts
@@ -175,8 +249,11 @@ async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine)
         if abs(e) > MAX_SENSITIVITY * peak:
             raise Abort(f"the test loop amplifies the reference (survey) {abs(e) / peak:.1f}× (> {MAX_SENSITIVITY:g}): "
                         f"it is unstable or nearly so at test gain {C:g}; lower --test-gain")
+        why = watch.update(n, e)
+        if why is not None:
+            raise SurveyUnstable(f"{why} at test gain {C:g}, {t:.2f} s into the survey")
         await sess.cycle(v0 + C * e, w, trace, y)
-    return trace
+    return trace, watch.ringing()
 
 
 def _running_S(trace: Trace, spp: float, omega_d: float, A: float) -> complex:
@@ -190,9 +267,9 @@ def _running_S(trace: Trace, spp: float, omega_d: float, A: float) -> complex:
     return complex(1j * z / A)
 
 
-async def post_roll(sess: CycleLoop, baseline: float) -> None:
+async def post_roll(sess: CycleLoop, baseline: float, gain: float | None = None) -> None:
     trace = sess.enter("post_roll", "test controller holding zero reference")
-    C = sess.spec.test_gain
+    C = sess.spec.test_gain if gain is None else gain
     for _ in range(int(round(sess.spec.post_roll / sess.ts))):
         assert sess.state is not None
         y = sess.measured(sess.state, baseline)

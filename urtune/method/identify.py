@@ -29,7 +29,7 @@ import numpy as np
 
 from urtune.calibration import COHERENCE_LIMIT
 from urtune.method.disturbance import fitted_columns
-from urtune.errors import IdentificationError
+from urtune.errors import IdentificationError, TransientTooLong
 from urtune.messages import complex_json
 
 __all__ = [
@@ -366,7 +366,7 @@ def _settled_window(reg: _Regressors, yy: np.ndarray, omega_d: float, amp: float
     else:
         fit = _fit(X, yy, w0, w1)
     if not settled:
-        raise IdentificationError(
+        raise TransientTooLong(
             f"the transient has not died out within the record ({N / spp:.1f} periods; no two quiet periods "
             f"before the last {min_window_periods:g}): P and dP/dω would be wrong. The test loop settles too "
             "slowly: use more periods, or a test gain that damps it better"

@@ -22,12 +22,22 @@ class Margins:
     w_gm: float | None
     w_pm: float | None
     w_ms: float
+    #: certified from a measured picture (urtune/method/certify.py): the band the crossings were
+    #: searched over (rad/s), the largest loop gain the survey cannot exclude above it and where
+    band: tuple[float, float] | None = None
+    unmeasured_gain: float | None = None
+    w_unmeasured: float | None = None
 
-    def to_dict(self) -> dict[str, float | None]:
+    def to_dict(self) -> dict[str, float | None | list[float]]:
         def f(x: float | None) -> float | None:
             return None if x is None or not math.isfinite(x) else float(x)
-        return {"gm": f(self.gm), "pm_deg": f(self.pm_deg), "ms": f(self.ms),
-                "w_gm": f(self.w_gm), "w_pm": f(self.w_pm), "w_ms": f(self.w_ms)}
+        out: dict[str, float | None | list[float]] = {
+            "gm": f(self.gm), "pm_deg": f(self.pm_deg), "ms": f(self.ms),
+            "w_gm": f(self.w_gm), "w_pm": f(self.w_pm), "w_ms": f(self.w_ms)}
+        if self.band is not None:
+            out.update(band=[float(self.band[0]), float(self.band[1])], unmeasured_gain=f(self.unmeasured_gain),
+                       w_unmeasured=f(self.w_unmeasured))
+        return out
 
 
 def loop_margins(omega: np.ndarray, L: np.ndarray) -> Margins:

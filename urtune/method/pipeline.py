@@ -15,7 +15,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from urtune.calibration import (BOUND_DRIFT, BOUND_FLOOR_DP, BOUND_FLOOR_P, BOUND_GAP_DP, BOUND_GAP_P, BOUND_NOISE_SIGMAS,
+from urtune.calibration import (HIGH_TONE_ACCELERATION, BOUND_DRIFT, BOUND_FLOOR_DP, BOUND_FLOOR_P, BOUND_GAP_DP, BOUND_GAP_P, BOUND_NOISE_SIGMAS,
                                 SURVEY_PEAK)
 from urtune.errors import DesignError, IdentificationError
 from urtune.method.disturbance import command_deviation
@@ -94,9 +94,14 @@ class SurveyTest:
                    command_deviation(u, lag))
 
 
-def survey_multisine(spec: TuneSpec, ts: float) -> Multisine:
-    """The survey's multisine for the spec (its peak scaled down with a smaller amplitude)."""
-    return plan_multisine(ts, SURVEY_PEAK * min(spec.amplitude / 0.1, 1.0))
+def survey_multisine(spec: TuneSpec, ts: float, gain: float | None = None) -> Multisine:
+    """The survey's multisine for the spec (its peak scaled down with a smaller amplitude);
+    run at a test gain below the spec's (`gain`, after the survey's watchdog tripped), the
+    reference is scaled up by as much, so the command C·w — what the limits hold and what
+    lifts the tones above the noise — stays as planned."""
+    scale = min(spec.amplitude / 0.1, 1.0) * (spec.test_gain / gain if gain is not None and 0 < gain < spec.test_gain
+                                              else 1.0)
+    return plan_multisine(ts, SURVEY_PEAK * scale, high_acceleration=HIGH_TONE_ACCELERATION * scale)
 
 
 def fit_survey(survey: SurveyTest) -> FrequencyPicture:
@@ -267,23 +272,25 @@ def combine_slope(fp: FrequencyPoint, picture: FrequencyPicture) -> FrequencyPoi
 def error_bound(fp: FrequencyPoint, picture: FrequencyPicture | None, pose_drift: float = 0.0
                 ) -> tuple[dict[str, float], float | None]:
     """Relative bounds on P and dP/dω meant to cover bias and noise (≥ 90 %): a noise term
-    (2.5 standard errors), half (P) or a quarter (dP/dω) of the disagreement between the two
-    independent measurements of the point (the sine test and the survey's coarser
-    interpolation; the coefficients are urtune.calibration's BOUND_*), twice the change of S between
-    the sine's start (where the slope is measured) and where P is reported (the start pose),
-    and a floor for what none of them sees. Also returns the disagreement on P (None
-    without a survey)."""
+    (2.5 standard errors), the whole disagreement between the two independent measurements
+    of the point (the sine test and the survey) — the bound reaches the other estimate, so
+    whichever of the two is right, it is covered: |x − x_other|/|x_other|, for dP/dω the
+    larger over the transient's and the survey's slope when they were combined — twice the
+    change of S between the sine's start (where the slope is measured) and where P is reported
+    (the start pose), and a floor for what none of them sees (the coefficients are
+    urtune.calibration's BOUND_*). Also returns the disagreement on P, relative to the sine's
+    (None without a survey)."""
     P, dP = complex(fp.P), complex(fp.dP)
     noise_P = BOUND_NOISE_SIGMAS * fp.se_P / abs(P)
     noise_dP = BOUND_NOISE_SIGMAS * fp.se_dP / abs(dP)
     gap_P = gap_dP = 0.0
     disagreement = None
     if picture is not None:
-        Ps, dPs = picture.response(fp.omega)
-        gap_P = abs(complex(Ps) - P) / abs(P)
-        ref = complex(fp.dP_transient) if fp.dP_transient is not None else dP
-        gap_dP = abs(complex(dPs) - ref) / abs(dP)
-        disagreement = gap_P
+        Ps, dPs = (complex(x) for x in picture.response(fp.omega))
+        gap_P = abs(Ps - P) / abs(Ps)
+        others = [dPs] + ([complex(fp.dP_transient)] if fp.dP_transient is not None else [])
+        gap_dP = max(abs(dP - o) / abs(o) for o in others if o != 0) if any(o != 0 for o in others) else 0.0
+        disagreement = abs(Ps - P) / abs(P)
     return ({"P_rel": float(noise_P + BOUND_GAP_P * gap_P + BOUND_FLOOR_P),
              "dP_rel": float(noise_dP + BOUND_GAP_DP * gap_dP + BOUND_DRIFT * pose_drift + BOUND_FLOOR_DP),
              "noise_P_rel": float(noise_P), "noise_dP_rel": float(noise_dP), "pose_drift_rel": float(pose_drift),

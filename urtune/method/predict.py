@@ -14,7 +14,7 @@ import numpy as np
 from urtune.calibration import (AUTO_MS_FACTOR, SURPLUS, TIE, WEIGHT_IAE_RATIO, WEIGHT_OVERSHOOT_ABOVE,
                                 WEIGHT_OVERSHOOT_FLOOR, WEIGHT_OVERSHOOT_MARGIN)
 from urtune.errors import DesignError
-from urtune.method.margins import Margins, loop_margins
+from urtune.method.margins import Margins
 from urtune.method.pid import pid_response
 from urtune.method.survey import FrequencyPicture
 from urtune.method.steps import step_metrics
@@ -23,17 +23,12 @@ __all__ = ["predicted_margins", "predict_steps", "simulate_steps", "choose_setpo
            "choose_omega", "OmegaChoice"]
 
 
-def _grid(ts: float, band_top: float) -> np.ndarray:
-    top = min(0.98 * math.pi / ts, 2.0 * band_top)
-    return np.logspace(math.log10(0.3), math.log10(top), 900)
-
-
 def predicted_margins(picture: FrequencyPicture, kp: float, ti: float, td: float, ts: float, n_filter: float) -> Margins:
-    """GM, PM and Ms of the loop L = P·C with P the measured picture and C the discrete PID."""
-    w = _grid(ts, picture.band[1])
-    P, _ = picture.response(w)
-    C, _ = pid_response(kp, ti, td, w, period=ts, n_filter=n_filter)
-    return loop_margins(w, P * C)
+    """GM, PM and Ms of the loop L = P·C with P the measured picture and C the discrete PID,
+    certified over the measured band (`urtune.method.certify`: above it, a bound on |L|)."""
+    from urtune.method.certify import certified_margins
+
+    return certified_margins(picture, kp, ti, td, ts, n_filter)
 
 
 def setpoint_path(kp: float, ti: float, td: float, omega: np.ndarray, ts: float, n_filter: float,

@@ -16,11 +16,12 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from urtune.calibration import MAX_TONE_NOISE, ROLL_OFF, SURVEY_BASE_PERIOD, SURVEY_PERIODS
+from urtune.calibration import (HIGH_TONE_ACCELERATION, HIGH_TONE_TOP, MAX_TONE_NOISE, ROLL_OFF, SURVEY_BASE_PERIOD,
+                                SURVEY_PERIODS, TEST_MS_LIMIT, TEST_MS_TARGET)
 from urtune.method.disturbance import fitted_columns
 from urtune.errors import IdentificationError
 
-__all__ = ["Multisine", "FrequencyPicture", "plan_multisine", "fit_multisine"]
+__all__ = ["Multisine", "Tones", "FrequencyPicture", "plan_multisine", "fit_multisine", "sine_test_gain"]
 
 
 @dataclass(frozen=True)
@@ -48,12 +49,19 @@ class Multisine:
 
 #: Harmonics of the base frequency used as tones: near log-spaced, 1…16 (12.6–201 rad/s at T_b = 0.5 s).
 HARMONICS = (1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16)
+#: Harmonics above the main set, up to HIGH_TONE_TOP·π/Ts: they measure where a PID's rising
+#: high-frequency gain could bring |C·P| back near 1 (a resonance above the design band), so
+#: the margins are certified over a band that was measured (urtune/method/certify.py).
+HIGH_HARMONICS = (16, 20, 25, 32, 40, 50, 64, 80, 100)
 
 
 def plan_multisine(period: float, peak: float, *, base_period: float = SURVEY_BASE_PERIOD, periods: int = SURVEY_PERIODS,
-                   max_fraction_of_nyquist: float = 0.5) -> Multisine:
+                   max_fraction_of_nyquist: float = 0.5, high_acceleration: float = HIGH_TONE_ACCELERATION) -> Multisine:
     """Tones up to `max_fraction_of_nyquist`·π/Ts, amplitudes ∝ √harmonic, scaled so that
-    the reference's peak is `peak` (rad/s)."""
+    the reference's peak is `peak` (rad/s); then the high tones (`HIGH_HARMONICS` above them,
+    up to HIGH_TONE_TOP·π/Ts), a Schroeder set of their own added on top (the main tones stay
+    as they were), sharing the reference acceleration Σ a·ω = `high_acceleration` rad/s²
+    equally (0: none) — the joint barely moves at those frequencies, the command does."""
     w0 = 2 * math.pi / base_period
     wmax = max_fraction_of_nyquist * math.pi / period
     k = np.array([h for h in HARMONICS if h * w0 <= wmax], dtype=float)
@@ -68,9 +76,43 @@ def plan_multisine(period: float, peak: float, *, base_period: float = SURVEY_BA
     weight = np.sqrt(k / k[0])
     shape = (weight * np.sin(np.outer(t, omega) + phase)).sum(axis=1)
     amp = weight * (peak / float(np.max(np.abs(shape))))
+    top = HIGH_TONE_TOP * math.pi / period
+    kh = np.array([h for h in HIGH_HARMONICS if h > k[-1] and h * w0 <= top * (1 + 1e-9)], dtype=float)
+    if high_acceleration > 0 and kh.size:
+        m = kh.size
+        omega = np.concatenate([omega, kh * w0])
+        amp = np.concatenate([amp, high_acceleration / m / (kh * w0)])
+        phase = np.concatenate([phase, -math.pi * np.arange(m) * (np.arange(m) + 1) / m])
     return Multisine(omega, amp, phase, base_period, periods)
 
 
+
+
+@dataclass(frozen=True)
+class Tones:
+    """P at every tone of the survey with its standard error: what was measured, noisy or not."""
+
+    omega: np.ndarray
+    P: np.ndarray
+    se_P: np.ndarray
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"omega": self.omega.tolist(), "P_re": self.P.real.tolist(), "P_im": self.P.imag.tolist(),
+                "se_P": self.se_P.tolist()}
+
+    @classmethod
+    def from_record(cls, rec: Any) -> "Tones | None":
+        if hasattr(rec, "model_dump"):
+            rec = rec.model_dump()
+        if not isinstance(rec, Mapping):
+            return None
+        try:
+            w = np.asarray(rec["omega"], dtype=float)
+            P = np.asarray(rec["P_re"], dtype=float) + 1j * np.asarray(rec["P_im"], dtype=float)
+            se = np.asarray(rec["se_P"], dtype=float)
+        except (KeyError, TypeError, ValueError):
+            return None
+        return cls(w, P, se) if w.size and w.size == P.size == se.size else None
 
 
 @dataclass(frozen=True)
@@ -82,6 +124,9 @@ class FrequencyPicture:
     P: np.ndarray
     se_P: np.ndarray  # rms |error| of each P_i
     dc_gain: float
+    #: every tone the survey measured (also those too noisy for the interpolation): the band
+    #: the margins are certified over (None: a picture recorded before the high tones)
+    tones: "Tones | None" = None
 
     def __post_init__(self) -> None:
         from scipy.interpolate import CubicSpline
@@ -108,7 +153,7 @@ class FrequencyPicture:
             se = np.asarray(pic["se_P"], dtype=float)
             if w.size < 2 or not (w.size == P.size == se.size) or not np.all(np.isfinite(P)) or np.any(P == 0):
                 return None
-            return cls(w, P, se, float(pic["dc_gain"]))
+            return cls(w, P, se, float(pic["dc_gain"]), Tones.from_record(pic.get("tones")))
         except (KeyError, TypeError, ValueError):
             return None
 
@@ -155,8 +200,42 @@ class FrequencyPicture:
         return float(math.hypot(noise, loo))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"omega": self.omega.tolist(), "P_re": self.P.real.tolist(), "P_im": self.P.imag.tolist(),
-                "se_P": self.se_P.tolist(), "dc_gain": self.dc_gain}
+        out = {"omega": self.omega.tolist(), "P_re": self.P.real.tolist(), "P_im": self.P.imag.tolist(),
+               "se_P": self.se_P.tolist(), "dc_gain": self.dc_gain}
+        if self.tones is not None:
+            out["tones"] = self.tones.to_dict()
+        return out
+
+
+def sine_test_gain(picture: FrequencyPicture, gain: float) -> tuple[float, str]:
+    """The test gain for the sine from the survey run at `gain`: `gain` itself when the test
+    loop's sensitivity at the survey's well-measured tones, max|1/(1 + C·P_i)|, is within
+    TEST_MS_LIMIT; else the largest gain (a geometric scan down to gain/50) that keeps it
+    within TEST_MS_TARGET — a lightly damped mode makes |S| peak there — and why."""
+    tones = picture.tones
+    if tones is not None:
+        good = tones.se_P <= MAX_TONE_NOISE * np.abs(tones.P)
+        w, P = tones.omega[good], tones.P[good]
+    else:
+        w, P = picture.omega, picture.P
+    if P.size == 0:
+        return gain, "the survey's gain (no tone to check the test loop on)"
+
+    def ms(c: float) -> tuple[float, float]:
+        S = np.abs(1.0 / (1.0 + c * P))
+        k = int(np.argmax(S))
+        return float(S[k]), float(w[k])
+
+    s0, w0 = ms(gain)
+    if s0 <= TEST_MS_LIMIT:
+        return gain, f"the survey's gain: the test loop's |S| peaks at {s0:.2f} on the survey's tones"
+    for c in gain * np.geomspace(1.0, 0.02, 60)[1:]:
+        s1, _ = ms(float(c))
+        if s1 <= TEST_MS_TARGET:
+            return float(c), (f"lowered from {gain:g}: the test loop's |S| reached {s0:.2f} at {w0:.3g} rad/s on the "
+                              f"survey's tones (a lightly damped mode); at {c:.3g} it is {s1:.2f}")
+    return float(gain * 0.02), (f"lowered from {gain:g} to {gain * 0.02:.3g}: the test loop's |S| reached {s0:.2f} at "
+                                f"{w0:.3g} rad/s and stays above {TEST_MS_TARGET:g} at every lower gain scanned")
 
 
 def fit_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: float, y_dc: float, ms: Multisine,
@@ -177,11 +256,11 @@ def fit_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: float, y_dc
     arg = np.outer(tt, ms.omega)
     tau = (tt - tt[0]) / max(tt[-1] - tt[0], 1e-12)
     X = np.column_stack([np.sin(arg), np.cos(arg), np.ones_like(tt), tau])
+    period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
     if disturbance is not None:
         dv = np.asarray(disturbance, dtype=float)
         if dv.size != t.size or not np.all(np.isfinite(dv)):
             raise IdentificationError(f"survey: disturbance: expected one finite value per sample ({t.size})")
-        period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
         found = fitted_columns(dv, period, X, ee, keep) if period > 0 else None
         if found is not None:
             X = np.column_stack([X, found[0][keep]])
@@ -202,9 +281,11 @@ def fit_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: float, y_dc
     dc = y_dc / u_dc if u_dc else float(np.abs(P[0]))
     if not (math.isfinite(dc) and dc > 0):
         dc = float(np.abs(P[0]))
-    # tones lost in noise (the high ones of a low-pass plant) are left out of the picture
-    keep = se_P <= MAX_TONE_NOISE * np.abs(P)
+    # tones lost in noise (the high ones of a low-pass plant) are left out of the picture; the
+    # high tones (above the main set, HARMONICS) are certified tone by tone, not interpolated
+    main = ms.omega <= HARMONICS[-1] * 2 * math.pi / ms.base_period * (1 + 1e-9)
+    keep = (se_P <= MAX_TONE_NOISE * np.abs(P)) & main
     if int(np.sum(keep)) < 3:
         raise IdentificationError(f"survey: only {int(np.sum(keep))} tones above the noise (|P| too small or the noise "
                                   "too high); raise --amplitude")
-    return FrequencyPicture(ms.omega[keep].copy(), P[keep], se_P[keep], float(dc))
+    return FrequencyPicture(ms.omega[keep].copy(), P[keep], se_P[keep], float(dc), Tones(ms.omega.copy(), P, se_P))

@@ -15,7 +15,8 @@ from typing import Any
 __all__ = ["check_record", "judge", "beats_default"]
 
 from urtune.calibration import (BEATS_OVERSHOOT, MARGIN_TOLERANCE, MAX_DP_BOUND, MAX_IAE_RATIO, MAX_P_BOUND,
-                                MAX_SLOPE_MISMATCH_DEG, MAX_SURVEY_DISAGREEMENT, OVERSHOOT_ALLOWANCE, VERDICT_MS_FACTOR)
+                                MAX_SLOPE_MISMATCH_DEG, MAX_SURVEY_DISAGREEMENT, OVERSHOOT_ALLOWANCE, RESONANCE_PEAK,
+                                VERDICT_MS_FACTOR)
 
 
 def check_record(value: float | None, limit: float, passed: bool, what: str) -> dict[str, Any]:
@@ -38,11 +39,20 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
         gm, pm, ms = predicted.get("gm"), predicted.get("pm_deg"), predicted.get("ms")
         gm_v = math.inf if gm is None else gm
         pm_v = math.inf if pm is None else pm
-        checks["predicted_gm"] = check_record(gm, gm_lim, gm_v >= gm_lim, "gain margin predicted from the measured picture")
-        checks["predicted_pm"] = check_record(pm, pm_lim, pm_v >= pm_lim, "phase margin predicted from the measured picture, °")
+        band = predicted.get("band")
+        over = f" over the measured band {band[0]:.3g}–{band[1]:.3g} rad/s" if band else " from the measured picture"
+        checks["predicted_gm"] = check_record(gm, gm_lim, gm_v >= gm_lim, "gain margin: phase crossings" + over
+                                              + (", and 1/max|L| the survey cannot exclude above it" if band else ""))
+        checks["predicted_pm"] = check_record(pm, pm_lim, pm_v >= pm_lim, "phase margin" + over + ", °")
         ms_lim = VERDICT_MS_FACTOR * _circle_ms(spec.gm, spec.pm)
-        checks["predicted_ms"] = check_record(ms, ms_lim, ms is not None and ms <= ms_lim,
-                                       "peak sensitivity predicted from the measured picture")
+        checks["predicted_ms"] = check_record(ms, ms_lim, ms is not None and ms <= ms_lim, "peak sensitivity" + over)
+        if band:
+            g = predicted.get("unmeasured_gain") or 0.0
+            g_lim = 1.0 / gm_lim
+            checks["unmeasured_gain"] = check_record(
+                g, g_lim, g <= g_lim,
+                f"largest |L| above {band[1]:.3g} rad/s up to Nyquist the survey cannot exclude (its high tones; "
+                f"beyond them |P| assumed to fall as 1/ω, a hidden resonance at most ×{RESONANCE_PEAK:g})")
     mismatch = design.get("slope_mismatch_deg")
     if mismatch is not None:
         checks["slope_mismatch"] = check_record(abs(mismatch), MAX_SLOPE_MISMATCH_DEG, abs(mismatch) <= MAX_SLOPE_MISMATCH_DEG,
@@ -100,6 +110,8 @@ _ADVICE = {
     "predicted_gm": "the loop is closer to instability than asked: try omega auto, a lower omega, or a larger --gm",
     "predicted_pm": "too little phase margin: try omega auto or a lower omega",
     "predicted_ms": "the loop amplifies disturbances too much: try a lower omega",
+    "unmeasured_gain": ("the loop's gain above the measured band leaves no room for a resonance the survey "
+                        "cannot see: a lower --omega (a lower Kp) or a smaller derivative filter n_filter"),
     "slope_mismatch": "no exact tangency: move omega",
     "P_error_bound": "the identification is not accurate enough: a larger --amplitude or --offset, or more periods",
     "dP_error_bound": "the slope estimate is not accurate enough: more --periods, a larger --amplitude or --offset",

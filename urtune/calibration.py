@@ -13,13 +13,13 @@ import math
 
 __all__ = [
     "MARGIN_TOLERANCE", "VERDICT_MS_FACTOR", "MAX_SLOPE_MISMATCH_DEG", "MAX_P_BOUND", "MAX_DP_BOUND",
-    "MAX_SURVEY_DISAGREEMENT", "MAX_IAE_RATIO", "OVERSHOOT_ALLOWANCE", "BEATS_OVERSHOOT",
+    "MAX_SURVEY_DISAGREEMENT", "MIN_PM_ERROR", "MAX_IAE_RATIO", "OVERSHOOT_ALLOWANCE", "BEATS_OVERSHOOT",
     "TIE", "WEIGHT_OVERSHOOT_MARGIN", "WEIGHT_OVERSHOOT_FLOOR", "WEIGHT_IAE_RATIO", "WEIGHT_OVERSHOOT_ABOVE",
     "SURPLUS", "AUTO_MS_FACTOR",
     "SURVEY_BASE_PERIOD", "SURVEY_PERIODS", "SURVEY_SECONDS", "AUTO_OMEGA_MIN", "MAX_TONE_NOISE", "ROLL_OFF",
-    "SURVEY_PEAK", "RESONANCE_PEAK", "ENVELOPE_ROLL_OFF", "TONE_BOUND_SIGMAS", "HIGH_TONE_TOP", "HIGH_TONE_ACCELERATION", "BOUND_NOISE_SIGMAS", "BOUND_GAP_P", "BOUND_GAP_DP", "BOUND_DRIFT", "BOUND_FLOOR_P", "BOUND_FLOOR_DP",
+    "SURVEY_PEAK", "RESONANCE_PEAK", "ENVELOPE_ROLL_OFF", "TONE_BOUND_SIGMAS", "HIGH_TONE_TOP", "HIGH_TONE_ACCELERATION", "BOUND_NOISE_SIGMAS", "BOUND_GAP_P", "BOUND_GAP_DP", "BOUND_DRIFT", "BOUND_FLOOR_P", "BOUND_FLOOR_DP", "UNCERTAINTY_SIGMAS",
     "COHERENCE_LIMIT", "MAX_SENSITIVITY", "SURVEY_SOFT_SENSITIVITY", "SURVEY_GROWTH", "SURVEY_GROWING",
-    "SURVEY_GROWTH_FLOOR", "SURVEY_RING_FLOOR", "SURVEY_GAIN_STEP", "SURVEY_RETRIES", "TEST_MS_LIMIT", "TEST_MS_TARGET",
+    "SURVEY_GROWTH_FLOOR", "SURVEY_RING_FLOOR", "SURVEY_GAIN_STEP", "SURVEY_MAX_SCALE", "SURVEY_MAX_MOTION", "SURVEY_RETRIES", "TEST_MS_LIMIT", "TEST_MS_TARGET", "NOISE_REF", "NOISE_GAIN_MAX",
 ]
 
 # -- the verdict (urtune/method/verdict.py) ------------------------------------------------
@@ -43,6 +43,10 @@ MAX_SLOPE_MISMATCH_DEG = 1.0
 #: "accepted designs" and the by-rate acceptance row.
 MAX_P_BOUND = 0.2
 MAX_DP_BOUND = 2.0
+#: A predicted PM's own error is at least this, degrees (issue 21: predicted PM −4.2° to +4.2°
+#: off the truth on 103 designs); a check within its error of the limit is `uncertain`.
+#: Figures: none (the decision is reported beside the check; acceptance is unchanged).
+MIN_PM_ERROR = 2.0
 #: The sine test and the survey must agree on P(jω̄) this well (relative): the picture the
 #: margins are predicted from is then within a few degrees of the truth (measured ±5° on the
 #: grid). Figures: "accepted designs", "accepted with true PM < 40.5°".
@@ -148,6 +152,13 @@ BOUND_DRIFT = 2.0
 BOUND_FLOOR_P = 0.01
 BOUND_FLOOR_DP = 0.03
 
+#: The reported spread of Kp, Ti, Td (`pid.uncertainty`) perturbs P and dP/dω by their error
+#: bounds taken as this many standard errors (a bound covers ≥ 90 %: 1.645σ one-sided; 2 keeps
+#: it a little wide), or by the noise's standard errors when larger — the run-to-run spread
+#: comes from the bias and the disagreement the bounds hold, not only from the noise (issue 21
+#: item 4). Figures: the seeds family ("Kp within the reported uncertainty").
+UNCERTAINTY_SIGMAS = 2.0
+
 # -- the single-sine test (urtune/method/identify.py, urtune/engine/motion.py) ---------------
 
 #: A block's projection on e^{−jΩn}, in units of its noise-only scale, above which the
@@ -168,11 +179,22 @@ SURVEY_GROWTH = 1.15
 SURVEY_GROWING = 3
 SURVEY_GROWTH_FLOOR = 0.02
 SURVEY_GAIN_STEP = 2.0
+#: A survey run again at a lower gain has its reference scaled up by as much, at most this
+#: (the command C·w stays near as planned; the cap keeps a resonant joint's |T|·w bounded),
+#: and the watchdog gives it up when the joint's velocity exceeds SURVEY_MAX_MOTION of its limit.
+SURVEY_MAX_SCALE = 2.0
+SURVEY_MAX_MOTION = 0.6
 #: At the survey's end, a period-to-period change of its error above the noise (4√2σ) and
 #: SURVEY_RING_FLOOR × the peak means the test loop still rings: at rest the survey runs again
 #: at a lower gain. Figures: the light-damping family (noise-free rows).
 SURVEY_RING_FLOOR = 0.01
 SURVEY_RETRIES = 3
+#: Above NOISE_REF rad/s of pre-roll noise (and when the spec does not set the gain) the test
+#: gain is raised as σ/NOISE_REF, at most NOISE_GAIN_MAX× and never past what the spec's limits
+#: allow the test command (urtune/method/pipeline.py noise_test_gain), so the tones' command
+#: stands above the noise. Figures: the noise family; none on the default grid (σ ≈ 1e-3).
+NOISE_REF = 1.5e-3
+NOISE_GAIN_MAX = 3.0
 #: The sine's test gain is lowered from the survey's when the test loop's sensitivity at the
 #: survey's tones, max|1/(1 + C·P_i)|, exceeds TEST_MS_LIMIT: to the largest gain that keeps it
 #: within TEST_MS_TARGET (lightly damped modes lower it; `test_gain.reason` says so). Figures:

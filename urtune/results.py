@@ -299,10 +299,14 @@ class PidResult(Section):
 class Check(Section):
     """One named verdict check: the measured value, its limit, whether it passed, in words."""
 
+    OPTIONAL = frozenset({"uncertainty", "decision"})
+
     value: float | None = Field(description="the measured value (null: not finite or not available)")
     limit: float = Field(description="the limit it is held to")
     passed: bool = Field(description="whether the check passed")
     what: str = Field(description="what is checked, in words (with units)")
+    uncertainty: float | None = _opt("a predicted margin's own error, in its unit (from the picture's error)")
+    decision: str | None = _opt("a predicted margin: 'clear' (farther from its limit than its error) or 'uncertain'")
 
 
 class Verdict(Section):

@@ -163,3 +163,42 @@ def test_the_bound_reaches_the_other_estimate_whichever_is_right():
     fp2 = FrequencyPoint(omega=20.0, P=1.1 + 0.0j, dP=dPt, se_P=1e-3, se_dP=1e-4, dP_transient=dPt)
     b2, _ = error_bound(fp2, Pic())
     assert b2["P_rel"] >= abs(1.1 - 1.0) / 1.0
+
+
+def test_a_margin_within_its_own_error_of_the_limit_is_uncertain_not_clear():
+    # issue 21 item 6: predicted PM 39–42.7° against true 43–46°; the error is part of the check
+    spec = TuneSpec()
+    design = {"kp": 1.0, "ti": 0.1, "td": 0.01, "slope_mismatch_deg": 0.0}
+    bound = {"P_rel": 0.04, "dP_rel": 0.1}
+
+    def verdict(pm):
+        pred = {"gm": 5.0, "pm_deg": pm, "ms": 1.5, "band": [12.6, 201.0], "unmeasured_gain": 0.1}
+        return judge(spec=spec, design=design, predicted=pred, bound=bound, survey_disagreement=0.05,
+                     validation=None)
+
+    near = verdict(41.5)  # 1.25° under the 42.75° limit; its error asin(0.05) = 2.9°
+    c = near["checks"]["predicted_pm"]
+    assert not c["passed"] and c["decision"] == "uncertain" and c["uncertainty"] == pytest.approx(2.866, abs=0.01)
+    assert "uncertain — " in near["reasons"][0] and "measure again" in near["reasons"][0]
+    # and ω̄ was automatic: the advice no longer says to try omega auto
+    assert "try omega auto" not in near["reasons"][0]
+    far = verdict(35.0)
+    assert far["checks"]["predicted_pm"]["decision"] == "clear" and "uncertain" not in far["reasons"][0]
+    assert verdict(50.0)["checks"]["predicted_pm"]["decision"] == "clear"
+
+
+def test_the_test_gain_rises_with_the_noise_within_the_specs_limits():
+    from urtune.method.pipeline import noise_test_gain
+
+    spec = TuneSpec()
+    C, why = noise_test_gain(spec, 1e-3, 0.5, 20.0, TS, 0.04)
+    assert C == spec.test_gain  # the default noise: the spec's
+    C, why = noise_test_gain(spec, 3e-3, 0.5, 20.0, TS, 0.04)
+    assert spec.test_gain < C <= 1.0 + 1e-12 and "raised" in why
+    # never past the spec's own test-command limits (C·A·2·ω̄max ≤ the acceleration limit)
+    C, _ = noise_test_gain(spec, 1e-2, 0.5, 20.0, TS, 0.04)
+    assert C * spec.amplitude * 2 * spec.omega_bound(TS) <= 20.0 + 1e-9
+    assert C * spec.amplitude * 2 <= 0.5 - 0.04 + 1e-12
+    # a gain the user set is theirs
+    C, _ = noise_test_gain(TuneSpec(test_gain=0.3), 1e-2, 0.5, 20.0, TS, 0.04)
+    assert C == 0.3

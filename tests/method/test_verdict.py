@@ -38,7 +38,7 @@ def test_all_good_is_accepted_and_beats_the_default():
     ({"predicted": {**GOOD_PRED, "gm": 1.7}}, "predicted_gm"),
     ({"predicted": {**GOOD_PRED, "ms": 2.8}}, "predicted_ms"),
     ({"design": {"slope_mismatch_deg": 5.0}}, "slope_mismatch"),
-    ({"bound": {"P_rel": 0.2, "dP_rel": 0.2}}, "P_error_bound"),
+    ({"bound": {"P_rel": 0.25, "dP_rel": 0.2}}, "P_error_bound"),
     ({"bound": {"P_rel": 0.03, "dP_rel": 2.4}}, "dP_error_bound"),
     ({"survey_disagreement": 0.2}, "survey_agreement"),
     ({"validation": {**GOOD_VAL, "pid": {**GOOD_VAL["pid"], "iae": 0.007}}}, "iae_vs_default"),

@@ -47,13 +47,14 @@ from urtune.method.pipeline import (
     choose_test_omega,
     design_pipeline,
     fit_survey,
+    noise_test_gain,
     survey_multisine,
 )
 from urtune.method.predict import OmegaChoice
 from urtune.method.survey import FrequencyPicture, Multisine, sine_test_gain
 from urtune.results import TuneResult
 from urtune.calibration import SURVEY_GAIN_STEP, SURVEY_RETRIES
-from urtune.errors import TransientTooLong
+from urtune.errors import IdentificationError, TransientTooLong
 from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 
 __all__ = ["tune", "validate", "TuneResult", "EventSink"]
@@ -190,9 +191,10 @@ async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
     again at a test gain SURVEY_GAIN_STEP lower — while the excursion allows, at most
     SURVEY_RETRIES times; else the tune stops with the gain to try."""
     spec = sess.spec
-    ms = survey_multisine(spec, sess.ts)
+    gain, noise_reason = noise_test_gain(spec, sess.noise, sess.limits["velocity"], sess.limits["acceleration"],
+                                         sess.ts, v0)
+    ms = survey_multisine(spec, sess.ts, gain)
     settle = await travel(sess, baseline, 0.0, v0, TRAVEL_SETTLE, "travel_out")
-    gain = spec.test_gain
     given_up: list[str] = []
     while True:
         try:
@@ -223,8 +225,15 @@ async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
         picture = fit_survey(test)
         return picture, (choose_test_omega(spec, picture, sess.ts) if spec.auto_omega else None)
 
-    picture, choice = await compute_travelling(sess, baseline, v0, -v0, fit_and_choose, "travel_back")
+    try:
+        picture, choice = await compute_travelling(sess, baseline, v0, -v0, fit_and_choose, "travel_back")
+    except IdentificationError as exc:
+        if ringing is not None:  # the cause, when the watchdog saw it: no noise the user could lower
+            raise IdentificationError(f"{exc}; {ringing} at test gain {gain:g}, the lowest tried (a lightly damped "
+                                      "mode a P test loop cannot settle within the survey)") from None
+        raise
     sine_gain, reason = sine_test_gain(picture, gain)
+    reason = f"start: {noise_reason}; sine: {reason}"
     if given_up:
         reason = f"the survey ran at {gain:g} after its watchdog tripped at higher gains; " + reason
     sess.emit("info", "test gain", survey=gain, sine=sine_gain, reason=reason)

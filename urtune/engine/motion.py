@@ -14,7 +14,7 @@ from typing import Callable, TypeVar
 import numpy as np
 
 from urtune.calibration import (MAX_SENSITIVITY, SURVEY_GROWING, SURVEY_GROWTH, SURVEY_GROWTH_FLOOR,
-                                SURVEY_RING_FLOOR, SURVEY_SOFT_SENSITIVITY)
+                                SURVEY_MAX_MOTION, SURVEY_RING_FLOOR, SURVEY_SOFT_SENSITIVITY)
 from urtune.engine.offload import compute_while_moving
 from urtune.engine.plan import RETURN_GAIN, RETURN_LONGEST, RETURN_TOL, travel_velocities
 from urtune.engine.session import Abort, CycleLoop, Trace
@@ -180,12 +180,16 @@ class SurveyWatch:
     base: int  # samples per base period
     peak: float  # the reference's peak, rad/s
     noise: float  # the pre-roll's noise std, rad/s
+    motion_limit: float = 0.0  # |y| above this trips it (0: no such check), rad/s
     _e: list[float] = field(default_factory=list)
     _sq: float = 0.0
     _rms: list[float] = field(default_factory=list)
 
-    def update(self, n: int, e: float) -> str | None:
+    def update(self, n: int, e: float, y: float = 0.0) -> str | None:
         self._e.append(e)
+        if self.motion_limit and abs(y) > self.motion_limit:
+            return (f"the joint moves {abs(y):.3g} rad/s in the survey, more than {SURVEY_MAX_MOTION:.0%} of its "
+                    "velocity limit: the test loop amplifies it (a resonance)")
         if abs(e) > SURVEY_SOFT_SENSITIVITY * self.peak:
             return (f"the test loop amplifies the survey's reference {abs(e) / self.peak:.1f}× "
                     f"(> {SURVEY_SOFT_SENSITIVITY:g}): too little stability margin to measure")
@@ -236,7 +240,8 @@ async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine,
     peak = float(np.sum(ms.amplitude))
     tb = np.arange(0.0, ms.base_period, sess.ts)
     ref_peak = float(np.max(np.abs(np.sin(np.outer(tb, ms.omega) + ms.phase) @ ms.amplitude)))
-    watch = SurveyWatch(int(round(ms.base_period / sess.ts)), ref_peak, sess.noise)
+    watch = SurveyWatch(int(round(ms.base_period / sess.ts)), ref_peak, sess.noise,
+                        SURVEY_MAX_MOTION * sess.limits["velocity"])
     trace = sess.enter("survey", f"frequency survey: {ms.omega.size} tones {ms.omega[0]:.3g}–{ms.omega[-1]:.3g} rad/s"
                        f", C={C:g}", samples=n_total, tones=ms.omega.size, test_gain=C)
     for n in range(n_total):
@@ -249,7 +254,7 @@ async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine,
         if abs(e) > MAX_SENSITIVITY * peak:
             raise Abort(f"the test loop amplifies the reference (survey) {abs(e) / peak:.1f}× (> {MAX_SENSITIVITY:g}): "
                         f"it is unstable or nearly so at test gain {C:g}; lower --test-gain")
-        why = watch.update(n, e)
+        why = watch.update(n, e, y)
         if why is not None:
             raise SurveyUnstable(f"{why} at test gain {C:g}, {t:.2f} s into the survey")
         await sess.cycle(v0 + C * e, w, trace, y)

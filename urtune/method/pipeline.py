@@ -15,7 +15,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from urtune.calibration import (HIGH_TONE_ACCELERATION, BOUND_DRIFT, BOUND_FLOOR_DP, BOUND_FLOOR_P, BOUND_GAP_DP, BOUND_GAP_P, BOUND_NOISE_SIGMAS,
+from urtune.calibration import (UNCERTAINTY_SIGMAS, HIGH_TONE_ACCELERATION, NOISE_GAIN_MAX, NOISE_REF, SURVEY_MAX_SCALE, BOUND_DRIFT, BOUND_FLOOR_DP, BOUND_FLOOR_P, BOUND_GAP_DP, BOUND_GAP_P, BOUND_NOISE_SIGMAS,
                                 SURVEY_PEAK)
 from urtune.errors import DesignError, IdentificationError
 from urtune.method.disturbance import command_deviation
@@ -28,7 +28,7 @@ from urtune.method.verdict import judge
 from urtune.spec import TuneSpec
 
 __all__ = ["SineTest", "SurveyTest", "StepLimits", "DesignOutcome", "identify_sine", "design_from_point",
-           "design_pipeline", "survey_multisine", "fit_survey", "choose_test_omega", "combine_slope", "error_bound",
+           "design_pipeline", "survey_multisine", "noise_test_gain", "fit_survey", "choose_test_omega", "combine_slope", "error_bound",
            "kc_options"]
 
 #: The step size the setpoint weights are chosen for when the spec runs no validation step, rad/s.
@@ -97,11 +97,34 @@ class SurveyTest:
 def survey_multisine(spec: TuneSpec, ts: float, gain: float | None = None) -> Multisine:
     """The survey's multisine for the spec (its peak scaled down with a smaller amplitude);
     run at a test gain below the spec's (`gain`, after the survey's watchdog tripped), the
-    reference is scaled up by as much, so the command C·w — what the limits hold and what
-    lifts the tones above the noise — stays as planned."""
-    scale = min(spec.amplitude / 0.1, 1.0) * (spec.test_gain / gain if gain is not None and 0 < gain < spec.test_gain
-                                              else 1.0)
-    return plan_multisine(ts, SURVEY_PEAK * scale, high_acceleration=HIGH_TONE_ACCELERATION * scale)
+    reference is scaled up by as much, at most SURVEY_MAX_SCALE, so the command C·w — what the
+    limits hold and what lifts the tones above the noise — stays near what was planned (the
+    cap: a resonant joint moves |T|·w, and |T| peaks where the watchdog tripped)."""
+    lowered = min(spec.test_gain / gain, SURVEY_MAX_SCALE) if gain is not None and 0 < gain < spec.test_gain else 1.0
+    # raised for the noise (`noise_test_gain`): the high tones' command acceleration stays as planned
+    high = spec.test_gain / gain if gain is not None and gain > spec.test_gain else 1.0
+    scale = min(spec.amplitude / 0.1, 1.0) * lowered
+    return plan_multisine(ts, SURVEY_PEAK * scale, high_acceleration=HIGH_TONE_ACCELERATION * scale * high)
+
+
+def noise_test_gain(spec: TuneSpec, noise: float, velocity_limit: float, acceleration_limit: float, period: float,
+                    v0: float) -> tuple[float, str]:
+    """The test gain for the noise the pre-roll measured: the spec's, unless the noise σ is
+    above NOISE_REF and the spec did not set the gain — then raised as σ/NOISE_REF (at most
+    NOISE_GAIN_MAX×) so the tones' command C·w stands above the noise, never past what the
+    spec's own limits allow the test command (C·A·2 within the velocity limit, C·A·2·ω̄_max
+    within the acceleration limit, as `TuneSpec.check_against` holds it). The watchdog still
+    guards the test loop's stability."""
+    C = spec.test_gain
+    if "test_gain" in spec.model_fields_set or not noise > NOISE_REF:
+        return C, f"the spec's ({C:g})"
+    w = spec.omega_bound(period)
+    cap = min((velocity_limit - abs(v0)) / (2 * spec.amplitude), acceleration_limit / (2 * spec.amplitude * w))
+    raised = min(C * noise / NOISE_REF, C * NOISE_GAIN_MAX, cap)
+    if raised <= C:
+        return C, f"the spec's ({C:g}): the limits allow no higher for the measured noise {noise:.2g} rad/s"
+    return float(raised), (f"raised from {C:g} to {raised:.3g} for the pre-roll's noise {noise:.2g} rad/s "
+                           f"(above {NOISE_REF:g}; the limits allow at most {cap:.3g})")
 
 
 def fit_survey(survey: SurveyTest) -> FrequencyPicture:
@@ -206,7 +229,11 @@ def design_from_point(spec: TuneSpec, fp: FrequencyPoint, ts: float, picture: Fr
     kwargs = kc_options(spec)
     try:
         design = kc_design(fp.P, fp.dP, fp.omega, period=ts if spec.discrete_design else None, **kwargs)
-        spread = design_uncertainty(fp.P, fp.dP, fp.omega, fp.se_P, fp.se_dP, **kwargs)
+        # the PID's spread from the error bounds (bias and disagreement, not only the noise):
+        # each bound, meant to cover ≥ 90 %, taken as UNCERTAINTY_SIGMAS standard errors
+        se_P = max(fp.se_P, bound["P_rel"] * abs(fp.P) / UNCERTAINTY_SIGMAS)
+        se_dP = max(fp.se_dP, bound["dP_rel"] * abs(fp.dP) / UNCERTAINTY_SIGMAS)
+        spread = design_uncertainty(fp.P, fp.dP, fp.omega, se_P, se_dP, **kwargs)
     except DesignError as exc:
         return DesignOutcome(fp, None, str(exc), bound=bound, disagreement=disagreement)
     margins = weights = None

@@ -286,6 +286,8 @@ def fit_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: float, y_dc
     main = ms.omega <= HARMONICS[-1] * 2 * math.pi / ms.base_period * (1 + 1e-9)
     keep = (se_P <= MAX_TONE_NOISE * np.abs(P)) & main
     if int(np.sum(keep)) < 3:
-        raise IdentificationError(f"survey: only {int(np.sum(keep))} tones above the noise (|P| too small or the noise "
-                                  "too high); raise --amplitude")
+        raise IdentificationError(
+            f"survey: only {int(np.sum(keep))} tones above the noise (their P has a standard error above "
+            f"{MAX_TONE_NOISE:.0%} of |P|; the fit's residual σ = {sigma:.2g} rad/s): the joint's response to the "
+            "survey is too small against that within the survey's limits, or the test loop rang through it")
     return FrequencyPicture(ms.omega[keep].copy(), P[keep], se_P[keep], float(dc), Tones(ms.omega.copy(), P, se_P))

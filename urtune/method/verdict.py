@@ -15,7 +15,7 @@ from typing import Any
 __all__ = ["check_record", "judge", "beats_default"]
 
 from urtune.calibration import (BEATS_OVERSHOOT, MARGIN_TOLERANCE, MAX_DP_BOUND, MAX_IAE_RATIO, MAX_P_BOUND,
-                                MAX_SLOPE_MISMATCH_DEG, MAX_SURVEY_DISAGREEMENT, OVERSHOOT_ALLOWANCE, RESONANCE_PEAK,
+                                MAX_SLOPE_MISMATCH_DEG, MAX_SURVEY_DISAGREEMENT, MIN_PM_ERROR, OVERSHOOT_ALLOWANCE, RESONANCE_PEAK,
                                 VERDICT_MS_FACTOR)
 
 
@@ -79,9 +79,11 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
                                   "PID step settles within the step, s")
     elif validation is not None and validation.get("skipped"):
         reasons.append(validation["skipped"])
+    if predicted is not None:
+        _with_uncertainty(checks, bound, survey_disagreement)
     for name, c in checks.items():
         if not c["passed"]:
-            reasons.append(_reason(name, c))
+            reasons.append(_reason(name, c, spec))
     accepted = not reasons
     return {"accepted": accepted, "reasons": reasons, "checks": checks, "beats_default": beats_default(validation)}
 
@@ -122,6 +124,34 @@ _ADVICE = {
 }
 
 
-def _reason(name: str, c: dict[str, Any]) -> str:
+def _with_uncertainty(checks: dict[str, dict[str, Any]], bound: dict[str, float] | None,
+                      disagreement: float | None) -> None:
+    """Each predicted margin with its own error and a decision: `clear` when the value is
+    farther from its limit than that error, else `uncertain`. The picture's error at the
+    crossover is taken as the larger of the sine/survey disagreement and the P bound, δ: the
+    PM moves by up to asin(δ) (at least MIN_PM_ERROR°, issue 21's ±4° on the grid), GM and Ms
+    by a factor (1 ± δ)."""
+    delta = max(disagreement or 0.0, (bound or {}).get("P_rel", 0.0))
+    errors = {"predicted_pm": max(MIN_PM_ERROR, math.degrees(math.asin(min(delta, 1.0)))),
+              "predicted_gm": delta, "predicted_ms": delta}
+    for name, err in errors.items():
+        c = checks.get(name)
+        if c is None or c["value"] is None:
+            continue
+        v, lim = c["value"], c["limit"]
+        margin = abs(v - lim) if name == "predicted_pm" else abs(math.log(v / lim)) if v > 0 and lim > 0 else math.inf
+        size = err if name == "predicted_pm" else math.log1p(err)
+        c["uncertainty"] = float(err if name == "predicted_pm" else err * v)
+        c["decision"] = "clear" if margin > size else "uncertain"
+
+
+def _reason(name: str, c: dict[str, Any], spec: Any = None) -> str:
     v = "-" if c["value"] is None else f"{c['value']:.3g}"
-    return f"{name} {v} (limit {c['limit']:.3g}): {_ADVICE.get(name, c['what'])}"
+    advice = _ADVICE.get(name, c["what"])
+    if name in ("predicted_gm", "predicted_pm", "predicted_ms") and getattr(spec, "auto_omega", False):
+        advice = ("the automatic ω̄ found no frequency with more margin on the measured picture: relax --gm/--pm, "
+                  "or keep the robot's own controller")
+    if c.get("decision") == "uncertain":
+        advice = (f"uncertain — within its own error (±{c['uncertainty']:.2g}) of the limit: measure again (a "
+                  "longer sine and survey narrow it); " + advice)
+    return f"{name} {v} (limit {c['limit']:.3g}): {advice}"

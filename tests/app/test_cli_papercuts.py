@@ -1,4 +1,4 @@
-"""Issue #13 part 5: the command-line papercuts — `drivers --help` and `drivers NAME`, `-V`,
+"""The command-line papercuts — `drivers --help` and `drivers NAME`, `-V`,
 values that start with '-', `--spec` keeping the pose, `status` recording nothing unless
 asked, and `--records` for a slim result."""
 

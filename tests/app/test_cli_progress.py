@@ -1,4 +1,4 @@
-"""Issue #13 part 4: progress — joint k/N and an ETA planned from the spec, phase lines that
+"""Progress — joint k/N and an ETA planned from the spec, phase lines that
 name the joint, one live line on a terminal with aborts on their own line, progress of
 remote (edge) and fleet tunes at the station, and one confirmation for a multi-joint run
 on a real robot."""

@@ -1,4 +1,4 @@
-"""Issue #13 part 1: a summary a non-specialist can read — the verdict first, the PID with
+"""A summary a non-specialist can read — the verdict first, the PID with
 units, form, Ts, N and setpoint weights, where and how it runs, then the technical details
 each with its meaning; numbers rounded to what is significant (no float noise)."""
 

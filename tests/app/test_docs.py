@@ -43,7 +43,7 @@ def test_bad_option_names_the_field():
         ns["LagDriver"](tau=-1)
 
 
-# -- the numbers the docs quote are the ones the tool prints (issue #13 part 7) -----------
+# -- the numbers the docs quote are the ones the tool prints -------------------------------
 
 import contextlib  # noqa: E402
 import io  # noqa: E402

@@ -1,4 +1,4 @@
-"""Issue #11: every bad input refused before anything moves, no silent data loss, no hangs.
+"""Every bad input refused before anything moves, no silent data loss, no hangs.
 
 One test (or a parametrized family) per class of the issue. "Nothing connected" is seen
 by a TCP probe the rtde driver (a real robot's) is pointed at; "the arm moved" by the

@@ -1,5 +1,5 @@
 """An impossible margin specification (no forbidden circle: cos PM ≤ 1/GM) is refused with
-exit 2 before any driver is made, both by `tune` and by `kc` (issue #9 point 5)."""
+exit 2 before any driver is made, both by `tune` and by `kc`."""
 
 from __future__ import annotations
 

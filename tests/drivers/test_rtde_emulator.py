@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 import time
 
 import anyio
@@ -427,7 +428,7 @@ def test_emulator_survives_random_and_mutated_client_bytes(emu):
 
     t = run(still_serving)
     assert all(round((b - a) / 0.002) == 1 for a, b in zip(t, t[1:]))
-    assert emu.error is None and emu._thread.is_alive()
+    assert emu.error is None and any(t.name == "urtune-emulator" for t in threading.enumerate())  # still ticking
 
 
 def test_engine_pause_longer_than_the_watchdog_is_reported_and_rearming_works(emu):

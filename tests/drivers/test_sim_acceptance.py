@@ -1,4 +1,4 @@
-"""Issue 3 acceptance: `tune` in the sim identifies the model's exact response; the
+"""`tune` in the sim identifies the model's exact response; the
 `response` and `sweep` commands; the CLI end to end with --json and --report."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The KC solver without silent fallbacks (issue #9 point 5): every tangency is found and
+"""The KC solver without silent fallbacks: every tangency is found and
 listed (checked against an independent brute-force 0.01° scan, tests/kc_bruteforce.py), no
 degenerate or non-tangent design is ever returned, a failure says which way to move ω̄ (checked
 against a true plant), results agree with the pre-#9 solver (tests/kc_old_solver.py) where it
@@ -260,7 +260,7 @@ def test_degenerate_rule():
 
 
 def test_the_old_pure_integrator_fallback_is_now_an_error():
-    """Issue #9: at ∠P ≈ −44° no tangency exists and the old solver returned a near-pure
+    """At ∠P ≈ −44° no tangency exists and the old solver returned a near-pure
     integrator (Kp = 6e-5, ω̄·Ti = 9e-6, 18° off tangency) as a design; now it is refused."""
     P, dP, w = 0.14368316884431118 - 0.13832560690541018j, 0.0017908864739527317 + 0.0012398278266919395j, 37.001506484864024
     o = old.kc_design(P, dP, w)

@@ -1,4 +1,4 @@
-"""The 2-DOF PID (setpoint weights b, c; issue #9 point 4, runtime): the running controller
+"""The 2-DOF PID (setpoint weights b, c, as it runs): the running controller
 against its frequency responses, a closed loop against python-control with the controller's
 transfer functions written independently from the difference equations, the default
 bit-identical to the pre-#9 PID (tests/pid_old.py), bumpless start and anti-windup with b < 1."""

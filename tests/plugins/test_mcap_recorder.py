@@ -4,6 +4,7 @@ mcap library's own reader (an independent decoder)."""
 from __future__ import annotations
 
 import json
+import threading
 from pathlib import Path
 
 import anyio
@@ -175,24 +176,31 @@ def test_writer_thread_failure_reaches_the_tap_set(tmp_path):
     assert f"the log {rec.path} holds no recorded cycle" in str(err.value)  # closed before the first chunk
     assert rec not in taps.taps  # the failing recorder is dropped
     assert "MCAP writer failed" in taps.errors[0] and "closed file" in taps.errors[0]
-    w = rec._writer
+    writers = _writer_threads()
+    assert writers, "a real-time recording writes from its own thread"
     with pytest.raises(RuntimeError, match="MCAP writer failed"):
         rec.close()  # says why, does not hang, and stops the writer thread
-    assert w._thread is not None and not w._thread.is_alive()
+    assert not any(t.is_alive() for t in writers)
+
+
+def _writer_threads() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name == "urtune-mcap-writer"]
 
 
 def test_writer_thread_only_for_real_time_drivers(tmp_path):
     fast, paced = McapRecorder(tmp_path / "v.mcap"), McapRecorder(tmp_path / "r.mcap")
     drv = LoopDriver()
     anyio.run(drv.connect)
+    before = set(_writer_threads())
     fast.open(drv.info, {})
+    assert set(_writer_threads()) == before  # a virtual-time recording writes inline
     info = drv.info
     paced.open(DriverInfo(info.name, info.joint_names, info.period, info.limits, ()), {})
-    assert fast._writer._thread is None and paced._writer._thread is not None
-    thread = paced._writer._thread
+    threads = set(_writer_threads()) - before
+    assert len(threads) == 1  # a real-time one from its own thread
     fast.close()
     paced.close()
-    assert not thread.is_alive()
+    assert not any(t.is_alive() for t in threads)
 
 
 def test_unwritable_record_path_is_a_config_error(tmp_path, capsys):

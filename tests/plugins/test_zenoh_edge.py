@@ -177,7 +177,7 @@ def test_ctrl_c_at_the_station_stops_the_run_at_the_edge(edge: Any) -> None:
         if station.poll() is None:
             station.kill()
         watch.close()
-    assert station.returncode == 130 and "interrupted" in err, err  # an interrupt exits 130 (issue #11)
+    assert station.returncode == 130 and "interrupted" in err, err  # an interrupt exits 130
     st = status(edge["session"], "e/rt")
     assert st["edge"]["running"] is None and st["lease"] is None
     assert t_done - t_int < 5.0

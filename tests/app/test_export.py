@@ -4,8 +4,6 @@ export, with the gains computed here from the result's ISA gains; names, limits,
 from __future__ import annotations
 
 import cmath
-import copy
-import functools
 import json
 import math
 from pathlib import Path
@@ -14,6 +12,7 @@ import pytest
 
 from urtune.app.cli import main
 from urtune.results import TuneResult
+from result_support import lti_result
 
 yaml = pytest.importorskip("yaml")
 
@@ -27,29 +26,13 @@ GAIN_PARAMS = {"p", "i", "d", "u_clamp_max", "u_clamp_min", "antiwindup", "i_cla
 STRATEGIES = {"back_calculation", "conditional_integration", "none"}
 
 
-@functools.cache
-def _tuned() -> dict:
-    """A real lti tune (records dropped), the complete TuneResult every test result is built from."""
-    import anyio
-
-    import urtune
-    from urtune.results import slim_result
-    from urtune_lti import LtiDriver
-
-    async def go():
-        async with LtiDriver() as d:
-            return await urtune.tune(d, urtune.TuneSpec())
-
-    return slim_result(anyio.run(go).model_dump(mode="json"), "none")
-
-
 NAMES = ["base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3"]
 
 
 def result(joint: int = 2, *, kp=1.7, ti=0.09, td=0.012, b=0.85, c=0.0, accepted=True, robot=None) -> dict:
     """A complete TuneResult (validated by the model) with this PID, at 500 Hz, ω̄ = 25 rad/s,
     max_velocity 0.5 and these joint velocity limits; no survey (so no predicted margins)."""
-    r = copy.deepcopy(_tuned())
+    r = lti_result()
     r["spec"].update(joint=joint, n_filter=10.0)
     r["spec"]["limits"]["max_velocity"] = 0.5
     r["driver"].update(name="sim", period=0.002, joint_names=NAMES)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import copy
-import functools
 import json
 import math
 import struct
@@ -17,6 +15,7 @@ import pytest
 from urtune.app.failure import FailedRun
 from urtune.app.report import write_report
 from urtune.results import TuneResult, Verdict
+from result_support import lti_result
 
 PNG_SIG = b"\x89PNG\r\n\x1a\n"
 
@@ -56,22 +55,6 @@ def pid_c(w):
     z = np.exp(1j * np.asarray(w, dtype=float) * TS)
     beta, g = TD / (TD + NF * TS), TD * NF / (TD + NF * TS)
     return KP * (1 + TS / TI * z / (z - 1) + g * (1 - 1 / z) / (1 - beta / z))
-
-
-@functools.cache
-def _tuned() -> dict:
-    """A real lti tune (records dropped): the complete TuneResult the synthetic one is laid over."""
-    import anyio
-
-    import urtune
-    from urtune.results import slim_result
-    from urtune_lti import LtiDriver
-
-    async def go():
-        async with LtiDriver() as d:
-            return await urtune.tune(d, urtune.TuneSpec())
-
-    return slim_result(anyio.run(go).model_dump(mode="json"), "none")
 
 
 def _laid_over(base: dict, top: dict) -> dict:
@@ -168,7 +151,7 @@ def synthetic_result(*, truth: bool = True, steps: bool = True, design: bool = T
         },
     }
     top = json.loads(json.dumps(result))  # exactly what a JSON file holds
-    typed = _laid_over(copy.deepcopy(_tuned()), top)
+    typed = _laid_over(lti_result(), top)
     typed["records"] = top["records"] if records else {}
     if not design:
         typed["pid"] = None

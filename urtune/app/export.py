@@ -1,14 +1,17 @@
 """Carry a tuned PID to the robot: `urtune export RESULT --format ros2|json [-o FILE]`.
 
-- `ros2`: a parameter file for ros2_controllers' `pid_controller` (Jazzy and newer
-  parameter names: `gains.<dof>.p/i/d/u_clamp_max/u_clamp_min/antiwindup_strategy/
-  tracking_time_constant/feedforward_gain`), one controller for every joint in RESULT,
-  named as the UR ROS 2 driver names them. Parallel form: p = Kp, i = Kp/Ti, d = Kp·Td.
-  The setpoint weight b is expressed exactly by feedforward_gain = −Kp·(1 − b) (the
-  controller adds feedforward_gain·reference to its PID output); the derivative filter N
-  and the derivative weight c are not expressible (its D is unfiltered and acts on the
-  error, c = 1); its integral is forward Euler where urtune's is backward Euler. The file
-  says so, and gives the tuned and the exported controller's C(jω̄) side by side.
+- `ros2`: one ros2_controllers `pid_controller` (type `pid_controller/PidController`) for
+  all six joints of the arm, named as the UR ROS 2 driver names them: the UR driver starts a
+  command mode only when every joint starts it, so a joint that was not tuned is a pure
+  pass-through (p = i = d = 0, feedforward_gain = 1: u = r, the robot's own controller runs
+  it as without the PID). A tuned joint: parallel form p = Kp, i = Kp/Ti, d = Kp·Td, u
+  clamped to the limit it was validated with, conditional integration, `save_i_term: false`,
+  and b = 1: pid_controller adds feedforward_gain·r *after* its clamp, so the setpoint weight
+  as −Kp·(1 − b) would carry u past the clamp and keep a reachable reference from being
+  reached. `--ros humble|jazzy|kilted|rolling` writes only what that distribution's
+  pid_controller declares; the header says what it cannot express (N, c, b, and on Humble
+  the output clamp), the derivative kick of a 0.05 rad/s reference step, and the tuned and
+  the exported controller's C(jω̄) side by side.
 - `json`: per joint, the ISA and parallel gains with units, Ts, N, b, c, the output
   limits, the UR joint name and the UR ROS 2 name: what `urtune.PID` needs (docs/applying.md).
 
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -32,8 +36,9 @@ from urtune.inputs import ArgParser
 from urtune.messages import UR_JOINT_NAMES
 from urtune.results import TuneResult, ValidateResult
 
-__all__ = ["cmd_export", "ROS2_JOINT_NAMES", "load_results", "export_entries", "select", "ros2_controller_response", "to_ros2_yaml", "to_json", "ros2_gains",
-           "MAX_RESULT_BYTES", "FORMAT_VERSION"]
+__all__ = ["cmd_export", "ROS2_JOINT_NAMES", "ROS_DISTROS", "DEFAULT_ROS", "RosTarget", "ros_target", "load_results",
+           "export_entries", "select", "ros2_controller_response", "to_ros2_yaml", "to_json", "ros2_gains",
+           "passthrough_gains", "reference_step_kick", "KICK_STEP_RAD_S", "MAX_RESULT_BYTES", "FORMAT_VERSION"]
 
 #: UR ROS 2 driver joint names by joint index (Universal_Robots_ROS2_Driver, ur_controllers.yaml).
 ROS2_JOINT_NAMES = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
@@ -193,29 +198,95 @@ def select(entries: list[dict[str, Any]], *, joints: set[int] | None = None, rob
     return entries
 
 
-def ros2_gains(e: Mapping[str, Any]) -> dict[str, Any]:
-    """The pid_controller gains of one entry: p = Kp, i = Kp/Ti, d = Kp·Td, the setpoint
-    weight b as feedforward_gain = −Kp·(1 − b), output limits, conditional integration."""
+#: The ROS 2 distributions `--ros` targets, oldest first; the default is the newest.
+ROS_DISTROS = ("humble", "jazzy", "kilted", "rolling")
+DEFAULT_ROS = ROS_DISTROS[-1]
+#: The reference step whose derivative kick the header quantifies: the validation step, rad/s.
+KICK_STEP_RAD_S = 0.05
+
+
+@dataclass(frozen=True)
+class RosTarget:
+    """What one distribution's pid_controller declares and does (its pid_controller.yaml and
+    control_toolbox's Pid::compute_command), as far as the export depends on it."""
+
+    name: str
+    release: str
+    output_clamp: bool       # u_clamp_max/min and antiwindup_strategy are declared
+    save_i_term: bool        # save_i_term is declared (else the integral is always reset on activation)
+    enable_feedforward: bool  # a top-level enable_feedforward switches the feedforward on
+    type_in_file: bool       # the spawner reads the controller's `type` from its parameter file
+    backward_euler: bool     # the integral includes the current error (Humble's computeCommand)
+    floor: str               # what an older release of this distribution does with this file
+
+
+_TARGETS = {
+    "humble": RosTarget("humble", "ros2_controllers 2.x, control_toolbox 3.x", False, False, False, False, True,
+                        ""),
+    "jazzy": RosTarget("jazzy", "ros2_controllers 4.27 or newer, control_toolbox 4.5 or newer", True, True, True, True,
+                       False, "older Jazzy (ros2_controllers <= 4.26, before June 2025) does not declare u_clamp_max/min"
+                       " and antiwindup_strategy and ignores them without an error: no clamp, no anti-windup;"
+                       " check `ros2 pkg xml pid_controller -t version` >= 4.27.0"),
+    "kilted": RosTarget("kilted", "ros2_controllers 5.x", True, True, False, True, False, ""),
+    "rolling": RosTarget("rolling", "ros2_controllers 6.x", True, True, False, True, False, ""),
+}
+
+
+def ros_target(distro: str) -> RosTarget:
+    """The RosTarget of a distribution name; ConfigError naming the allowed ones."""
+    try:
+        return _TARGETS[distro]
+    except KeyError:
+        raise ConfigError(f"--ros {distro!r}: one of {', '.join(ROS_DISTROS)}") from None
+
+
+def ros2_gains(e: Mapping[str, Any], distro: str = DEFAULT_ROS) -> dict[str, Any]:
+    """The pid_controller gains of one tuned joint: p = Kp, i = Kp/Ti, d = Kp·Td, no
+    feedforward (b = 1: pid_controller adds it after the clamp), u clamped to the validated
+    limit with conditional integration (Humble: the integral bounded to the limit instead),
+    and the integral reset on every activation."""
+    t = ros_target(distro)
     kp, ti, td = e["isa"]["kp"], e["isa"]["ti_s"], e["isa"]["td_s"]
-    g: dict[str, Any] = {"p": kp, "i": kp / ti, "d": kp * td, "feedforward_gain": -kp * (1.0 - e["b"])}
-    if e.get("limits"):
-        g["u_clamp_max"] = e["limits"]["u_max_rad_s"]
-        g["u_clamp_min"] = e["limits"]["u_min_rad_s"]
-    g["antiwindup_strategy"] = "conditional_integration"
-    g["tracking_time_constant"] = math.sqrt(ti * td) if td > 0 else ti / 2
+    g: dict[str, Any] = {"p": kp, "i": kp / ti, "d": kp * td, "feedforward_gain": 0.0}
+    lim = e.get("limits")
+    if t.output_clamp:
+        if lim:
+            g["u_clamp_max"] = lim["u_max_rad_s"]
+            g["u_clamp_min"] = lim["u_min_rad_s"]
+        g["antiwindup_strategy"] = "conditional_integration"
+    elif lim:  # Humble: i_clamp (default 0.0 there: no integral at all unless set) bounds the integral state
+        g["antiwindup"] = True
+        g["i_clamp_max"] = lim["u_max_rad_s"]
+        g["i_clamp_min"] = lim["u_min_rad_s"]
+    else:
+        g["antiwindup"] = True
+        g["i_clamp_max"] = math.inf
+        g["i_clamp_min"] = -math.inf
+    if t.save_i_term:
+        g["save_i_term"] = False
     return g
 
 
-def ros2_controller_response(e: Mapping[str, Any], omega: Any) -> Any:
+def passthrough_gains(distro: str = DEFAULT_ROS) -> dict[str, Any]:
+    """The gains of a joint the export does not tune: u = 1·r, no PID, no clamp: the
+    reference goes to the robot's own velocity controller as forward_velocity_controller sends it."""
+    g: dict[str, Any] = {"p": 0.0, "i": 0.0, "d": 0.0, "feedforward_gain": 1.0}
+    if ros_target(distro).save_i_term:
+        g["save_i_term"] = False
+    return g
+
+
+def ros2_controller_response(e: Mapping[str, Any], omega: Any, distro: str = DEFAULT_ROS) -> Any:
     """C(e^{jωTs}) of the feedback path of control_toolbox's PID with these gains, as it runs
-    at Ts: u[k] = p·e[k] + I[k−1] + d·(e[k] − e[k−1])/Ts, I[k] = I[k−1] + Ts·i·e[k]
-    (ω a number or an array)."""
+    at Ts: u[k] = p·e[k] + I + d·(e[k] − e[k−1])/Ts, I += Ts·i·e[k] after the output (Jazzy
+    and newer) or before it (Humble) (ω a number or an array)."""
     import numpy as np
 
-    g = ros2_gains(e)
+    g = ros2_gains(e, distro)
     ts = e["period_s"]
     z = np.exp(1j * np.asarray(omega, dtype=float) * ts)
-    C = g["p"] + g["i"] * ts / (z - 1) + g["d"] * (1 - 1 / z) / ts
+    integ = ts * z / (z - 1) if ros_target(distro).backward_euler else ts / (z - 1)
+    C = g["p"] + g["i"] * integ + g["d"] * (1 - 1 / z) / ts
     return complex(C) if np.ndim(C) == 0 else C
 
 
@@ -225,6 +296,24 @@ def _tuned_response(e: Mapping[str, Any], omega: float) -> complex:
     C, _ = pid_response(e["isa"]["kp"], e["isa"]["ti_s"], e["isa"]["td_s"], omega,
                         period=e["period_s"], n_filter=e["n_filter"])
     return complex(C)
+
+
+def reference_step_kick(e: Mapping[str, Any], distro: str = DEFAULT_ROS, step: float = KICK_STEP_RAD_S) -> dict[str, float]:
+    """The command's jump in the first cycle after a reference step (loop at rest): pid_controller
+    (p + d/Ts)·Δr, its D on the unfiltered error, clamped where the distribution clamps; urtune.PID
+    Kp·(b + c·g)·Δr with g = Td·N/(Td + N·Ts); and both controllers' gain at the Nyquist frequency."""
+    kp, ti, td, n, ts = e["isa"]["kp"], e["isa"]["ti_s"], e["isa"]["td_s"], e["n_filter"], e["period_s"]
+    g = ros2_gains(e, distro)
+    ros = (g["p"] + g["d"] / ts) * step
+    if "u_clamp_max" in g:
+        ros = min(max(ros, g["u_clamp_min"]), g["u_clamp_max"])
+    gd, beta = td * n / (td + n * ts), td / (td + n * ts)
+    tuned = kp * (e["b"] + e["c"] * gd) * step
+    # z = −1: the integral ts/(z − 1) is −Ts/2 (forward Euler) or +Ts/2 (backward), the difference (1 − 1/z)/Ts is 2/Ts
+    hf_ros = abs(g["p"] + g["i"] * ts / 2 * (1 if ros_target(distro).backward_euler else -1) + 2 * g["d"] / ts)
+    hf_tuned = abs(kp * (1 + ts / (2 * ti) + 2 * gd / (1 + beta)))
+    return {"step_rad_s": step, "ros2_rad_s": ros, "unclamped_ros2_rad_s": (g["p"] + g["d"] / ts) * step,
+            "urtune_rad_s": tuned, "hf_gain_ratio": hf_ros / hf_tuned}
 
 
 def _yaml_float(value: float) -> str:
@@ -248,52 +337,90 @@ def _yaml_scalar(value: Any) -> str:
 
 
 def to_ros2_yaml(entries: Sequence[Mapping[str, Any]], *, controller: str = "urtune_pid_controller",
-                 tf_prefix: str = "", distro: str = "jazzy", source: str = "", version: str = "") -> str:
-    """The pid_controller parameter file for these joints (one controller, every joint a dof)."""
+                 tf_prefix: str = "", distro: str = DEFAULT_ROS, source: str = "", version: str = "") -> str:
+    """The pid_controller parameter file of one UR arm: all six joints as dofs, in the driver's
+    order, each tuned joint with its entry's gains and every other joint a pass-through."""
+    t = ros_target(distro)
+    by_joint = {e["joint"]: e for e in entries}
+    if len(by_joint) != len(entries) or not by_joint or not set(by_joint) <= set(range(1, 7)):
+        raise ConfigError("ros2 export: one entry per joint 1–6, at least one")
+    ts = entries[0]["period_s"]
+    untuned = [j for j in range(1, 7) if j not in by_joint]
+    tuned_names = ", ".join(ROS2_JOINT_NAMES[j - 1] for j in sorted(by_joint))
     lines = [
-        f"# urtune {version} export{(' of ' + source) if source else ''}: KC-tuned joint velocity PID for",
-        f"# ros2_controllers' pid_controller ({distro}). It commands the joints' velocity interface (the one",
-        "# forward_velocity_controller uses): deactivate that controller and activate this one (docs/applying.md).",
-        f"# Run the controller_manager at {1 / entries[0]['period_s']:g} Hz (update_rate): the design is for Ts = {entries[0]['period_s']:g} s.",
-        "# Parallel form: p = Kp, i = Kp/Ti (1/s), d = Kp*Td (s); u_clamp in rad/s.",
-        "# feedforward_gain = -Kp*(1 - b) expresses urtune's setpoint weight b exactly (u adds ff*reference)."
-        + (" On Jazzy it acts only with enable_feedforward: true (set below)." if distro == "jazzy" else ""),
-        "# Not expressible here: the derivative filter N (pid_controller's D is unfiltered) and the derivative",
-        "# weight c (its D acts on the error: c = 1, a reference step kicks the command for one cycle).",
+        f"# urtune {version} export{(' of ' + source) if source else ''}: KC-tuned joint velocity PID, one",
+        f"# ros2_controllers pid_controller (type pid_controller/PidController) for ROS 2 {t.name} ({t.release}).",
+        "# It claims the velocity command interface of all six joints (the UR driver starts a command mode only",
+        "# when every joint starts it): deactivate scaled_joint_trajectory_controller and forward_velocity_controller,",
+        "# activate this one (docs/applying.md).",
+        f"# Run the controller_manager at {1 / ts:g} Hz (update_rate): the design is for Ts = {ts:g} s.",
+        f"# Tuned: {tuned_names}. Parallel form p = Kp, i = Kp/Ti (1/s), d = Kp*Td (s).",
     ]
-    for e in entries:
-        Ct = _tuned_response(e, e["omega_rad_s"]) if e.get("omega_rad_s") else None
-        Cr = ros2_controller_response(e, e["omega_rad_s"]) if e.get("omega_rad_s") else None
+    if untuned:
+        lines.append("# Pass-through (not tuned): " + ", ".join(ROS2_JOINT_NAMES[j - 1] for j in untuned)
+                     + ": p = i = d = 0, feedforward_gain = 1, u = reference, as forward_velocity_controller sends it.")
+        if t.name == "humble":
+            lines.append("# HUMBLE: the feedforward is off after activation, so the pass-through joints are held at 0 rad/s until"
+                         f" `ros2 service call /{controller}/set_feedforward_control std_srvs/srv/SetBool '{{data: true}}'`.")
+    lines += [
+        "# Setpoint weight b is exported as b = 1 (feedforward_gain = 0 on tuned joints): pid_controller adds",
+        "# feedforward_gain*reference AFTER its clamp, so -Kp*(1 - b) would push u past the clamp and keep a reachable",
+        "# reference from being reached. The cost: a reference step moves the command by Kp*dr instead of Kp*b*dr",
+        "# (more overshoot on steps); the loop's margins depend on the feedback path only and are unchanged.",
+        "# Not expressible: the derivative filter N (pid_controller's D is unfiltered) and the derivative weight c",
+        "# (its D acts on the error, c = 1): a reference step kicks the command for one cycle (figures below).",
+    ]
+    if t.output_clamp:
+        lines.append("# u_clamp bounds u itself (no feedforward on tuned joints); conditional integration stops the integral there.")
+        if t.floor:
+            lines.append(f"# Needs {t.release}: {t.floor}.")
+    else:
+        lines.append("# HUMBLE cannot clamp u (no u_clamp_*): the P and D parts are not bounded, only the integral")
+        lines.append("# (antiwindup: true, i_clamp = the limit). Bound the reference you send; Jazzy or newer clamps u.")
+    if not t.type_in_file:
+        lines.append("# HUMBLE: the spawner does not read `type` from this file: spawn with --controller-type pid_controller/PidController.")
+    for j in sorted(by_joint):
+        e = by_joint[j]
         state = {True: "ACCEPTED", False: "REJECTED", None: "no verdict"}[e["accepted"]]
-        lines.append(f"# joint {e['joint']} ({e['joint_name']}): Kp = {e['isa']['kp']:.6g}, Ti = {e['isa']['ti_s']:.6g} s,"
-                     f" Td = {e['isa']['td_s']:.6g} s, N = {e['n_filter']:g}, b = {e['b']:g}, c = {e['c']:g}; verdict {state}")
-        if Ct is not None and Cr is not None:
-            ratio = Cr / Ct
+        lim = e.get("limits")
+        lines.append(f"# joint {j} ({e['joint_name']}): Kp = {e['isa']['kp']:.6g}, Ti = {e['isa']['ti_s']:.6g} s,"
+                     f" Td = {e['isa']['td_s']:.6g} s, N = {e['n_filter']:g}, b = {e['b']:g}, c = {e['c']:g}; verdict {state};"
+                     + (f" u limit +-{lim['u_max_rad_s']:g} rad/s" if lim else " NO output limit in the result"))
+        k = reference_step_kick(e, distro)
+        lines.append(f"#   derivative kick: a {k['step_rad_s']:g} rad/s reference step moves the command by"
+                     f" {k['ros2_rad_s']:.3g} rad/s in its first cycle"
+                     + (f" (clamped from {k['unclamped_ros2_rad_s']:.3g})" if k["ros2_rad_s"] != k["unclamped_ros2_rad_s"] else "")
+                     + f", {k['urtune_rad_s']:.3g} with urtune.PID; gain at Nyquist {k['hf_gain_ratio']:.2f}x the tuned one")
+        if e.get("omega_rad_s"):
+            ratio = ros2_controller_response(e, e["omega_rad_s"], distro) / _tuned_response(e, e["omega_rad_s"])
             lines.append(f"#   at w = {e['omega_rad_s']:.4g} rad/s this controller's C is the tuned one's times {abs(ratio):.4f}"
-                         f" at {math.degrees(math.atan2(ratio.imag, ratio.real)):+.2f} deg (no N, forward-Euler integral)")
+                         f" at {math.degrees(math.atan2(ratio.imag, ratio.real)):+.2f} deg (no N,"
+                         f" {'backward' if t.backward_euler else 'forward'}-Euler integral)")
         pr = e.get("predicted")
         if pr:
             def m(d: Mapping[str, Any]) -> str:
-                f = lambda x, u="": "inf" if x is None else f"{x:.3g}{u}"  # noqa: E731
+                f = lambda x, u="": "unknown" if x is None else f"{x:.3g}{u}"  # noqa: E731
                 return f"GM {f(d['gm'])}, PM {f(d['pm_deg'], ' deg')}, Ms {f(d['ms'])}"
             lines.append(f"#   predicted from the measured picture: tuned {m(pr['urtune_pid'])};"
-                         f" this controller {m(pr['ros2_pid_controller'])}")
+                         f" pid_controller (forward-Euler integral) {m(pr['ros2_pid_controller'])}")
     prefix = tf_prefix or ""
-    names = [prefix + e["ros2_name"] for e in entries]
+    names = [prefix + n for n in ROS2_JOINT_NAMES]
+    lines += [f"{controller}:", "  ros__parameters:"]
+    if t.type_in_file:
+        lines.append("    type: pid_controller/PidController")
     lines += [
-        f"{controller}:",
-        "  ros__parameters:",
         "    dof_names:",
         *[f"      - {_yaml_scalar(n)}" for n in names],
         "    command_interface: velocity",
         '    reference_and_state_interfaces: ["velocity"]',
     ]
-    if distro == "jazzy" and any(e["b"] != 1.0 for e in entries):
+    if t.enable_feedforward and untuned:
         lines.append("    enable_feedforward: true")
     lines.append("    gains:")
-    for n, e in zip(names, entries):
+    for j, n in enumerate(names, start=1):
         lines.append(f"      {_yaml_scalar(n)}:")
-        for k, v in ros2_gains(e).items():
+        gains = ros2_gains(by_joint[j], distro) if j in by_joint else passthrough_gains(distro)
+        for k, v in gains.items():
             lines.append(f"        {k}: {_yaml_scalar(v)}")
     return "\n".join(lines) + "\n"
 
@@ -337,8 +464,8 @@ def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
     p.add_argument("--robot", help="export only this robot's joints (a fleet result; see the result's 'robot')")
     p.add_argument("--controller", default="urtune_pid_controller", help="ros2: the controller's name (default urtune_pid_controller)")
     p.add_argument("--tf-prefix", default=None, help="ros2: prefix of the joint names, as the UR driver's tf_prefix (default none)")
-    p.add_argument("--distro", choices=["jazzy", "kilted", "rolling"], default="jazzy",
-                   help="ros2: ROS 2 distribution whose pid_controller parameters to write (default jazzy)")
+    p.add_argument("--ros", choices=list(ROS_DISTROS), default=DEFAULT_ROS,
+                   help=f"ros2: the ROS 2 distribution whose pid_controller parameters to write (default {DEFAULT_ROS})")
     ns = p.parse_args(list(argv))
     import re
 
@@ -368,7 +495,7 @@ def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
     from urtune import __version__
 
     src = ns.result.name
-    text = (to_ros2_yaml(entries, controller=ns.controller, tf_prefix=ns.tf_prefix or "", distro=ns.distro,
+    text = (to_ros2_yaml(entries, controller=ns.controller, tf_prefix=ns.tf_prefix or "", distro=ns.ros,
                          source=src, version=__version__)
             if ns.format == "ros2" else to_json(entries, source=src, version=__version__))
     for e in entries:

@@ -17,13 +17,15 @@ from result_support import lti_result
 yaml = pytest.importorskip("yaml")
 
 UR_ROS2 = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]
-# ros2_controllers pid_controller/src/pid_controller.yaml (Jazzy): the parameters it declares
-TOP_PARAMS = {"dof_names", "reference_and_state_dof_names", "command_interface", "reference_and_state_interfaces",
-              "set_current_state_as_first_setpoint", "use_external_measured_states", "enable_feedforward", "gains"}
-GAIN_PARAMS = {"p", "i", "d", "u_clamp_max", "u_clamp_min", "antiwindup", "i_clamp_max", "i_clamp_min",
-               "antiwindup_strategy", "tracking_time_constant", "error_deadband", "feedforward_gain",
-               "angle_wraparound", "save_i_term", "activate_state_publisher"}
-STRATEGIES = {"back_calculation", "conditional_integration", "none"}
+DEFS = Path(__file__).resolve().parents[1] / "data" / "ros2_controllers"
+DISTROS = ["humble", "jazzy", "kilted", "rolling"]
+
+
+def declared(distro: str) -> tuple[dict, dict]:
+    """pid_controller's top-level and per-dof gain parameters, as its source declares them."""
+    d = yaml.safe_load((DEFS / distro / "pid_controller.yaml").read_text())["pid_controller"]
+    gains = d.pop("gains")["__map_dof_names"]
+    return d, gains
 
 
 NAMES = ["base", "shoulder", "elbow", "wrist1", "wrist2", "wrist3"]
@@ -61,30 +63,29 @@ def export(capsys, *argv) -> tuple[int, str, str]:
 
 def test_ros2_file_parses_and_holds_the_parallel_gains(tmp_path, capsys):
     r = result()
-    rc, out, err = export(capsys, write(tmp_path, r), "--format", "ros2")
+    rc, out, err = export(capsys, write(tmp_path, r), "--format", "ros2", "--ros", "jazzy")
     assert rc == 0 and err == ""
     doc = yaml.safe_load(out)
     assert list(doc) == ["urtune_pid_controller"]
     params = doc["urtune_pid_controller"]["ros__parameters"]
-    assert set(params) <= TOP_PARAMS
-    assert params["dof_names"] == ["shoulder_lift_joint"]
+    assert params["type"] == "pid_controller/PidController"
+    assert params["dof_names"] == UR_ROS2  # always the whole arm
     assert params["command_interface"] == "velocity"
     assert params["reference_and_state_interfaces"] == ["velocity"]
-    assert params["enable_feedforward"] is True  # Jazzy, b < 1
+    assert params["enable_feedforward"] is True  # Jazzy: the pass-through joints need the feedforward on
     g = params["gains"]["shoulder_lift_joint"]
-    assert set(g) <= GAIN_PARAMS
-    kp, ti, td, b = r["pid"]["kp"], r["pid"]["ti"], r["pid"]["td"], r["pid"]["b"]
+    kp, ti, td = r["pid"]["kp"], r["pid"]["ti"], r["pid"]["td"]
     assert g["p"] == pytest.approx(kp, rel=1e-12)
     assert g["i"] == pytest.approx(kp / ti, rel=1e-11)
     assert g["d"] == pytest.approx(kp * td, rel=1e-11)
-    # u = ff·r + p·(r − y) + … = Kp·(b·r − y) + …  ⇔  ff = −Kp·(1 − b)
-    assert g["feedforward_gain"] == pytest.approx(-kp * (1 - b), rel=1e-11)
+    assert g["feedforward_gain"] == 0.0  # b = 1 for ROS: the feedforward is added after the clamp
     # the limit the PID was validated with: min(spec 0.5, driver 2.0) rad/s
     assert (g["u_clamp_min"], g["u_clamp_max"]) == (-0.5, 0.5)
-    assert g["antiwindup_strategy"] in STRATEGIES
-    assert g["tracking_time_constant"] == pytest.approx(math.sqrt(ti * td), rel=1e-11)
+    assert g["antiwindup_strategy"] == "conditional_integration" and g["save_i_term"] is False
+    for name in set(UR_ROS2) - {"shoulder_lift_joint"}:  # u = 1·r: no PID
+        assert params["gains"][name] == {"p": 0.0, "i": 0.0, "d": 0.0, "feedforward_gain": 1.0, "save_i_term": False}
     # the header says what the controller cannot express
-    assert "derivative filter N" in out and "weight c" in out and "500 Hz" in out
+    assert "derivative filter N" in out and "weight c" in out and "500 Hz" in out and "4.27" in out
 
 
 def test_ros2_header_gives_the_controllers_true_ratio_at_omega(tmp_path, capsys):
@@ -104,22 +105,15 @@ def test_ros2_header_gives_the_controllers_true_ratio_at_omega(tmp_path, capsys)
 def test_every_joint_gets_its_ur_ros2_name_and_tf_prefix(tmp_path, capsys):
     data = [result(j, kp=1.0 + j) for j in range(1, 7)]
     rc, out, _ = export(capsys, write(tmp_path, data), "--format", "ros2", "--tf-prefix", "left_",
-                        "--controller", "arm_pid", "--distro", "kilted")
+                        "--controller", "arm_pid", "--ros", "kilted")
     assert rc == 0
     params = yaml.safe_load(out)["arm_pid"]["ros__parameters"]
     assert params["dof_names"] == ["left_" + n for n in UR_ROS2]
-    assert "enable_feedforward" not in params  # Kilted: a nonzero feedforward_gain alone
+    assert "enable_feedforward" not in params  # Kilted: not declared (and six tuned joints need no feedforward)
     for j, name in enumerate(UR_ROS2, start=1):
         assert params["gains"]["left_" + name]["p"] == pytest.approx(1.0 + j)
     # wrist 1's driver limit 0.4 rad/s is tighter than the spec's 0.5
     assert params["gains"]["left_wrist_1_joint"]["u_clamp_max"] == 0.4
-
-
-def test_b_one_needs_no_feedforward(tmp_path, capsys):
-    rc, out, _ = export(capsys, write(tmp_path, result(b=1.0)), "--format", "ros2")
-    params = yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]
-    assert "enable_feedforward" not in params
-    assert params["gains"]["shoulder_lift_joint"]["feedforward_gain"] == 0.0
 
 
 def test_json_export_has_isa_parallel_units_and_names(tmp_path, capsys):
@@ -218,7 +212,9 @@ def test_joint_and_robot_selection(tmp_path, capsys):
     assert rc == 2 and "2 robots" in err and "--robot" in err
     rc, out, _ = export(capsys, p, "--format", "ros2", "--robot", "cell1/a", "--joint", "elbow")
     assert rc == 0
-    assert yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]["dof_names"] == ["elbow_joint"]
+    params = yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]
+    assert params["dof_names"] == UR_ROS2 and params["gains"]["elbow_joint"]["p"] > 0
+    assert [n for n in UR_ROS2 if params["gains"][n]["p"] > 0] == ["elbow_joint"]
     rc, out, _ = export(capsys, p, "--format", "json")  # json holds every robot's joints, each with its robot
     assert rc == 0 and [(g["robot"], g["joint"]) for g in json.loads(out)["joints"]] == [
         ("cell1/a", 2), ("cell1/a", 3), ("cell1/b", 2)]
@@ -260,11 +256,11 @@ def test_every_number_is_written_as_a_double(tmp_path, capsys):
     r = result(kp=2.0, ti=2e5, td=0.0, b=1.0)  # i = 1e-05, d = 0, ff = 0, p = 2
     rc, out, _ = export(capsys, write(tmp_path, r), "--format", "ros2")
     g = yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]["gains"]["shoulder_lift_joint"]
-    for key in ("p", "i", "d", "feedforward_gain", "u_clamp_max", "u_clamp_min", "tracking_time_constant"):
+    for key in ("p", "i", "d", "feedforward_gain", "u_clamp_max", "u_clamp_min"):
         assert type(g[key]) is float, (key, g[key])
     assert g["i"] == pytest.approx(1e-5, rel=1e-12) and g["p"] == 2.0 and g["d"] == 0.0
     for line in out.splitlines():
-        m = re.fullmatch(r"\s+(p|i|d|feedforward_gain|u_clamp_max|u_clamp_min|tracking_time_constant): (\S+)", line)
+        m = re.fullmatch(r"\s+(p|i|d|feedforward_gain|u_clamp_max|u_clamp_min|i_clamp_max|i_clamp_min): (\S+)", line)
         if m:
             assert "." in m.group(2), line
 
@@ -276,3 +272,196 @@ def test_one_controller_runs_at_one_rate(tmp_path, capsys):
     assert rc == 2 and "different sample periods" in err and "--joint" in err
     rc, out, _ = export(capsys, write(tmp_path, [a, b]), "--format", "ros2", "--joint", "3")
     assert rc == 0 and "125 Hz" in out
+
+
+# --- the file against pid_controller's own parameter definitions, per distribution ---
+
+TYPES = {"double": float, "bool": bool, "string": str}
+
+
+def check_value(name: str, spec: dict, value) -> None:
+    kind = spec["type"]
+    if kind == "string_array":
+        assert isinstance(value, list) and all(isinstance(v, str) for v in value), name
+    else:
+        assert type(value) is TYPES[kind], (name, value)
+    allowed = (spec.get("validation") or {}).get("one_of<>")
+    if allowed:
+        assert value in allowed[0], (name, value)
+
+
+@pytest.mark.parametrize("distro", DISTROS)
+def test_each_distribution_gets_only_parameters_its_pid_controller_declares(tmp_path, capsys, distro):
+    """Every parameter written is declared in that distribution's pid_controller.yaml, with
+    its type and allowed values (`type` is the controller_manager's, read by Jazzy's and newer
+    spawners); what the distribution needs for the design is there."""
+    top, gains = declared(distro)
+    data = [result(2), result(3, kp=1.2)]
+    rc, out, err = export(capsys, write(tmp_path, data), "--format", "ros2", "--ros", distro)
+    assert rc == 0 and err == ""
+    params = yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]
+    assert ("type" in params) == (distro != "humble")
+    for name, value in params.items():
+        if name in ("type", "gains"):
+            continue
+        assert name in top, (distro, name)
+        check_value(name, top[name], value)
+    assert set(params["gains"]) == set(params["dof_names"]) == set(UR_ROS2)
+    for dof, g in params["gains"].items():
+        for name, value in g.items():
+            assert name in gains, (distro, dof, name)
+            check_value(name, gains[name], value)
+    lift = params["gains"]["shoulder_lift_joint"]
+    if distro == "humble":
+        # no output clamp there; i_clamp defaults to 0.0 (no integral at all): the file bounds it to the limit
+        assert gains["i_clamp_max"]["default_value"] == 0.0
+        assert (lift["i_clamp_min"], lift["i_clamp_max"], lift["antiwindup"]) == (-0.5, 0.5, True)
+        assert "cannot clamp u" in out and "set_feedforward_control" in out and "--controller-type" in out
+    else:
+        assert (lift["u_clamp_min"], lift["u_clamp_max"]) == (-0.5, 0.5) and lift["save_i_term"] is False
+        assert gains["save_i_term"]["default_value"] is True  # why the file sets it
+    assert ("enable_feedforward" in params) == ("enable_feedforward" in top)
+
+
+def test_what_older_jazzy_ignores_is_named_in_the_header(tmp_path, capsys):
+    """ros2_controllers 4.26 (the last Jazzy before June 2025) lacks some parameters the Jazzy
+    file writes; those are exactly the ones the header says need 4.27."""
+    _, old = declared("jazzy-4.26")
+    rc, out, _ = export(capsys, write(tmp_path, result()), "--format", "ros2", "--ros", "jazzy")
+    g = yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]["gains"]["shoulder_lift_joint"]
+    missing = set(g) - set(old)
+    assert missing == {"u_clamp_max", "u_clamp_min", "antiwindup_strategy"}
+    floor = next(line for line in out.splitlines() if "4.27" in line and "older Jazzy" in line)
+    assert all(name.rstrip("_maxin") in floor for name in missing)
+
+
+def test_default_distribution_is_the_newest(tmp_path, capsys):
+    rc, out, _ = export(capsys, write(tmp_path, result()), "--format", "ros2")
+    assert rc == 0 and "ROS 2 rolling" in out
+    rc, _, err = export(capsys, write(tmp_path, result()), "--format", "ros2", "--ros", "iron")
+    assert rc == 2 and "--ros" in err and "humble" in err
+
+
+# --- the UR driver's mode-switch rule ---
+
+def ur_driver_accepts(start_interfaces: list[str], tf_prefix: str = "") -> bool:
+    """Universal_Robots_ROS2_Driver, URPositionHardwareInterface::prepare_command_mode_switch,
+    restated: for every start interface "<joint>/<position|velocity|effort>" of one of its six
+    joints, that joint's list of start modes gets the mode; the switch is refused ("Start
+    modes of all joints have to be the same.") unless all six lists are equal."""
+    joints = [tf_prefix + n for n in UR_ROS2]
+    modes: list[list[str]] = [[] for _ in joints]
+    for key in start_interfaces:
+        for i, j in enumerate(joints):
+            for mode in ("position", "velocity", "effort"):
+                if key == f"{j}/{mode}":
+                    modes[i].append(mode)
+    return all(m == modes[0] for m in modes[1:])
+
+
+@pytest.mark.parametrize("joints", ["2", "3,5", "1,2,3,4,5,6"])
+def test_the_ur_driver_accepts_the_switch_to_the_exported_controller(tmp_path, capsys, joints):
+    assert not ur_driver_accepts(["shoulder_lift_joint/velocity"])  # what a one-joint controller claimed
+    data = [result(int(j)) for j in joints.split(",")]
+    rc, out, _ = export(capsys, write(tmp_path, data), "--format", "ros2", "--tf-prefix", "ur_")
+    params = yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]
+    claimed = [f"{d}/{params['command_interface']}" for d in params["dof_names"]]
+    assert ur_driver_accepts(claimed, "ur_") and len(claimed) == 6
+
+
+# --- control_toolbox's Pid and pid_controller's update, written here from their source ---
+
+class ToolboxPid:
+    """control_toolbox Pid::compute_command(error, dt) (jazzy 4.11 and master 6.3, the
+    strategies the export can write): d_error = (e − e_last)/dt; u_unsat = p·e + I + d·d_error;
+    u = clamp(u_unsat, u_min, u_max) when either is finite; then I += dt·i·e, unless
+    conditional integration sees a saturated u pushed further by e (e·u_unsat > 0); then I is
+    clamped to [i_clamp_min, i_clamp_max]. Jazzy's "legacy" strategy integrates before the output."""
+
+    def __init__(self, g: dict, variant: str) -> None:
+        self.p, self.i, self.d = g["p"], g["i"], g["d"]
+        self.u_max, self.u_min = g.get("u_clamp_max", math.inf), g.get("u_clamp_min", -math.inf)
+        self.i_max, self.i_min = g.get("i_clamp_max", math.inf), g.get("i_clamp_min", -math.inf)
+        self.strategy = g.get("antiwindup_strategy", "legacy" if variant == "jazzy" else "none")
+        assert variant in ("jazzy", "master") and (self.strategy != "legacy" or variant == "jazzy")
+        self.i_term = 0.0
+        self.e_last = 0.0
+
+    def __call__(self, e: float, dt: float) -> float:
+        de = (e - self.e_last) / dt
+        self.e_last = e
+        if self.strategy == "legacy":
+            self.i_term += self.i * dt * e
+        u_unsat = self.p * e + self.i_term + self.d * de
+        u = min(max(u_unsat, self.u_min), self.u_max) if math.isfinite(self.u_min) or math.isfinite(self.u_max) else u_unsat
+        if abs(e) > 1e-16:  # error_deadband
+            if self.strategy == "conditional_integration":
+                if not (abs(u_unsat - u) > 0 and e * u_unsat > 0):
+                    self.i_term += dt * self.i * e
+            elif self.strategy == "none":
+                self.i_term += dt * self.i * e
+        self.i_term = min(max(self.i_term, self.i_min), self.i_max)
+        return u
+
+
+def run_servo(g: dict, ts: float, ref: float, variant: str, seconds: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+    """pid_controller's update (u = feedforward_gain·r + Pid(r − y)) on a unity-gain velocity
+    servo 1/(0.05 s + 1), zero-order hold at Ts, 8 ms of command delay; from rest."""
+    pid = ToolboxPid(g, variant)
+    a = math.exp(-ts / 0.05)
+    queue = [0.0] * max(1, round(0.008 / ts))
+    y, ys, us = 0.0, [], []
+    for _ in range(int(seconds / ts)):
+        u = g["feedforward_gain"] * ref + pid(ref - y, ts)
+        ys.append(y)
+        us.append(u)
+        queue.append(u)
+        y = a * y + (1 - a) * queue.pop(0)
+    return np.asarray(ys), np.asarray(us)
+
+
+import numpy as np  # noqa: E402
+
+#: e-Series shoulder (sim ur10e, 500 Hz) and CB3 shoulder (sim ur10 at 125 Hz, with the b = 0.5 a CB3 tune chose)
+ARMS = {"e-series": dict(kp=1.789, ti=0.09468, td=0.01183, b=0.8, period=0.002),
+        "cb3": dict(kp=1.45, ti=0.0812, td=0.01014, b=0.5, period=0.008)}
+
+
+@pytest.mark.parametrize("variant", ["jazzy", "master"])
+@pytest.mark.parametrize("arm", list(ARMS))
+def test_a_reachable_reference_is_reached_and_u_stays_in_its_clamp(tmp_path, capsys, arm, variant):
+    a = ARMS[arm]
+    r = result(2, kp=a["kp"], ti=a["ti"], td=a["td"], b=a["b"])
+    r["pid"]["period"] = a["period"]
+    rc, out, _ = export(capsys, write(tmp_path, r), "--format", "ros2", "--ros", "jazzy" if variant == "jazzy" else "rolling")
+    gains = yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]["gains"]
+    g = gains["shoulder_lift_joint"]
+    y, u = run_servo(g, a["period"], 0.45, variant)
+    assert y[-1] == pytest.approx(0.45, abs=1e-4)
+    assert np.max(np.abs(u)) <= 0.5 + 1e-12
+    # the mapping b → feedforward_gain = −Kp·(1 − b) with the same clamp does not get there
+    old = {**g, "feedforward_gain": -a["kp"] * (1 - a["b"])}
+    y_old, _ = run_servo(old, a["period"], 0.45, variant)
+    assert y_old[-1] < 0.44
+    # a pass-through joint sends the reference unchanged
+    y_pt, u_pt = run_servo(gains["elbow_joint"], a["period"], 0.3, variant)
+    assert np.all(u_pt == 0.3) and y_pt[-1] == pytest.approx(0.3, abs=1e-9)
+
+
+def test_the_derivative_kick_in_the_header(tmp_path, capsys):
+    """First command after a 0.05 rad/s step from rest through control_toolbox's Pid: (p + d/Ts)·Δr,
+    here under the clamp; urtune.PID's own first step is Kp·b·Δr (c = 0)."""
+    a = ARMS["cb3"]
+    r = result(2, kp=a["kp"], ti=a["ti"], td=a["td"], b=a["b"])
+    r["pid"]["period"] = a["period"]
+    rc, out, _ = export(capsys, write(tmp_path, r), "--format", "ros2", "--ros", "kilted")
+    g = yaml.safe_load(out)["urtune_pid_controller"]["ros__parameters"]["gains"]["shoulder_lift_joint"]
+    first = ToolboxPid(g, "master")(0.05, a["period"])
+    assert first == pytest.approx((a["kp"] + a["kp"] * a["td"] / a["period"]) * 0.05, rel=1e-3)
+    line = next(x for x in out.splitlines() if "derivative kick" in x)
+    assert f"by {first:.3g} rad/s" in line and f"{a['kp'] * a['b'] * 0.05:.3g} with urtune.PID" in line
+    # gain at the Nyquist frequency, z = −1: p − i·Ts/2 + 2d/Ts against Kp·(1 + Ts/(2Ti) + 2g/(1 + β))
+    ts, n = a["period"], 10.0
+    gd, beta = a["td"] * n / (a["td"] + n * ts), a["td"] / (a["td"] + n * ts)
+    ratio = (g["p"] - g["i"] * ts / 2 + 2 * g["d"] / ts) / (a["kp"] * (1 + ts / (2 * a["ti"]) + 2 * gd / (1 + beta)))
+    assert f"{ratio:.2f}x the tuned one" in line

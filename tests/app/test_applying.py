@@ -89,15 +89,22 @@ def test_doc_example_tracks_the_step_as_python_control_predicts(exported):
 
 
 def test_doc_yaml_example_matches_an_export_layout(exported, tmp_path):
-    """The ros2 example in the doc has the keys `urtune export --format ros2` writes."""
+    """The ros2 example in the doc has the keys `urtune export --format ros2 --ros jazzy`
+    writes: the top level, a tuned joint's gains and a pass-through joint's."""
     yaml = pytest.importorskip("yaml")
     doc_yaml = re.findall(r"```yaml\n(.*?)```", DOC.read_text(encoding="utf-8"), re.S)[0]
     shown = yaml.safe_load(doc_yaml)
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        assert main(["export", str(exported / "result.json"), "--format", "ros2", "-o", str(tmp_path / "p.yaml")]) == 0
+        assert main(["export", str(exported / "result.json"), "--format", "ros2", "--ros", "jazzy",
+                     "-o", str(tmp_path / "p.yaml")]) == 0
     real = yaml.safe_load((tmp_path / "p.yaml").read_text())
     name = "urtune_pid_controller"
-    assert set(shown[name]["ros__parameters"]) - {"enable_feedforward"} <= set(real[name]["ros__parameters"])
-    g_shown = next(iter(shown[name]["ros__parameters"]["gains"].values()))
-    g_real = next(iter(real[name]["ros__parameters"]["gains"].values()))
-    assert set(g_shown) == set(g_real)
+    shown_p, real_p = shown[name]["ros__parameters"], real[name]["ros__parameters"]
+    assert set(shown_p) == set(real_p) and shown_p["dof_names"] == real_p["dof_names"]
+
+    def split(gains: dict) -> tuple[dict, dict]:
+        tuned = {k: v for k, v in gains.items() if v["p"] > 0}
+        return next(iter(tuned.values())), next(v for v in gains.values() if v["p"] == 0)
+
+    (t_shown, pt_shown), (t_real, pt_real) = split(shown_p["gains"]), split(real_p["gains"])
+    assert set(t_shown) == set(t_real) and pt_shown == pt_real

@@ -297,7 +297,7 @@ class Check(Section):
 class Verdict(Section):
     """Is the design good enough to recommend? From measured evidence only (never the truth)."""
 
-    OPTIONAL = frozenset({"beats_default"})
+    OPTIONAL = frozenset({"beats_default", "not_validated"})
 
     accepted: bool = Field(description="the design is recommended")
     reasons: list[str] = Field(description="why not (empty when accepted), each with advice")
@@ -306,6 +306,8 @@ class Verdict(Section):
                     "dP_error_bound, survey_agreement, iae_vs_default, overshoot_vs_default, settles")
     beats_default: bool | None = _opt("lower step IAE than the robot's own controller, at most 5 points more "
                                       "overshoot (null: no validation; absent: no design)")
+    not_validated: str | None = _opt("present when no step test ran on the arm (step 0): accepted on the measured "
+                                     "data only, not validated")
 
 
 # -- survey and the choice of ω̄ ----------------------------------------------------------------
@@ -433,7 +435,7 @@ class Records(Section):
     """Every phase's per-cycle record (other phases, if any, as further Trace-valued keys)."""
 
     OPTIONAL = frozenset({"sine", "steps", "pre_roll", "travel_out", "survey", "travel_back", "travel_end",
-                          "post_roll", "design", "return_"})
+                          "post_roll", "design", "return_", "return2"})
     __pydantic_extra__: dict[str, Trace] = Field(init=False)  # type: ignore[assignment]
 
     sine: SineTrace | None = _opt("the closed-loop sine test")
@@ -446,6 +448,8 @@ class Records(Section):
     post_roll: Trace | None = _opt("test controller holding zero reference")
     design: Trace | None = _opt("arm held still while identifying and designing")
     return_: Trace | None = Field(None, alias="return", description="return to the start pose")
+    return2: Trace | None = _opt("the second return to the start pose (a phase entered again keeps its earlier "
+                                 "traces as NAME2, NAME3…; the first return precedes the validation steps)")
 
 
 class Event(Section):

@@ -12,6 +12,7 @@ from typing import Any, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from urtune.envelope import Envelope, exceeds, motion_envelope
 from urtune.errors import ConfigError, SafetyError
 from urtune.inputs import InputModel, _is_number, format_validation_error, joint_index, shorten
 from urtune.messages import DriverInfo
@@ -161,41 +162,69 @@ class TuneSpec(InputModel):
             out, back = 0.0, v0 * (ramp / 2 + settle + sine + ramp / 2)
         return {"out": out, "back": back, "end": out - back, "sine_s": sine, "survey_s": survey}
 
-    def predicted(self, period: float = 0.002, offset: float | None = None) -> dict[str, float]:
-        """Worst-case figures of the planned motion (what the confirmation prompt shows).
+    def envelope(self, info: DriverInfo, *, validate_only: bool = False, survey: bool | None = None,
+                 offset: float | None = None) -> Envelope:
+        """The run's motion envelope on this driver (`urtune.envelope.motion_envelope`): a
+        tune, or a validation (`validate_only`: steps, with a survey when `survey`)."""
+        j = self.joint_index
+        run_survey = (self.survey or self.auto_omega) if survey is None else survey
+        return motion_envelope(
+            period=info.period, v0=self.travel_velocity(info) if offset is None else offset,
+            amplitude=self.amplitude, omega_max=self.omega_bound(info.period), test_gain=self.test_gain,
+            step=self.step, velocity_limit=min(self.limits.max_velocity, info.limits.velocity[j]),
+            acceleration_limit=min(self.limits.max_acceleration, info.limits.acceleration[j]), ramp=TRAVEL_RAMP,
+            sine=not validate_only, survey=run_survey, steps=self.step > 0, pid=True, returns=self.return_to_start)
 
-        The joint's velocity deviation is T·A with T = PC/(1 + PC) the test loop's
-        complementary sensitivity; the monitor aborts when |e| = |S·A| > 6·A, so |T| < 7 in
-        any run that continues, and |T| ≤ 1 for a test loop with sane margins (the default
+    def predicted(self, period: float = 0.002, offset: float | None = None, *, validate_only: bool = False,
+                  survey: bool | None = None, info: DriverInfo | None = None) -> dict[str, float]:
+        """Worst-case figures of the planned motion (what the confirmation prompt shows): the
+        envelope's peak velocity and commanded acceleration (every phase, the returns and the
+        PID's commands included) and the excursion from the start pose.
+
+        The sine's position deviation is T·A/ω with T = PC/(1 + PC) the test loop's
+        complementary sensitivity, |T| ≤ 1 for a test loop with sane margins (the default
         C = 0.5 on a unit-gain velocity servo gives |T| ≈ 0.3–0.4)."""
         w = self.omega_bound(period)
         v0 = self._planned_offset(offset)
-        # a sine deviation T·A/ω in position, |T| ≤ 1 (at rest the paper's test: 2·A/ω)
-        sine_exc = (1.0 if v0 else 2.0) * self.amplitude / (
-            float(self.omega) if not self.auto_omega else self.auto_omega_min())
+        run_survey = (self.survey or self.auto_omega) if survey is None else survey
+        if info is None:  # the spec's own limits only (no driver yet)
+            info = _plain_info(period, self.joint_index)
+        env = self.envelope(info, validate_only=validate_only, survey=run_survey, offset=v0)
         if v0:  # one step in the travel direction, out for the default and back for the PID
             step_exc = v0 * (TRAVEL_RAMP * 1.5 + STEP_SETTLE + self.step_duration + STEP_REST) \
                 + 1.1 * self.step * self.step_duration
         else:
             step_exc = 1.3 * self.step * self.step_duration
-        plan = self.travel_plan(period, v0)
-        travel = max(plan["out"], abs(plan["end"])) + sine_exc
+        if not self.step:
+            step_exc = 0.0
+        if validate_only:
+            # the survey travels out and ramps to rest; the return brings it back before the steps
+            out = v0 * (TRAVEL_RAMP / 2 + TRAVEL_SETTLE + SURVEY_SECONDS + TRAVEL_RAMP / 2) if run_survey else 0.0
+            travel = out
+        else:
+            # a sine deviation T·A/ω in position, |T| ≤ 1 (at rest the paper's test: 2·A/ω)
+            sine_exc = (1.0 if v0 else 2.0) * self.amplitude / (
+                float(self.omega) if not self.auto_omega else self.auto_omega_min())
+            plan = self.travel_plan(period, v0)
+            travel = max(plan["out"], abs(plan["end"])) + sine_exc
+        sine = (0.0, 0.0) if validate_only else (self.amplitude * w * 2.0, env.phases["sine"].command_acceleration)
         return {
-            "peak_velocity": max(v0 + self.amplitude * (1.0 if v0 else 2.0), self.step * 1.5),
-            "peak_acceleration": self.amplitude * w * 2.0,
+            "peak_velocity": env.peak_velocity,
+            "peak_acceleration": env.peak_acceleration,
             "excursion": max(travel, step_exc),
-            # the test command is C·e with |e| ≈ |S|·A; |S| ≤ 2 for a loop with sane margins
-            "peak_command": v0 + self.test_gain * self.amplitude * 2.0,
-            "peak_command_rate": self.test_gain * self.amplitude * 2.0 * w,
+            "peak_command": env.command_velocity,
+            "sine_acceleration": sine[0],
+            "peak_command_rate": sine[1],
         }
 
-    def check_against(self, info: DriverInfo) -> None:
+    def check_against(self, info: DriverInfo, *, validate_only: bool = False, survey: bool | None = None) -> None:
         """Refuse (SafetyError) an experiment that would exceed the declared or the driver's
-        limits; nothing has moved when this raises."""
+        limits; nothing has moved when this raises. A validation (`validate_only`) is held
+        to its own phases' limits (its steps, and its survey when `survey`), not the sine's."""
         j = self.joint_index
         if j >= info.n_joints:
             raise SafetyError(f"joint {self.joint!r}: the driver has {info.n_joints} joints")
-        if not self.auto_omega and float(self.omega) * info.period >= math.pi / 4:
+        if not validate_only and not self.auto_omega and float(self.omega) * info.period >= math.pi / 4:
             raise SafetyError(
                 f"omega {self.omega:g} rad/s is too fast for the {1 / info.period:g} Hz driver "
                 f"(need omega < {math.pi / 4 / info.period:.4g} rad/s, 8 samples per period)"
@@ -203,24 +232,24 @@ class TuneSpec(InputModel):
         lim = self.limits
         vmax = min(lim.max_velocity, info.limits.velocity[j])
         amax = min(lim.max_acceleration, info.limits.acceleration[j])
-        p = self.predicted(info.period, self.travel_velocity(info))
+        v0 = self.travel_velocity(info)
+        p = self.predicted(info.period, v0, validate_only=validate_only, survey=survey, info=info)
+        env = self.envelope(info, validate_only=validate_only, survey=survey)
         problems = []
-        if p["peak_velocity"] > vmax:
-            problems.append(f"peak velocity {p['peak_velocity']:.3g} rad/s > limit {vmax:.3g} rad/s (lower amplitude or step)")
-        if p["peak_acceleration"] > amax:
+        for name, ph in env.phases.items():
+            if exceeds(ph.command_velocity, vmax):
+                problems.append(f"{ph.what}: command {ph.command_velocity:.3g} rad/s > limit {vmax:.3g} rad/s "
+                                f"({_ADVICE.get(name, 'lower amplitude, step or offset')})")
+        if exceeds(p["sine_acceleration"], amax):
             problems.append(
-                f"peak acceleration {p['peak_acceleration']:.3g} rad/s² > limit {amax:.3g} rad/s² (lower amplitude or omega)"
+                f"peak acceleration {p['sine_acceleration']:.3g} rad/s² > limit {amax:.3g} rad/s² (lower amplitude or omega)"
             )
-        if p["peak_command"] > vmax:
-            problems.append(
-                f"test command C·A·2 = {p['peak_command']:.3g} rad/s > limit {vmax:.3g} rad/s (lower test_gain or amplitude)"
-            )
-        if p["peak_command_rate"] > amax:
+        if exceeds(p["peak_command_rate"], amax):
             problems.append(
                 f"test command rate {p['peak_command_rate']:.3g} rad/s² > limit {amax:.3g} rad/s² (lower test_gain, "
                 "amplitude or omega)"
             )
-        if p["excursion"] > lim.max_excursion:
+        if exceeds(p["excursion"], lim.max_excursion):
             problems.append(
                 f"excursion {p['excursion']:.3g} rad > limit {lim.max_excursion:.3g} rad (lower step, step_duration or amplitude)"
             )
@@ -240,6 +269,23 @@ class TuneSpec(InputModel):
             "excursion": lim.max_excursion,
             "effort": effort,
         }
+
+
+#: What to lower when a phase's command would pass the velocity limit.
+_ADVICE = {"sine": "lower test_gain or amplitude", "survey": "lower test_gain or amplitude",
+           "post_roll": "lower test_gain or amplitude", "travel": "lower offset",
+           "default_step": "lower step or offset", "pid_step": "lower step or offset",
+           "return": "lower step or offset"}
+
+
+def _plain_info(period: float, j: int) -> DriverInfo:
+    """A driver info with no limits of its own (3.2 rad/s, 40 rad/s²: the spec's are tighter)."""
+    from urtune.messages import JointLimits
+
+    n = max(j + 1, 6)
+    return DriverInfo(name="plan", joint_names=tuple(f"j{i + 1}" for i in range(n)), period=period,
+                      limits=JointLimits(velocity=(3.2,) * n, acceleration=(40.0,) * n, effort=(), position_lower=(),
+                                        position_upper=()))
 
 
 def load_spec(data: dict[str, Any]) -> TuneSpec:

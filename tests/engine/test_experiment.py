@@ -133,9 +133,15 @@ def test_test_gain_that_would_saturate_is_refused_before_motion():
 
 
 def test_slowly_growing_oscillation_is_caught():
-    # closed-loop pole at |z| = 1.0032: the oscillation grows ~60 % per test period
-    reason = _abort_reason(dict(delay=0.02), test_gain=2.3, amplitude=0.05)
+    # closed-loop pole at |z| = 1.0032: the oscillation grows ~60 % per test period (no survey
+    # first: the survey's own command would pass the announced envelope, see the next test)
+    reason = _abort_reason(dict(delay=0.02), test_gain=2.3, amplitude=0.05, survey=False, omega=20.0)
     assert "growing oscillation" in reason and "lower --test-gain" in reason
+
+
+def test_a_nearly_unstable_test_loop_is_caught_in_the_survey_before_it_passes_the_announcement():
+    reason = _abort_reason(dict(delay=0.02), test_gain=2.3, amplitude=0.05)
+    assert "survey" in reason and "motion envelope" in reason and "lower --test-gain" in reason
 
 
 def test_fast_instability_is_caught_by_the_sensitivity_bound():

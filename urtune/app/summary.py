@@ -109,6 +109,8 @@ def _verdict_line(r: dict[str, Any]) -> list[str]:
         tail = ("; the PID tracks better than the robot's own controller" if beats
                 else "; but it does not beat the robot's own controller's step: keep the default unless you need the margins"
                 if beats is False else "")
+        if v.get("not_validated"):
+            return [f"{head}: ACCEPTED on the measured data, NOT VALIDATED ON THE ARM — {v['not_validated'].split(': ', 1)[-1]}"]
         return [f"{head}: ACCEPTED — every check on the measured data passed{tail}"]
     lines = [f"{head}: REJECTED — do not use this PID as it is:"]
     lines += [f"  - {why}" for why in v.get("reasons", [])]

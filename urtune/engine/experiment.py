@@ -203,7 +203,12 @@ async def _survey(sess: Session, baseline: float, v0: float, ms: Multisine) -> T
         if abs(e) > MAX_SENSITIVITY * peak:
             raise Abort(f"the test loop amplifies the reference (survey) {abs(e) / peak:.1f}× (> {MAX_SENSITIVITY:g}): "
                         f"it is unstable or nearly so at test gain {C:g}; lower --test-gain")
+        limited = sess.limited
         await sess.cycle(v0 + C * e, w, trace, y)
+        if sess.limited != limited and sess.last_limit == "velocity":  # u ≠ C·e: the survey's fit would be wrong, and the loop is near instability
+            raise Abort(f"the survey's command C·e = {v0 + C * e:+.3g} rad/s hit the {sess.last_limit} limit of the "
+                        f"run's motion envelope (|e| {abs(e):.3g} rad/s): the test loop amplifies the reference more than "
+                        f"the announcement allows, it is unstable or nearly so at test gain {C:g}; lower --test-gain")
     return trace
 
 
@@ -422,7 +427,7 @@ async def _offload(compute: Callable[[], Any]) -> Any:
 async def _return_to_start(sess: Session, baseline: float) -> None:
     trace = sess.enter("return", "returning to the start pose")
     gain, tol = 2.0, 2e-4
-    vmax = 0.5 * sess.limits["velocity"]
+    vmax = sess.envelope.return_speed  # announced: no faster than the run's other phases
     for _ in range(int(round(8.0 / sess.ts))):
         s = sess.state
         assert s is not None
@@ -712,7 +717,7 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
                 pid = None
                 if margins_ok or not driver.info.has("real_robot"):
                     pid = PID(design.kp, design.ti, design.td, sess.ts, spec.n_filter,
-                              -sess.limits["velocity"], sess.limits["velocity"], b=b, c=c)
+                              -sess.envelope.pid_range, sess.envelope.pid_range, b=b, c=c)
                 default, tuned = await _validation_steps(sess, baseline, pid, v0)
                 validation = {"step": spec.step, "travelling": abs(v0), "default": default, "pid": tuned}
                 if pid is None:
@@ -779,7 +784,7 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
     for name, trace in sess.traces.items():  # pre_roll, survey, travel, post_roll, design, return
         if name != "sine" and not name.startswith("validate_"):
             records[name] = trace.to_dict()
-    motion = sum(len(tr.t) for tr in sess.traces.values()) * sess.ts
+    motion = sess.cycles * sess.ts  # every cycle driven (equal to the traces' samples, repeated phases too)
     # the sections are built as JSON-shaped dicts and validated into the typed models once
     result = TuneResult.model_validate(dict(
         urtune_version=_version(),
@@ -834,7 +839,7 @@ async def _validation_steps(sess: Session, baseline: float, pid: PID | None, v0:
             else:
                 await _travel(sess, baseline, v0, -v0, STEP_SETTLE, "validate_reverse", ramp=2 * TRAVEL_RAMP)
                 metrics = await step_test(sess, "pid", pid, baseline, -v0)
-            trace = sess.traces[f"validate_{mode}"]
+            trace = sess.latest[f"validate_{mode}"]
             metrics = {**metrics, "late_cycles": _late_in(trace), "round": round_}
             last[mode] = (metrics, trace)
             if mode not in chosen and not metrics["late_cycles"]:
@@ -847,7 +852,7 @@ async def _validation_steps(sess: Session, baseline: float, pid: PID | None, v0:
     out: dict[str, Any] = {}
     for mode in modes:
         metrics, trace = chosen.get(mode) or last[mode]
-        sess.traces[f"validate_{mode}"] = trace  # the records show the step the metrics are from
+        sess.promote(f"validate_{mode}", trace)  # the records show the step the metrics are from
         out[mode] = metrics
     return out["default"], out.get("pid")
 
@@ -877,7 +882,7 @@ async def validate(driver: Driver, spec: TuneSpec, pid: dict[str, float], *, eve
         await sess.first()
         baseline, noise = await _baseline(sess)
         ctl = PID(float(pid["kp"]), float(pid["ti"]), float(pid["td"]), sess.ts, spec.n_filter,
-                  -sess.limits["velocity"], sess.limits["velocity"], b=float(pid.get("b", 1.0)), c=float(pid.get("c", 0.0)))
+                  -sess.envelope.pid_range, sess.envelope.pid_range, b=float(pid.get("b", 1.0)), c=float(pid.get("c", 0.0)))
         default, tuned = await _validation_steps(sess, baseline, ctl, spec.travel_velocity(driver.info) * _direction(sess))
         if spec.return_to_start:
             await _return_to_start(sess, baseline)

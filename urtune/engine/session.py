@@ -14,6 +14,7 @@ import numpy as np
 
 from urtune.method.disturbance import command_deviation
 from urtune.engine.driver import Driver
+from urtune.envelope import Envelope
 from urtune.errors import SafetyError
 from urtune.messages import ExperimentEvent, JointCommand, JointState, Reference
 from urtune.spec import TuneSpec
@@ -21,6 +22,10 @@ from urtune.spec import TuneSpec
 __all__ = ["Session", "Trace", "Abort", "EventSink"]
 
 EventSink = Callable[[ExperimentEvent], None]
+
+
+#: A measured velocity passes the announced peak only beyond 6σ of its noise and this, rad/s.
+VELOCITY_RESOLUTION = 1e-3
 
 
 class Abort(Exception):
@@ -78,6 +83,15 @@ class Session:
         self.sink = events
         self.taps = getattr(driver, "taps", None)
         self.limits = spec.effective_limits(self.info)
+        #: what the run may do (announced before motion): commands are clamped to it and a
+        #: measured velocity beyond it aborts (`set_envelope` for a run other than a tune)
+        self.envelope: Envelope = spec.envelope(self.info)
+        self.cycles = 0  # every command written (each held one period): the robot time driven
+        self.peak_velocity = 0.0  # the largest |qd| of any joint measured so far
+        self.peak_command_acceleration = 0.0  # the largest |du/dt| sent to the joint under test
+        #: the trace last entered for each phase name (a repeated phase's earlier traces are
+        #: kept under `name2`, `name3`…)
+        self.latest: dict[str, Trace] = {}
         self.events: list[dict[str, Any]] = []
         self.traces: dict[str, Trace] = {}
         self.state: JointState | None = None
@@ -110,10 +124,27 @@ class Session:
             self.sink(ev)
 
     def enter(self, phase: str, message: str = "", **data: Any) -> Trace:
+        """Start a phase and its trace; a phase entered again keeps the earlier traces (its
+        new one is recorded as `phase2`, `phase3`…: robot time is never lost)."""
         self.phase = phase
         self.emit("phase", message, **data)
-        trace = self.traces[phase] = Trace()
+        name, k = phase, 1
+        while name in self.traces:
+            k += 1
+            name = f"{phase}{k}"
+        trace = self.traces[name] = self.latest[phase] = Trace()
         return trace
+
+    def promote(self, phase: str, trace: Trace) -> None:
+        """Record `trace` under the phase's plain name (the one its metrics are from), the
+        trace that held that name under the other's: both kept."""
+        key = next(k for k, v in self.traces.items() if v is trace)
+        if key != phase and phase in self.traces:
+            self.traces[key], self.traces[phase] = self.traces[phase], trace
+
+    def set_envelope(self, envelope: Envelope) -> None:
+        """The envelope this run announced (a validation's differs from a tune's)."""
+        self.envelope = envelope
 
     # -- the cycle --------------------------------------------------------------
     def _received(self) -> None:
@@ -148,8 +179,8 @@ class Session:
         non-finite command (a NaN from a broken measurement) is never sent."""
         if not math.isfinite(u):
             raise Abort(f"non-finite command computed ({u!r}) in phase {self.phase}: nothing sent")
-        vmax = self.limits["velocity"]
-        du = self.limits["acceleration"] * self.ts
+        vmax = min(self.limits["velocity"], self.envelope.command_velocity)
+        du = min(self.limits["acceleration"], self.envelope.peak_acceleration) * self.ts
         v = min(max(u, -vmax), vmax)
         clipped = "velocity" if v != u else ""
         r = min(max(v, self.u_prev - du), self.u_prev + du)
@@ -159,6 +190,9 @@ class Session:
         if clipped:
             self.limited += 1
             self.last_limit = clipped
+        rate = abs(v - self.u_prev) / self.ts
+        if rate > self.peak_command_acceleration:
+            self.peak_command_acceleration = rate
         self.u_prev = v
         return v
 
@@ -176,6 +210,7 @@ class Session:
         if self.taps is not None:
             self.taps.reference(Reference(s.t, self.j, w, self.phase))
         await self.driver.write(JointCommand(s.t, tuple(qd)))
+        self.cycles += 1
         prev_t = self.state.t
         s = await self.driver.read()
         self._received()
@@ -207,10 +242,15 @@ class Session:
                 raise Abort(f"joint {i + 1} moved {d:+.4f} rad from the start pose (limit {exc:g} rad)")
             if lower and not lower[i] <= q <= upper[i]:
                 raise Abort(f"joint {i + 1} at {q:+.4f} rad, outside its position limits [{lower[i]:g}, {upper[i]:g}] rad")
-        vlim = self.limits["velocity"] + 6 * self.noise
-        v = s.qd[self.j]
-        if v > vlim or v < -vlim:
-            raise Abort(f"joint {self.j + 1} velocity {v:+.4f} rad/s beyond the limit {self.limits['velocity']:g} rad/s")
+        announced = min(self.limits["velocity"], self.envelope.peak_velocity)
+        vlim = announced + 6 * self.noise + VELOCITY_RESOLUTION
+        for i, v in enumerate(s.qd):
+            if v > self.peak_velocity or -v > self.peak_velocity:
+                self.peak_velocity = abs(v)
+            if v > vlim or v < -vlim:
+                what = ("the announced peak" if announced < self.limits["velocity"] else "the limit")
+                raise Abort(f"joint {i + 1} velocity {v:+.4f} rad/s beyond {what} {announced:.3g} rad/s "
+                            f"(the run's motion envelope; its largest command: {self.envelope.fastest})")
         if s.effort:
             e = s.effort[self.j]
             if abs(e) > self.limits["effort"]:

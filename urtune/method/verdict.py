@@ -12,12 +12,18 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["Check", "judge", "MARGIN_TOLERANCE"]
+__all__ = ["Check", "judge", "MARGIN_TOLERANCE", "margin_limits"]
 
 #: A predicted margin may fall this far below the specification before the design is
 #: rejected (the acceptance target is 0.9 of the specification on the true margins; the
 #: prediction's own error is covered by the identification checks).
 MARGIN_TOLERANCE = 0.95
+#: Whatever the specification, a predicted gain margin must clear 1 by at least this much
+#: (or by the identification's error bound on P, when larger): a limit below 1 would pass a
+#: loop predicted unstable, and a GM within the error of P from 1 may be one.
+MIN_GM_CLEARANCE = 0.05
+#: Where floats meet a limit (0.1 + 0.2 against 0.3): equal within this relative tolerance.
+FLOAT_TOLERANCE = 1e-9
 #: Largest acceptable error bounds on P and dP/dω (relative). The margins are predicted with
 #: the PID as designed on the measured picture, so an error in the slope only moves the PID
 #: (whose margins are then checked): the slope's bound rejects only a slope barely measured.
@@ -50,13 +56,14 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
     reasons: list[str] = []
     if design is None:
         return {"accepted": False, "reasons": [f"no design: {design_error or 'KC design failed'}"], "checks": {}}
-    gm_lim, pm_lim = MARGIN_TOLERANCE * spec.gm, MARGIN_TOLERANCE * spec.pm
+    gm_lim, pm_lim = margin_limits(spec.gm, spec.pm, None if bound is None else bound.get("P_rel"))
     if predicted is not None:
         gm, pm, ms = predicted.get("gm"), predicted.get("pm_deg"), predicted.get("ms")
         gm_v = math.inf if gm is None else gm
         pm_v = math.inf if pm is None else pm
-        checks["predicted_gm"] = Check(gm, gm_lim, gm_v >= gm_lim, "gain margin predicted from the measured picture")
-        checks["predicted_pm"] = Check(pm, pm_lim, pm_v >= pm_lim, "phase margin predicted from the measured picture, °")
+        checks["predicted_gm"] = Check(gm, gm_lim, _at_least(gm_v, gm_lim), "gain margin predicted from the measured picture")
+        checks["predicted_pm"] = Check(pm, pm_lim, pm_v > 0 and _at_least(pm_v, pm_lim),
+                                       "phase margin predicted from the measured picture, °")
         ms_lim = 1.15 * _circle_ms(spec.gm, spec.pm)
         checks["predicted_ms"] = Check(ms, ms_lim, ms is not None and ms <= ms_lim,
                                        "peak sensitivity predicted from the measured picture")
@@ -90,7 +97,27 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
         if not c["passed"]:
             reasons.append(_reason(name, c))
     accepted = not reasons
-    return {"accepted": accepted, "reasons": reasons, "checks": checks, "beats_default": beats_default(validation)}
+    out = {"accepted": accepted, "reasons": reasons, "checks": checks, "beats_default": beats_default(validation)}
+    if validation is None and not spec.step:  # accepted on the measured data only: say so, never a plain pass
+        out["not_validated"] = NOT_VALIDATED
+    return out
+
+
+NOT_VALIDATED = ("not validated on the arm: --step 0 skipped the validation steps, so no step test compared the "
+                 "PID with the robot's own controller (run 'urtune validate --pid RESULT.json' before using it)")
+
+
+def margin_limits(gm: float, pm: float, p_rel: float | None = None) -> tuple[float, float]:
+    """The lowest predicted GM and PM (°) a design may have: MARGIN_TOLERANCE of the
+    specification, and never a GM within max(MIN_GM_CLEARANCE, the error bound on P) of 1
+    (the PM limit is > 0 since pm is)."""
+    clearance = max(MIN_GM_CLEARANCE, p_rel or 0.0)
+    return max(MARGIN_TOLERANCE * gm, 1.0 + clearance), MARGIN_TOLERANCE * pm
+
+
+def _at_least(value: float, limit: float) -> bool:
+    """value ≥ limit, equal within FLOAT_TOLERANCE (relative)."""
+    return value >= limit - FLOAT_TOLERANCE * abs(limit)
 
 
 def beats_default(validation: dict[str, Any] | None) -> bool | None:

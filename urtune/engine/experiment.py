@@ -40,7 +40,7 @@ from urtune.results import TuneResult
 from urtune.engine.session import Abort, EventSink, Session, Trace
 from urtune.spec import STEP_SETTLE, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 from urtune.method.survey import FrequencyPicture, Multisine, fit_multisine, plan_multisine
-from urtune.engine.validation import step_test
+from urtune.engine.validation import step_test, watchdog_for
 from urtune.method.verdict import judge
 
 __all__ = ["tune", "validate", "TuneResult", "EventSink"]
@@ -226,10 +226,14 @@ def _running_S(trace: Trace, spp: float, omega_d: float, A: float) -> complex:
 async def _post_roll(sess: Session, baseline: float) -> None:
     trace = sess.enter("post_roll", "test controller holding zero reference")
     C = sess.spec.test_gain
+    watchdog = watchdog_for(sess, sess.spec.amplitude, "the test loop at rest")
     for _ in range(int(round(sess.spec.post_roll / sess.ts))):
         assert sess.state is not None
         y = sess.measured(sess.state, baseline)
         await sess.cycle(-C * y, 0.0, trace, y)
+        why = watchdog.update(-y)
+        if why:
+            raise Abort(f"{why}: unstable at test gain {C:g} (lower --test-gain)")
 
 
 async def _compute_holding(sess: Session, baseline: float, compute: Callable[[], Any], *,

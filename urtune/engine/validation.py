@@ -9,10 +9,20 @@ import numpy as np
 
 from urtune.method.pid import PID
 from urtune.method.steps import step_metrics
-from urtune.engine.session import Session
+from urtune.engine.session import Abort, Session
+from urtune.engine.watchdog import OscillationWatchdog
 from urtune.spec import STEP_REST, TuneSpec
 
-__all__ = ["step_profile", "step_test"]
+__all__ = ["step_profile", "step_test", "WATCHDOG_FLOOR", "watchdog_for"]
+
+#: The oscillation watchdog of a step test counts half-waves of the error above this fraction
+#: of the step (or 6σ of the noise, when larger).
+WATCHDOG_FLOOR = 0.2
+
+
+def watchdog_for(sess: Session, scale: float, what: str) -> OscillationWatchdog:
+    """The oscillation watchdog of a closed-loop phase whose signal has size `scale`."""
+    return OscillationWatchdog(sess.ts, max(WATCHDOG_FLOOR * scale, 6 * sess.noise), what)
 
 
 def step_profile(spec: TuneSpec, ts: float, travelling: bool = False) -> np.ndarray:
@@ -38,13 +48,21 @@ async def step_test(sess: Session, mode: str, pid: PID | None, baseline: float, 
     if pid is not None:
         assert sess.state is not None
         pid.reset(0.0, sess.measured(sess.state, baseline + v0))
+    watchdog = watchdog_for(sess, spec.step, f"the {'PID' if pid is not None else 'default'} controller's step")
+    last_w = 0.0
     for w in profile:
         assert sess.state is not None
         y = sess.measured(sess.state, baseline + v0)
+        if w != last_w:
+            watchdog.reset()  # a new step: its transient is no oscillation
+            last_w = float(w)
         u = float(w) if pid is None else pid.update(float(w), y)
         await sess.cycle(v0 + u, float(w), trace, y)
         if pid is not None:
             pid.track(sess.u_prev - v0)  # what was sent: the engine's acceleration limit may have cut it
+        why = watchdog.update(float(w) - y)
+        if why:
+            raise Abort(f"{why}: the loop is unstable or nearly so" + ("; do not use this PID" if pid is not None else ""))
     if not v0:
         await sess.rest(0.3, trace, baseline)
     n1 = int(round(spec.step_duration / sess.ts))

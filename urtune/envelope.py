@@ -25,8 +25,9 @@ SERVO_OVERSHOOT = 0.3
 PID_RANGE = 3.0
 #: Peak of the survey's multisine reference at the default amplitude, rad/s (scaled with it).
 SURVEY_PEAK = 0.1
-#: The return to the start pose: command −RETURN_GAIN·(q − q0), no faster than the fastest
-#: other phase's command (never below RETURN_MIN_SPEED, never above half the velocity limit).
+#: The return to the start pose: command −RETURN_GAIN·(q − q0), no faster than the travel
+#: and a step of the robot's own controller, v0 + step (never below RETURN_MIN_SPEED, never
+#: above half the velocity limit).
 RETURN_GAIN = 2.0
 RETURN_MIN_SPEED = 0.05
 #: Where floats meet a limit (0.1 + 0.2 against 0.3): equal within this relative tolerance.
@@ -126,8 +127,9 @@ def motion_envelope(*, period: float, v0: float, amplitude: float, omega_max: fl
         phases["default_step"] = PhaseEnvelope(v0 + step, jump(step), "the robot's own controller, a velocity step")
         if pid:
             phases["pid_step"] = PhaseEnvelope(v0 + pid_range, amax, f"the PID's command, within ±{pid_range:.3g} rad/s of the travel")
-    others = max((p.command_velocity for p in phases.values()), default=0.0)
-    return_speed = min(max(others, RETURN_MIN_SPEED), 0.5 * vmax)
+    # no faster than a step of the robot's own controller (or the travel): a return is no test
+    others = max((p.command_velocity for k, p in phases.items() if k != "pid_step"), default=0.0)
+    return_speed = min(max(min(others, v0 + step), v0, RETURN_MIN_SPEED), 0.5 * vmax)
     if returns:
         phases["return"] = PhaseEnvelope(return_speed, amax, f"return to the start pose at ≤ {return_speed:.3g} rad/s")
     if not phases:

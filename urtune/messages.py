@@ -222,7 +222,7 @@ class ExperimentEvent(_Json):
 
     KIND: ClassVar[str] = "urtune.ExperimentEvent"
     t: float
-    kind: str  # "phase" | "progress" | "abort" | "info" | "result"
+    kind: str  # "phase" | "progress" | "abort" | "info" | "warning" | "result"
     phase: str
     message: str = ""
     data: dict[str, Any] = field(default_factory=dict)
@@ -346,7 +346,7 @@ _SCHEMAS: dict[type, dict[str, Any]] = {
         "required": ["t", "kind", "phase"],
         "properties": {
             "t": {"type": "number"},
-            "kind": {"type": "string", "enum": ["phase", "progress", "abort", "info", "result"]},
+            "kind": {"type": "string", "enum": ["phase", "progress", "abort", "info", "warning", "result"]},
             "phase": {"type": "string"},
             "message": {"type": "string"},
             "data": {"type": "object"},

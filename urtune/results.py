@@ -456,7 +456,7 @@ class Event(Section):
     """One experiment event (urtune.messages.ExperimentEvent)."""
 
     t: float = Field(description="driver time, s")
-    kind: str = Field(description="phase | progress | abort | info | result")
+    kind: str = Field(description="phase | progress | abort | info | warning | result")
     phase: str = Field(description="the phase the experiment was in")
     message: str = Field(description="what happened, in words")
     data: dict[str, Any] = Field(description="numbers of the event (open-ended)")

@@ -10,17 +10,17 @@ from typing import Any, Optional, Sequence
 
 import anyio
 
-from pydantic import Field, ValidationError
+from pydantic import Field
 
 from urtune.engine import registry
 from urtune.app.cliio import dump_json, load_toml
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, DesignError
 from urtune.files import read_input_text
-from urtune.inputs import ArgParser, InputModel, field_type, finite_float, format_validation_error, parse_joint_list, shorten
+from urtune.inputs import ArgParser, InputModel, field_type, finite_float, parse_joint_list, shorten
 from urtune.engine.interrupts import interrupted_by
 from urtune.app.progress import Progress, planned_phases, planned_seconds
-from urtune.spec import Limits, TuneSpec, joint_index, load_spec
+from urtune.spec import Limits, TuneSpec, load_spec
 from urtune.app.summary import format_kc, format_tune, format_validation
 from urtune.app.export import cmd_export  # noqa: F401  (cli dispatches core commands by name from here)
 from urtune.results import SUMMARY_POINTS, slim_result
@@ -364,94 +364,68 @@ def _write_partial(ctx: CommandContext, exc: BaseException, results: list[dict[s
     ctx.say(f"partial record written to {'stdout' if target == '-' else target}")
 
 
-class PidGains(InputModel):
-    """The PID of a pid file: finite gains in a physical range (a saved result's other pid
-    fields — rule, alpha, uncertainty — are ignored)."""
-
-    model_config = {**InputModel.model_config, "extra": "ignore"}  # type: ignore[misc]
-
-    kp: float = Field(ge=1e-4, le=1000.0, description="proportional gain, (rad/s) per (rad/s)")
-    ti: float = Field(ge=1e-3, le=100.0, description="integral time, s")
-    td: float = Field(ge=0.0, le=10.0, description="derivative time, s")
-    b: float = Field(1.0, ge=0.0, le=1.0, description="setpoint weight on the proportional term (a saved result's)")
-    c: float = Field(0.0, ge=0.0, le=1.0, description="setpoint weight on the derivative term (a saved result's)")
-
-
-def _load_pid_file(path: Path, joint: str | None) -> tuple[Any, dict[str, float]]:
-    """A pid file: a saved TuneResult, a list of them (the entry for --joint) or {kp, ti,
-    td}; returns (the entry, its validated gains). Any other shape is refused, named."""
-    text = read_input_text(path, what="--pid")
-    try:
-        saved = json.loads(text)
-    except (ValueError, RecursionError) as exc:
-        raise ConfigError(f"--pid {path}: not valid JSON ({shorten(str(exc))})") from None
-    if isinstance(saved, list):  # a multi-joint (or fleet) result: the entry for --joint
-        entries = [r for r in saved if isinstance(r, dict) and "pid" in r]
-        if joint is not None:
-            want = joint_index(parse_joint_list(joint)[0]) + 1
-            entries = [r for r in entries if r.get("joint") == want]
-        if len(entries) != 1:
-            joints = ", ".join(shorten(r.get("joint"), 12) for r in saved if isinstance(r, dict))
-            raise ConfigError(
-                f"--pid {path}: holds results for joints {joints or 'none'}; "
-                + ("name one with --joint" if joint is None else f"none (or several) for joint {joint}")
-            )
-        saved = entries[0]
-    if not isinstance(saved, dict):
-        raise ConfigError(f"--pid {path}: must be a JSON object ({{kp, ti, td}} or a saved result), not {_json_kind(saved)}")
-    pid = saved.get("pid", saved)
-    if not isinstance(pid, dict):
-        raise ConfigError(f"--pid {path}: pid must be an object {{kp, ti, td}}, not {_json_kind(pid)}")
-    try:
-        gains = PidGains.model_validate(pid)
-    except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, prefix=f"--pid {path}: ", model=PidGains)) from None
-    return saved, gains.model_dump()
-
-
 def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
-    """urtune validate --pid FILE: step tests of a saved PID versus the default controller."""
-    p = _Parser(prog=ctx.prog, description="Validation step tests with a PID saved by 'urtune tune --json'.")
+    """urtune validate --pid FILE: step tests of a saved PID versus the default controller,
+    gated like tune (urtune.app.validate_gate, urtune.engine.gate); exit 0/3 by its verdict."""
+    from urtune.app import validate_gate as vg
+
+    p = _Parser(prog=ctx.prog, description="Validation step tests with a PID saved by 'urtune tune --json', "
+                "gated like tune: its predicted margins on this joint at this pose first.")
     p.add_argument("--pid", type=Path, required=True, help="JSON from 'tune --json' (or {kp, ti, td})")
     spec_arguments(p)
-    p.add_argument("--json", metavar="PATH|-", help="write the validation JSON")
+    p.add_argument("--force", action="store_true", help="on a real robot, run a PID the gate refuses (another "
+                   "joint's, a rejected result's, failing predicted margins): at the risk of an unstable loop")
+    p.add_argument("--json", metavar="PATH|-", help="write the validation JSON (a list for several joints)")
     _records_argument(p)
     ns = p.parse_args(list(argv))
-    saved, pid = _load_pid_file(ns.pid, ns.joint)
-    base = saved.get("spec") if isinstance(saved, dict) and isinstance(saved.get("spec"), dict) else {}
-    if ns.joint is None and isinstance(saved, dict) and "joint" in saved:
-        base = {**base, "joint": saved["joint"]}
+    vg.refuse_tune_only_flags(ns)
+    entries = vg.validation_pids(ns.pid, ns.joint)
     _apply_pose(ctx, ns)
-    spec = spec_from_args(ctx, ns, base)[0]
+    runs = []
+    for joint, saved, pid in entries:
+        base = saved.get("spec") if isinstance(saved, dict) and isinstance(saved.get("spec"), dict) else {}
+        if isinstance(saved, dict) and "joint" in saved:
+            base = {**base, "joint": saved["joint"]}
+        ns.joint = joint
+        runs.append((spec_from_args(ctx, ns, base)[0], vg.PidSource.from_saved(saved, pid, str(ns.pid)), pid))
     ctx.driver_config()
     ctx.check_outputs(json=ns.json)  # before anything connects or moves
     from urtune.engine.experiment import validate
 
     aborted: dict[str, Any] = {}
+    results: list[dict[str, Any]] = []
 
-    async def run() -> dict[str, Any]:
+    async def run() -> list[dict[str, Any]]:
         async with ctx.make_driver() as driver:
-            await _confirm(ctx, driver, [spec], "validation step tests")
+            pairs = [(spec, source) for spec, source, _ in runs]
+            vg.refusals_before_motion(driver, pairs, ns.force)
+            seconds = sum(planned_seconds(s, driver.info, validate_only=True) for s, _ in pairs)
+            await vg.confirm_validation(ctx, driver, pairs, ns.force, seconds)
             progress = _progress(ctx)
-            progress.start(1, 1, _joint_name(driver, spec), planned_phases(spec, driver.info, validate_only=True),
-                           period=driver.info.period, virtual=driver.info.has("virtual_time"))
-            try:
-                res = await validate(driver, spec, pid, events=progress, on_abort=aborted.update)
-            except BaseException:
-                progress.end_line()
-                raise
-            progress.done()
-            return res
+            for k, (spec, source, pid) in enumerate(runs):
+                progress.start(k + 1, len(runs), _joint_name(driver, spec),
+                               planned_phases(spec, driver.info, validate_only=True),
+                               period=driver.info.period, virtual=driver.info.has("virtual_time"))
+                try:
+                    res = await validate(driver, spec, pid, source=source, force=ns.force, events=progress,
+                                         on_abort=aborted.update)
+                except BaseException:
+                    progress.end_line()
+                    raise
+                progress.done()
+                results.append(res)
+                (ctx.stderr if ns.json == "-" else ctx.stdout).write(format_validation(res) + "\n")
+            return results
 
     try:
-        res = anyio.run(run)
+        anyio.run(run)
     except BaseException as exc:
         if ns.json:
-            _write_partial(ctx, exc, [], aborted, ns.json)
+            _write_partial(ctx, exc, results, aborted, ns.json)
         raise
-    (ctx.stderr if ns.json == "-" else ctx.stdout).write(format_validation(res) + "\n")
-    dump_json(slim_result(res, ns.records), ns.json)
-    return 0
+    slim = [slim_result(r, ns.records) for r in results]
+    dump_json(slim[0] if len(slim) == 1 else slim, ns.json)
+    return exit_status(results)
 
 
 class KcPoint(InputModel):

@@ -168,6 +168,8 @@ class Progress:
                        line_only=True)
         elif ev.kind == "abort":
             self.say(f"{self.prefix}! abort: {ev.message}")
+        elif ev.kind == "warning":  # the engine runs something a real robot would refuse, and says so
+            self.say(f"{self.prefix}! warning: {ev.message}")
         elif ev.kind == "info" and ev.message == "no design":  # no PID: no validation steps will run
             ahead = self.plan[self._i + 1:]
             first_return = next((k for k, (p, _) in enumerate(ahead) if p == "return"), None)

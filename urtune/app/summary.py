@@ -308,4 +308,20 @@ def format_validation(r: dict[str, Any]) -> str:
             f" Td = {sig(p['td'], 3)} s, b = {p.get('b', 1):g}, c = {p.get('c', 0):g}"
             f" (ISA form{', derivative on the measurement' if not p.get('c') else ''},"
             f" at Ts = {_seconds(r['driver']['period'])})")
-    return "\n".join([head, *_validation_lines(r["validation"])])
+    lines = [head]
+    v = r.get("verdict") or {}
+    gate = r.get("gate") or {}
+    if v:
+        lines.append(f"verdict: {'ACCEPTED' if v.get('accepted') else 'REJECTED — do not use this PID as it is'}")
+        lines += [f"  - {why}" for why in v.get("reasons", [])]
+    if gate:
+        lines.append(f"source: {gate.get('source', '?')}")
+        pm = r.get("predicted") or {}
+        if pm:
+            lines.append(f"predicted from {gate.get('picture', '?')}: gain margin {sig(pm.get('gm') or math.inf, 2)}, "
+                         f"phase margin {sig(pm.get('pm_deg') or math.inf, 2)}°, Ms {sig(pm.get('ms') or math.inf, 3)}")
+    val = r.get("validation") or {}
+    if val.get("default"):
+        lines += _validation_lines(val)
+    lines += [f"  note: {n}" for n in r.get("notes", [])]
+    return "\n".join(lines)

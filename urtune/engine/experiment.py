@@ -30,7 +30,8 @@ import numpy as np
 
 from urtune.engine.driver import Driver
 from urtune.engine.interrupts import interrupted_by
-from urtune.errors import DesignError, DriverError, ExperimentAborted, IdentificationError
+from urtune.engine.gate import PidSource, margin_checks, result_picture, source_mismatch
+from urtune.errors import DesignError, DriverError, ExperimentAborted, IdentificationError, SafetyError
 from urtune.method.identify import FrequencyPoint, identify_closed_loop
 from urtune.method.kc import PIDDesign, design_uncertainty, kc_design
 from urtune.method.margins import loop_margins
@@ -877,21 +878,69 @@ def _choose_omega(spec: TuneSpec, picture: FrequencyPicture, ts: float) -> Omega
                         screen=(lambda P, dP, w: kc_design(P, dP, w, **kwargs)) if period else None)
 
 
-async def validate(driver: Driver, spec: TuneSpec, pid: dict[str, float], *, events: EventSink | None = None,
+async def validate(driver: Driver, spec: TuneSpec, pid: dict[str, float], *, source: PidSource | None = None,
+                   force: bool = False, events: EventSink | None = None,
                    on_abort: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
-    """Run only the validation step tests with a given PID ({kp, ti, td}); returns metrics."""
-    spec.check_against(driver.info)
+    """Validation step tests of a given PID ({kp, ti, td, b, c}), gated like `tune`'s
+    (`urtune.engine.gate`): its predicted margins on a picture of this joint at this pose
+    first (the `source` result's own when joint, pose and driver match, else a survey now);
+    on a real robot a mismatched source is refused before motion (SafetyError) and failing
+    margins stop the run before the steps (verdict rejected), unless `force`. Returns the
+    metrics, the predicted margins and a verdict as `tune` gives one."""
+    spec.check_against(driver.info, validate_only=True, survey=False)
+    src = source or PidSource.from_saved(None, pid)
+    real = bool(driver.real_robot) if driver.real_robot is not None else driver.info.has("real_robot")
+    mismatch = source_mismatch(src, spec.joint_index + 1, driver.info.name, driver.info.period)
+    if mismatch and real and not force:
+        raise SafetyError("validation refused before motion on a real robot: " + "; ".join(mismatch)
+                          + " (--force runs it anyway, at the risk of an unstable loop on the arm)")
     sess = Session(driver, spec, events)
+    notes: list[str] = []
+    gate: dict[str, Any] = {"source": src.describe(), "mismatch": mismatch, "forced": bool(force and real)}
+    out: dict[str, Any] = {}
+    predicted: dict[str, Any] | None = None
+    default = tuned = None
     try:
         await sess.first()
+        picture, where = result_picture(src, spec.joint_index + 1, driver.info.name, sess.q0)
+        need_survey = picture is None
+        if need_survey:
+            spec.check_against(driver.info, validate_only=True, survey=True)
+        sess.set_envelope(spec.envelope(driver.info, validate_only=True, survey=need_survey))
         baseline, noise = await _baseline(sess)
-        ctl = PID(float(pid["kp"]), float(pid["ti"]), float(pid["td"]), sess.ts, spec.n_filter,
-                  -sess.envelope.pid_range, sess.envelope.pid_range, b=float(pid.get("b", 1.0)), c=float(pid.get("c", 0.0)))
-        default, tuned = await _validation_steps(sess, baseline, ctl, spec.travel_velocity(driver.info) * _direction(sess))
+        out["baseline"] = {"velocity": baseline, "noise_std": noise}
+        v0 = spec.travel_velocity(driver.info) * _direction(sess)
+        if need_survey:
+            sess.emit("info", f"no picture to predict the PID's margins from ({where}): measuring one with a survey")
+            picture = await _validation_survey(sess, baseline, v0, out)
+            where = f"a survey measured now ({where})"
+        gains = {k: float(pid[k]) for k in ("kp", "ti", "td")} | {"b": float(pid.get("b", 1.0)), "c": float(pid.get("c", 0.0))}
+        m, fails = margin_checks(picture, gains, sess.ts, spec.n_filter, spec.gm, spec.pm)
+        predicted = m
+        gate.update(picture=where, margins_fail=fails)
+        sess.emit("info", "predicted", predicted=m, picture=where, fails=fails)
+        run_it = not (fails and real and not force)
+        if fails and not real:
+            notes.append("the PID's predicted margins fail (" + "; ".join(fails) + "): run because the driver is not "
+                         "a real robot; on one it would be refused")
+        if mismatch and not real:
+            notes.append("run although " + "; ".join(mismatch) + " (refused on a real robot)")
+        if (fails or mismatch) and real and force:
+            notes.append("FORCED on a real robot: " + "; ".join(mismatch + fails)
+                         + "; the oscillation watchdog and the envelope were the only guard")
+        gate["ran"] = run_it
+        for note in notes:
+            sess.emit("warning", note)
+        if run_it:
+            ctl = PID(gains["kp"], gains["ti"], gains["td"], sess.ts, spec.n_filter,
+                      -sess.envelope.pid_range, sess.envelope.pid_range, b=gains["b"], c=gains["c"])
+            default, tuned = await _validation_steps(sess, baseline, ctl, v0)
+        else:
+            sess.emit("info", "PID step not run on the real robot: its predicted margins fail", fails=fails)
         if spec.return_to_start:
             await _return_to_start(sess, baseline)
         await sess.stop()
-    except (Abort, DriverError, OSError) as exc:
+    except (Abort, DriverError, IdentificationError, OSError) as exc:
         stopped = await sess.stop()
         reason = str(exc) + (f"; stop: {sess.stop_error}" if not stopped and sess.stop_error else "")
         sess.phase = "aborted"
@@ -907,15 +956,59 @@ async def validate(driver: Driver, spec: TuneSpec, pid: dict[str, float], *, eve
         if on_abort is not None:
             on_abort({"aborted": reason, "stopped": stopped, **_partial(sess, spec, {})})
         raise
+    pid_out = {k: float(pid[k]) for k in ("kp", "ti", "td")} | {"b": float(pid.get("b", 1.0)), "c": float(pid.get("c", 0.0))}
+    validation = ({"step": spec.step, "travelling": abs(v0), "default": default, "pid": tuned} if default is not None else
+                  {"step": spec.step, "default": None, "pid": None,
+                   "skipped": "PID step not run on the real robot: its predicted margins fail ("
+                              + "; ".join(gate.get("margins_fail") or []) + ")"})
+    verdict = judge(spec=spec, design={**pid_out, "slope_mismatch_deg": None}, predicted=predicted, bound=None,
+                    survey_disagreement=None, validation=validation if default is not None else None)
+    if default is None:
+        verdict = {**verdict, "accepted": False, "reasons": [validation["skipped"], *verdict["reasons"]]}
+    if sess.limited:
+        notes.append(f"command limited by velocity/acceleration limits in {sess.limited} cycles")
+    records = {"steps": {k[len("validate_"):]: v.to_dict() for k, v in sess.traces.items() if k.startswith("validate_")}}
+    records.update({k: v.to_dict() for k, v in sess.traces.items() if not k.startswith("validate_")})
     return {
         "urtune_version": _version(),
         "spec": spec.model_dump(mode="json"),
         "driver": driver.info.to_dict(),
         "joint": sess.j + 1,
-        "pid": {k: float(pid[k]) for k in ("kp", "ti", "td")} | {"b": float(pid.get("b", 1.0)), "c": float(pid.get("c", 0.0))},
-        "baseline": {"velocity": baseline, "noise_std": noise},
-        "validation": {"step": spec.step, "default": default, "pid": tuned},
-        "records": {"steps": {k[len("validate_"):]: v.to_dict() for k, v in sess.traces.items() if k.startswith("validate_")}},
+        "joint_name": driver.info.joint_names[sess.j],
+        "start_pose": list(sess.q0),
+        "pid": pid_out,
+        "predicted": predicted,
+        "gate": gate,
+        "verdict": verdict,
+        "baseline": out["baseline"],
+        **({"survey": out["survey"]} if "survey" in out else {}),
+        "validation": validation,
+        "envelope": sess.envelope.to_dict(),
+        "measured_peaks": {"velocity": sess.peak_velocity, "command_acceleration": sess.peak_command_acceleration},
+        "motion_time": sess.cycles * sess.ts,
+        "notes": notes,
+        "records": records,
         "events": sess.events,
         **({"timing": timing} if (timing := _timing(sess, driver)) else {}),
     }
+
+
+async def _validation_survey(sess: Session, baseline: float, v0: float, out: dict[str, Any]) -> FrequencyPicture:
+    """The survey of `tune`, for a validation with no picture of this joint at this pose:
+    out at v0, the multisine, to rest, fitted while the arm holds still, back to the start."""
+    spec = sess.spec
+    ms = plan_multisine(sess.ts, SURVEY_PEAK * min(spec.amplitude / 0.1, 1.0))
+    settle = await _travel(sess, baseline, 0.0, v0, TRAVEL_SETTLE, "travel_out")
+    half = len(settle.u) // 2
+    u_dc = float(np.mean(settle.u[half:])) if v0 else 0.0
+    y_dc = float(np.mean(settle.y[half:])) + v0 if v0 else 0.0
+    sv = await _survey(sess, baseline, v0, ms)
+    st, sw, sy, sd = np.asarray(sv.t), np.asarray(sv.w), np.asarray(sv.y), sv.deviation()
+    if v0:
+        await _travel(sess, baseline, v0, 0.0, 0.0, "travel_end")
+    picture = await _compute_holding(
+        sess, baseline, lambda: fit_multisine(st, sw, sw - sy, u_dc, y_dc, ms, spec.test_gain, disturbance=sd),
+        message="fitting the survey; holding the arm still")
+    out["survey"] = {"multisine": ms.to_dict(), "picture": picture.to_dict()}
+    await _return_to_start(sess, baseline)
+    return picture

@@ -60,11 +60,13 @@ class PidSource:
         survey = saved.get("survey") if isinstance(saved.get("survey"), dict) else {}
         pid = saved.get("pid") if isinstance(saved.get("pid"), dict) else {}
         spec = saved.get("spec") if isinstance(saved.get("spec"), dict) else {}
+        if saved.get("aborted"):  # a partial record: its PID was never judged to the end
+            verdict = {"accepted": False, "reasons": [f"the run was aborted: {saved['aborted']}"]}
         pose = saved.get("start_pose")
         ok_pose = isinstance(pose, list) and pose and all(_finite(v) for v in pose)
         return cls(
             gains=dict(gains), path=path,
-            joint=saved.get("joint") if isinstance(saved.get("joint"), int) and not isinstance(saved.get("joint"), bool) else None,
+            joint=_joint_of(saved),
             joint_name=str(saved.get("joint_name") or ""),
             pose=tuple(float(v) for v in pose) if ok_pose else None,
             driver=str(drv.get("name") or ""),
@@ -79,8 +81,8 @@ class PidSource:
 
     @property
     def known(self) -> bool:
-        """A saved result (joint, driver and verdict known), not bare gains."""
-        return self.joint is not None
+        """A saved result (or a partial record of one), not bare gains."""
+        return self.joint is not None or self.accepted is not None
 
     def describe(self) -> str:
         """Gains and source in one line (the confirmation shows it)."""
@@ -90,7 +92,7 @@ class PidSource:
             return f"PID {gains} from {self.path or 'bare gains'} (bare gains: no joint, pose, driver or verdict)"
         verdict = {True: "ACCEPTED", False: "REJECTED", None: "no verdict"}[self.accepted]
         pose = ("pose " + ",".join(f"{math.degrees(q):.1f}" for q in self.pose) + "°") if self.pose else "pose unknown"
-        return (f"PID {gains} from {self.path or 'a saved result'}: tuned for joint {self.joint}"
+        return (f"PID {gains} from {self.path or 'a saved result'}: tuned for joint {self.joint or '?'}"
                 f"{f' ({self.joint_name})' if self.joint_name else ''} at {pose} on driver {self.driver or '?'}, "
                 f"verdict {verdict}")
 
@@ -149,6 +151,20 @@ def margin_checks(picture: FrequencyPicture, gains: dict[str, float], ts: float,
     if not (p > 0 and p >= pm_lim):
         fails.append(f"predicted phase margin {p:.3g}° < {pm_lim:.3g}°" + (" (predicted unstable)" if p <= 0 else ""))
     return m, fails
+
+
+def _joint_of(saved: dict[str, Any]) -> int | None:
+    """The joint a saved result was tuned for (a partial record: its spec's)."""
+    j = saved.get("joint")
+    if isinstance(j, int) and not isinstance(j, bool):
+        return j
+    spec = saved.get("spec") if isinstance(saved.get("spec"), dict) else {}
+    try:
+        from urtune.inputs import joint_index
+
+        return joint_index(spec["joint"]) + 1 if "joint" in spec else None
+    except Exception:
+        return None
 
 
 def _finite(v: Any) -> bool:

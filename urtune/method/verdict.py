@@ -109,10 +109,11 @@ NOT_VALIDATED = ("not validated on the arm: --step 0 skipped the validation step
 
 def margin_limits(gm: float, pm: float, p_rel: float | None = None) -> tuple[float, float]:
     """The lowest predicted GM and PM (°) a design may have: MARGIN_TOLERANCE of the
-    specification, and never a GM within max(MIN_GM_CLEARANCE, the error bound on P) of 1
-    (the PM limit is > 0 since pm is)."""
+    specification, and never within the prediction's own error of instability: a GM within
+    ε = max(MIN_GM_CLEARANCE, the error bound on P) of 1, a PM below asin(ε) (≈ 2.9° at 5 %)."""
     clearance = max(MIN_GM_CLEARANCE, p_rel or 0.0)
-    return max(MARGIN_TOLERANCE * gm, 1.0 + clearance), MARGIN_TOLERANCE * pm
+    pm_clearance = math.degrees(math.asin(min(clearance, 1.0)))  # the phase a relative error of P can turn
+    return max(MARGIN_TOLERANCE * gm, 1.0 + clearance), max(MARGIN_TOLERANCE * pm, pm_clearance)
 
 
 def _at_least(value: float, limit: float) -> bool:

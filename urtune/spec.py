@@ -14,7 +14,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from urtune.envelope import Envelope, exceeds, motion_envelope
 from urtune.errors import ConfigError, SafetyError
-from urtune.inputs import InputModel, _is_number, format_validation_error, joint_index, shorten
+from urtune.inputs import InputModel, _is_number, format_validation_error, joint_index
 from urtune.messages import DriverInfo
 
 __all__ = ["TuneSpec", "Limits", "joint_index", "load_spec"]

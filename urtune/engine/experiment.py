@@ -41,6 +41,7 @@ from urtune.results import TuneResult
 from urtune.engine.session import Abort, EventSink, Session, Trace
 from urtune.spec import STEP_SETTLE, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 from urtune.method.survey import FrequencyPicture, Multisine, fit_multisine, plan_multisine
+from urtune.engine.room import after_abort, ensure_room, sine_need, travel_while_waiting, where_left
 from urtune.engine.validation import step_test, watchdog_for
 from urtune.method.verdict import judge
 
@@ -60,7 +61,7 @@ async def _baseline(sess: Session) -> tuple[float, float]:
         ys.append(s.qd[sess.j])
     arr = np.asarray(ys)
     base, noise = float(np.mean(arr)), float(np.std(arr))
-    sess.noise = noise
+    sess.noise, sess.baseline = noise, base
     return base, noise
 
 
@@ -308,9 +309,9 @@ async def _compute_travelling(sess: Session, baseline: float, v_from: float, v_t
         async with anyio.create_task_group() as tg:
             tg.start_soon(work)
             trace = await _travel(sess, baseline, v_from, v_to, settle, name, ramp=2 * TRAVEL_RAMP)
-            while not box:
-                assert sess.state is not None
-                await sess.cycle(v_to, 0.0, trace, sess.measured(sess.state, baseline + v_to))
+            # late: travel on only while the sine that follows keeps its room, else hold at rest
+            await travel_while_waiting(sess, baseline, v_to, lambda: bool(box), trace,
+                                       reserve=sine_need(sess.spec, v_to), settle=settle)
     if "error" in box:
         raise box["error"]
     return box["value"]
@@ -648,6 +649,7 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
         A, why = _test_amplitude(spec, picture, omega, v0)
         if why:
             notes.append(why)
+        await ensure_room(sess, baseline, -v0, sine_need(spec, -v0, omega, A), "the sine", spec.reverse_settle)
         sine = await _sine_test(sess, baseline, omega, A, spec.sine_periods(omega), -v0)
         if v0:
             await _travel(sess, baseline, -v0, 0.0, 0.0, "travel_end")
@@ -742,6 +744,7 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
         stopped = await sess.stop()
         if not stopped and sess.stop_error:
             reason += f"; stop: {sess.stop_error}"
+        reason += await after_abort(sess, sess.baseline, exc, stopped)  # where it was left, returned when safe
         sess.phase = "aborted"
         _emit_quietly(sess, reason)
         partial = _partial(sess, spec, out)
@@ -754,7 +757,7 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
     except BaseException as exc:  # cancellation, Ctrl-C, SIGTERM: stop first, say so, re-raise
         stopped = await sess.stop()
         sess.phase = "aborted"
-        reason = _interrupt_reason(exc, stopped)
+        reason = _interrupt_reason(exc, stopped) + (f"; left at {left}" if (left := where_left(sess)) else "")
         _emit_quietly(sess, reason)
         if on_abort is not None:
             on_abort({"aborted": reason, "stopped": stopped, **_partial(sess, spec, out)})
@@ -943,6 +946,7 @@ async def validate(driver: Driver, spec: TuneSpec, pid: dict[str, float], *, sou
     except (Abort, DriverError, IdentificationError, OSError) as exc:
         stopped = await sess.stop()
         reason = str(exc) + (f"; stop: {sess.stop_error}" if not stopped and sess.stop_error else "")
+        reason += await after_abort(sess, sess.baseline, exc, stopped)  # where it was left, returned when safe
         sess.phase = "aborted"
         _emit_quietly(sess, reason)
         if on_abort is not None:
@@ -951,7 +955,7 @@ async def validate(driver: Driver, spec: TuneSpec, pid: dict[str, float], *, sou
     except BaseException as exc:
         stopped = await sess.stop()
         sess.phase = "aborted"
-        reason = _interrupt_reason(exc, stopped)
+        reason = _interrupt_reason(exc, stopped) + (f"; left at {left}" if (left := where_left(sess)) else "")
         _emit_quietly(sess, reason)
         if on_abort is not None:
             on_abort({"aborted": reason, "stopped": stopped, **_partial(sess, spec, {})})

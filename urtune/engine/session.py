@@ -3,11 +3,12 @@ state, monitor it against the limits, record the loop signals, and emit events."
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import anyio
 import numpy as np
@@ -98,6 +99,7 @@ class Session:
         self.q0: tuple[float, ...] = ()
         self.u_prev = 0.0  # the last command sent to the joint under test (after the limits)
         self.noise = 0.0
+        self.baseline = 0.0  # the velocity offset at rest, measured in the pre-roll
         self.limited = 0
         self.last_limit = ""
         self.phase = "connect"
@@ -141,6 +143,19 @@ class Session:
         key = next(k for k, v in self.traces.items() if v is trace)
         if key != phase and phase in self.traces:
             self.traces[key], self.traces[phase] = self.traces[phase], trace
+
+    @contextlib.contextmanager
+    def recovering(self) -> Iterator[None]:
+        """After an abort, while the joints return: the monitor lets them be as far from the
+        start pose as the abort left them (they only come back), every other check as ever."""
+        saved = self.limits
+        s = self.state
+        worst = max((abs(q - q0) for q, q0 in zip(s.q, self.q0)), default=0.0) if s is not None else 0.0
+        self.limits = {**saved, "excursion": max(saved["excursion"], worst + 0.005)}
+        try:
+            yield
+        finally:
+            self.limits = saved
 
     def set_envelope(self, envelope: Envelope) -> None:
         """The envelope this run announced (a validation's differs from a tune's)."""

@@ -9,9 +9,10 @@ import numpy as np
 
 from urtune.method.pid import PID
 from urtune.method.steps import step_metrics
+from urtune.engine.room import ensure_room, step_need
 from urtune.engine.session import Abort, Session
 from urtune.engine.watchdog import OscillationWatchdog
-from urtune.spec import STEP_REST, TuneSpec
+from urtune.spec import STEP_REST, STEP_SETTLE, TuneSpec
 
 __all__ = ["step_profile", "step_test", "WATCHDOG_FLOOR", "watchdog_for"]
 
@@ -42,6 +43,7 @@ async def step_test(sess: Session, mode: str, pid: PID | None, baseline: float, 
     command, the PID closes the loop around it; returns the step metrics."""
     spec = sess.spec
     sign = -1.0 if v0 < 0 else 1.0
+    await ensure_room(sess, baseline, v0, step_need(spec, v0), f"the {mode} step", STEP_SETTLE)
     trace = sess.enter(f"validate_{mode}", f"velocity step test, {mode} controller"
                        + (f", travelling at {v0:+.3g} rad/s" if v0 else ""), step=spec.step)
     profile = sign * step_profile(spec, sess.ts, travelling=bool(v0))

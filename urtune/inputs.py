@@ -253,6 +253,8 @@ def check_host(host: str) -> str:
     try:
         ascii_name = text.encode("idna").decode("ascii")
         ascii_name.encode("ascii").decode("idna")  # and back: an "xn--" label must be valid punycode
+        if not text.isascii():
+            _idna2008(text)  # what the connection will use (anyio): IDNA 2008 refuses more than the codec
     except (UnicodeError, ValueError):
         raise ValueError(f"not an IP address nor a valid (IDNA) host name: {shorten(text)}") from None
     name = ascii_name[:-1] if ascii_name.endswith(".") else ascii_name
@@ -261,6 +263,18 @@ def check_host(host: str) -> str:
     if re.fullmatch(r"[0-9.]+", name):
         raise ValueError(f"not a valid IPv4 address: {shorten(text)}")
     return text
+
+
+def _idna2008(text: str) -> None:
+    """Raise ValueError when IDNA 2008 (UTS 46), as the socket layer applies it, refuses the name."""
+    try:
+        import idna
+    except ImportError:  # no idna package: the stdlib codec's check above is all there is
+        return
+    try:
+        idna.encode(text, uts46=True)
+    except idna.IDNAError as exc:
+        raise ValueError(str(exc)) from None
 
 
 def check_port(value: Any, *, allow_zero: bool = False, what: str = "port") -> int:

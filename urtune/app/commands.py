@@ -45,7 +45,7 @@ def spec_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--joint", help="joint(s): UR name or the paper's number; '2,3' tunes several in turn")
     p.add_argument("--omega", type=_omega_flag, help="test frequency, rad/s, or 'auto' (default: auto, chosen from a frequency survey)")
     p.add_argument("--amplitude", type=t("amplitude"), help="reference sine amplitude, rad/s (default 0.1)")
-    p.add_argument("--periods", type=t("periods"), help="sine periods (default: about --sine-seconds)")
+    p.add_argument("--periods", type=t("periods"), help="sine periods (default: as many as fit in about 3.5 s, at least 6; sine_seconds in --spec sets the time)")
     p.add_argument("--offset", type=t("offset"), help="velocity the joint travels at during the tests, rad/s (default 0.04; 0: at rest)")
     p.add_argument("--b", type=t("b"), help="PID setpoint weight on P, 0–1 (default: chosen by the tuner)")
     p.add_argument("--test-gain", type=t("test_gain"), help="P gain of the test controller (default 0.5)")
@@ -348,8 +348,8 @@ def _write_partial(ctx: CommandContext, exc: BaseException, results: list[dict[s
                    aborted: dict[str, Any], target: str) -> None:
     """The partial record of an aborted or interrupted run (with the reason and every
     sample recorded so far), after the results of the joints already done; to stdout too."""
-    if isinstance(exc, ConfigError) and not results and not aborted:
-        return  # refused before anything ran: there is no record to keep
+    if isinstance(exc, ConfigError) and not results and not _moved(aborted):
+        return  # refused before anything moved: there is no record to keep
     failed = {**_partial_of(exc), **aborted}
     if "aborted" not in failed or not failed["aborted"]:
         sig = interrupted_by()
@@ -426,6 +426,12 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
     slim = [slim_result(r, ns.records) for r in results]
     dump_json(slim[0] if len(slim) == 1 else slim, ns.json)
     return exit_status(results)
+
+
+def _moved(partial: dict[str, Any]) -> bool:
+    """Whether a partial record holds any cycle driven (a refusal before motion holds none)."""
+    records = partial.get("records") if isinstance(partial.get("records"), dict) else {}
+    return any(isinstance(r, dict) and r.get("t") for r in records.values())
 
 
 class KcPoint(InputModel):

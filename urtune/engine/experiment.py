@@ -503,6 +503,8 @@ def _timing_note(timing: dict[str, Any]) -> str | None:
 
 def _interrupt_reason(exc: BaseException, stopped: bool) -> str:
     """'interrupted by SIGTERM; the arm was commanded to stop' (the CLI's handler records the signal)."""
+    if isinstance(exc, SafetyError):  # a refusal before motion (the start pose): nothing moved
+        return f"refused before motion: {exc}"
     sig = interrupted_by()
     what = f"interrupted by {sig}" if sig else f"interrupted ({type(exc).__name__})"
     return what + ("; the arm was commanded to stop" if stopped else "; the stop command could not be delivered")

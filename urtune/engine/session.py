@@ -25,6 +25,8 @@ __all__ = ["Session", "Trace", "Abort", "EventSink"]
 EventSink = Callable[[ExperimentEvent], None]
 
 
+#: A held joint (not under test) must start at least this far inside its position limits, rad.
+HELD_MARGIN = 0.02
 #: A measured velocity passes the announced peak only beyond 6σ of its noise and this, rad/s.
 VELOCITY_RESOLUTION = 1e-3
 
@@ -180,12 +182,16 @@ class Session:
         self.state = s
         self.q0 = s.q
         if self._pos_lower:
-            exc = self.limits["excursion"]
+            # the joint under test may move by the excursion limit; the others are held still
+            # (they move only by what the arm's coupling shakes them: HELD_MARGIN)
             for i, q in enumerate(s.q):
+                exc = self.limits["excursion"] if i == self.j else HELD_MARGIN
                 if q - exc < self._pos_lower[i] or q + exc > self._pos_upper[i]:
+                    why = (f"the excursion limit ±{exc:g} rad would leave" if i == self.j
+                           else f"held still, it is within {HELD_MARGIN:g} rad of")
                     raise SafetyError(
-                        f"joint {i + 1} at {q:+.4f} rad: the excursion limit ±{exc:g} rad would leave its position "
-                        f"limits [{self._pos_lower[i]:g}, {self._pos_upper[i]:g}] rad; move it away from the limit first"
+                        f"joint {i + 1} at {q:+.4f} rad: {why} its position limits "
+                        f"[{self._pos_lower[i]:g}, {self._pos_upper[i]:g}] rad; move it away from the limit first"
                     )
         return s
 

@@ -127,8 +127,9 @@ def test_a_terminal_gets_one_live_line_and_the_abort_on_its_own():
         cmd_tune(ctx, ["--test-gain", "2.3", "--amplitude", "0.05"])
     text = term.getvalue()
     before, _, after = text.partition("\n")
-    assert before.count("\r\x1b[K") >= 5 and "· survey:" in before and "sine [" in before  # every phase, one line
-    assert after.startswith("[joint 1/1 shoulder] ! abort: growing oscillation") and after.endswith("\n")
+    # every phase, one line (the nearly unstable test loop is caught in the survey: its command would pass the envelope)
+    assert before.count("\r\x1b[K") >= 3 and "· survey:" in before
+    assert after.startswith("[joint 1/1 shoulder] ! abort: the survey's command") and after.endswith("\n")
 
 
 def test_a_terminal_line_is_cleared_before_the_summary():

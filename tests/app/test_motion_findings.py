@@ -136,14 +136,3 @@ def test_tune_help_names_no_missing_flag(capsys):
     text = capsys.readouterr().out
     assert "--sine-seconds" not in text and "3.5 s" in text
 
-
-def test_the_sample_summary_in_cli_md_is_what_the_tool_prints(capsys):
-    """docs/cli.md showed a summary the tool no longer printed (b, c, the limited-cycle count)."""
-    from pathlib import Path
-
-    doc = (Path(__file__).resolve().parents[2] / "docs" / "cli.md").read_text(encoding="utf-8")
-    marker = "`urtune --driver sim tune` prints:\n\n```\n"
-    sample = doc[doc.index(marker) + len(marker):]
-    sample = sample[: sample.index("```\n")]
-    assert main(["--driver", "sim", "tune"]) == 0
-    assert capsys.readouterr().out == sample

@@ -45,7 +45,7 @@ class Section(BaseModel):
                 alias = type(self).model_fields[name].alias
                 if alias:
                     data.pop(alias, None)
-        return data
+        return dict(data)
 
 
 def _opt(description: str, default: Any = None) -> Any:
@@ -58,6 +58,11 @@ class Complex(Section):
 
     re: float = Field(description="real part")
     im: float = Field(description="imaginary part")
+
+    @property
+    def value(self) -> complex:
+        """The number itself."""
+        return complex(self.re, self.im)
 
 
 # -- the inputs: spec and driver ------------------------------------------------------------
@@ -119,7 +124,7 @@ class DriverRecord(Section):
     joint_names: list[str] = Field(description="the arm's joint names, base first")
     period: float = Field(description="controller sample period Ts, s")
     limits: JointLimitsRecord = Field(description="the driver's hard limits")
-    capabilities: list[str] = Field(description="virtual_time, truth, real_robot, replay, linear, ...")
+    capabilities: list[str] = Field(description="what the driver declared: virtual_time, truth, real_robot, replay, linear, sim (urtune.messages.CAPABILITIES)")
     model: str = Field(description="robot model (e.g. ur10)")
     extra: dict[str, Any] = Field(description="driver-specific details (open-ended)")
 
@@ -436,7 +441,7 @@ class Records(Section):
 
     OPTIONAL = frozenset({"sine", "steps", "pre_roll", "travel_out", "survey", "travel_back", "travel_end",
                           "post_roll", "design", "return_", "return2"})
-    __pydantic_extra__: dict[str, Trace] = Field(init=False)  # type: ignore[assignment]
+    __pydantic_extra__: dict[str, Trace] = Field(init=False)
 
     sine: SineTrace | None = _opt("the closed-loop sine test")
     steps: dict[str, Trace] | None = _opt("the validation phases: travel, default, reverse, pid, stop")

@@ -14,15 +14,11 @@ import numpy as np
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, UrtuneError
 from urtune.inputs import ArgParser
+from urtune.messages import complex_json, complex_value
 
 __all__ = ["response", "sweep", "sweep_poses", "plot_sweep"]
 
 
-_Parser = ArgParser  # exit 2 with one line; empty values refused
-
-
-def _cx(z: complex) -> dict[str, float]:
-    return {"re": float(z.real), "im": float(z.imag)}
 
 
 def _dump(data: Any, target: str | None) -> None:
@@ -46,7 +42,7 @@ def response(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune response: P and dP/dω of the linearised sampled model at the start pose."""
     from urtune.spec import joint_index
 
-    p = _Parser(prog=ctx.prog, description="The simulator's exact small-signal response, velocity command → "
+    p = ArgParser(prog=ctx.prog, description="The simulator's exact small-signal response, velocity command → "
                 "measured velocity of one joint, from the linearised sampled closed model (no experiment).")
     p.add_argument("--joint", default="2", help="UR name or the paper's 1-based number (default 2)")
     p.add_argument("--omega", type=float, default=22.0, help="frequency, rad/s (default 22)")
@@ -85,7 +81,7 @@ def response(ctx: CommandContext, argv: Sequence[str]) -> int:
                 "driver": ctx.driver_name, "model": info.model, "period": info.period,
                 "joint": j + 1, "joint_name": info.joint_names[j],
                 "pose_deg": [math.degrees(x) for x in state.q],
-                "omega": ns.omega, "P": _cx(complex(P[0])), "dP": _cx(complex(dP[0])),
+                "omega": ns.omega, "P": complex_json(P[0]), "dP": complex_json(dP[0]),
             }
             if ns.sweep:
                 wmax = ns.wmax if ns.wmax is not None else 0.98 * nyq
@@ -99,7 +95,7 @@ def response(ctx: CommandContext, argv: Sequence[str]) -> int:
 
     out = anyio.run(run)
     stream = sys.stderr if ns.json == "-" else ctx.stdout
-    P, dP = complex(out["P"]["re"], out["P"]["im"]), complex(out["dP"]["re"], out["dP"]["im"])
+    P, dP = complex_value(out["P"]), complex_value(out["dP"])
     stream.write(
         f"joint {out['joint']} ({out['joint_name']}) on {ctx.driver_name} ({out['model']}), Ts = {out['period']:g} s, "
         f"pose {', '.join(f'{x:.1f}' for x in out['pose_deg'])} deg\n"
@@ -209,7 +205,7 @@ def sweep(ctx: CommandContext, argv: Sequence[str]) -> int:
 
     from .config import parse_pose
 
-    p = _Parser(prog=ctx.prog, description="Tune one joint at every pose of an N×N (q2, q3) grid and report "
+    p = ArgParser(prog=ctx.prog, description="Tune one joint at every pose of an N×N (q2, q3) grid and report "
                 "how Kp, Ti, Td and the true margins vary (simulator only).")
     spec_arguments(p)
     p.add_argument("--grid", type=int, default=3, help="N: grid points per axis (default 3)")

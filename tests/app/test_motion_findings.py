@@ -56,7 +56,7 @@ def test_full_records_keep_every_validation_round():
     """Rounds of the validation repeat its phases: each round's trace is kept (default2…),
     the plain name holds the step the metrics are from."""
     from urtune.engine.experiment import _validation_steps, _baseline
-    from urtune.engine.session import Session
+    from urtune.engine.session import CycleLoop
 
     class Late(Counted):
         n = 0
@@ -71,7 +71,7 @@ def test_full_records_keep_every_validation_round():
 
     async def main_():
         async with Late() as d:
-            sess = Session(d, TuneSpec(), None)
+            sess = CycleLoop(d, TuneSpec(), None)
             await sess.first()
             base, _ = await _baseline(sess)
             default, _ = await _validation_steps(sess, base, None, 0.0)  # at rest: rounds repeat

@@ -5,12 +5,10 @@ risk stated; the confirmation shows the gains and their source; a simulation run
 says so; several joints are validated each with its own PID; tune-only flags are refused.
 Real-robot doubles (RealLti) in process, and `urtune emulate` over real TCP."""
 
-import io
 import json
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 

@@ -12,7 +12,7 @@ import pytest
 import urtune.engine.experiment as experiment
 from urtune import ExperimentAborted, JointState, TuneSpec, tune
 from urtune.engine.room import ROOM_FRACTION, step_need
-from urtune.engine.session import Session
+from urtune.engine.session import CycleLoop
 from urtune.engine.validation import step_test
 from urtune_lti import LtiDriver
 
@@ -60,7 +60,7 @@ def test_a_late_survey_fit_holds_the_joint_at_rest_and_the_sine_still_has_its_ro
 
 
 def _session(driver, spec):
-    sess = Session(driver, spec, None)
+    sess = CycleLoop(driver, spec, None)
     return sess
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from typing import Callable
 
-from urtune.engine.session import Abort, Session, Trace
+from urtune.engine.session import Abort, CycleLoop, Trace
 from urtune.spec import STEP_REST, TRAVEL_RAMP, TuneSpec
 
 __all__ = ["ROOM_FRACTION", "room_ahead", "travel_while_waiting", "ensure_room", "after_abort", "where_left",
@@ -31,7 +31,7 @@ RECOVERY_SPEED = 0.05
 AT_START = 2e-4
 
 
-def _offset(sess: Session) -> float:
+def _offset(sess: CycleLoop) -> float:
     assert sess.state is not None
     return sess.state.q[sess.j] - sess.q0[sess.j]
 
@@ -53,14 +53,14 @@ def step_need(spec: TuneSpec, v: float) -> float:
     return 1.3 * spec.step * spec.step_duration
 
 
-def room_ahead(sess: Session, v: float) -> float:
+def room_ahead(sess: CycleLoop, v: float) -> float:
     """How far the joint under test may still travel in v's direction (rad, ≥ 0 unless it is
     already past the plan's share of the limit)."""
     side = 1.0 if v >= 0 else -1.0
     return ROOM_FRACTION * sess.limits["excursion"] - side * _offset(sess)
 
 
-async def _ramp(sess: Session, baseline: float, trace: Trace, v_from: float, v_to: float, seconds: float) -> None:
+async def _ramp(sess: CycleLoop, baseline: float, trace: Trace, v_from: float, v_to: float, seconds: float) -> None:
     n = max(int(round(seconds / sess.ts)), 1)
     for k in range(1, n + 1):
         assert sess.state is not None
@@ -68,13 +68,13 @@ async def _ramp(sess: Session, baseline: float, trace: Trace, v_from: float, v_t
         await sess.cycle(v, 0.0, trace, sess.measured(sess.state, baseline + v))
 
 
-async def _hold(sess: Session, baseline: float, trace: Trace, v: float, cycles: int = 1) -> None:
+async def _hold(sess: CycleLoop, baseline: float, trace: Trace, v: float, cycles: int = 1) -> None:
     for _ in range(cycles):
         assert sess.state is not None
         await sess.cycle(v, 0.0, trace, sess.measured(sess.state, baseline + v))
 
 
-async def travel_while_waiting(sess: Session, baseline: float, v: float, done: Callable[[], bool], trace: Trace,
+async def travel_while_waiting(sess: CycleLoop, baseline: float, v: float, done: Callable[[], bool], trace: Trace,
                                reserve: float, settle: float) -> bool:
     """Cycle at the travel velocity v until `done()`, while the room ahead keeps `reserve`
     (rad: the travel of what follows once the joint is back at v and settled) plus the ramp
@@ -97,7 +97,7 @@ async def travel_while_waiting(sess: Session, baseline: float, v: float, done: C
     return stopped
 
 
-async def ensure_room(sess: Session, baseline: float, v: float, need: float, what: str, settle: float) -> None:
+async def ensure_room(sess: CycleLoop, baseline: float, v: float, need: float, what: str, settle: float) -> None:
     """Before `what` (travelling at v, settled; 0: at rest): if the room ahead is short of
     `need` (rad), come to rest, move back to where it is not (at the envelope's return
     speed), and ramp up to v and settle again. Abort when the excursion limit cannot hold it
@@ -125,7 +125,7 @@ async def ensure_room(sess: Session, baseline: float, v: float, need: float, wha
         await _hold(sess, baseline, trace, v, int(round(settle / sess.ts)))
 
 
-async def _move_to(sess: Session, baseline: float, trace: Trace, target: float, speed: float,
+async def _move_to(sess: CycleLoop, baseline: float, trace: Trace, target: float, speed: float,
                    seconds: float = 8.0) -> None:
     """Every joint back to its start position, the joint under test to `target` from it (a
     proportional approach, capped at `speed`)."""
@@ -140,7 +140,7 @@ async def _move_to(sess: Session, baseline: float, trace: Trace, target: float, 
         await sess.cycle(hold[sess.j], 0.0, trace, sess.measured(s, baseline), hold=hold)
 
 
-def where_left(sess: Session) -> str:
+def where_left(sess: CycleLoop) -> str:
     """'joint 2 left +0.150 rad from its start pose' (the joints that moved), or ''."""
     s = sess.state
     if s is None or not sess.q0:
@@ -151,7 +151,7 @@ def where_left(sess: Session) -> str:
     return ", ".join(f"joint {i + 1} {d:+.3f} rad" for i, d in moved) + " from the start pose"
 
 
-async def after_abort(sess: Session, baseline: float, exc: BaseException, stopped: bool) -> str:
+async def after_abort(sess: CycleLoop, baseline: float, exc: BaseException, stopped: bool) -> str:
     """After the stop of an aborted run: return the joints to the start pose when it is safe
     (the stop was delivered, the robot is in normal operation and its measurements finite, the
     abort was the monitor's or the method's — never an interrupt or a lost connection), at

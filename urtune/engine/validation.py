@@ -10,7 +10,7 @@ import numpy as np
 from urtune.method.pid import PID
 from urtune.method.steps import step_metrics
 from urtune.engine.room import ensure_room, step_need
-from urtune.engine.session import Abort, Session
+from urtune.engine.session import Abort, CycleLoop
 from urtune.engine.watchdog import OscillationWatchdog
 from urtune.spec import STEP_REST, STEP_SETTLE, TuneSpec
 
@@ -21,7 +21,7 @@ __all__ = ["step_profile", "step_test", "WATCHDOG_FLOOR", "watchdog_for"]
 WATCHDOG_FLOOR = 0.2
 
 
-def watchdog_for(sess: Session, scale: float, what: str) -> OscillationWatchdog:
+def watchdog_for(sess: CycleLoop, scale: float, what: str) -> OscillationWatchdog:
     """The oscillation watchdog of a closed-loop phase whose signal has size `scale`."""
     return OscillationWatchdog(sess.ts, max(WATCHDOG_FLOOR * scale, 6 * sess.noise), what)
 
@@ -37,7 +37,7 @@ def step_profile(spec: TuneSpec, ts: float, travelling: bool = False) -> np.ndar
     return np.concatenate([np.full(n1, spec.step), np.zeros(n2), np.full(n1, -spec.step), np.zeros(n2)])
 
 
-async def step_test(sess: Session, mode: str, pid: PID | None, baseline: float, v0: float = 0.0) -> dict[str, Any]:
+async def step_test(sess: CycleLoop, mode: str, pid: PID | None, baseline: float, v0: float = 0.0) -> dict[str, Any]:
     """One controller's velocity step (reference and measurement relative to the travel
     velocity v0, in its direction): the robot's own controller gets the reference as its
     command, the PID closes the loop around it; returns the step metrics."""

@@ -109,7 +109,10 @@ def motion_envelope(*, period: float, v0: float, amplitude: float, omega_max: fl
     capped at the fastest other command. The measured peak is (1 + SERVO_OVERSHOOT) of the
     largest command (`Envelope.peak_velocity`)."""
     amax, vmax = acceleration_limit, velocity_limit
-    jump = lambda dv: min(dv / period, amax) if dv > 0 else 0.0  # noqa: E731  a step command, clipped
+
+    def jump(dv: float) -> float:  # a step of the command, clipped to the acceleration limit
+        return min(dv / period, amax) if dv > 0 else 0.0
+
     phases: dict[str, PhaseEnvelope] = {}
     if v0:
         phases["travel"] = PhaseEnvelope(v0, math.pi * v0 / (2 * ramp), "travel ramps at ±v0")

@@ -79,9 +79,17 @@ class Envelope:
         return min((1.0 + SERVO_OVERSHOOT) * self.command_velocity, self.velocity_limit)
 
     @property
-    def peak_acceleration(self) -> float:
-        """The announced peak commanded acceleration, rad/s² (the engine clamps to it)."""
+    def planned_acceleration(self) -> float:
+        """The largest commanded acceleration the phases plan, rad/s² (noise on a closed loop's
+        command adds to it: the figure is the plan's, not a bound)."""
         return min(max(p.command_acceleration for p in self.phases.values()), self.acceleration_limit)
+
+    @property
+    def peak_acceleration(self) -> float:
+        """The announced peak commanded acceleration, rad/s²: the acceleration limit, which the
+        engine clamps every command to (a velocity step reaches it; a closed loop's command
+        carries C·noise, whose rate no plan bounds)."""
+        return self.acceleration_limit
 
     @property
     def fastest(self) -> str:
@@ -90,6 +98,7 @@ class Envelope:
 
     def to_dict(self) -> dict[str, Any]:
         return {"peak_velocity": self.peak_velocity, "peak_acceleration": self.peak_acceleration,
+                "planned_acceleration": self.planned_acceleration,
                 "command_velocity": self.command_velocity, "pid_range": self.pid_range,
                 "return_speed": self.return_speed, "fastest": self.fastest,
                 "phases": {k: v.to_dict() for k, v in self.phases.items()}}

@@ -30,7 +30,7 @@ def test_the_default_envelope_by_hand():
     assert env.command_velocity == pytest.approx(0.19) and env.fastest == "pid_step"
     assert env.peak_velocity == pytest.approx((1 + SERVO_OVERSHOOT) * 0.19)
     assert env.phases["travel"].command_acceleration == pytest.approx(math.pi * 0.04 / 0.4)
-    assert env.peak_acceleration == 20.0  # a velocity step jumps: clipped to the limit, and said so
+    assert env.peak_acceleration == 20.0 and env.planned_acceleration == 20.0  # a velocity step jumps: the limit
     at_limit = motion_envelope(period=0.002, v0=0.04, amplitude=0.1, omega_max=80.0, test_gain=0.5, step=0.2,
                                velocity_limit=0.5, acceleration_limit=20.0, ramp=0.2)
     assert at_limit.pid_range == pytest.approx(0.46) and at_limit.peak_velocity == 0.5  # never past the limit

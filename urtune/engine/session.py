@@ -201,7 +201,7 @@ class CycleLoop:
         if not math.isfinite(u):
             raise Abort(f"non-finite command computed ({u!r}) in phase {self.phase}: nothing sent")
         vmax = min(self.limits["velocity"], self.envelope.command_velocity)
-        du = min(self.limits["acceleration"], self.envelope.peak_acceleration) * self.ts
+        du = self.limits["acceleration"] * self.ts  # the envelope's announced peak acceleration
         v = min(max(u, -vmax), vmax)
         clipped = "velocity" if v != u else ""
         r = min(max(v, self.u_prev - du), self.u_prev + du)

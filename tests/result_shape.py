@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 #: open-ended dicts whose keys are not part of the result's shape
-OPEN = ("driver.extra", "events[].data", "timing.driver")
+OPEN = ("driver.extra", "events[].data", "timing.driver", "envelope.phases")
 
 
 def _kind(v: Any) -> str:

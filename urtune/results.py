@@ -488,10 +488,33 @@ class Timing(Section):
     driver: dict[str, Any] | None = _opt("the driver's own counters (open-ended)")
 
 
+class PhaseEnvelope(Section):
+    """One phase's planned peak command and commanded acceleration (urtune.envelope)."""
+
+    command_velocity: float = Field(description="largest |command| the phase sends, rad/s")
+    command_acceleration: float = Field(description="largest |d command/dt| it plans, rad/s²")
+    what: str = Field(description="the phase, in words")
+
+
+class EnvelopeRecord(Section):
+    """The motion envelope announced before motion and enforced during it, with what was measured."""
+
+    peak_velocity: float = Field(description="announced peak joint velocity, rad/s (a joint measured faster aborts)")
+    peak_acceleration: float = Field(description="announced peak commanded acceleration, rad/s² (the limit, clamped to)")
+    planned_acceleration: float = Field(description="the phases' largest planned commanded acceleration, rad/s²")
+    command_velocity: float = Field(description="largest command any phase sends, rad/s (commands clamped to it)")
+    pid_range: float = Field(description="the PID's command range around the travel velocity, rad/s")
+    return_speed: float = Field(description="the returns' velocity cap, rad/s")
+    fastest: str = Field(description="the phase whose command sets the peak")
+    phases: dict[str, PhaseEnvelope] = Field(description="per phase kind")
+    measured_velocity: float = Field(description="largest |joint velocity| measured on any joint, rad/s")
+    measured_command_acceleration: float = Field(description="largest commanded acceleration sent, rad/s²")
+
+
 class TuneResult(Section):
     """Everything a tune produced, JSON-serialisable (complex numbers as {"re","im"})."""
 
-    OPTIONAL = frozenset({"timing", "robot"})
+    OPTIONAL = frozenset({"timing", "robot", "envelope"})
 
     urtune_version: str = Field(description="the urtune version that ran the tune")
     spec: SpecRecord = Field(description="the TuneSpec as run")
@@ -514,6 +537,7 @@ class TuneResult(Section):
     notes: list[str] = Field(default_factory=list, description="remarks on the run (limits hit, lowered amplitude)")
     timing: Timing | None = _opt("late and missed cycles (real-time drivers only)")
     robot: str | None = _opt("the robot's name, when the CLI tuned several robots (a zenoh fleet)")
+    envelope: EnvelopeRecord | None = _opt("the motion envelope announced and enforced, and the peaks measured")
 
     def to_json(self, **kw: Any) -> str:
         """The result as a JSON string (keywords as `model_dump_json`)."""

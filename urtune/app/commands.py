@@ -193,7 +193,7 @@ async def _confirm(ctx: CommandContext, driver: Any, specs: Sequence[TuneSpec], 
     rows = []
     for spec in specs:
         v0 = spec.travel_velocity(info)
-        p = spec.predicted(info.period, v0)
+        p = spec.predicted(info.period, v0, info=info)  # the envelope on this driver's limits
         omega = spec.omega if spec.auto_omega else format(float(spec.omega), "g") + " rad/s"
         motion = (f"velocity steps of {spec.step:g} rad/s for {spec.step_duration:g} s" if steps_only
                   else f"a sine of ≤ {spec.amplitude:g} rad/s at {omega}")

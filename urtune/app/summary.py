@@ -254,6 +254,10 @@ def _detail_lines(r: dict[str, Any]) -> list[str]:
         lines.append(f"  true identification error: P {_pct(t['P_rel_error'])}, dP/dω {_pct(t['dP_rel_error'])}")
     if r.get("motion_time") is not None:
         lines.append(f"  robot motion time {r['motion_time']:.1f} s")
+    env = r.get("envelope")
+    if env:
+        lines.append(f"  peak joint velocity {env['measured_velocity']:.3g} rad/s measured, ≤ {env['peak_velocity']:.3g} "
+                     f"rad/s announced (the {env['fastest']} command and the servo's overshoot; enforced)")
     for n in r.get("notes") or []:
         lines.append(f"  note: {n}")
     return lines

@@ -808,6 +808,8 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
         events=sess.events,
         omega=omega,
         motion_time=motion,
+        envelope={**sess.envelope.to_dict(), "measured_velocity": sess.peak_velocity,
+                  "measured_command_acceleration": sess.peak_command_acceleration},
         **out,
     ))
     if sess.taps is not None:

@@ -15,7 +15,7 @@ from typing import Any, ClassVar, Literal
 from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, model_serializer
 
 __all__ = [
-    "TuneResult", "Complex", "SpecRecord", "LimitsRecord", "DriverRecord", "JointLimitsRecord", "Baseline",
+    "TuneResult", "ValidateResult", "ValidatedPid", "Complex", "SpecRecord", "LimitsRecord", "DriverRecord", "JointLimitsRecord", "Baseline",
     "Diagnostics", "ErrorBound", "ErrorBoundTerms", "Identification", "Margins", "StepMetrics",
     "SetpointWeight", "PredictedSteps", "Uncertainty", "PidResult", "Check", "Verdict", "Multisine",
     "Picture", "Survey", "Candidate", "OmegaChoice", "Validation", "Truth", "Trace", "SineTrace",
@@ -97,7 +97,7 @@ class SpecRecord(Section):
     ti: float | None = Field(description="Ti, s, when third_condition='fixed_ti'")
     td: float | None = Field(description="Td, s, when third_condition='fixed_td'")
     n_filter: float = Field(description="derivative filter N (Td/N time constant)")
-    discrete_design: bool = Field(description="design with the discrete PID as it runs (falls back to ideal)")
+    discrete_design: bool = Field(description="design with the discrete PID as it runs (false: the ideal PID); no fallback: a discrete design that fails is no design")
     pre_roll: float = Field(description="rest before the test (baseline, noise), s")
     post_roll: float = Field(description="rest after the test, s")
     design_hold: float = Field(description="arm held still while identifying and designing, s")
@@ -542,6 +542,57 @@ class TuneResult(Section):
     def to_json(self, **kw: Any) -> str:
         """The result as a JSON string (keywords as `model_dump_json`)."""
         return self.model_dump_json(**kw)
+
+
+class ValidatedPid(Section):
+    """The PID `urtune validate` ran (ISA form, setpoint weights)."""
+
+    kp: float = Field(description="proportional gain Kp")
+    ti: float = Field(description="integral time Ti, s")
+    td: float = Field(description="derivative time Td, s")
+    b: float = Field(description="setpoint weight on the proportional term")
+    c: float = Field(description="setpoint weight on the derivative term")
+
+
+class GateRecord(Section):
+    """validate's gate: where the PID came from and what its predicted margins decided."""
+
+    OPTIONAL = frozenset({"picture", "margins_fail", "ran"})
+
+    source: str = Field(description="the gains and their source (joint, pose, driver, verdict), in words")
+    mismatch: list[str] = Field(description="what of the source does not fit this run (another joint, a rejected "
+                                            "result, another period)")
+    forced: bool = Field(description="run on a real robot with --force despite the gate")
+    picture: str | None = _opt("where the predicted margins came from (the saved picture, or a survey now)")
+    margins_fail: list[str] | None = _opt("the predicted margins that fail their limits")
+    ran: bool | None = _opt("whether the PID step ran")
+
+
+class ValidateResult(Section):
+    """What `urtune validate` produced: a given PID's step tests against the robot's own controller."""
+
+    OPTIONAL = frozenset({"timing", "joint_name", "start_pose", "predicted", "gate", "verdict", "survey", "envelope",
+                          "motion_time", "notes"})
+
+    urtune_version: str = Field(description="the urtune version that ran the validation")
+    spec: SpecRecord = Field(description="the TuneSpec as run (its step and limits)")
+    driver: DriverRecord = Field(description="the driver")
+    joint: int = Field(description="joint under test, the paper's 1-based number")
+    pid: ValidatedPid = Field(description="the PID validated")
+    joint_name: str | None = _opt("its name")
+    start_pose: list[float] | None = _opt("joint positions at the start, rad")
+    predicted: Margins | None = _opt("the PID's margins predicted on a picture of this joint at this pose")
+    gate: GateRecord | None = _opt("where the PID came from and what the gate decided")
+    verdict: Verdict | None = _opt("whether the PID is recommended here, and why (as a tune's)")
+    baseline: Baseline = Field(description="velocity offset and noise at rest")
+    survey: Survey | None = _opt("the survey measured for the prediction (absent: the saved result's picture)")
+    validation: Validation | None = Field(description="the step tests (null: the gate did not run them)")
+    envelope: EnvelopeRecord | None = _opt("the motion envelope announced and enforced, and the peaks measured")
+    motion_time: float | None = _opt("time the robot was driven, s")
+    notes: list[str] | None = _opt("remarks on the run (a gate overridden, limits hit)")
+    records: Records = Field(description="per-cycle records of the steps")
+    events: list[Event] = Field(description="every experiment event, in order")
+    timing: Timing | None = _opt("late and missed cycles (real-time drivers only)")
 
 
 # -- slimming ------------------------------------------------------------------------------------

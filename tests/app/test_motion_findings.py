@@ -55,8 +55,9 @@ def test_motion_time_counts_every_cycle_the_driver_ran(options):
 def test_full_records_keep_every_validation_round():
     """Rounds of the validation repeat its phases: each round's trace is kept (default2…),
     the plain name holds the step the metrics are from."""
-    from urtune.engine.experiment import _validation_steps, _baseline
+    from urtune.engine.motion import measure_baseline
     from urtune.engine.session import CycleLoop
+    from urtune.engine.validation import validation_steps
 
     class Late(Counted):
         n = 0
@@ -73,8 +74,8 @@ def test_full_records_keep_every_validation_round():
         async with Late() as d:
             sess = CycleLoop(d, TuneSpec(), None)
             await sess.first()
-            base, _ = await _baseline(sess)
-            default, _ = await _validation_steps(sess, base, None, 0.0)  # at rest: rounds repeat
+            base = (await measure_baseline(sess)).velocity
+            default, _ = await validation_steps(sess, base, None, 0.0)  # at rest: rounds repeat
             return sess, default, d
 
     sess, default, d = anyio.run(main_)

@@ -64,8 +64,9 @@ def test_failing_predicted_margins_stop_before_the_pid_step_exit_3(saved, tmp_pa
     r = json.loads(out.read_text())
     assert MOVED  # the survey moved the arm
     assert "survey" in r["records"] and "validate_pid" not in r["records"]["steps"]
-    assert r["validation"]["pid"] is None and "predicted margins fail" in r["validation"]["skipped"]
-    assert r["verdict"]["accepted"] is False and "predicted unstable" in r["verdict"]["reasons"][0]
+    assert r["validation"] is None and r["gate"]["ran"] is False
+    assert r["verdict"]["accepted"] is False and "PID step not run on the real robot" in r["verdict"]["reasons"][0]
+    assert "predicted unstable" in r["verdict"]["reasons"][0]
     # an independent truth: the PI loop 50·(1 + 1/(0.01 s))·2/(0.05 s + 1)·e^(−0.01 s) (continuous)
     import numpy as np
     w = np.logspace(0, 3, 20000)
@@ -172,7 +173,7 @@ def test_emulator_bad_pid_is_surveyed_and_refused_exit_3(emulator, saved, tmp_pa
     r = json.loads(out.read_text())
     assert "validate_pid" not in r["records"]["steps"] and r["verdict"]["accepted"] is False
     assert "predicted unstable" in " ".join(r["verdict"]["reasons"])
-    assert r["measured_peaks"]["velocity"] <= r["envelope"]["peak_velocity"] + 0.01
+    assert r["envelope"]["measured_velocity"] <= r["envelope"]["peak_velocity"] + 0.01
 
 
 def test_emulator_asks_with_the_gains_and_refuses_another_joints_pid(emulator, saved):

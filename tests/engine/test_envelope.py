@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from urtune import ExperimentAborted, TuneSpec, tune
+from urtune.errors import IdentificationError
 from urtune.engine.experiment import validate
 from urtune.engine.session import VELOCITY_RESOLUTION
 from urtune.envelope import PID_RANGE, SERVO_OVERSHOOT, exceeds, motion_envelope
@@ -116,15 +117,15 @@ def test_property_random_pids_and_specs_never_pass_the_announced_peak(kp, ti, td
             try:
                 res = await validate(d, s, {"kp": kp, "ti": ti, "td": td, "b": b, "c": 0.0})
                 return d, res["baseline"]["noise_std"], None, res
-            except ExperimentAborted as exc:
+            except (ExperimentAborted, IdentificationError) as exc:  # (a survey at rest may find too few tones)
                 return d, None, exc, None
 
     d, noise, exc, res = anyio.run(main)
     env = s.envelope(d.info, validate_only=True, survey=True)
-    past = exc is not None and "beyond the announced peak" in exc.reason
+    past = isinstance(exc, ExperimentAborted) and "beyond the announced peak" in exc.reason
     got = _held(d, env, noise if noise is not None else 0.002, s.joint_index, aborted=past)
     assert got["peak"] <= got["bound"], got
     assert got["command"] <= env.command_velocity + 1e-12
     assert got["command_rate"] <= env.peak_acceleration * (1 + 1e-9)
     if res is not None:
-        assert res["measured_peaks"]["velocity"] <= got["bound"]
+        assert res["envelope"]["measured_velocity"] <= got["bound"]

@@ -34,13 +34,13 @@ def test_a_late_survey_fit_holds_the_joint_at_rest_and_the_sine_still_has_its_ro
     """A paced lti run travelling at 0.04 rad/s whose survey fit takes 4 s longer: before,
     the joint travelled on for all of it (0.16 rad: past the 0.15 rad limit, abort); now it
     decelerates, holds, resumes, and the whole run stays inside 90 % of the limit."""
-    fit = experiment.fit_multisine
+    fit = experiment.fit_survey
 
     def late_fit(*a, **kw):
         time.sleep(4.0)
         return fit(*a, **kw)
 
-    monkeypatch.setattr(experiment, "fit_multisine", late_fit)
+    monkeypatch.setattr(experiment, "fit_survey", late_fit)
 
     async def main():
         async with Watched(realtime=True, num=[1.0]) as d:  # a unit-gain servo: it travels as commanded

@@ -18,8 +18,9 @@ from urtune.engine.gate import PidSource, result_picture, source_mismatch
 from urtune.errors import ConfigError
 from urtune.files import read_input_text
 from urtune.inputs import InputModel, format_validation_error, joint_index, parse_joint_list, shorten
+from urtune.results import TuneResult
 
-__all__ = ["PidGains", "load_pid_file", "validation_pids", "refuse_tune_only_flags", "refusals_before_motion",
+__all__ = ["PidGains", "saved_result", "load_pid_file", "validation_pids", "refuse_tune_only_flags", "refusals_before_motion",
            "confirm_validation", "TUNE_ONLY_FLAGS"]
 
 #: Flags of `tune` that shape the sine test or the design, which `validate` does not run: it
@@ -46,10 +47,25 @@ def _json_kind(value: Any) -> str:
             float: "a number"}.get(type(value), type(value).__name__)
 
 
+def saved_result(data: Any, what: str) -> TuneResult:
+    """A saved tune result read as input, validated at the edge: a ConfigError (one line
+    naming the field) when it is not a complete TuneResult."""
+    try:
+        return TuneResult.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, prefix=f"{what}: ", model=TuneResult)) from None
+
+
 def _gains(path: Path, entry: Any) -> dict[str, float]:
     if not isinstance(entry, dict):
         raise ConfigError(f"--pid {path}: must be a JSON object ({{kp, ti, td}} or a saved result), not {_json_kind(entry)}")
     pid = entry.get("pid", entry)
+    if "identification" in entry:  # a tune's result: the whole of it is checked here, at the edge
+        result = saved_result(entry, f"--pid {path}")
+        if result.pid is None:
+            raise ConfigError(f"--pid {path}: joint {result.joint} has no PID to validate "
+                              f"({'; '.join(result.verdict.reasons) or 'see its verdict'})")
+        pid = result.pid.model_dump(mode="json")
     if not isinstance(pid, dict):
         raise ConfigError(f"--pid {path}: pid must be an object {{kp, ti, td}}, not {_json_kind(pid)}")
     try:

@@ -19,7 +19,7 @@ from typing import Callable
 from urtune.engine.session import Abort, CycleLoop, Trace
 from urtune.spec import STEP_REST, TRAVEL_RAMP, TuneSpec
 
-__all__ = ["ROOM_FRACTION", "room_ahead", "travel_while_waiting", "ensure_room", "after_abort", "where_left",
+__all__ = ["ROOM_FRACTION", "room_ahead", "LateTravel", "travel_while_waiting", "ensure_room", "after_abort", "where_left",
            "sine_need", "step_need",
            "RECOVERY_SPEED"]
 
@@ -74,27 +74,44 @@ async def _hold(sess: CycleLoop, baseline: float, trace: Trace, v: float, cycles
         await sess.cycle(v, 0.0, trace, sess.measured(sess.state, baseline + v))
 
 
-async def travel_while_waiting(sess: CycleLoop, baseline: float, v: float, done: Callable[[], bool], trace: Trace,
-                               reserve: float, settle: float) -> bool:
-    """Cycle at the travel velocity v until `done()`, while the room ahead keeps `reserve`
+class LateTravel:
+    """The motion while a late computation runs, cycle by cycle (`step`, which the caller
+    repeats until the answer is in): travel on at v while the room ahead keeps `reserve`
     (rad: the travel of what follows once the joint is back at v and settled) plus the ramp
-    down; past that, decelerate, hold at rest until done, then ramp back to v and settle for
-    `settle` s. Returns whether it had to stop (the event says so)."""
-    stopped = False
-    while not done():
-        if v and room_ahead(sess, v) - abs(v) * (TRAVEL_RAMP + settle + sess.ts) < reserve:
+    down; past that, decelerate once and hold at rest. `resume` then ramps back to v and
+    settles for `settle` s, if it had stopped."""
+
+    def __init__(self, sess: CycleLoop, baseline: float, v: float, trace: Trace, reserve: float, settle: float) -> None:
+        self.sess, self.baseline, self.v, self.trace = sess, baseline, v, trace
+        self.reserve, self.settle = reserve, settle
+        self.stopped = False
+
+    async def step(self) -> None:
+        sess, v = self.sess, self.v
+        if self.stopped:
+            await _hold(sess, self.baseline, self.trace, 0.0)
+        elif v and room_ahead(sess, v) - abs(v) * (TRAVEL_RAMP + self.settle + sess.ts) < self.reserve:
             sess.emit("info", "the computation is late: holding the joint at rest so the excursion it has left "
                               "is kept for the test", offset=_offset(sess), room=room_ahead(sess, v))
-            await _ramp(sess, baseline, trace, v, 0.0, TRAVEL_RAMP)
-            while not done():
-                await _hold(sess, baseline, trace, 0.0)
-            stopped = True
-            break
-        await _hold(sess, baseline, trace, v)
-    if stopped:
-        await _ramp(sess, baseline, trace, 0.0, v, TRAVEL_RAMP)
-        await _hold(sess, baseline, trace, v, int(round(settle / sess.ts)))
-    return stopped
+            await _ramp(sess, self.baseline, self.trace, v, 0.0, TRAVEL_RAMP)
+            self.stopped = True
+        else:
+            await _hold(sess, self.baseline, self.trace, v)
+
+    async def resume(self) -> None:
+        if self.stopped:
+            await _ramp(self.sess, self.baseline, self.trace, 0.0, self.v, TRAVEL_RAMP)
+            await _hold(self.sess, self.baseline, self.trace, self.v, int(round(self.settle / self.sess.ts)))
+
+
+async def travel_while_waiting(sess: CycleLoop, baseline: float, v: float, done: Callable[[], bool], trace: Trace,
+                               reserve: float, settle: float) -> bool:
+    """`LateTravel` until `done()`, then its resume; returns whether it had to stop."""
+    late = LateTravel(sess, baseline, v, trace, reserve, settle)
+    while not done():
+        await late.step()
+    await late.resume()
+    return late.stopped
 
 
 async def ensure_room(sess: CycleLoop, baseline: float, v: float, need: float, what: str, settle: float) -> None:

@@ -18,7 +18,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["OscillationWatchdog", "GROWTH", "GROWING", "SUSTAINED", "SUSTAIN_RATIO", "MAX_HALF_WAVE"]
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from urtune.engine.session import CycleLoop
+
+__all__ = ["OscillationWatchdog", "watchdog_for", "GROWTH", "GROWING", "SUSTAINED", "SUSTAIN_RATIO", "MAX_HALF_WAVE",
+           "WATCHDOG_FLOOR"]
 
 #: each of the last GROWING half-wave peaks above the one before by this factor: growing
 GROWTH = 1.15
@@ -30,6 +36,9 @@ SUSTAIN_RATIO = 0.8
 MAX_HALF_WAVE = 0.5
 #: the slow mean taken off the signal: an exponential average over this long, s
 MEAN_TIME = 0.25
+#: A closed-loop phase's watchdog counts half-waves of its error above this fraction of the
+#: signal's size (the step; the sine's amplitude), or 6σ of the noise when larger.
+WATCHDOG_FLOOR = 0.2
 
 
 @dataclass
@@ -88,3 +97,8 @@ class OscillationWatchdog:
     def _frequency(self) -> float:
         n = self._lengths[-SUSTAINED:] or [1]
         return 1.0 / (2 * self.period * sum(n) / len(n))
+
+
+def watchdog_for(sess: "CycleLoop", scale: float, what: str) -> OscillationWatchdog:
+    """The oscillation watchdog of a closed-loop phase whose signal has size `scale`."""
+    return OscillationWatchdog(sess.ts, max(WATCHDOG_FLOOR * scale, 6 * sess.noise), what)

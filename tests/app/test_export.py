@@ -235,7 +235,8 @@ def test_a_validate_result_exports(tmp_path, capsys):
     capsys.readouterr()
     rc, out, _ = export(capsys, v, "--format", "json")
     (g,) = json.loads(out)["joints"]
-    assert rc == 0 and g["period_s"] == 0.002 and g["ros2_name"] == "elbow_joint" and g["accepted"] is None
+    # a validation has its verdict (the gate's predicted margins and the steps), which the export carries
+    assert rc == 0 and g["period_s"] == 0.002 and g["ros2_name"] == "elbow_joint" and g["accepted"] is True
     assert g["isa"] == {"kp": 1.2, "ti_s": 0.1, "td_s": 0.01} and g["limits"]["u_max_rad_s"] == 0.5
     rc, out, _ = export(capsys, v, "--format", "ros2")
     assert rc == 0 and "500 Hz" in out

@@ -91,8 +91,8 @@ def _entry(r: TuneResult | ValidateResult, source: str, index: int) -> dict[str,
         "c": c,
         "limits": {"u_min_rad_s": -vmax, "u_max_rad_s": vmax} if vmax is not None else None,
         "omega_rad_s": (_num(tuned.identification.omega) or _num(tuned.omega)) if tuned else None,
-        "accepted": tuned.verdict.accepted if tuned else None,
-        "reasons": list(tuned.verdict.reasons) if tuned else [],
+        "accepted": r.verdict.accepted if r.verdict is not None else None,  # a validation has its own verdict too
+        "reasons": list(r.verdict.reasons) if r.verdict is not None else [],
     }
     entry["predicted"] = _predicted(tuned, entry) if tuned else None
     return entry
@@ -120,7 +120,7 @@ def _predicted(r: TuneResult, e: Mapping[str, Any]) -> dict[str, Any] | None:
 
 
 def _reasons(r: TuneResult | ValidateResult) -> str:
-    return "; ".join(r.verdict.reasons) if isinstance(r, TuneResult) else ""
+    return "; ".join(r.verdict.reasons) if r.verdict is not None else ""
 
 
 def _velocity_limit(r: TuneResult | ValidateResult, j: int) -> float | None:

@@ -10,7 +10,7 @@ against direct RTDE tunes.
 
 The round trip is measured by the bridge itself: from publishing state k to the arrival
 of the command answering it (the client reads, runs a P controller, writes). Everything
-talks to 127.0.0.1 only, explicit endpoints, scouting off.
+talks to 127.0.0.2 only (never 127.0.0.1 nor port 7447), explicit endpoints, scouting off.
 """
 
 from __future__ import annotations
@@ -32,16 +32,18 @@ import anyio
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
+#: The loopback address the benchmark binds and connects on.
+HOST = "127.0.0.2"
 
 
 def _port() -> int:
     with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
+        s.bind((HOST, 0))
         return int(s.getsockname()[1])
 
 
 def _ep(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
+    return f"tcp/{HOST}:{port}"
 
 
 @contextlib.contextmanager

@@ -1,6 +1,7 @@
 """Helpers for the zenoh tests: free loopback ports, bridge subprocesses, a raw session.
 
-Everything talks to 127.0.0.1 only, with explicit endpoints and scouting off.
+Everything binds and connects on HOST (127.0.0.2: the suite binds only 127.0.0.2–127.0.0.99,
+never 127.0.0.1 nor the default zenoh port 7447), with explicit endpoints and scouting off.
 """
 
 from __future__ import annotations
@@ -18,16 +19,18 @@ from typing import Any, Iterator
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
+#: The loopback address every zenoh test binds and connects on.
+HOST = "127.0.0.2"
 
 
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
+        s.bind((HOST, 0))
         return int(s.getsockname()[1])
 
 
 def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
+    return f"tcp/{HOST}:{port}"
 
 
 def raw_session(*, connect: tuple[str, ...] = (), listen: tuple[str, ...] = (), mode: str = "peer") -> Any:

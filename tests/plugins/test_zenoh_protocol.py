@@ -128,23 +128,23 @@ def test_mac_covers_every_field_and_replays_are_rejected() -> None:
 
 
 def test_session_config_disables_scouting_and_listens_only_where_told(tmp_path: Path) -> None:
-    conf = SessionOptions(mode="peer", listen=("tcp/127.0.0.1:7000",), connect=("tcp/127.0.0.1:7001",)).config()
+    conf = SessionOptions(mode="peer", listen=("tcp/127.0.0.2:7000",), connect=("tcp/127.0.0.2:7001",)).config()
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
     assert json.loads(conf.get_json("scouting/gossip/enabled")) is False
-    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7000"]
-    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7001"]
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.2:7000"]
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.2:7001"]
     # a user's file is loaded, and the flags override its mode and endpoints
     f = tmp_path / "z.json5"
     f.write_text('{ mode: "router", scouting: { multicast: { enabled: true } }, '
-                 'listen: { endpoints: ["tcp/127.0.0.1:9"] }, transport: { link: { tx: { lease: 4321 } } } }')
-    conf = SessionOptions(mode="peer", connect=("tcp/127.0.0.1:7001",), config_file=str(f)).config()
+                 'listen: { endpoints: ["tcp/127.0.0.2:9"] }, transport: { link: { tx: { lease: 4321 } } } }')
+    conf = SessionOptions(mode="peer", connect=("tcp/127.0.0.2:7001",), config_file=str(f)).config()
     assert json.loads(conf.get_json("mode")) == "peer"
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
-    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:9"]  # kept: no --listen given
-    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7001"]
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.2:9"]  # kept: no --listen given
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.2:7001"]
     assert json.loads(conf.get_json("transport/link/tx/lease")) == 4321
-    conf = SessionOptions(mode="peer", listen=("tcp/127.0.0.1:7002",), config_file=str(f)).config()
-    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7002"]  # the flag wins
+    conf = SessionOptions(mode="peer", listen=("tcp/127.0.0.2:7002",), config_file=str(f)).config()
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.2:7002"]  # the flag wins
     g = tmp_path / "nolisten.json5"
     g.write_text("{ }")
     conf = SessionOptions(mode="peer", config_file=str(g)).config()
@@ -156,18 +156,18 @@ def test_session_config_disables_scouting_and_listens_only_where_told(tmp_path: 
     with pytest.raises(ConfigError, match="zenoh-config"):
         SessionOptions(config_file=str(bad)).config()
     with pytest.raises(ConfigError, match="endpoint"):
-        SessionOptions(listen=("127.0.0.1:7000",)).config()
+        SessionOptions(listen=("127.0.0.2:7000",)).config()
 
 
 def test_session_mode_auto() -> None:
-    assert resolve_mode("auto", ["tcp/127.0.0.1:1"]) == "client"
-    assert resolve_mode("auto", ["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"]) == "peer"
-    assert resolve_mode("peer", ["tcp/127.0.0.1:1"]) == "peer"
+    assert resolve_mode("auto", ["tcp/127.0.0.2:1"]) == "client"
+    assert resolve_mode("auto", ["tcp/127.0.0.2:1", "tcp/127.0.0.2:2"]) == "peer"
+    assert resolve_mode("peer", ["tcp/127.0.0.2:1"]) == "peer"
 
 
 def test_driver_config_checks_its_fields() -> None:
-    cfg = ZenohConfig.from_options({"robot": "cell1/*", "connect": "tcp/127.0.0.1:1, tcp/127.0.0.1:2", "lease_timeout": "0.5"})
-    assert cfg.connect == ["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"] and cfg.lease_timeout == 0.5
+    cfg = ZenohConfig.from_options({"robot": "cell1/*", "connect": "tcp/127.0.0.2:1, tcp/127.0.0.2:2", "lease_timeout": "0.5"})
+    assert cfg.connect == ["tcp/127.0.0.2:1", "tcp/127.0.0.2:2"] and cfg.lease_timeout == 0.5
     with pytest.raises(ConfigError, match="robot"):
         ZenohConfig.from_options({})
     with pytest.raises(ConfigError, match="robot"):
@@ -200,7 +200,7 @@ def test_bad_cli_input_exits_2(argv: list[str], capsys: pytest.CaptureFixture[st
 def test_no_bridge_there_is_a_runtime_failure() -> None:
     import anyio
 
-    ep = f"tcp/127.0.0.1:{free_port()}"  # nothing listens here
+    ep = f"tcp/127.0.0.2:{free_port()}"  # nothing listens here
 
     async def run(mode: str) -> None:
         async with ZenohDriver(robot="nobody", connect=ep, mode=mode, timeout=0.5):

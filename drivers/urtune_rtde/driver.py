@@ -53,6 +53,25 @@ def quiet_blas() -> None:
     threadpool_limits(limits=1, user_api="blas")
 
 
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def non_finite(v: list[Any]) -> str | None:
+    """The first value of a data package the driver uses that is not a finite number (a
+    broken encoder, a controller fault, a forged package), named; None when all are."""
+    if not _finite(v[0]):
+        return f"timestamp = {v[0]!r}"
+    for name, i in (("actual_q", 1), ("actual_qd", 2)):
+        for j, x in enumerate(v[i]):
+            if not _finite(x):
+                return f"{name}[{j}] = {x!r}"
+    for name, i in (("speed_scaling", _SCALING), ("target_speed_fraction", _SLIDER)):
+        if not _finite(v[i]):
+            return f"{name} = {v[i]!r}"
+    return None
+
+
 def robot_mode_name(v: int) -> str:
     return ROBOT_MODES[v] if 0 <= v < len(ROBOT_MODES) else ("no_controller" if v == -1 else f"mode_{v}")
 
@@ -135,6 +154,8 @@ class RtdeDriver(Driver):
         self.packages = 0
         self.faults: list[str] = []
         self._scaling = self._slider = 1.0
+        self._good_q: tuple[float, ...] = ()
+        self._good_qd: tuple[float, ...] = ()
         self._nice_before: int | None = None
         self._nice = 0
         self._fifo = False
@@ -184,6 +205,8 @@ class RtdeDriver(Driver):
                            "version message and robot state")
         with anyio.fail_after(c.connect_timeout):
             self._last = await rtde.receive()
+        if not _finite(self._last[0]):
+            raise DriverError(f"RTDE: the controller sent a non-finite timestamp ({self._last[0]!r}); nothing was moved")
         self._t_arrival = time.perf_counter()
         self._t0 = self._last[0]
         v = ".".join(str(x) for x in version)
@@ -206,8 +229,8 @@ class RtdeDriver(Driver):
             "robot_mode": robot_mode_name(last[5]),
             "safety_mode": safety_mode_name(last[6]),
             "runtime_state": RUNTIME_STATES[last[7]] if 0 <= last[7] < 6 else str(last[7]),
-            "speed_scaling": last[_SCALING],
-            "speed_slider": last[_SLIDER],
+            "speed_scaling": last[_SCALING] if _finite(last[_SCALING]) else None,  # a NaN is no JSON number
+            "speed_slider": last[_SLIDER] if _finite(last[_SLIDER]) else None,
             "secondary_version": st.version.text if st.version else None,
             "power_on": st.mode.power_on if st.mode else None,
             "effort": "joint torque, N·m" if self._torque else "not reported (controller < 5.23)",
@@ -249,6 +272,8 @@ class RtdeDriver(Driver):
             if vals is None:
                 raise DriverError(f"RTDE: no data package from the controller for "
                                   f"{self.cfg.package_timeout * 1000:.0f} ms (connection stalled or lost)") from None
+        if not _finite(vals[0]):  # the clock every record is timed by: nothing sensible follows
+            raise DriverError(f"RTDE: the controller sent a non-finite timestamp ({vals[0]!r})")
         self._t_arrival = time.perf_counter()
         prev = self._last
         if prev is not None:
@@ -259,17 +284,31 @@ class RtdeDriver(Driver):
 
     def _state(self, v: list[Any]) -> JointState:
         fault = None
-        if self._armed:
+        bad = non_finite(v)
+        q, qd, effort = tuple(v[1]), tuple(v[2]), tuple(v[-1]) if self._torque else ()
+        if bad is not None:
+            # a fault whatever the state (the engine refuses to start, or aborts and stops); the
+            # record keeps finite numbers (the last good ones), the fault names the bad value
+            fault = f"non-finite value from the controller ({bad}): refusing to move"
+            q, qd, effort = (self._sanitised(x, good) for x, good in ((q, self._good_q), (qd, self._good_qd), (effort, ())))
+        else:
+            self._good_q, self._good_qd = q, qd
+            if any(not _finite(x) for x in effort):
+                effort = self._sanitised(effort, ())
+        if fault is None and self._armed:
             fault = self._fault(v)
-            if fault is not None:
-                self.faults.append(fault)
-        effort = tuple(v[-1]) if self._torque else ()
+        if fault is not None and self._armed:
+            self.faults.append(fault)
         assert self._t0 is not None
         # the program echoes the heartbeat of the command it ran this cycle: how many of our
         # commands it ran behind (0 on time; more when ours came after its cycle)
         lag = max(self._hb - int(v[_ECHO]), 0) if self._armed else 0
-        return JointState(v[0] - self._t0, tuple(v[1]), tuple(v[2]), effort,
-                          robot_mode_name(v[5]), safety_mode_name(v[6]), fault, lag)
+        return JointState(v[0] - self._t0, q, qd, effort, robot_mode_name(v[5]), safety_mode_name(v[6]), fault, lag)
+
+    @staticmethod
+    def _sanitised(values: tuple[Any, ...], good: tuple[float, ...]) -> tuple[float, ...]:
+        """`values` with each non-finite entry replaced by the last good one (0 without one)."""
+        return tuple(float(x) if _finite(x) else (good[i] if i < len(good) else 0.0) for i, x in enumerate(values))
 
     def _fault(self, v: list[Any]) -> str | None:
         if v[6] not in (_NORMAL, _REDUCED):
@@ -372,14 +411,17 @@ class RtdeDriver(Driver):
         if v is None:
             raise DriverError("not connected")
         problems = []
+        bad = non_finite(v)
+        if bad is not None:
+            problems.append(f"the controller reports a non-finite value ({bad})")
         if v[5] != _RUNNING:
             problems.append(f"robot mode is {robot_mode_name(v[5])} (must be running: power on and release the brakes)")
         if v[6] != _NORMAL:
             problems.append(f"safety mode is {safety_mode_name(v[6])} (must be normal)")
-        if v[_SLIDER] < 1.0:
+        if not v[_SLIDER] >= 1.0:  # written so that a NaN refuses too
             problems.append(f"the teach pendant's speed slider is at {v[_SLIDER] * 100:g} % (must be 100 %: speedj "
                             "would be scaled and the identified gain with it)")
-        elif v[_SCALING] < 1.0:
+        elif not v[_SCALING] >= 1.0:
             problems.append(f"speed scaling is {v[_SCALING] * 100:g} % (must be 100 %: the trajectory limiter or a "
                             "reduced mode slows speedj)")
         sec = self.secondary.state if self.secondary else None
@@ -457,15 +499,14 @@ class RtdeDriver(Driver):
         if rtde is not None and rtde.stream is not None and self._in is not None:
             try:
                 await rtde.send_inputs(self._in, [0.0] * 6 + [self._hb, S.MODE_STOP])
-                vmax = max(abs(x) for x in (self._last[2] if self._last else (0.0,)))
-                with anyio.fail_after(vmax / self.cfg.deceleration + 1.0):
+                with anyio.fail_after(self._stop_wait()):
                     while True:
                         v = await self._receive()
                         # an unconfirmed program has ended only when the controller stops playing
                         if v[7] != _PLAYING or (confirmed and v[_STATE] != S.STATE_ACTIVE):
                             self._program_sent = False
                             return
-            except (DriverError, TimeoutError) as exc:
+            except Exception as exc:  # whatever failed (a lost socket, a garbled package): stopj next
                 errors.append(f"RTDE: {exc or 'timed out waiting for the program to stop'}")
         if sec is not None and errors and not sec.state.error:
             # RTDE failed: if the controller went away, the secondary reader sees its end
@@ -479,7 +520,7 @@ class RtdeDriver(Driver):
                 await sec.send_script(S.render_stop(self.cfg.register_base, self.cfg.deceleration))
                 self._program_sent = False
                 return
-            except DriverError as exc:
+            except Exception as exc:
                 errors.append(str(exc))
         elif sec is not None:
             errors.append(f"secondary interface: {sec.state.error}")
@@ -487,6 +528,15 @@ class RtdeDriver(Driver):
         raise DriverError("connection to the controller lost, the stop command could not be delivered ("
                           + "; ".join(errors) + "); the controller's own watchdog stops the arm "
                           f"{self.cfg.watchdog:g} s after the last heartbeat")
+
+    def _stop_wait(self) -> float:
+        """How long the program may take to bring the arm to rest, s: from the last measured
+        speed, or the velocity limit when that is not a finite number."""
+        speeds = self._last[2] if self._last else ()
+        vmax = max((abs(x) for x in speeds if _finite(x)), default=0.0)
+        if not all(_finite(x) for x in speeds):
+            vmax = max(vmax, *self.cfg.max_velocity)
+        return vmax / self.cfg.deceleration + 1.0
 
     # -- statistics ------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:

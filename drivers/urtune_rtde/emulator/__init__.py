@@ -8,7 +8,8 @@ simulated arm, paced in real time at the controller rate.
 The ticker runs in its own thread with its own event loop (the simulator's coroutines run
 there), so an in-process test client is not in its way. Fault injection: `drop()`,
 `stall(ms)`, `garbage(n)`, `protective_stop()`, `set_modes(...)`, `slow_start(ms)`,
-`set_speed_slider(f)`, `runtime_exception(line, column, text)`.
+`set_speed_slider(f)`, `runtime_exception(line, column, text)`, `corrupt(output, value)`
+(the controller reports a bad value, e.g. a NaN speed).
 """
 
 from __future__ import annotations
@@ -206,6 +207,11 @@ class Emulator:
         assert srv is not None
         srv.send_raw(data)
         return data
+
+    def corrupt(self, output: str, value: Any, index: int | None = None) -> None:
+        """The controller reports `value` for RTDE output `output` (element `index` of a
+        vector) from now on: a broken encoder or a faulty controller (e.g. a NaN speed)."""
+        self.controller.corrupted[output] = (index, value)
 
     def protective_stop(self) -> None:
         self.controller.protective_stop()

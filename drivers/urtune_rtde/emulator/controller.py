@@ -114,6 +114,8 @@ class Controller:
         self.serial = serial
         self.start_delay = 0  # fault: cycles the next control program takes to report ACTIVE
         self._slider_in = 1.0
+        #: fault injection: output name -> (index or None, value) the controller reports instead
+        self.corrupted: dict[str, tuple[int | None, Any]] = {}
         self.outbox: list[bytes] = []  # secondary-interface robot messages to send (key, text, exceptions)
 
     @property
@@ -289,7 +291,7 @@ class Controller:
         r = prm.register
         vmax = prm.max_velocity
         k = self.speed_scaling  # a real controller scales speedj by the speed slider
-        return tuple(k * min(max(self.in_double[r + i], -vmax[i]), vmax[i]) for i in range(6))
+        return tuple(k * clamp(self.in_double[r + i], -vmax[i], vmax[i], nan=0.0) for i in range(6))
 
     async def tick(self) -> Snapshot:
         with self.lock:
@@ -332,7 +334,23 @@ class Controller:
 
     # -- RTDE output values ------------------------------------------------------------
     def getter(self, name: str) -> Callable[[], Any]:
-        """A function returning the current value of output `name` (type as served)."""
+        """A function returning the current value of output `name` (type as served), or what
+        `corrupted` says the controller reports instead."""
+        plain = self._getter(name)
+
+        def get() -> Any:
+            if not self.corrupted or name not in self.corrupted:
+                return plain()
+            index, value = self.corrupted[name]
+            if index is None:
+                return value
+            v = list(plain())
+            v[index] = value
+            return tuple(v)
+
+        return get
+
+    def _getter(self, name: str) -> Callable[[], Any]:
         g = _GETTERS.get(name)
         if g is not None:
             return lambda: g(self)
@@ -369,11 +387,11 @@ class Controller:
                     if a["mask"] & (1 << i):
                         voltage = bool(a["type"] & (1 << i))
                         self.analog_out_types = self.analog_out_types & ~(1 << i) | (int(voltage) << i)
-                        ratio = min(max(float(a[str(i)]), 0.0), 1.0)
+                        ratio = clamp(a[str(i)], 0.0, 1.0, nan=0.0)
                         # ratio of the range: 0-10 V, or 4-20 mA (reported in A)
                         self.analog_out[i] = 10.0 * ratio if voltage else 0.004 + 0.016 * ratio
             if "slider" in touched and self.speed_slider_mask & 1:
-                self.speed_slider = min(max(float(self._slider_in), 0.0), 1.0)
+                self.speed_slider = clamp(self._slider_in, 0.0, 1.0, nan=0.0)  # NaN: the slowest, never NaN
         self.inputs_arrived.set()
 
     def _set_io(self, n: str, v: Any, touched: set[str]) -> None:
@@ -412,6 +430,18 @@ class Controller:
         m = self.safety_mode
         return {1: 1, 2: 2, 3: 4 | 1024, 4: 8, 5: 16 | 1024, 6: 32 | 128 | 1024, 7: 64 | 128 | 1024,
                 8: 256, 9: 512}.get(m, 0)
+
+
+def clamp(x: Any, lo: float, hi: float, nan: float) -> float:
+    """`x` within [lo, hi], as a controller takes an out-of-range input; a value that is no
+    finite number (NaN, ±inf beyond the range included) is out of range too: NaN becomes `nan`."""
+    try:
+        f = float(x)
+    except (TypeError, ValueError):
+        return nan
+    if f != f:  # NaN compares false with everything: min/max would let it through
+        return nan
+    return min(max(f, lo), hi)
 
 
 def _ramp(cmd: tuple[float, ...], dv: float) -> tuple[float, ...]:

@@ -17,10 +17,22 @@ import time
 from pathlib import Path
 from typing import Any, Iterator
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 #: The loopback address every zenoh test binds and connects on.
 HOST = "127.0.0.2"
+
+
+@pytest.fixture(autouse=True)
+def station_state(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Stations of a test (in process, or started from it) keep the owner keys of their edge
+    tunes under a directory of the test's own, not the user's $XDG_STATE_HOME (import it
+    into a test module to use it there)."""
+    state = tmp_path_factory.mktemp("station-state")
+    monkeypatch.setenv("XDG_STATE_HOME", str(state))
+    return state
 
 
 def free_port() -> int:

@@ -7,6 +7,9 @@
   a bad path: no special file, no special filesystem (/proc, /sys, /dev), a directory we
   can create a file in.
 - `same_file`: whether two paths name one file (`--record` onto the log being replayed).
+- `check_apart`: no output of a run is one of its inputs or another of its outputs — the
+  same path, a hard link to it or a symlink to it — so a run never destroys what it reads
+  (`--driver replay --log v.mcap tune --json v.mcap`) or one output another.
 """
 
 from __future__ import annotations
@@ -19,11 +22,15 @@ from pathlib import Path
 from urtune.errors import ConfigError
 from urtune.inputs import MAX_ECHO
 
-__all__ = ["read_input", "read_input_text", "check_output_file", "check_output_dir", "same_file",
-           "MAX_INPUT_BYTES", "kind_of"]
+__all__ = ["read_input", "read_input_text", "check_output_file", "check_output_dir", "same_file", "check_apart",
+           "MAX_INPUT_BYTES", "MAX_RESULT_BYTES", "kind_of"]
 
 #: The largest spec, config or pid file read (they are a few hundred bytes).
 MAX_INPUT_BYTES = 1 << 20
+#: The largest saved result read as an input (`--pid`, `--spec`, `export`): what `tune --json`
+#: itself writes — a 6-joint result is 1.5 MB with the summary records, a fleet's with full
+#: records hundreds of MB.
+MAX_RESULT_BYTES = 256 << 20
 
 #: Filesystems that hold no user data: a path there is never an output.
 _SPECIAL_ROOTS = ("/proc", "/sys", "/dev")
@@ -191,3 +198,65 @@ def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
         return os.path.samefile(a, b)
     except OSError:
         return os.path.realpath(a) == os.path.realpath(b)
+
+#: what a report directory gets written into it: pages, plots, report.json, and a folder per result
+_REPORT_SUFFIXES = (".html", ".png", ".svg", ".md")
+
+
+def _relation(a: str, b: str) -> str | None:
+    """How path `a` is path `b`: 'the same file as', 'a symlink to', 'a hard link to'; None
+    when they are different files (a path that does not exist yet is compared by where it
+    resolves to, so a dangling symlink onto an input is caught too)."""
+    ra, rb = os.path.realpath(a), os.path.realpath(b)
+    if ra == rb:
+        if os.path.islink(a) or os.path.islink(b):
+            return "a symlink to" if os.path.abspath(a) != os.path.abspath(b) else "the same file as"
+        return "the same file as"
+    try:
+        sa, sb = os.stat(a), os.stat(b)
+    except OSError:
+        return None
+    if (sa.st_dev, sa.st_ino) == (sb.st_dev, sb.st_ino) and stat.S_ISREG(sa.st_mode):
+        return "a hard link to"
+    return None
+
+
+def _in_report(path: str, directory: str) -> bool:
+    """Whether `path` lies where a report written into `directory` may write."""
+    d = os.path.realpath(directory)
+    r = os.path.realpath(path)
+    if not r.startswith(d.rstrip(os.sep) + os.sep):
+        return False
+    rel = os.path.relpath(r, d)
+    return os.sep in rel or rel.endswith(_REPORT_SUFFIXES) or rel == "report.json"
+
+
+def check_apart(outputs: "dict[str, str | os.PathLike[str] | None]", inputs: "dict[str, str | os.PathLike[str] | None] | None" = None,
+                *, directories: "dict[str, str | os.PathLike[str] | None] | None" = None) -> None:
+    """Refuse (ConfigError, exit 2, before anything connects) an output file that is an
+    input of the run or another output — the same path, a symlink or a hard link — and
+    an input or output where an output directory (`--report`) writes. Keys are the flags
+    that name the paths (for the message); None and '-' (stdout) are skipped."""
+    def named(d: "dict[str, str | os.PathLike[str] | None] | None") -> list[tuple[str, str]]:
+        return [(k, os.fspath(v)) for k, v in (d or {}).items() if v is not None and os.fspath(v) not in ("", "-")]
+
+    outs, ins, dirs = named(outputs), named(inputs), named(directories)
+    for i, (flag, path) in enumerate(outs):
+        for other, opath in ins:
+            how = _relation(path, opath)
+            if how:
+                raise ConfigError(f"{flag} {_short_path(path)}: is {how} {other} {_short_path(opath)}, an input of this "
+                                  "run: writing it would destroy what the run reads; write elsewhere")
+        for other, opath in outs[i + 1:]:
+            how = _relation(path, opath)
+            if how:
+                raise ConfigError(f"{flag} {_short_path(path)}: is {how} {other} {_short_path(opath)}: two outputs of "
+                                  "this run cannot share a file; give each its own path")
+    for flag, directory in dirs:
+        for other, opath in [*outs, *ins]:
+            if _relation(directory, opath):
+                raise ConfigError(f"{flag} {_short_path(directory)}: is {other} {_short_path(opath)} too; the report "
+                                  "needs a directory of its own")
+            if _in_report(opath, directory):
+                raise ConfigError(f"{other} {_short_path(opath)}: lies where {flag} {_short_path(directory)} writes its "
+                                  "pages and plots; put it elsewhere")

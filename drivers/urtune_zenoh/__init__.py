@@ -19,6 +19,12 @@ states and errors meant for the holder are signed by the bridge and anything uns
 is ignored. If the lease is refused (a read-only bridge, another commander) the driver
 only observes: `read()` works, the first `write()` raises `DriverError`.
 
+Every reply that carries something to act on — a job's outcome, the job list, a log, a
+stop's confirmation, a renewal — must be signed by the bridge for the very request it
+answers (`urtune_wire.client.signed_request`); anything else is rejected, counted in
+`rejected_replies` and reported on stderr. A robot ID announced by more than one bridge,
+or a lease request answered by more than one, is refused before anything moves.
+
 The driver reports the remote `DriverInfo` unchanged. A lost bridge (liveliness token
 gone, a restarted bridge, a revoked lease) makes the next call raise `DriverError`,
 which aborts an experiment cleanly. A wildcard robot (`cell1/*`) is expanded by
@@ -29,7 +35,9 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 import threading
+from pathlib import Path
 from typing import Any, Callable, Literal
 
 import anyio
@@ -42,15 +50,26 @@ from urtune.errors import ConfigError, DriverError
 from urtune.messages import DriverInfo, JointCommand, JointState, MessageError
 from urtune_wire import bounded
 from urtune_wire.auth import AuthError, AuthTag, Signer, Verifier
-from urtune_wire.client import discover, query
+from urtune_wire.client import SignedReplies, bridges_of, discover, query, signed_request
 from urtune_wire.keys import LEAVES, is_pattern, key, validate_robot
 from urtune_wire.mailbox import Mailbox
 from urtune_wire.protocol import LeaseRequest, ProtocolError, StateTag, TuneRequest, dumps, loads_object
 from urtune_wire.session import DEFAULT_ENDPOINT, POOL, SessionOptions, check_endpoint, resolve_mode, undeclare_all
 
 from .edge import EdgeRun
+from .keyring import Keyring
+from .keyring import default_path as default_keyring
 
 __all__ = ["ZenohDriver", "ZenohConfig"]
+
+
+def _warn(message: str) -> None:
+    """A warning for the user on stderr (the driver has no other channel to the terminal)."""
+    try:
+        sys.stderr.write(f"urtune: warning: {message}\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
 
 
 class ZenohConfig(DriverConfig):
@@ -66,6 +85,8 @@ class ZenohConfig(DriverConfig):
     client: str = Field("", description="name announced to the bridge (default host:pid)")
     edge: Literal["auto", "always", "never"] = Field(
         "auto", description="run tunes on the bridge: auto (real-time robots), always, or never (drive cycle by cycle)")
+    keyring: str | None = Field(None, description="file where this station keeps the owner keys of the edge tunes it "
+                                "started (default $XDG_STATE_HOME/urtune/edge-jobs/ROBOT.json)")
 
     @field_validator("robot")
     @classmethod
@@ -99,6 +120,7 @@ class ZenohDriver(Driver):
         super().__init__(config, **options)
         self.config: ZenohConfig
         self.bridge_status: dict[str, Any] = {}
+        self._keyring: Keyring | None = None
         self.lockstep = False
         self._session: Any = None
         self._options: SessionOptions | None = None
@@ -108,6 +130,8 @@ class ZenohDriver(Driver):
     def _reset(self) -> None:
         self.dropped_states = 0
         self.forged = 0  # unsigned or badly signed states/errors ignored while holding the lease
+        self.rejected_replies = 0  # replies to our signed requests that the bridge did not sign for them
+        self._told_rejected: set[str] = set()
         self._box: Mailbox | None = None
         self._pub: Any = None
         self._streaming = False
@@ -174,6 +198,9 @@ class ZenohDriver(Driver):
             self._entities.append(self._session.liveliness().declare_subscriber(self._keys["alive"], on_alive, history=True))
             info_replies = await query(self._session, self._keys["info"], timeout=cfg.timeout)
             ok = [r for r in info_replies if r[2]]
+            runs = (await bridges_of(self._session, cfg.robot, timeout=min(cfg.timeout, 2.0))).get(cfg.robot, [])
+            if len(runs) > 1:
+                raise DriverError(self._duplicate_message(runs))
             if not ok:
                 raise DriverError(
                     f"no robot {cfg.robot!r} answers (connected to {', '.join(cfg.connect)}): is its bridge running, "
@@ -294,8 +321,11 @@ class ZenohDriver(Driver):
             raise DriverError(f"robot {self.robot!r}: the bridge vanished without confirming that it stopped the robot "
                               "(a crash or a cut network: a real robot's own watchdog must stop it)")
         replies = await self._lease_op("stop")
-        if not replies:
-            raise DriverError(f"robot {self.robot!r}: the stop was not confirmed within {self.config.timeout:g} s "
+        if not replies.ok:
+            why = ("the bridge refused it" if replies.authentic else
+                   f"no confirmation signed by the bridge within {self.config.timeout:g} s"
+                   + (f" ({replies.rejected} unsigned replies rejected)" if replies.rejected else ""))
+            raise DriverError(f"robot {self.robot!r}: the stop was not confirmed: {why} "
                               "(the bridge stops the robot itself when the lease lapses)")
 
     async def close(self) -> None:
@@ -347,46 +377,58 @@ class ZenohDriver(Driver):
         None to drive it cycle by cycle from here (virtual-time robots, exactly)."""
         return self.tune_at_edge if self.uses_edge else None
 
-    async def tune_at_edge(self, spec: Any, *, events: Callable[[Any], None] | None = None, taps: Any = None) -> Any:
+    async def tune_at_edge(self, spec: Any, *, events: Callable[[Any], None] | None = None, taps: Any = None,
+                           on_abort: Callable[[dict[str, Any]], None] | None = None) -> Any:
         """Run `urtune.tune(spec)` on the bridge, next to the robot; the TuneResult, or the
-        engine's exception as at home (ExperimentAborted with the partial record, ...)."""
+        engine's exception as at home (ExperimentAborted with the partial record, ...);
+        `on_abort` receives the partial record the edge kept when the run is interrupted."""
         self._check()
         if self._lease is None:
             await self._acquire(observe_if_refused=False)
-        return await EdgeRun(self, spec, events, taps).run()
+        return await EdgeRun(self, spec, events, taps, on_abort).run()
 
     def edge_client(self) -> EdgeRun:
         """Requests about the bridge's jobs (list, outcome, collect, log); needs the lease."""
         return EdgeRun(self, None, None, None)
 
+    def keyring(self) -> Keyring:
+        """This station's owner keys of the robot's edge tunes (`-o keyring=FILE`, or the default)."""
+        if self._keyring is None or self._keyring.robot != self.robot:
+            path = Path(self.config.keyring) if self.config.keyring else default_keyring(self.robot)
+            self._keyring = Keyring(path, self.robot, _warn)
+        return self._keyring
+
     async def tune_request(self, body: dict[str, Any], *, limits: bounded.Limits = bounded.REPLY,
                            raw: bool = False) -> tuple[bool, Any, bytes | None]:
         """One signed request on `tune`: (ok, decoded reply or raw bytes, reply attachment)."""
         self._check()
-        assert self._signer is not None
-        payload = TuneRequest(**body).encode() if "op" in body else dumps(body)
-        att = self._signer.attachment("tune", payload)
-
-        def run() -> list[tuple[bool, bytes, bytes | None]]:
-            out = []
-            for reply in self._session.get(self._keys["tune"], payload=payload, attachment=att, timeout=self.config.timeout):
-                if reply.ok is not None:
-                    a = reply.ok.attachment
-                    out.append((True, reply.ok.payload.to_bytes(), a.to_bytes() if a is not None else None))
-                else:
-                    out.append((False, reply.err.payload.to_bytes(), None))
-            return out
-
-        replies = await anyio.to_thread.run_sync(run)
-        if not replies:
-            raise DriverError(f"robot {self.robot!r}: no answer to the tune request {body.get('op')!r} within {self.config.timeout:g} s")
-        ok, data, attachment = replies[0]
+        assert self._signer is not None and self._verifier is not None
+        op = str(body.get("op", ""))
+        payload = TuneRequest(**body).encode()
+        signer, verifier = self._signer, self._verifier
+        replies = await anyio.to_thread.run_sync(
+            lambda: signed_request(self._session, self._keys["tune"], "tune", op, payload, signer, verifier,
+                                   timeout=self.config.timeout))
+        self._tell_rejected(op, replies)
+        if not replies.authentic:
+            if replies.unsigned_errors:  # a refusal the bridge could not sign (our lease is unknown to it)
+                try:
+                    d = loads_object(replies.unsigned_errors[0], "tune reply", bounded.REPLY)
+                except ProtocolError:
+                    d = {"error": "malformed", "message": "an unreadable refusal"}
+                return False, {**d, "unauthenticated": True}, None
+            raise DriverError(f"robot {self.robot!r}: no answer signed by the bridge to the tune request {op!r} within "
+                              f"{self.config.timeout:g} s" + (f" ({replies.rejected} unsigned ones rejected)" if replies.rejected else ""))
+        ok = bool(replies.ok)
         if raw and ok:
-            return ok, data, attachment
+            return ok, replies.payload, replies.meta
         try:
-            return ok, loads_object(data, "tune reply", limits), attachment
+            d = loads_object(replies.payload, "tune reply", limits)
         except ProtocolError as exc:
             raise DriverError(f"robot {self.robot!r}: bad tune reply: {exc}") from None
+        if op == "start" and ok and isinstance(d.get("job"), str) and isinstance(d.get("owner_key"), str):
+            self.keyring().add(d["job"], d["owner_key"])  # this station owns the job: its later requests prove it
+        return ok, d, replies.meta
 
     def next_item(self) -> Mailbox:
         assert self._box is not None
@@ -403,11 +445,16 @@ class ZenohDriver(Driver):
         if self._failure is not None:
             raise DriverError(self._failure)
 
-    async def _lease_op(self, op: str) -> list[tuple[str, bytes, bool]]:
-        assert self._signer is not None
+    async def _lease_op(self, op: str) -> SignedReplies:
+        """stop / release, signed; the reply counts only when the bridge signed it for this request."""
+        assert self._signer is not None and self._verifier is not None
         payload = LeaseRequest(op).encode()
-        return await query(self._session, self._keys["lease"], payload, timeout=self.config.timeout,
-                           attachment=self._signer.attachment("lease", payload))
+        signer, verifier = self._signer, self._verifier
+        replies = await anyio.to_thread.run_sync(
+            lambda: signed_request(self._session, self._keys["lease"], "lease", op, payload, signer, verifier,
+                                   timeout=self.config.timeout))
+        self._tell_rejected(op, replies)
+        return replies
 
     async def _acquire(self, *, observe_if_refused: bool) -> JointState:
         """Take the commander lease; its grant carries the current state (the first read).
@@ -421,6 +468,8 @@ class ZenohDriver(Driver):
         if not replies:
             raise DriverError(f"robot {self.robot!r}: no answer to the lease request within {cfg.timeout:g} s "
                               "(bridge gone, or its access control does not let this client command)")
+        if len(replies) > 1:  # more than one bridge (or an impersonator) serves this ID: command none
+            raise DriverError(await self._refuse_many(replies))
         _, raw, ok = replies[0]
         try:
             d = loads_object(raw, "lease reply", bounded.REPLY)
@@ -448,6 +497,30 @@ class ZenohDriver(Driver):
         self._keepalive.start()
         return first
 
+    async def _refuse_many(self, replies: list[tuple[str, bytes, bool]]) -> str:
+        """Release every lease granted among several answers (nothing was commanded under
+        any), and say why nothing will be."""
+        runs = []
+        for _, raw, ok in replies:
+            try:
+                d = loads_object(raw, "lease reply", bounded.REPLY)
+            except ProtocolError:
+                runs.append("?")
+                continue
+            runs.append(str(d.get("epoch", "?"))[:16])
+            if ok and isinstance(d.get("lease"), str) and isinstance(d.get("key"), str):
+                try:
+                    signer = Signer(bytes.fromhex(d["key"]), self.robot, d["lease"])
+                except ValueError:
+                    continue
+                payload = LeaseRequest("release").encode()
+                with anyio.move_on_after(self.config.timeout):
+                    await query(self._session, self._keys["lease"], payload, timeout=min(self.config.timeout, 1.0),
+                                attachment=signer.attachment("lease", payload))
+        return (f"robot {self.robot!r}: {len(replies)} bridges answered the lease request (runs {', '.join(runs)}): "
+                "one robot per identity — refusing to command any of them, nothing moved; give each robot its own "
+                "--robot ID (`urtune robots` lists them)")
+
     async def _status(self) -> dict[str, Any]:
         replies = [r for r in await query(self._session, self._keys["status"], timeout=self.config.timeout) if r[2]]
         if not replies:
@@ -456,26 +529,35 @@ class ZenohDriver(Driver):
 
     def _renew_loop(self, timeout: float, quit: threading.Event) -> None:
         """Renew the lease every quarter timeout (a thread, so a busy event loop cannot lose it)."""
-        session, box, k, signer = self._session, self._box, self._keys["lease"], self._signer
-        assert box is not None and signer is not None
+        session, box, k, signer, verifier = self._session, self._box, self._keys["lease"], self._signer, self._verifier
+        assert box is not None and signer is not None and verifier is not None
         payload = LeaseRequest("renew").encode()
         while not quit.wait(timeout / 4):
             try:
-                replies = list(session.get(k, payload=payload, attachment=signer.attachment("renew", payload), timeout=timeout))
+                replies = signed_request(session, k, "renew", "renew", payload, signer, verifier, timeout=timeout)
             except Exception:
                 return
-            for reply in replies:
-                if reply.err is not None and not quit.is_set():
-                    raw = reply.err.payload.to_bytes()
-                    try:
-                        other = loads_object(raw, "lease reply", bounded.REPLY).get("epoch")
-                    except ProtocolError:
-                        other = None
-                    if isinstance(other, str) and other != self._epoch:  # another bridge run answers
-                        box.put(("lost", self._void_message(other)))
-                    else:
-                        box.put(("lost", f"robot {self.robot!r}: the bridge revoked our lease ({raw[:300].decode(errors='replace')})"))
-                    return
+            if quit.is_set():
+                return
+            self._tell_rejected("renew", replies)
+            if replies.ok:
+                continue
+            if replies.authentic:  # the bridge itself says no (signed): our lease is over
+                box.put(("lost", f"robot {self.robot!r}: the bridge revoked our lease "
+                                 f"({replies.payload[:300].decode(errors='replace')})"))
+                return
+            if replies.unsigned_errors:  # a bridge that does not know our lease (restarted: it cannot sign)
+                raw = replies.unsigned_errors[0]
+                try:
+                    other = loads_object(raw, "lease reply", bounded.REPLY).get("epoch")
+                except ProtocolError:
+                    other = None
+                if isinstance(other, str) and other != self._epoch:  # another bridge run answers
+                    box.put(("lost", self._void_message(other)))
+                else:
+                    box.put(("lost", f"robot {self.robot!r}: the bridge revoked our lease (unauthenticated reply: "
+                                     f"{raw[:300].decode(errors='replace')})"))
+                return
 
     async def _wait_state(self, wanted: Any) -> JointState:
         assert self._box is not None
@@ -515,6 +597,22 @@ class ZenohDriver(Driver):
             elif kind == "lost":
                 self._failure, self._gone = item[1], True
                 raise DriverError(self._failure)
+
+    def _duplicate_message(self, runs: list[str]) -> str:
+        return (f"robot {self.robot!r} is announced by {len(runs)} bridges (runs {', '.join(runs)}): one robot per "
+                "identity — refusing to command any of them, nothing moved; give each robot its own --robot ID "
+                "(`urtune robots` lists them)")
+
+    def _tell_rejected(self, op: str, replies: SignedReplies) -> None:
+        """Count replies the bridge did not sign for our request, and say so once per op."""
+        if not replies.rejected:
+            return
+        self.rejected_replies += replies.rejected
+        if op not in self._told_rejected:
+            self._told_rejected.add(op)
+            _warn(f"robot {self.robot!r}: rejected {replies.rejected} repl{'y' if replies.rejected == 1 else 'ies'} to "
+                  f"{op!r} not signed by the bridge for this request (another participant answers on "
+                  f"urtune/{self.robot}/: an impersonator?); the bridge's own answer was {'taken' if replies.authentic else 'not received'}")
 
     def _void_message(self, other_epoch: str) -> str:
         """Why a state or reply from another bridge run ends the experiment."""

@@ -38,7 +38,6 @@ import json
 import secrets
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -52,12 +51,12 @@ from urtune_wire import bounded
 from urtune_wire.auth import AuthError, AuthTag, Signer, Verifier, new_key
 
 from .lease import Lease
-from urtune_wire.keys import LEAVES, key, validate_robot
+from urtune_wire.keys import LEAVES, bridge_from_token, bridge_token, key, validate_robot
 from urtune_wire.mailbox import Mailbox
 from urtune_wire.protocol import LeaseRequest, ProtocolError, StateTag, TuneRequest, dumps, loads_object
 from urtune_wire.session import DEFAULT_ENDPOINT, SessionOptions, open_session, undeclare_all
 
-__all__ = ["Bridge", "COUNTERS", "MIN_LEASE_TIMEOUT"]
+__all__ = ["Bridge", "COUNTERS", "MIN_LEASE_TIMEOUT", "SignedQuery"]
 
 #: The counters a bridge keeps (reported by the `status` queryable).
 COUNTERS = (
@@ -80,6 +79,7 @@ COUNTERS = (
     "jobs_done",
     "jobs_failed",
     "overload",
+    "rejected_duplicate",
 )
 
 MIN_LEASE_TIMEOUT = 0.05
@@ -89,6 +89,29 @@ MAILBOX_LIMIT = 4096
 MAX_PENDING = 8
 #: most frequencies one truth query may ask for
 MAX_TRUTH_POINTS = 10000
+
+
+class SignedQuery:
+    """A query authenticated under a lease, answered signed: every reply — an error too —
+    is a reply sample whose `ReplyTag` names the request it answers (channel and counter),
+    so the holder can tell the bridge's answer from anyone else's."""
+
+    __slots__ = ("query", "key_expr", "lease", "channel", "n", "op")
+
+    def __init__(self, query: Any, key_expr: str, lease: Lease, channel: str, n: int, op: str) -> None:
+        self.query, self.key_expr, self.lease, self.channel, self.n, self.op = query, key_expr, lease, channel, n, op
+
+    def reply(self, key_expr: str, payload: bytes, attachment: bytes | None = None) -> None:
+        """A success; `attachment` (JSON text) travels as the signed tag's metadata."""
+        tag = self.lease.signer.reply(self.channel, self.n, self.op, True, payload, attachment or b"")
+        self.query.reply(key_expr, payload, attachment=tag)
+
+    def reply_err(self, payload: bytes) -> None:
+        """An error (`{"error", "message"}`), signed like a success, marked as an error."""
+        self.query.reply(self.key_expr, payload, attachment=self.lease.signer.reply(self.channel, self.n, self.op, False, payload))
+
+    def drop(self) -> None:
+        self.query.drop()
 
 
 class Bridge:
@@ -106,6 +129,9 @@ class Bridge:
         jobs_dir: Path | None = None,
         recorder: Callable[[Path], Any] | None = None,
         log: Callable[[str], None] | None = None,
+        share_jobs: bool = False,
+        max_jobs: int | None = None,
+        max_bytes: int | None = None,
     ) -> None:
         if not (MIN_LEASE_TIMEOUT <= lease_timeout <= 600):
             raise ValueError(f"lease_timeout: {lease_timeout} s outside [{MIN_LEASE_TIMEOUT}, 600]")
@@ -123,13 +149,15 @@ class Bridge:
         self._tcounts: collections.Counter[str] = collections.Counter()
         self._pending = {"truth": 0, "acquire": 0}
         self.epoch = secrets.token_hex(6)
+        #: runs of other bridges announcing this robot ID (one robot per identity: none commands while any does)
+        self.duplicates: set[str] = set()
         self.keys = {leaf: key(robot, leaf) for leaf in LEAVES}
         self.lockstep = False
         self.paced = False  # a virtual-time driver served in real time, paced to the wall clock
         self.seq = 0
         self.state: JointState | None = None
         self.last_stop: dict[str, Any] | None = None
-        self.service = TuneService(self, jobs_dir, recorder)
+        self.service = TuneService(self, jobs_dir, recorder, share_jobs=share_jobs, max_jobs=max_jobs, max_bytes=max_bytes)
         self._lease: Lease | None = None
         self.driver_info: DriverInfo | None = None
         self._info_json = b""
@@ -203,9 +231,67 @@ class Bridge:
         else:
             await self._realtime_loop(paced=virtual)
 
+    def _watch_duplicates(self) -> None:
+        """Announce this run under `bridge/<run>` and watch that key: another bridge serving
+        the same robot ID (a misconfigured cell, a copied config) is seen at once, both
+        ways, before anything answers a lease request."""
+        s, box = self._session, self._mailbox
+        assert box is not None
+        pattern = f"{self.keys['bridge']}/*"
+
+        def seen(key_expr: str, present: bool) -> None:
+            parsed = bridge_from_token(key_expr)
+            if parsed is None or parsed[0] != self.robot or parsed[1] == self.epoch:
+                return
+            with self._tlock:
+                before = set(self.duplicates)
+                (self.duplicates.add if present else self.duplicates.discard)(parsed[1])
+                changed = before != self.duplicates
+            if changed:
+                box.put(("duplicate", parsed[1], present, time.monotonic()))
+
+        for reply in s.liveliness().get(pattern, timeout=1.0):  # who is there already
+            if reply.ok is not None:
+                seen(str(reply.ok.key_expr), True)
+
+        def on_token(sample: Any) -> None:
+            try:
+                import zenoh
+
+                seen(str(sample.key_expr), sample.kind != zenoh.SampleKind.DELETE)
+            except Exception:
+                pass
+
+        self._entities.append(s.liveliness().declare_token(bridge_token(self.robot, self.epoch)))
+        self._entities.append(s.liveliness().declare_subscriber(pattern, on_token, history=True))
+
+    async def _on_duplicate(self, other: str, present: bool, now: float) -> None:
+        """Another bridge announcing this ID appeared (or left): say so; while any is there
+        refuse every command, revoke the lease and stop the robot (a running tune is
+        cancelled): nobody can tell which robot a station would move."""
+        if not present:
+            self.log(f"bridge: the other bridge (run {other}) announcing {self.robot!r} left"
+                     + ("" if self.duplicates else "; serving commands again"))
+            return
+        self.log(f"bridge: ANOTHER BRIDGE (run {other}) announces robot ID {self.robot!r}: one robot per identity — "
+                 "refusing commands while it does (check both cells' --robot)")
+        lease, self._lease = self._lease, None
+        if lease is not None:
+            self._report("duplicate", lease, None, f"another bridge (run {other}) announces robot ID {self.robot!r}: "
+                                                   "the lease is revoked and the robot stopped")
+        if self.service.busy:
+            await self.service.cancel(f"another bridge (run {other}) announces robot ID {self.robot!r}", wait=True)
+        elif lease is not None:
+            await self.stop_arm(f"another bridge (run {other}) announces robot ID {self.robot!r}")
+
+    def _duplicate_message(self) -> str:
+        return (f"robot {self.robot!r} is announced by {len(self.duplicates) + 1} bridges (runs {self.epoch}, "
+                f"{', '.join(sorted(self.duplicates))}): one robot per identity, none serves commands until one leaves")
+
     def _declare(self, zenoh: Any) -> None:
         s, k, box = self._session, self.keys, self._mailbox
         assert box is not None
+        self._watch_duplicates()
         # lock-step must never lose a state (the client waits for it); in real time a slow
         # watcher must never hold the control loop up, and a newer state supersedes a lost one
         congestion = zenoh.CongestionControl.BLOCK if self.lockstep else zenoh.CongestionControl.DROP
@@ -258,6 +344,9 @@ class Bridge:
         if not self.allow_commands:
             self._count("rejected_read_only")
             return
+        if self.duplicates:
+            self._count("rejected_duplicate")
+            return
         lease, tag, why = self.authenticate("command", payload, attachment)
         if lease is None or tag is None:
             self._count(why)
@@ -296,14 +385,15 @@ class Bridge:
         if kind == "lease" and req.op == "renew" and self._renew_now(query, payload, attachment, now):
             return
         channel = "tune" if kind == "tune" else ("renew" if req.op == "renew" else "lease")
-        lease, _tag, why = self.authenticate(channel, payload, attachment)
-        if lease is None:
+        lease, tag, why = self.authenticate(channel, payload, attachment)
+        if lease is None or tag is None:
             self._count(why)
             error = "no_lease" if kind == "tune" else "invalid_lease"
             query.reply_err(dumps({"error": error, "epoch": self.epoch,  # a client can tell another bridge run
                                    "message": "no such lease, or the request is not authenticated (expired, released, "
                                               "replayed, or the bridge restarted)"}))
             return
+        query = SignedQuery(query, self.keys[kind], lease, channel, tag.n, req.op)  # answered signed from here on
         if not self._mailbox.put((kind, query, req, lease, now)):
             query.reply_err(dumps({"error": "overload", "message": "the bridge is overloaded; try again"}))
 
@@ -339,6 +429,7 @@ class Bridge:
             "round_trip": self.latency(),
             "suggested_spec": self.driver.suggested_spec(),
             "edge": self.service.summary(),
+            "duplicates": sorted(self.duplicates),
         }
 
     def _on_status(self, query: Any) -> None:
@@ -377,6 +468,9 @@ class Bridge:
             return
         if kind == "wake":
             return
+        if kind == "duplicate":
+            await self._on_duplicate(item[1], item[2], item[3])
+            return
         query, req, lease, now = item[1], item[2], item[3], item[4]
         slot = "truth" if kind == "truth" else ("acquire" if kind == "lease" and req.op == "acquire" else None)
         if slot is not None:
@@ -392,12 +486,22 @@ class Bridge:
         except (ProtocolError, AuthError, MessageError, ValueError, TypeError, KeyError, RecursionError, OverflowError) as exc:
             # a request the handlers did not foresee: counted and answered, never fatal
             self.counters["malformed"] += 1
-            try:
-                query.reply_err(dumps({"error": "malformed", "message": str(exc)[:200]}))
-            except Exception:
-                pass
+            self._answer_failure(query, "malformed", str(exc)[:200])
+        except OSError as exc:  # the disk (the jobs directory) or a file: an error reply, never a crash
+            self.log(f"bridge: {kind} request failed: {type(exc).__name__}: {exc}")
+            self._answer_failure(query, "storage", f"the bridge could not use a file: {exc.strerror or exc}")
+        except Exception as exc:  # a bug: answered and logged; the bridge serves on (the driver was not the cause)
+            self.log(f"bridge: internal error answering a {kind} request: {type(exc).__name__}: {exc}")
+            self._answer_failure(query, "internal", f"internal error in the bridge: {type(exc).__name__}")
         finally:
             query.drop()  # finalise the query now: the asker waits for it
+
+    @staticmethod
+    def _answer_failure(query: Any, error: str, message: str) -> None:
+        try:
+            query.reply_err(dumps({"error": error, "message": message}))
+        except Exception:
+            pass
 
     def wake(self) -> None:
         """Wake the serving loop (an edge tune ended)."""
@@ -622,7 +726,8 @@ class Bridge:
         except AuthError:
             return False  # authenticated (and counted) again on the way to the loop
         lease.deadline = max(lease.deadline, now + lease.timeout)
-        query.reply(self.keys["lease"], dumps({"lease": lease.id, "timeout": lease.timeout}))
+        SignedQuery(query, self.keys["lease"], lease, "renew", tag.n, "renew").reply(
+            self.keys["lease"], dumps({"lease": lease.id, "timeout": lease.timeout}))
         return True
 
     async def _on_lease(self, query: Any, req: LeaseRequest, held: Lease | None, now: float) -> None:
@@ -630,11 +735,16 @@ class Bridge:
         if req.op == "acquire":
             if not self.allow_commands:
                 self.counters["leases_refused"] += 1
-                query.reply_err(dumps({"error": "read_only", "message": f"robot {self.robot!r} is served read-only (bridge started without --allow-commands)"}))
+                query.reply_err(dumps({"error": "read_only", "epoch": self.epoch, "message": f"robot {self.robot!r} is served read-only (bridge started without --allow-commands)"}))
+                return
+            if self.duplicates:
+                self.counters["leases_refused"] += 1
+                self.counters["rejected_duplicate"] += 1
+                query.reply_err(dumps({"error": "duplicate", "epoch": self.epoch, "message": self._duplicate_message()}))
                 return
             if lease is not None:
                 self.counters["leases_refused"] += 1
-                query.reply_err(dumps({"error": "held", "message": f"robot {self.robot!r} is commanded by {lease.client!r} (lease expires in {max(0.0, lease.deadline - now):.2f} s unless renewed)"}))
+                query.reply_err(dumps({"error": "held", "epoch": self.epoch, "message": f"robot {self.robot!r} is commanded by {lease.client!r} (lease expires in {max(0.0, lease.deadline - now):.2f} s unless renewed)"}))
                 return
             timeout = min(self.lease_timeout, max(MIN_LEASE_TIMEOUT, req.timeout or self.lease_timeout))
             lease_id, secret = secrets.token_hex(8), new_key()

@@ -160,38 +160,67 @@ def robots(ctx: CommandContext, argv: list[str]) -> int:
 
 
 def _describe(entry: dict[str, Any]) -> str:
-    """One line per robot: ID, driver, joints, rate, bridge mode, who commands it."""
-    info, st = entry.get("info") or {}, entry.get("status") or {}
-    if not info.get("period"):
-        return f"{entry['robot']:<20} (alive, no driver info)"
+    """One line per robot: ID, driver, joints, rate, bridge mode, who commands it (every
+    field read defensively: a rogue participant's reply is shown as such, never a crash)."""
+    robot = str(entry.get("robot", "?"))
+    bridges = entry.get("bridges") or []
+    dup = (f"  WARNING: {len(bridges)} bridges announce this ID ({', '.join(map(str, bridges))}): none serves commands"
+           if len(bridges) > 1 else "")
+    info, st = entry.get("info"), entry.get("status")
+    if not isinstance(info, dict):
+        why = entry.get("problem") or "no driver info"
+        return f"{robot:<20} (alive, {why}){dup}"
+    st = st if isinstance(st, dict) else {}
     lease = st.get("lease")
-    who = f"commanded by {lease['client']}" if lease else ("free" if st.get("allow_commands") else "read-only")
-    line = (f"{entry['robot']:<20} {info.get('name', '?'):<7} {len(info.get('joint_names', []))} joints "
-            f"{1 / info['period']:5.0f} Hz  {st.get('mode', '?'):<8}  {who}")
-    return line + (f"  ({info['model']})" if info.get("model") else "")
+    client = lease.get("client") if isinstance(lease, dict) else None
+    who = (f"commanded by {str(client)[:60]}" if client is not None else
+           ("free" if st.get("allow_commands") is True else "read-only"))
+    mode = st.get("mode") if st.get("mode") in ("lockstep", "realtime") else "?"
+    line = (f"{robot:<20} {info['name'][:20]:<7} {len(info['joint_names'])} joints "
+            f"{1 / info['period']:5.0f} Hz  {mode:<8}  {who}")
+    return line + (f"  ({info['model'][:60]})" if info.get("model") else "") + dup
+
+
+def _parse_info(raw: bytes) -> dict[str, Any]:
+    """A robot's `info` reply, bounded and checked as a DriverInfo (ValueError if not one)."""
+    from urtune.messages import DriverInfo, MessageError
+    from urtune_wire import bounded
+
+    try:
+        return DriverInfo.from_json(bounded.loads_object(raw, "info", bounded.REPLY, MessageError)).to_dict()
+    except (MessageError, ValueError, TypeError, KeyError, OverflowError, ZeroDivisionError) as exc:
+        raise ValueError(f"a bad info reply: {str(exc)[:120]}") from None
 
 
 async def _list_robots(options: SessionOptions, pattern: str, timeout: float) -> list[dict[str, Any]]:
-    from urtune_wire.client import discover, query
+    from urtune_wire import bounded
+    from urtune_wire.client import bridges_of, discover, query
     from urtune_wire.session import POOL
 
     session = POOL.acquire(options)
     try:
         alive = await discover(session, pattern, timeout=timeout)
-        infos = {robot_from_key(k, "info"): raw for k, raw, ok in await query(session, key(pattern, "info"), timeout=timeout) if ok}
-        stats = {robot_from_key(k, "status"): raw for k, raw, ok in await query(session, key(pattern, "status"), timeout=timeout) if ok}
+        infos = await query(session, key(pattern, "info"), timeout=timeout)
+        stats = await query(session, key(pattern, "status"), timeout=timeout)
+        runs = await bridges_of(session, pattern, timeout=timeout)
     finally:
         POOL.release(options)
     out = []
     for robot in alive:
-        entry: dict[str, Any] = {"robot": robot, "info": None, "status": None}
-        for name, table in (("info", infos), ("status", stats)):
-            raw = table.get(robot)
-            if raw is not None:
+        entry: dict[str, Any] = {"robot": robot, "info": None, "status": None, "bridges": runs.get(robot, [])}
+        for k, raw, ok in infos:
+            if ok and robot_from_key(k, "info") == robot and entry["info"] is None:
                 try:
-                    entry[name] = json.loads(raw)
+                    entry["info"] = _parse_info(raw)
+                    if entry["info"]["period"] <= 0:
+                        raise ValueError("a bad info reply: period must be positive")
+                except ValueError as exc:
+                    entry["info"], entry["problem"] = None, str(exc)
+        for k, raw, ok in stats:
+            if ok and robot_from_key(k, "status") == robot and entry["status"] is None:
+                try:
+                    entry["status"] = bounded.loads_object(raw, "status", bounded.REPLY)
                 except ValueError:
-                    pass
+                    entry["problem"] = entry.get("problem") or "a bad status reply"
         out.append(entry)
     return out
-

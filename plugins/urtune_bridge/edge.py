@@ -75,10 +75,11 @@ class EdgeDriver(Driver):
 
 
 async def run_job(driver: EdgeDriver, spec_data: Mapping[str, Any], *, events: Callable[[ExperimentEvent], None],
-                  taps: list[Tap], metadata: Mapping[str, str]) -> dict[str, Any]:
+                  taps: list[Tap], metadata: Mapping[str, str],
+                  on_abort: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Run one tune; the outcome body {"result": ...} or {"error": ...}. Cancellation
     (the station's cancel, a lapsed lease, the bridge leaving) propagates after the
-    engine stopped the arm."""
+    engine stopped the arm; `on_abort` has the partial record then."""
     from urtune.engine.experiment import tune
     from urtune.spec import load_spec
 
@@ -88,7 +89,7 @@ async def run_job(driver: EdgeDriver, spec_data: Mapping[str, Any], *, events: C
         tapset.open(driver.info, dict(metadata))
     try:
         spec = load_spec(dict(spec_data))
-        res = await tune(run, spec, events=events)
+        res = await tune(run, spec, events=events, on_abort=on_abort)
         return {"result": res.model_dump(mode="json")}
     except (ExperimentAborted, DesignError, IdentificationError, ConfigError, DriverError, OSError) as exc:
         return {"error": error_body(exc)}

@@ -1,31 +1,41 @@
 """The bridge's tune service on `urtune/ID/tune`: start an edge tune, follow it, fetch and
 collect its outcome and session log. Every request is authenticated with the lease key.
 
-- `start {spec}` → `{"job": id}`: the experiment runs in the bridge's task group on the
-  bridge's driver (`edge.run_job`); its events go out on `progress`, signed.
+- `start {spec}` → `{"job": id, "owner_key": hex}`: the experiment runs in the bridge's
+  task group on the bridge's driver (`edge.run_job`); its events go out on `progress`,
+  signed. The owner key goes to the starting station only (a signed query reply).
 - `result {job}` → `{"job", "state": "running", "events": n}`, or the outcome JSON
   `{"job", "state": "done" | "failed", "result" | "error"}`.
 - `collect {job}`: the station has the outcome; the edge may forget it (kept until then).
 - `cancel {job}`: stop the tune (the engine stops the arm first).
-- `jobs`: every job this bridge knows (`jobs.Job.summary`).
+- `jobs`: the jobs the asker owns (`jobs.Job.summary`), and how many others there are.
 - `log {job, offset}`: up to `LOG_CHUNK` bytes of the job's session log from `offset`
-  (raw bytes; attachment `{"offset", "size", "total"}`).
+  (raw bytes; signed metadata `{"offset", "size", "total"}`).
+
+A job belongs to the station that started it: `result`, `collect`, `cancel` and `log`
+need the owner's proof (`auth.owner_proof`, bound to the current lease), `jobs` lists
+only what the asker proves it owns — unless the bridge runs with `share_jobs`. Every
+reply is signed (`bridge.SignedQuery`); a disk that fails becomes an error reply, never a
+crash, and a finished outcome the disk refused stays in memory until collected.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import Any, Awaitable, Callable, Protocol
 
 import anyio
+import anyio.to_thread
 
 from urtune.errors import ConfigError
 from urtune.messages import ExperimentEvent
 
 from .edge import EdgeDriver, run_job
-from .jobs import Job, JobStore
+from .jobs import Job, JobStore, StorageError
 from .lease import Lease
+from urtune_wire.auth import check_owner_proof
 from urtune_wire.protocol import TuneRequest, dumps
 
 
@@ -46,6 +56,7 @@ class BridgeHost(Protocol):
     epoch: Any
     state: Any
     paced: bool
+    lockstep: bool
     task_group: Any
     stopped_since_command: bool
 
@@ -61,14 +72,18 @@ class BridgeHost(Protocol):
 class TuneService:
     """Edge tunes of one bridge: at most one at a time; outcomes kept until collected."""
 
-    def __init__(self, bridge: BridgeHost, jobs_dir: Path | None, recorder: Callable[[Path], Any] | None) -> None:
+    def __init__(self, bridge: BridgeHost, jobs_dir: Path | None, recorder: Callable[[Path], Any] | None, *,
+                 share_jobs: bool = False, max_jobs: int | None = None, max_bytes: int | None = None) -> None:
         self.bridge = bridge
-        self.store = JobStore(jobs_dir)
+        bounds = {k: v for k, v in (("max_jobs", max_jobs), ("max_bytes", max_bytes)) if v is not None}
+        self.store = JobStore(jobs_dir, log=bridge.log, **bounds)
+        self.share_jobs = share_jobs
         self.recorder = recorder
         self.job: Job | None = None
         self._scope: anyio.CancelScope | None = None
         self._ended: anyio.Event | None = None
         self._cancel_reason = ""
+        self._thread_cancel: threading.Event | None = None
 
     @property
     def busy(self) -> bool:
@@ -93,12 +108,35 @@ class TuneService:
             await self._start(query, lease, req.spec or {}, reply)
             return
         if req.op == "jobs":
-            reply({"jobs": [j.summary() for j in self.store.jobs.values()]})
+            mine = [j for j in self.store.jobs.values()
+                    if self.share_jobs or self._owns(j, lease, "jobs", (req.proofs or {}).get(j.id))]
+            reply({"jobs": [j.summary() for j in mine], "others": len(self.store.jobs) - len(mine),
+                   "shared": self.share_jobs})
             return
         job = self.store.get(req.job)
-        if job is None:
-            query.reply_err(dumps({"error": "unknown_job", "message": f"no job {req.job!r} on this bridge"}))
+        if job is None or not (self.share_jobs or self._owns(job, lease, req.op, req.proof)):
+            query.reply_err(dumps({"error": "unknown_job", "message": f"no job {req.job!r} of yours on this bridge "
+                                   "(unknown, or started by another station: only it may read or collect it)"}))
             return
+        try:
+            await self._on_job(query, req, job, lease, reply)
+        except OSError as exc:  # the disk: an error reply, the outcome (if in memory) still kept
+            b.log(f"bridge: job {job.id}: {req.op} failed on the jobs directory ({exc})")
+            query.reply_err(dumps({"error": "storage", "message": f"job {job.id}: the bridge cannot read its jobs "
+                                   f"directory ({exc.strerror or exc}); the outcome stays there until it can"}))
+
+    def _owns(self, job: Job, lease: Lease, op: str, proof: Any) -> bool:
+        """Whether the asker proved it holds `job`'s owner key (under this lease)."""
+        if not job.owner_key:
+            return False  # a job stored by a bridge without owner keys: only with share_jobs
+        try:
+            key = bytes.fromhex(job.owner_key)
+        except ValueError:
+            return False
+        return check_owner_proof(key, self.bridge.robot, lease.id, op, job.id, proof)
+
+    async def _on_job(self, query: Any, req: TuneRequest, job: Job, lease: Lease, reply: Callable[[dict[str, Any]], None]) -> None:
+        b = self.bridge
         if req.op == "result":
             out = self.store.outcome(job) if job.state != "running" else None
             if out is None:
@@ -140,20 +178,30 @@ class TuneService:
         except ConfigError as exc:
             query.reply_err(dumps({"error": "bad_spec", "message": str(exc)[:2000]}))
             return
-        job = self.store.create(spec, lease.client)
+        import secrets
+
+        owner_key = secrets.token_hex(32)
+        try:
+            job = self.store.create(spec, lease.client, owner_key)
+        except StorageError as exc:  # nothing started, nothing moved
+            b.log(f"bridge: edge tune refused: {exc}")
+            query.reply_err(dumps({"error": "storage", "message": str(exc)[:2000]}))
+            return
         self.job = job
         self._ended = anyio.Event()
         b.counters["jobs_started"] += 1
         b.stopped_since_command = True  # the tune commands the robot now, not the holder
         b.log(f"bridge: edge tune {job.id} started for {lease.client!r} (joint {spec.get('joint', 'default')})")
         b.task_group.start_soon(self._run, job, lease)
-        reply({"job": job.id, "epoch": b.epoch})
+        reply({"job": job.id, "epoch": b.epoch, "owner_key": owner_key})
 
     async def cancel(self, reason: str, *, wait: bool = False) -> None:
         """Cancel the running tune (its engine stops the arm); `wait` for it to end."""
         if self.job is None:
             return
         self._cancel_reason = self._cancel_reason or reason
+        if self._thread_cancel is not None:
+            self._thread_cancel.set()
         if self._scope is not None:
             self._scope.cancel()
         if wait and self._ended is not None:
@@ -161,6 +209,48 @@ class TuneService:
                 await self._ended.wait()
 
     # -- the tune ------------------------------------------------------------------
+    async def _off_loop(self, run: Callable[[], Awaitable[dict[str, Any]]]) -> dict[str, Any] | None:
+        """Run a virtual-time tune in a worker thread with its own event loop, so the serving
+        loop keeps answering while it computes. Cancelling (the station's cancel, a lapsed
+        lease, the bridge leaving) cancels it there — its engine stops the arm — and waits for
+        it to end before going on; None when it was cancelled."""
+        cancel, finished = threading.Event(), threading.Event()
+        box: dict[str, Any] = {}
+
+        async def inner() -> None:
+            async with anyio.create_task_group() as tg:
+                async def watch() -> None:
+                    while not cancel.is_set():
+                        await anyio.sleep(0.01)
+                    tg.cancel_scope.cancel()
+
+                tg.start_soon(watch)
+                box["body"] = await run()
+                tg.cancel_scope.cancel()
+
+        def work() -> None:
+            try:
+                anyio.run(inner)
+            except BaseException as exc:  # handed to the serving loop, raised there
+                box["exc"] = exc
+            finally:
+                finished.set()
+
+        self._thread_cancel = cancel
+        try:
+            await anyio.to_thread.run_sync(work, abandon_on_cancel=True)
+        except BaseException:
+            cancel.set()
+            with anyio.CancelScope(shield=True):  # the tune stops the arm in its thread: wait for that
+                while not finished.is_set():
+                    await anyio.sleep(0.005)
+            raise
+        finally:
+            self._thread_cancel = None
+        if "exc" in box:
+            raise box["exc"]
+        return box.get("body")
+
     async def _run(self, job: Job, lease: Lease) -> None:
         b = self.bridge
         assert b.driver_info is not None and b.state is not None
@@ -181,18 +271,27 @@ class TuneService:
                 b.log(f"bridge: edge tune {job.id}: not recorded ({exc})")
         meta = {"command": "edge tune", "robot": b.robot, "job": job.id, "client": job.client, "driver": b.driver_info.name}
         body: dict[str, Any] | None = None
+        aborted: dict[str, Any] = {}  # the engine's partial record when the tune is cancelled
         try:
             with anyio.CancelScope() as scope:
                 self._scope = scope
                 try:
-                    body = await run_job(driver, job.spec, events=on_event, taps=taps, metadata=meta)
+                    run = lambda: run_job(driver, job.spec, events=on_event, taps=taps, metadata=meta,  # noqa: E731
+                                          on_abort=aborted.update)
+                    # virtual time never waits: in the serving loop it would hold every request
+                    # (results, renewals behind it, the lease watchdog) until it ended
+                    body = await (self._off_loop(run) if b.lockstep else run())
                 except Exception as exc:  # a bug, not the robot: the bridge serves on
                     body = {"error": {"type": "DriverError", "stopped": await b.stop_arm("edge tune failed"),
                                       "message": f"internal error in the edge tune: {type(exc).__name__}: {exc}"}}
             if body is None:  # cancelled: the engine stopped the arm; make sure, and say so
                 reason = self._cancel_reason or "cancelled"
                 stopped = await b.stop_arm(f"edge tune {job.id} cancelled: {reason}")
-                body = {"error": {"type": "ExperimentAborted", "stopped": stopped, "message": f"edge tune cancelled: {reason}"}}
+                body = {"error": {"type": "ExperimentAborted", "stopped": stopped,
+                                  "message": f"edge tune cancelled: {reason}"}}
+                partial = {k: v for k, v in aborted.items() if k not in ("aborted", "stopped")}
+                if partial:
+                    body["error"]["partial"] = partial
         finally:
             if body is None:  # the bridge itself is leaving (its driver is stopped on the way out)
                 body = {"error": {"type": "ExperimentAborted", "stopped": True,

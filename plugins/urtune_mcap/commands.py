@@ -9,7 +9,7 @@ from typing import Any
 
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError
-from urtune.files import check_output_dir, check_output_file
+from urtune.files import check_apart, check_output_dir, check_output_file
 from urtune.inputs import ArgParser, field_type, finite_float
 from urtune.spec import TuneSpec
 
@@ -49,6 +49,7 @@ def log(ctx: CommandContext, argv: list[str]) -> int:
         check_output_file(args.json, what="--json")
     if getattr(args, "output", None) is not None:
         check_output_file(args.output, what="--output")
+    check_apart({"--json": getattr(args, "json", None), "--output": getattr(args, "output", None)}, {"PATH": args.path})
     if args.action == "info":
         from .info import format_summary, summarise
         from .log import SessionLog
@@ -103,6 +104,7 @@ def analyze(ctx: CommandContext, argv: list[str]) -> int:
         check_output_file(args.json, what="--json")
     if args.report is not None:
         check_output_dir(args.report, what="--report")
+    check_apart({"--json": args.json}, {"PATH": args.path}, directories={"--report": args.report})
     from .analyze import analyze_record, load_record
 
     options = {

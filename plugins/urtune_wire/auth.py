@@ -10,12 +10,21 @@ above the last one accepted on that channel: a copy, a replay or an out-of-order
 is rejected. The lease id is public (it names the lease in errors); the key never leaves
 the grant. The bridge signs what it sends the holder (states, its errors, progress) with
 the same key, so the holder can tell the bridge's words from a forger's.
+
+Every reply to an authenticated request (a job's outcome, the job list, a log chunk, a
+stop's confirmation, a renewal) carries a `ReplyTag` attachment: HMAC with the lease key
+over the request it answers (its channel and counter `n`), the operation, ok or error,
+and the reply's bytes. The holder takes only a reply tagged for the very request it sent,
+so a reply from anyone else (an impersonator's queryable on the same key) or one meant
+for another request is rejected. Jobs are owned: `owner_proof` proves, under the current
+lease, that the asker holds the job's owner key (issued in the start reply).
 """
 
 from __future__ import annotations
 
 import hashlib
 import hmac
+import json
 import re
 import secrets
 import threading
@@ -24,9 +33,12 @@ from typing import Any
 
 from . import bounded
 
-__all__ = ["AuthError", "MalformedTag", "AuthTag", "Signer", "Verifier", "new_key", "mac", "CHANNELS", "VERSION"]
+__all__ = ["AuthError", "MalformedTag", "AuthTag", "ReplyTag", "Signer", "Verifier", "new_key", "mac", "reply_mac",
+           "owner_proof", "check_owner_proof", "CHANNELS", "VERSION"]
 
 VERSION = b"urtune-mac/1"
+REPLY_VERSION = b"urtune-reply/1"
+OWNER_VERSION = b"urtune-owner/1"
 #: holder → bridge: command, renew, lease (stop/release), tune; bridge → holder: state, error, progress
 CHANNELS = ("command", "renew", "lease", "tune", "state", "error", "progress")
 
@@ -92,6 +104,64 @@ class AuthTag:
         return cls(lease, n, seq, m)  # type: ignore[arg-type]
 
 
+def reply_mac(key: bytes, robot: str, lease: str, channel: str, n: int, op: str, ok: bool, meta: bytes, payload: bytes) -> str:
+    """HMAC-SHA256 (hex) of a reply: the request it answers (channel, n), its operation,
+    ok or error, its metadata and its bytes."""
+    head = b"|".join((REPLY_VERSION, robot.encode(), lease.encode(), channel.encode(), str(n).encode(), op.encode(),
+                      b"ok" if ok else b"err", str(len(meta)).encode()))
+    return hmac.new(key, head + b"|" + meta + payload, hashlib.sha256).hexdigest()
+
+
+def owner_proof(owner_key: bytes, robot: str, lease: str, op: str, job: str) -> str:
+    """Proof (hex) that the asker holds `job`'s owner key, bound to this lease and request
+    kind: a proof seen on the network is worthless under any other lease."""
+    msg = b"|".join((OWNER_VERSION, robot.encode(), lease.encode(), op.encode(), job.encode()))
+    return hmac.new(owner_key, msg, hashlib.sha256).hexdigest()
+
+
+def check_owner_proof(owner_key: bytes, robot: str, lease: str, op: str, job: str, proof: Any) -> bool:
+    """Whether `proof` is `owner_proof(owner_key, ...)` (constant time)."""
+    if not isinstance(proof, str) or not _HEX64.match(proof):
+        return False
+    return hmac.compare_digest(owner_proof(owner_key, robot, lease, op, job), proof)
+
+
+@dataclass(frozen=True, slots=True)
+class ReplyTag:
+    """The authentication attachment of a reply to an authenticated request."""
+
+    lease: str
+    channel: str
+    n: int
+    op: str
+    ok: bool
+    mac: str
+    meta: bytes = b""  # JSON text the reply carries besides its payload (a log chunk's offsets)
+
+    def encode(self) -> bytes:
+        d: dict[str, Any] = {"lease": self.lease, "ch": self.channel, "n": self.n, "op": self.op, "ok": self.ok,
+                             "mac": self.mac}
+        if self.meta:
+            d["meta"] = self.meta.decode()
+        return json.dumps(d, separators=(",", ":")).encode()
+
+    @classmethod
+    def decode(cls, raw: bytes | None) -> "ReplyTag":
+        d = bounded.loads_object(raw, "reply attachment", bounded.COMMAND, MalformedTag)
+        lease, ch, n, op, ok, m, meta = (d.get(k) for k in ("lease", "ch", "n", "op", "ok", "mac", "meta"))
+        if not isinstance(lease, str) or not _LEASE_ID.match(lease):
+            raise MalformedTag("reply attachment.lease: expected the lease id")
+        if ch not in CHANNELS or not isinstance(op, str) or len(op) > 32 or not isinstance(ok, bool):
+            raise MalformedTag("reply attachment: expected channel, op and ok")
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n < 2**62:
+            raise MalformedTag("reply attachment.n: expected an integer ≥ 1")
+        if not isinstance(m, str) or not _HEX64.match(m):
+            raise MalformedTag("reply attachment.mac: expected 64 hex digits")
+        if meta is not None and not isinstance(meta, str):
+            raise MalformedTag("reply attachment.meta: expected JSON text")
+        return cls(lease, ch, n, op, ok, m, (meta or "").encode())
+
+
 class Signer:
     """Signs messages of one lease: one strictly increasing counter per channel."""
 
@@ -108,6 +178,11 @@ class Signer:
 
     def attachment(self, channel: str, payload: bytes, seq: int = -1) -> bytes:
         return self.tag(channel, payload, seq).encode()
+
+    def reply(self, channel: str, n: int, op: str, ok: bool, payload: bytes, meta: bytes = b"") -> bytes:
+        """The attachment of a reply to request `n` on `channel` (the bridge's side)."""
+        m = reply_mac(self.key, self.robot, self.lease, channel, n, op, ok, meta, payload)
+        return ReplyTag(self.lease, channel, n, op, ok, m, meta).encode()
 
 
 class Verifier:
@@ -129,3 +204,14 @@ class Verifier:
             if tag.n <= self._last[channel]:
                 raise AuthError("replay", f"{channel} #{tag.n} replayed or out of order (last accepted #{self._last[channel]})")
             self._last[channel] = tag.n
+
+    def check_reply(self, channel: str, n: int, op: str, attachment: bytes | None, payload: bytes) -> ReplyTag:
+        """The tag of a reply to our request `n` on `channel`; AuthError unless the bridge
+        signed exactly that (another lease, request or operation: rejected)."""
+        tag = ReplyTag.decode(attachment)
+        if not secrets.compare_digest(tag.lease, self.lease) or tag.channel != channel or tag.n != n or tag.op != op:
+            raise AuthError("bad_mac", "a reply to another request")
+        want = reply_mac(self.key, self.robot, self.lease, channel, n, op, tag.ok, tag.meta, payload)
+        if not hmac.compare_digest(want, tag.mac):
+            raise AuthError("bad_mac", "reply authentication failed")
+        return tag

@@ -11,7 +11,7 @@ import re
 
 from urtune.errors import ConfigError
 
-__all__ = ["PREFIX", "LEAVES", "key", "validate_robot", "is_pattern", "robot_from_key"]
+__all__ = ["PREFIX", "LEAVES", "key", "validate_robot", "is_pattern", "robot_from_key", "bridge_token", "bridge_from_token"]
 
 PREFIX = "urtune"
 
@@ -27,6 +27,7 @@ LEAVES: dict[str, str] = {
     "progress": "experiment events of edge tunes, published to the lease holder (signed)",
     "error": "errors the bridge reports to clients (JSON)",
     "alive": "liveliness token, present while the bridge serves",
+    "bridge": "liveliness token bridge/<run id> of every bridge serving the ID (two of them: a duplicate ID)",
 }
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
@@ -58,6 +59,18 @@ def validate_robot(robot: str, *, pattern: bool = False) -> str:
 def is_pattern(robot: str) -> bool:
     """True when the robot ID uses a wildcard and names possibly several robots."""
     return any(c in ("*", "**") for c in robot.split("/"))
+
+
+def bridge_token(robot: str, epoch: str) -> str:
+    """The liveliness token a bridge run announces itself with: `urtune/<robot>/bridge/<run>`."""
+    return f"{key(robot, 'bridge')}/{epoch}"
+
+
+def bridge_from_token(key_expr: str) -> tuple[str, str] | None:
+    """(robot, bridge run) of a `bridge_token` key, or None if the key is not one."""
+    head, _, epoch = key_expr.rpartition("/")
+    robot = robot_from_key(head, "bridge")
+    return (robot, epoch) if robot and epoch else None
 
 
 def robot_from_key(key_expr: str, leaf: str) -> str | None:

@@ -10,8 +10,13 @@ requests, error reports. Documented in docs/network.md.
   `{"lease": id, "key": hex, "timeout", "seq", "state", "mode", "epoch"}` (a query reply:
   only the asker receives it); a refusal is an error reply `{"error": ..., "message": ...}`.
 - tune query: payload `{"op": "start", "spec": {...}}`, `{"op": "result" | "collect" |
-  "cancel", "job": id}`, `{"op": "jobs"}` or `{"op": "log", "job": id, "offset": n}`, each
-  with an `AuthTag` attachment.
+  "cancel", "job": id, "proof": hex}`, `{"op": "jobs", "proofs": {job: hex}}` or
+  `{"op": "log", "job": id, "offset": n, "proof": hex}`, each with an `AuthTag`
+  attachment; `proof` shows the asker owns the job (`auth.owner_proof`).
+- every reply to an authenticated request (lease renew/stop/release, every tune op) is a
+  reply sample with an `auth.ReplyTag` attachment, errors included (`{"error", "message"}`
+  with `ok: false` in the tag); the unauthenticated refusals (no lease, malformed,
+  overload) are error replies without one.
 - error publication: `{"kind", "lease", "seq", "message", "epoch"}`; kinds below. Only
   rejections of *authenticated* messages name the lease (and are signed); forged or
   replayed ones are counted and ignored.
@@ -44,8 +49,11 @@ __all__ = [
 
 LEASE_OPS = ("acquire", "renew", "stop", "release")
 TUNE_OPS = ("start", "result", "collect", "cancel", "jobs", "log")
-ERROR_KINDS = ("malformed", "read_only", "stale", "limits", "expired", "busy", "closing")
+ERROR_KINDS = ("malformed", "read_only", "stale", "limits", "expired", "busy", "closing", "duplicate")
 _JOB_ID = re.compile(r"^[0-9a-f]{6,32}$")
+_PROOF = re.compile(r"^[0-9a-f]{64}$")
+#: most ownership proofs one `jobs` request may carry
+MAX_PROOFS = 256
 
 
 class ProtocolError(ValueError):
@@ -141,6 +149,8 @@ class TuneRequest:
     job: str = ""
     spec: dict[str, Any] | None = None
     offset: int = 0
+    proof: str = ""  # owner proof of `job`
+    proofs: dict[str, str] | None = None  # jobs: owner proofs of the jobs the asker holds keys for
 
     def encode(self) -> bytes:
         d: dict[str, Any] = {"op": self.op}
@@ -150,6 +160,10 @@ class TuneRequest:
             d["spec"] = self.spec
         if self.offset:
             d["offset"] = self.offset
+        if self.proof:
+            d["proof"] = self.proof
+        if self.proofs:
+            d["proofs"] = self.proofs
         return dumps(d)
 
     @classmethod
@@ -165,4 +179,13 @@ class TuneRequest:
         if op == "start" and not isinstance(spec, dict):
             raise ProtocolError("tune request.spec: start needs a TuneSpec object")
         offset = _int(d, "offset", "tune request") if "offset" in d else 0
-        return cls(op, job if isinstance(job, str) else "", spec if op == "start" else None, offset)
+        proof = d.get("proof", "")
+        if not isinstance(proof, str) or (proof and not _PROOF.match(proof)):
+            raise ProtocolError("tune request.proof: expected 64 hex digits")
+        proofs = d.get("proofs")
+        if proofs is not None:
+            if (not isinstance(proofs, dict) or len(proofs) > MAX_PROOFS
+                    or not all(isinstance(k, str) and _JOB_ID.match(k) and isinstance(v, str) and _PROOF.match(v)
+                               for k, v in proofs.items())):
+                raise ProtocolError(f"tune request.proofs: expected at most {MAX_PROOFS} job ids with 64-hex-digit proofs")
+        return cls(op, job if isinstance(job, str) else "", spec if op == "start" else None, offset, proof, proofs)

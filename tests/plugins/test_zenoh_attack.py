@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from zenoh_support import bridge_process, endpoint, free_port, raw_session, status, wait_alive
+from zenoh_support import station_state  # noqa: F401  (autouse: the stations' keys stay in the test's dir)
 from urtune.app.cli import main
 from urtune.messages import JointCommand
 

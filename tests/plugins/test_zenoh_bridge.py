@@ -15,6 +15,7 @@ import anyio
 import pytest
 
 from zenoh_support import PY, ROOT, bridge_process, endpoint, free_port, get_json, raw_session, status, wait_alive
+from zenoh_support import station_state  # noqa: F401  (autouse: the stations' keys stay in the test's dir)
 from urtune.errors import DriverError, ExperimentAborted
 from urtune.messages import JointCommand
 from urtune_wire.auth import AuthTag

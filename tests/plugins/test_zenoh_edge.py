@@ -23,6 +23,7 @@ import anyio
 import pytest
 
 from zenoh_support import EDGE_LEASE, bridge_process, endpoint, free_port, raw_session, start_station, status, wait_alive
+from zenoh_support import station_state  # noqa: F401  (autouse: the stations' keys stay in the test's dir)
 from urtune.app.cli import main
 from urtune.spec import TuneSpec
 from urtune_zenoh import ZenohDriver
@@ -71,7 +72,7 @@ def _jobs(ep: str, robot: str = "e/rt") -> list[dict[str, Any]]:
     async def run() -> list[dict[str, Any]]:
         async with ZenohDriver(robot=robot, connect=ep) as d:
             await d._acquire(observe_if_refused=False)
-            return await d.edge_client().jobs()
+            return (await d.edge_client().jobs())[0]
     return anyio.run(run)
 
 

@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 
 from zenoh_support import bridge_process, endpoint, free_port, raw_session, wait_alive
+from zenoh_support import station_state  # noqa: F401  (autouse: the stations' keys stay in the test's dir)
 from urtune.app.cli import main
 
 

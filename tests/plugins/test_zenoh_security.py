@@ -15,6 +15,7 @@ import anyio
 import pytest
 
 from zenoh_support import ROOT, bridge_process, endpoint, free_port, get_json
+from zenoh_support import station_state  # noqa: F401  (autouse: the stations' keys stay in the test's dir)
 from urtune.errors import DriverError
 from urtune.messages import JointCommand, JointState
 from urtune_wire.session import SessionOptions, open_session

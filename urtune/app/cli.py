@@ -116,6 +116,32 @@ def load_config(path: Path) -> dict[str, Any]:
         raise ConfigError(format_validation_error(exc, prefix=f"--config {path}: ", model=ConfigFile)) from None
 
 
+def _hoist_record(ns: argparse.Namespace) -> None:
+    """`--record PATH` given after the command is the global flag (a command's parser would
+    otherwise read it as an abbreviation of its own `--records` and say PATH is no records
+    level); given both before and after, it is refused."""
+    args, out, i = list(ns.args), [], 0
+    while i < len(args):
+        a = args[i]
+        if a == "--":
+            out += args[i:]
+            break
+        if a == "--record" or a.startswith("--record="):
+            if a == "--record":
+                if i + 1 >= len(args):
+                    raise ConfigError("--record: expected a PATH")
+                value, i = args[i + 1], i + 2
+            else:
+                value, i = a.partition("=")[2], i + 1
+            if ns.record is not None:
+                raise ConfigError("--record: given twice (before and after the command); give it once")
+            ns.record = value
+            continue
+        out.append(a)
+        i += 1
+    ns.args = out
+
+
 def _context(ns: argparse.Namespace, toml: dict[str, Any]) -> CommandContext:
     driver = ns.driver or toml.get("driver_name") or _default_driver()
     opts: dict[str, Any] = {}
@@ -123,7 +149,7 @@ def _context(ns: argparse.Namespace, toml: dict[str, Any]) -> CommandContext:
     opts.update(_parse_options(ns.option))
     flags = {
         "host": ns.host, "log": ns.log, "robot": ns.robot, "rtde_port": ns.rtde_port,
-        "secondary_port": ns.secondary_port, "connect": ns.connect,
+        "secondary_port": ns.secondary_port, "connect": ns.connect, "config": ns.config,
     }
     if ns.record is not None and ns.no_record:
         raise ConfigError("--record and --no-record: give one or the other")
@@ -144,6 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             print(f"urtune {__version__}")
             return 0
+        _hoist_record(ns)
         toml = load_config(ns.config) if ns.config else {}
         ctx = _context(ns, toml)
         ctx.flags["tune_table"] = toml.get("tune", {})

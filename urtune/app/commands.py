@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 from typing import Any, Optional, Sequence
@@ -13,10 +12,9 @@ import anyio
 from pydantic import Field, ValidationError
 
 from urtune.engine import registry
-from urtune.app.cliio import dump_json, load_toml
+from urtune.app.cliio import dump_json, load_json, load_toml
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, DesignError
-from urtune.files import read_input_text
 from urtune.inputs import ArgParser, InputModel, field_type, finite_float, format_validation_error, parse_joint_list, shorten
 from urtune.engine.interrupts import interrupted_by
 from urtune.app.progress import Progress, planned_phases, planned_seconds
@@ -80,11 +78,7 @@ def _read_spec_file(path: Path) -> dict[str, Any]:
         data: Any = load_toml(path, "--spec")
         where, data = ("[tune]", data["tune"]) if "tune" in data else ("the file", data)
     else:
-        text = read_input_text(path, what="--spec")
-        try:
-            data = json.loads(text)
-        except (ValueError, RecursionError) as exc:
-            raise ConfigError(f"--spec {path}: not valid JSON ({shorten(str(exc))})") from None
+        data = load_json(path, "--spec")  # a spec, or a saved result as big as tune --json writes
         where = "the file"
         if isinstance(data, dict) and "spec" in data:  # a saved result: its spec, and the pose it ran at
             saved, where, data = data, "spec", data["spec"]
@@ -269,7 +263,8 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
             remote = getattr(driver, "remote_tune", None)
             try:
                 if remote is not None:
-                    res = await remote(spec, events=progress, taps=getattr(driver, "taps", None))
+                    res = await remote(spec, events=progress, taps=getattr(driver, "taps", None),
+                                       on_abort=aborted.update if aborted is not None else None)
                 else:
                     res = await tune(driver, spec, events=progress,
                                      on_abort=aborted.update if aborted is not None else None)
@@ -300,7 +295,7 @@ def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
     out = ctx.stderr if ns.json == "-" else ctx.stdout
     cls = ctx.driver_class()
     config = ctx.driver_config()
-    ctx.check_outputs(json=ns.json, report=ns.report)  # before anything connects or moves
+    ctx.check_outputs(json=ns.json, report=ns.report, inputs={"--spec": ns.spec})  # before anything connects or moves
 
     results: list[dict[str, Any]] = []
     aborted: dict[str, Any] = {}
@@ -380,11 +375,7 @@ class PidGains(InputModel):
 def _load_pid_file(path: Path, joint: str | None) -> tuple[Any, dict[str, float]]:
     """A pid file: a saved TuneResult, a list of them (the entry for --joint) or {kp, ti,
     td}; returns (the entry, its validated gains). Any other shape is refused, named."""
-    text = read_input_text(path, what="--pid")
-    try:
-        saved = json.loads(text)
-    except (ValueError, RecursionError) as exc:
-        raise ConfigError(f"--pid {path}: not valid JSON ({shorten(str(exc))})") from None
+    saved = load_json(path, "--pid")  # a saved result as big as tune --json writes
     if isinstance(saved, list):  # a multi-joint (or fleet) result: the entry for --joint
         entries = [r for r in saved if isinstance(r, dict) and "pid" in r]
         if joint is not None:
@@ -424,7 +415,7 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
     _apply_pose(ctx, ns)
     spec = spec_from_args(ctx, ns, base)[0]
     ctx.driver_config()
-    ctx.check_outputs(json=ns.json)  # before anything connects or moves
+    ctx.check_outputs(json=ns.json, inputs={"--pid": ns.pid, "--spec": ns.spec})  # before anything connects or moves
     from urtune.engine.experiment import validate
 
     aborted: dict[str, Any] = {}

@@ -17,7 +17,7 @@ from typing import Any, Callable, TextIO
 from urtune.engine import registry
 from urtune.engine.driver import Driver, DriverConfig
 from urtune.errors import ConfigError
-from urtune.files import check_output_dir, check_output_file, same_file
+from urtune.files import check_apart, check_output_dir, check_output_file
 from urtune.engine.taps import Tap, TapSet, TappedDriver
 
 __all__ = ["CommandContext", "WELL_KNOWN_FLAGS"]
@@ -46,6 +46,8 @@ class CommandContext:
     taps: list[Tap] = field(default_factory=list)
     #: a live progress line on stderr (a terminal): ended before `say` writes a message
     live_line: Any = None
+    #: the run's output and input files (flag → path) as `check_outputs` saw them
+    _io: Any = None
 
     @property
     def prog(self) -> str:
@@ -75,17 +77,31 @@ class CommandContext:
         cls = self.driver_class()
         return cls.Config.from_options({**self.options(cls), **overrides}, driver=self.driver_name)
 
-    def check_outputs(self, *, json: str | None = None, report: str | os.PathLike[str] | None = None) -> None:
+    def inputs(self) -> dict[str, Any]:
+        """The files this run reads that the command line names globally: the replayed log,
+        the config file, a zenoh config."""
+        return {"--log (the log being replayed)": self.flags.get("log") or self.driver_options.get("log"),
+                "--config": self.flags.get("config"),
+                "-o zenoh_config": self.driver_options.get("zenoh_config")}
+
+    def check_outputs(self, *, json: str | None = None, report: str | os.PathLike[str] | None = None,
+                      inputs: dict[str, Any] | None = None, outputs: dict[str, Any] | None = None) -> None:
         """Refuse (ConfigError, exit 2) before anything connects an output that could not be
-        written: `--record` (an existing file needs --overwrite; never the log being
-        replayed), `--json` (a file, or '-' for stdout) and `--report` (a directory)."""
+        written — `--record` (an existing file needs --overwrite), `--json` (a file, or '-'
+        for stdout), `--report` (a directory), the command's other `outputs` — or that is an
+        input of the run (the replayed log, `--config`, the command's `inputs`: --pid,
+        --spec, ...) or another output: the same file, a hard link or a symlink to it."""
+        files_out = {"--record": self.record, "--json": json, **(outputs or {})}
+        files_in = {**self.inputs(), **(inputs or {})}
+        check_apart(files_out, files_in, directories={"--report": report})  # first: the most telling refusal
+        self._io = (files_out, files_in, {"--report": report})
         if self.record is not None:
-            for source in (self.flags.get("log"), self.driver_options.get("log")):
-                if source and Path(str(source)).exists() and same_file(self.record, str(source)):
-                    raise ConfigError(f"--record {self.record}: is the log being replayed (--log); record elsewhere")
             check_output_file(self.record, what="--record", allow_existing=self.overwrite)
         if json is not None and json != "-":
             check_output_file(json, what="--json")
+        for flag, path in (outputs or {}).items():
+            if path is not None and str(path) != "-":
+                check_output_file(path, what=flag)
         if report is not None:
             check_output_dir(report, what="--report")
 
@@ -132,6 +148,9 @@ class CommandContext:
         if suffix:
             safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in suffix)
             path = path.with_name(f"{path.stem}-{safe}{path.suffix}")
+        outs, ins, dirs = self._io or ({}, self.inputs(), {})
+        # the path decided now (a fleet's suffix, the default name): apart from everything else of the run
+        check_apart({"--record": path, **{k: v for k, v in outs.items() if k != "--record"}}, ins, directories=dirs)
         recorder = recorder_cls(path, overwrite=self.overwrite)  # reserves the file now (exit 2 if taken)
         self.say(f"recording to {path}")  # now, so an aborted or interrupted session's log is findable
         self.flags.setdefault("record_paths", []).append(str(path))

@@ -324,15 +324,9 @@ def to_json(entries: Sequence[Mapping[str, Any]], *, source: str = "", version: 
 
 
 def _load(path: Path) -> Any:
-    from urtune.files import read_input_text
+    from urtune.app.cliio import load_json
 
-    text = read_input_text(path, what="RESULT", limit=MAX_RESULT_BYTES)
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"RESULT {path}: not JSON ({exc.msg} at line {exc.lineno})") from None
-    except RecursionError:
-        raise ConfigError(f"RESULT {path}: nested too deeply") from None
+    return load_json(path, "RESULT")  # bounded: size, nesting, digits (a 5 000-digit number is bad input)
 
 
 def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
@@ -356,9 +350,10 @@ def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
     if ns.tf_prefix and not re.fullmatch(r"[A-Za-z0-9_/]*", ns.tf_prefix):
         raise ConfigError(f"--tf-prefix {ns.tf_prefix!r}: letters, digits, _ and / only")
     if ns.output is not None and ns.output != "-":
-        from urtune.files import check_output_file
+        from urtune.files import check_apart, check_output_file
 
         check_output_file(ns.output, what="-o")
+        check_apart({"-o": ns.output}, {"RESULT": ns.result})  # never the result it exports
     wanted = None
     if ns.joint is not None:
         from urtune.inputs import parse_joint_list

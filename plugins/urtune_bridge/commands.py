@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import signal
@@ -14,6 +15,8 @@ from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, DriverError
 from urtune.inputs import ArgParser, finite_float
 
+from .jobs import MAX_BYTES, MAX_JOBS
+
 from urtune_wire.keys import key, robot_from_key, validate_robot
 from urtune_wire.session import DEFAULT_ENDPOINT, SessionOptions, check_endpoint, resolve_mode
 
@@ -21,6 +24,21 @@ __all__ = ["bridge", "robots"]
 
 
 _Parser = ArgParser  # bad arguments are bad input: exit 2 via ConfigError, one line
+#: exit status of a bridge ended by SIGINT, SIGTERM or SIGHUP (the robot was stopped first)
+EXIT_INTERRUPTED = 130
+
+
+def int_range(lo: int, hi: int, name: str) -> Any:
+    """An argparse type: an integer lo..hi (bad input names the flag and the range)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected an integer {lo}..{hi}, got {text[:40]!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name}: {v} outside the allowed range {lo}..{hi}")
+        return v
+    return parse
 
 
 def _endpoints(values: list[str] | None) -> tuple[str, ...]:
@@ -49,6 +67,12 @@ def bridge(ctx: CommandContext, argv: list[str]) -> int:
     p.add_argument("--jobs-dir", type=Path, metavar="DIR",
                    help="where edge tunes keep their outcome and session log until collected "
                         "(default: the user's data dir, urtune/edge/ROBOT)")
+    p.add_argument("--share-jobs", action="store_true",
+                   help="let any lease holder read and collect every job (default: only the station that started it)")
+    p.add_argument("--max-jobs", type=int_range(1, 100000, "max_jobs"), default=MAX_JOBS, metavar="N",
+                   help=f"most jobs kept (default {MAX_JOBS}); the oldest collected go first, uncollected never")
+    p.add_argument("--max-jobs-mb", type=finite_float(1.0, 1e7, name="max_jobs_mb"), default=MAX_BYTES / 1e6, metavar="MB",
+                   help=f"most megabytes of outcomes and logs kept (default {MAX_BYTES / 1e6:.0f})")
     ns = p.parse_args(argv)
     robot = ns.robot or _take_flag(ctx, "robot")
     ctx.flags.pop("robot", None)
@@ -73,11 +97,13 @@ def bridge(ctx: CommandContext, argv: list[str]) -> int:
 
     b = Bridge(driver, robot, session=options, allow_commands=ns.allow_commands,
                lease_timeout=ns.lease_timeout, realtime=ns.realtime, jobs_dir=jobs_dir,
-               recorder=_recorder_factory(ctx), log=ctx.say)
+               recorder=_recorder_factory(ctx), log=ctx.say, share_jobs=ns.share_jobs,
+               max_jobs=ns.max_jobs, max_bytes=int(ns.max_jobs_mb * 1e6))
+    signalled: list[str] = []
 
     async def main() -> None:
         async with anyio.create_task_group() as tg:
-            tg.start_soon(_stop_on_signals, tg.cancel_scope, ctx)
+            tg.start_soon(_stop_on_signals, tg.cancel_scope, ctx, signalled)
             await b.serve()
             tg.cancel_scope.cancel()
 
@@ -85,11 +111,13 @@ def bridge(ctx: CommandContext, argv: list[str]) -> int:
         anyio.run(main)
     except KeyboardInterrupt:
         ctx.say("bridge: interrupted; the robot was commanded to stop")
-        return 0
+        return EXIT_INTERRUPTED
     except DriverError as exc:
         undelivered = "could not be delivered" in str(exc)  # the driver says who stops the arm then
         ctx.say(f"bridge: driver failed: {exc}" + ("" if undelivered else "; the robot was commanded to stop"))
         return 1
+    if signalled:  # ended by SIGTERM / SIGHUP: an interrupted run, as docs/cli.md says (130)
+        return EXIT_INTERRUPTED
     return 0
 
 
@@ -112,7 +140,7 @@ def _recorder_factory(ctx: CommandContext) -> Any:
         return None
 
 
-async def _stop_on_signals(scope: anyio.CancelScope, ctx: CommandContext) -> None:
+async def _stop_on_signals(scope: anyio.CancelScope, ctx: CommandContext, signalled: list[str]) -> None:
     """SIGTERM / SIGHUP end the bridge like Ctrl-C does: the driver is stopped first."""
     try:
         receiver = anyio.open_signal_receiver(signal.SIGTERM, signal.SIGHUP)
@@ -121,6 +149,7 @@ async def _stop_on_signals(scope: anyio.CancelScope, ctx: CommandContext) -> Non
     with receiver as signals:
         async for signum in signals:
             ctx.say(f"bridge: {signal.Signals(signum).name} received")
+            signalled.append(signal.Signals(signum).name)
             scope.cancel()
             return
 

@@ -192,10 +192,14 @@ class McapRecorder(Tap):
 
     @classmethod
     def default_path(cls, driver_name: str) -> Path:
-        """Where a session is recorded by default: the user's data dir, sessions folder."""
-        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        """Where a session is recorded by default: the user's data dir, sessions folder, named
+        by the UTC time to the microsecond and a random suffix (two stations starting in the
+        same second never pick one name; the file is then created exclusively)."""
+        import secrets
+
+        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
         safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in driver_name) or "driver"
-        return _data_home() / "urtune" / "sessions" / f"{stamp}-{safe}.mcap"
+        return _data_home() / "urtune" / "sessions" / f"{stamp}-{secrets.token_hex(3)}-{safe}.mcap"
 
     # -- Tap -----------------------------------------------------------------------
     def open(self, info: DriverInfo, metadata: Mapping[str, Any]) -> None:

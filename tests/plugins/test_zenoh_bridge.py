@@ -398,7 +398,7 @@ def test_global_robot_and_connect_flags_serve_the_bridge() -> None:
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=10)
         router.close()
-    assert proc.returncode == 0
+    assert proc.returncode == 130  # ended by SIGTERM: an interrupted run (docs/cli.md)
     assert "serving 'lti' as 'g/r1'" in err and "the driver was stopped" in err
 
 

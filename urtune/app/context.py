@@ -138,20 +138,27 @@ class CommandContext:
                 raise
             self.say("recording plugin 'mcap' is not installed: this session is not recorded")
             return []
-        if self.record is not None:
-            path = Path(self.record)
-        else:
-            default_path = getattr(recorder_cls, "default_path", None)
-            if default_path is None:
-                return []
-            path = Path(default_path(self.driver_name))
-        if suffix:
-            safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in suffix)
-            path = path.with_name(f"{path.stem}-{safe}{path.suffix}")
+        default_path = getattr(recorder_cls, "default_path", None)
+        if self.record is None and default_path is None:
+            return []
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in suffix)
+
+        def pick() -> Path:
+            path = Path(self.record) if self.record is not None else Path(default_path(self.driver_name))
+            return path.with_name(f"{path.stem}-{safe}{path.suffix}") if suffix else path
+
+        path = pick()
         outs, ins, dirs = self._io or ({}, self.inputs(), {})
-        # the path decided now (a fleet's suffix, the default name): apart from everything else of the run
-        check_apart({"--record": path, **{k: v for k, v in outs.items() if k != "--record"}}, ins, directories=dirs)
-        recorder = recorder_cls(path, overwrite=self.overwrite)  # reserves the file now (exit 2 if taken)
+        for attempt in range(3):
+            # the path decided now (a fleet's suffix, the default name): apart from everything else of the run
+            check_apart({"--record": path, **{k: v for k, v in outs.items() if k != "--record"}}, ins, directories=dirs)
+            try:
+                recorder = recorder_cls(path, overwrite=self.overwrite)  # reserves the file now (exit 2 if taken)
+                break
+            except ConfigError:
+                if self.record is not None or attempt == 2 or not path.exists():
+                    raise
+                path = pick()  # a default name taken after all (created exclusively): draw another
         self.say(f"recording to {path}")  # now, so an aborted or interrupted session's log is findable
         self.flags.setdefault("record_paths", []).append(str(path))
         return [recorder]

@@ -13,6 +13,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Iterator
@@ -88,6 +89,16 @@ def bridge_process(driver_args: list[str], robot: str, *bridge_args: str, check:
         cli(*driver_args, "bridge", "--robot", robot, *bridge_args),
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env,
     )
+    lines: list[str] = []
+    proc.lines = lines  # type: ignore[attr-defined]  # what the bridge said on stderr, as it says it
+
+    def read() -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            lines.append(line.rstrip("\n"))
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
     try:
         yield proc
     finally:
@@ -98,8 +109,20 @@ def bridge_process(driver_args: list[str], robot: str, *bridge_args: str, check:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+        reader.join(5)
         if proc.stderr:
             proc.stderr.close()
+
+
+def said(proc: subprocess.Popen[str], text: str, timeout: float = 10.0) -> str:
+    """The first line the bridge `proc` said that contains `text` (waiting up to `timeout`)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for line in list(proc.lines):  # type: ignore[attr-defined]
+            if text in line:
+                return line
+        time.sleep(0.05)
+    raise AssertionError(f"the bridge never said {text!r}; it said: {proc.lines[-20:]}")  # type: ignore[attr-defined]
 
 
 #: The real-time edge bridge's lease timeout, s.

@@ -63,6 +63,19 @@ from .keyring import default_path as default_keyring
 __all__ = ["ZenohDriver", "ZenohConfig"]
 
 
+def _refusal(replies: SignedReplies) -> dict[str, Any] | None:
+    """The first unauthenticated refusal a bridge sent (`{"error": ...}`); zenoh's own error
+    replies (a query's "Timeout") and anything unreadable are none."""
+    for raw in replies.unsigned_errors:
+        try:
+            d = loads_object(raw, "refusal", bounded.REPLY)
+        except ProtocolError:
+            continue
+        if isinstance(d.get("error"), str):
+            return d
+    return None
+
+
 def _warn(message: str) -> None:
     """A warning for the user on stderr (the driver has no other channel to the terminal)."""
     try:
@@ -146,7 +159,9 @@ class ZenohDriver(Driver):
         self._failure: str | None = None
         self._gone = False  # the bridge left (or restarted): nothing more to tell it
         self._farewell: str | None = None  # the bridge's last word when it left in good order
+        self._revoked: str | None = None  # the bridge's signed word that it ended our lease and stopped the robot
         self._unconfirmed_told = False  # stop() already raised "not confirmed" once
+        self._stop_explained = False  # an error raised already says who stops the arm if this stop is not confirmed
         self._keepalive: threading.Thread | None = None
         self._quit = threading.Event()
 
@@ -273,7 +288,11 @@ class ZenohDriver(Driver):
         if d.get("kind") == "closing":
             if d.get("epoch", self._epoch) == self._epoch:  # another bridge run's farewell says nothing of ours
                 self._farewell = str(d.get("message", ""))
-        elif self._box is not None:
+            return
+        if lease is not None and d.get("kind") in ("expired", "duplicate"):
+            # signed for our lease: the bridge ended it and stopped the robot itself (it says so)
+            self._revoked = str(d.get("message", d.get("kind")))
+        if self._box is not None:
             self._box.put(("error", d))
 
     async def read(self) -> JointState:
@@ -320,7 +339,11 @@ class ZenohDriver(Driver):
             self._unconfirmed_told = True
             raise DriverError(f"robot {self.robot!r}: the bridge vanished without confirming that it stopped the robot "
                               "(a crash or a cut network: a real robot's own watchdog must stop it)")
+        if self._revoked is not None:
+            return  # the bridge revoked our lease and stopped the robot as it did (signed): nothing left to stop
         replies = await self._lease_op("stop")
+        if not replies.ok and self._stop_explained:
+            return  # the error on its way out already says the stop is the bridge's lease watchdog's now
         if not replies.ok:
             why = ("the bridge refused it" if replies.authentic else
                    f"no confirmation signed by the bridge within {self.config.timeout:g} s"
@@ -411,11 +434,8 @@ class ZenohDriver(Driver):
                                    timeout=self.config.timeout))
         self._tell_rejected(op, replies)
         if not replies.authentic:
-            if replies.unsigned_errors:  # a refusal the bridge could not sign (our lease is unknown to it)
-                try:
-                    d = loads_object(replies.unsigned_errors[0], "tune reply", bounded.REPLY)
-                except ProtocolError:
-                    d = {"error": "malformed", "message": "an unreadable refusal"}
+            d = _refusal(replies)
+            if d is not None:  # a refusal the bridge could not sign (our lease is unknown to it)
                 return False, {**d, "unauthenticated": True}, None
             raise DriverError(f"robot {self.robot!r}: no answer signed by the bridge to the tune request {op!r} within "
                               f"{self.config.timeout:g} s" + (f" ({replies.rejected} unsigned ones rejected)" if replies.rejected else ""))
@@ -546,17 +566,14 @@ class ZenohDriver(Driver):
                 box.put(("lost", f"robot {self.robot!r}: the bridge revoked our lease "
                                  f"({replies.payload[:300].decode(errors='replace')})"))
                 return
-            if replies.unsigned_errors:  # a bridge that does not know our lease (restarted: it cannot sign)
-                raw = replies.unsigned_errors[0]
-                try:
-                    other = loads_object(raw, "lease reply", bounded.REPLY).get("epoch")
-                except ProtocolError:
-                    other = None
+            refusal = _refusal(replies)  # zenoh's own "Timeout" is no refusal: a silent bridge is the watchdog's
+            if refusal is not None:  # a bridge that does not know our lease (restarted: it cannot sign)
+                other = refusal.get("epoch")
                 if isinstance(other, str) and other != self._epoch:  # another bridge run answers
                     box.put(("lost", self._void_message(other)))
                 else:
                     box.put(("lost", f"robot {self.robot!r}: the bridge revoked our lease (unauthenticated reply: "
-                                     f"{raw[:300].decode(errors='replace')})"))
+                                     f"{str(refusal.get('message', refusal.get('error')))[:300]})"))
                 return
 
     async def _wait_state(self, wanted: Any) -> JointState:

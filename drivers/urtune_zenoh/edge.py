@@ -169,6 +169,7 @@ class EdgeRun:
         """Why the station stopped following a tune whose edge is still there, where the tune
         is, what became of the arm and how to collect the outcome."""
         drv = self.driver
+        drv._stop_explained = True  # this message says what becomes of the arm: an unconfirmed stop need not again
         if ended is not None:
             err = ended.get("error") if isinstance(ended.get("error"), dict) else {}
             where = (f"the edge ended it ({ended.get('state')}): "
@@ -181,10 +182,12 @@ class EdgeRun:
                 f"jobs --result {self.job}`")
 
     def _vanished(self, why: str) -> str:
-        self.driver._unconfirmed_told = True  # this message says it: the stop on the way out need not again
+        drv = self.driver
+        drv._unconfirmed_told = True  # this message says it: the stop on the way out need not again
         return (f"{why}; during edge tune {self.job}: the edge cannot be reached, so its outcome is not known here "
-                f"(a bridge that comes back keeps it until collected: `urtune --robot {self.driver.robot} jobs`); "
-                "the bridge's driver stops the arm when the bridge ends, its lease watchdog when only the network broke")
+                f"(a bridge that comes back keeps it until collected: `urtune --driver zenoh --robot {drv.robot} "
+                f"--connect {','.join(drv.config.connect)} jobs --result {self.job}`); the bridge's driver stops the arm "
+                "when the bridge ends, its lease watchdog when only the network broke")
 
     async def _cancel(self) -> dict[str, Any] | None:
         """Cancel the tune at the edge and wait until it says it ended: its outcome (with the

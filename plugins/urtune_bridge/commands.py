@@ -59,7 +59,9 @@ def bridge(ctx: CommandContext, argv: list[str]) -> int:
     p.add_argument("--robot", help="robot ID to serve as, e.g. cell1/r1")
     p.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT} unless --connect is given)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="endpoint to connect to, e.g. a zenoh router (repeatable)")
-    p.add_argument("--mode", choices=("peer", "client", "router"), default="peer", help="zenoh session mode (default peer)")
+    p.add_argument("--mode", choices=("auto", "peer", "client", "router"), default="auto",
+                   help="zenoh session mode (default auto: client when it only connects out, e.g. to a router — a leaf "
+                        "the router routes for, so two bridges announcing one ID see each other — else peer)")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file (TLS, access control); flags override its endpoints")
     p.add_argument("--allow-commands", action="store_true", help="accept commands from the lease holder (default: read-only)")
     p.add_argument("--lease-timeout", type=finite_float(0.05, 600, name="lease_timeout"), default=1.0, metavar="S", help="stop the robot and free the lease after this long without a word from the holder (default 1 s)")
@@ -88,7 +90,8 @@ def bridge(ctx: CommandContext, argv: list[str]) -> int:
         raise ConfigError(f"--lease-timeout: {ns.lease_timeout} s outside the allowed range 0.05 to 600 s")
     if ctx.driver_name == "zenoh":
         raise ConfigError("bridge: choose the driver to serve with --driver (bridging the zenoh driver itself makes no sense)")
-    options = SessionOptions(mode=ns.mode, listen=listen, connect=connect, config_file=ns.zenoh_config)
+    mode = ns.mode if ns.mode != "auto" else ("client" if connect and not listen and not ns.zenoh_config else "peer")
+    options = SessionOptions(mode=mode, listen=listen, connect=connect, config_file=ns.zenoh_config)
     options.config()  # validate the config file and endpoints now (exit 2 on a bad one)
     jobs_dir = ns.jobs_dir or default_jobs_dir(robot)
     driver = ctx.make_driver(metadata={"robot": robot})

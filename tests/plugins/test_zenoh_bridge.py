@@ -288,7 +288,7 @@ def test_a_state_from_another_bridge_run_voids_the_lease() -> None:
     or a second bridge started with the same ID) and publishes its state 0. The client
     must not take it for its robot's next state: its read raises "the bridge restarted
     (our lease is void)" naming both runs, it cannot confirm a stop, and the first
-    bridge, no longer renewed, stops the robot itself when the lease lapses."""
+    bridge stops the robot itself (seeing the second, or when the lease lapses)."""
     port = free_port()
     ep = endpoint(port)
     router = raw_session(mode="router", listen=(ep,))
@@ -329,10 +329,13 @@ def test_a_state_from_another_bridge_run_voids_the_lease() -> None:
                 return epoch1
 
             anyio.run(run)
-            time.sleep(0.8)  # > the 0.5 s lease timeout: the first bridge stopped the robot itself
+            time.sleep(0.8)  # > the 0.5 s lease timeout
             st = status(router, "t/epoch")
             assert st["epoch"] == epoch0 and st["lease"] is None
-            assert st["counters"]["leases_expired"] == 1 and "expired" in st["last_stop"]["reason"]
+            # the first bridge stopped the robot itself: at once, on seeing a second bridge announce its
+            # ID (both are leaves of the router, issue 19), or at the latest when the lease lapsed
+            reason = st["last_stop"]["reason"]
+            assert "another bridge" in reason or (st["counters"]["leases_expired"] == 1 and "expired" in reason), reason
     finally:
         router.close()
 

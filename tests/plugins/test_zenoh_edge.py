@@ -163,9 +163,10 @@ def test_a_vanished_station_makes_the_edge_stop_the_arm_within_the_lease_timeout
     assert "went silent" in outcome["error"]["message"]
 
 
-def test_ctrl_c_at_the_station_stops_the_run_at_the_edge(edge: Any) -> None:
+def test_ctrl_c_at_the_station_stops_the_run_at_the_edge(edge: Any, tmp_path: Path) -> None:
     watch = _Watch(edge["session"], "e/rt")
-    station = start_station(edge["ep"], "--periods", "40")
+    partial_json = tmp_path / "partial.json"
+    station = start_station(edge["ep"], "--periods", "40", "--json", str(partial_json))
     try:
         watch.wait_phase("sine")
         time.sleep(0.3)
@@ -190,6 +191,10 @@ def test_ctrl_c_at_the_station_stops_the_run_at_the_edge(edge: Any) -> None:
     # ended by the station's cancel as soon as it arrived, not by a lapsed lease
     assert 0 < job["finished"] - wall_int < 1.0, job["finished"] - wall_int
     assert all(abs(q) < 1e-3 for q in tail[-5:])
+    # the partial --json holds the data the edge recorded so far, as a local run's does (issue 19)
+    partial = json.loads(partial_json.read_text())
+    assert partial["aborted"].startswith("interrupted by SIGINT") and partial["stopped"] is True, partial.get("aborted")
+    assert len(partial["records"]["sine"]["t"]) > 100 and partial["spec"]["periods"] == 40
 
 
 def test_a_vanished_edge_is_reported_at_the_station(tmp_path: Path) -> None:

@@ -68,15 +68,15 @@ def loads(raw: bytes | bytearray | memoryview | None, what: str, limits: Limits,
 
     def parse_int(s: str) -> int:
         if len(s) > digits:
-            raise ValueError(f"integer of {len(s)} digits")
+            raise ValueError(f"an integer of {len(s)} digits, at most {digits} allowed")
         return int(s)
 
     def parse_float(s: str) -> float:
         if len(s) > 2 * digits:
-            raise ValueError(f"number of {len(s)} characters")
+            raise ValueError(f"a number of {len(s)} characters, at most {2 * digits} allowed")
         f = float(s)
         if not math.isfinite(f):
-            raise ValueError(f"{s} is out of range")
+            raise ValueError(f"{s[:40]} is out of range (not a finite number)")
         return f
 
     def parse_constant(s: str) -> Any:

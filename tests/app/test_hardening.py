@@ -368,3 +368,152 @@ def test_long_inputs_are_echoed_shortened_on_one_line(probe):
     assert len(r.err) < 400
     r = run_main(["--driver", "sim", "-o", "gear_ratio=a,b,c,d,e,f", "status"])
     assert r.code == 2 and len(r.err_lines) == 1 and "gear_ratio" in r.err, r.err
+
+
+# -- issue 19: outputs never destroy inputs; bounded inputs sized to what the tool writes ---------
+
+def _result(tmp_path, name="r.json", *extra):
+    path = tmp_path / name
+    r = run_main([*LTI, "tune", *SHORT, "--json", str(path), *extra])
+    assert r.code in (0, 3), r.err
+    return path
+
+
+@pytest.mark.parametrize("case", ["record-json", "record-report", "spec-json", "config-json", "report-json", "pid-json"])
+def test_an_output_onto_an_input_or_another_output_is_refused_before_connecting(probe, tmp_path, case):
+    x = tmp_path / "x"
+    x.write_text('{"periods": 6}')  # a valid spec and pid-less input where one is needed
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[tune]\nperiods = 6\n")
+    pid = tmp_path / "pid.json"
+    pid.write_text('{"kp": 0.5, "ti": 0.1, "td": 0.0}')
+    argv, needles = {
+        "record-json": (["--record", str(x.with_suffix(".mcap")), *probe.argv(record=True), "tune", "--yes",
+                         "--json", str(x.with_suffix(".mcap"))], ("two outputs",)),
+        "record-report": (["--record", str(tmp_path / "R"), *probe.argv(record=True), "tune", "--yes",
+                           "--report", str(tmp_path / "R")], ("--report", "directory of its own")),
+        "spec-json": ([*probe.argv(), "tune", "--yes", "--spec", str(x), "--json", str(x)], ("--spec", "an input")),
+        "config-json": (["--config", str(cfg), *probe.argv(), "tune", "--yes", "--json", str(cfg)], ("--config", "an input")),
+        "report-json": ([*probe.argv(), "tune", "--yes", "--report", str(tmp_path / "D"), "--json",
+                         str(tmp_path / "D" / "index.html")], ("--report", "writes")),
+        "pid-json": ([*probe.argv(), "validate", "--yes", "--pid", str(pid), "--json", str(pid)], ("--pid", "an input")),
+    }[case]
+    before = {p: p.read_bytes() for p in (x, cfg, pid)}
+    _refused(run_main(argv), probe, *needles)
+    assert {p: p.read_bytes() for p in before} == before
+    assert not (tmp_path / "R").exists() and not x.with_suffix(".mcap").exists()
+
+
+def test_a_replay_never_writes_over_the_log_it_replays(lti_log, tmp_path):
+    log, _ = lti_log
+    before = log.read_bytes()
+    r = run_main(["--driver", "replay", "--log", str(log), "tune", "--json", str(log)])
+    assert r.code == 2 and "replayed" in r.err and len(r.err_lines) == 1, r.err
+    link = tmp_path / "hard.mcap"
+    os.link(log, link)  # the same file under another name
+    r = run_main(["--driver", "replay", "--log", str(log), "tune", "--json", str(link)])
+    assert r.code == 2 and "hard link" in r.err, r.err
+    assert log.read_bytes() == before
+
+
+@pytest.mark.parametrize("how", ["same", "hard link", "symlink", "dangling symlink"])
+def test_export_never_replaces_the_result_it_exports(tmp_path, how):
+    res = _result(tmp_path)
+    before = res.read_bytes()
+    out = tmp_path / "out.json"
+    if how == "same":
+        out = res
+    elif how == "hard link":
+        os.link(res, out)
+    elif how == "symlink":
+        out.symlink_to(res)
+    else:  # a link to where the result will be read from, resolved by name
+        out.symlink_to(tmp_path / "r.json")
+    r = run_main(["export", str(res), "--format", "json", "-o", str(out)])
+    assert r.code == 2 and len(r.err_lines) == 1 and "-o" in r.err and "RESULT" in r.err, r.err
+    assert ("hard link" in r.err) == (how == "hard link") and ("symlink" in r.err) == ("symlink" in how)
+    assert res.read_bytes() == before
+
+
+def test_log_tools_never_write_over_the_log_they_read(lti_log, tmp_path):
+    log, _ = lti_log
+    before = log.read_bytes()
+    for argv in (["log", "recover", str(log), "-o", str(log)], ["log", "info", str(log), "--json", str(log)]):
+        r = run_main(argv)
+        assert r.code == 2 and "an input of this run" in r.err and len(r.err_lines) == 1, r.err
+    assert log.read_bytes() == before
+
+
+def test_a_saved_result_as_big_as_tune_writes_is_accepted_by_validate_and_spec(tmp_path):
+    from urtune.files import MAX_INPUT_BYTES
+
+    one = json.loads(_result(tmp_path, "one.json").read_text())
+    six = tmp_path / "six.json"  # what `tune --joint 1,2,3,4,5,6 --json` writes: one such result per joint
+    six.write_text(json.dumps([{**one, "joint": j} for j in range(1, 7)], indent=1) + "\n")
+    assert six.stat().st_size > 1.4 * MAX_INPUT_BYTES
+    r = run_main([*LTI, "validate", "--pid", str(six), "--joint", "2", "--step", "0.05", "--json", str(tmp_path / "v.json")])
+    assert r.code == 0, r.err
+    full = _result(tmp_path, "full.json", "--records", "full", "--periods", "300")
+    assert full.stat().st_size > MAX_INPUT_BYTES
+    r = run_main([*LTI, "tune", "--spec", str(full), "--step", "0", "--json", str(tmp_path / "again.json")])
+    assert r.code in (0, 3), r.err
+    assert json.loads((tmp_path / "again.json").read_text())["spec"]["periods"] == 300  # the saved spec was read
+
+
+@pytest.mark.parametrize("text,flag", [
+    ("a = " + "[" * 100_000 + "]" * 100_000 + "\n", "--config"),
+    ("a = " + "{x = " * 5_000 + "1" + "}" * 5_000 + "\n", "--config"),
+    ("# " + "[" * 1000 + "\n[driver.other]\nnote = '" + "{" * 1000 + "'\n[tune]\nperiods = 6\n", None),  # in a
+    # comment or a string, brackets are no nesting
+])
+def test_a_deeply_nested_config_is_bad_input_on_one_line(tmp_path, text, flag):
+    cfg = tmp_path / "deep.toml"
+    cfg.write_text(text)
+    r = run_main(["--config", str(cfg), *LTI, "tune", *SHORT])
+    if flag is None:
+        assert r.code in (0, 3), r.err
+        return
+    assert r.code == 2 and len(r.err_lines) == 1 and flag in r.err and "nested" in r.err, r.err
+    assert "internal error" not in r.err
+
+
+@pytest.mark.parametrize("mutate,needle", [
+    (lambda t: t.replace('"kp": ', '"kp": ' + "9" * 5000 + ', "kp0": ', 1), "integer of 5000 digits"),
+    (lambda t: t.replace('"kp": ', '"kp": 0.' + "1" * 5000 + ', "kp0": ', 1), "number of 5002 characters"),
+    (lambda t: "[" * 100_000 + t + "]" * 100_000, "nested deeper"),
+    (lambda t: t.replace('"kp": ', '"kp": 1e999, "x": ', 1), "out of range"),
+])
+def test_export_of_absurd_numbers_or_nesting_is_bad_input_on_one_line(tmp_path, mutate, needle):
+    res = _result(tmp_path)
+    bad = tmp_path / "bad.json"
+    bad.write_text(mutate(res.read_text()))
+    r = run_main(["export", str(bad), "--format", "json"])
+    assert r.code == 2 and len(r.err_lines) == 1 and needle in r.err and "internal error" not in r.err, r.err
+
+
+def test_record_after_the_command_is_the_global_flag(tmp_path):
+    log = tmp_path / "after.mcap"
+    r = run_main([*LTI, "tune", "--record", str(log), *SHORT])
+    assert r.code in (0, 3), r.err
+    assert log.read_bytes()[:8] == b"\x89MCAP0\r\n"
+    r = run_main([*LTI, "tune", f"--record={tmp_path / 'eq.mcap'}", *SHORT])
+    assert r.code in (0, 3) and (tmp_path / "eq.mcap").exists(), r.err
+    r = run_main(["--record", str(tmp_path / "a.mcap"), *LTI, "tune", "--record", str(tmp_path / "b.mcap")])
+    assert r.code == 2 and "given twice" in r.err and len(r.err_lines) == 1, r.err
+    r = run_main([*LTI, "tune", "--records", "full", *SHORT, "--json", str(tmp_path / "r.json")])
+    assert r.code in (0, 3), r.err  # --records itself still means --records
+
+
+def test_default_recording_names_never_collide(tmp_path, monkeypatch):
+    """Two stations starting in the same second (finding 10): the default names differ below
+    the second and by a random suffix, and each file is created exclusively."""
+    from urtune_mcap import McapRecorder
+
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path))
+    paths = [McapRecorder.default_path("rtde") for _ in range(200)]  # well within one second
+    assert len(set(paths)) == 200
+    assert len({p.name[:15] for p in paths}) <= 2  # the same second, mostly: the rest tells them apart
+    recorders = [McapRecorder(p) for p in paths[:20]]  # all reserved at once
+    assert all(r.path.exists() for r in recorders)
+    for r in recorders:
+        r.close()

@@ -355,3 +355,60 @@ def test_a_rogue_participant_cannot_crash_the_robots_listing(tmp_path: Path, cap
         assert listed[robot]["info"] is None and "bad info reply" in listed[robot].get("problem", ""), (robot, listed[robot])
     assert "good/r1" in text and "WARNING: 2 bridges announce this ID" in text  # the fake duplicate is named
     assert all(f"{robot}" in text and "bad info reply" in text for robot in answers)
+
+
+# -- the job store on its own (no zenoh) ------------------------------------------------------
+
+def _store(root: Path, **kw: Any) -> Any:
+    from urtune_bridge.jobs import JobStore
+
+    return JobStore(root, **kw)
+
+
+def _finished(store: Any, size: int = 0) -> Any:
+    job = store.create({"joint": 2}, "st", "aa" * 32)
+    store.finish(job, "done", {"result": {"pad": "x" * size}})
+    return job
+
+
+def test_the_store_drops_the_oldest_collected_by_bytes_and_never_an_uncollected_one(tmp_path: Path) -> None:
+    from urtune_bridge.jobs import StoreFull
+
+    store = _store(tmp_path / "jobs", max_jobs=100, max_bytes=9_000)
+    a, b, c = (_finished(store, 3000) for _ in range(3))
+    assert store.used_bytes() > 9000
+    store.collect(b)
+    store.collect(a)
+    d = _finished(store, 3000)  # room: the oldest collected (a, finished first) is dropped
+    assert store.get(a.id) is None and not (tmp_path / "jobs" / a.id).exists()
+    assert store.get(b.id) and store.get(c.id) and store.get(d.id)
+    e = _finished(store, 3000)  # b dropped next
+    assert store.get(b.id) is None
+    with pytest.raises(StoreFull, match="collect them"):  # c, d, e uncollected: never dropped
+        store.create({}, "st")
+    assert {j.id for j in store.jobs.values()} == {c.id, d.id, e.id}
+    again = _store(tmp_path / "jobs", max_jobs=100, max_bytes=9_000)  # a restarted bridge knows the sizes
+    assert again.used_bytes() == store.used_bytes() and set(again.jobs) == set(store.jobs)
+
+
+def test_a_disk_that_fails_keeps_the_outcome_in_memory_until_collected(tmp_path: Path) -> None:
+    store = _store(tmp_path / "jobs")
+    job = store.create({"joint": 2}, "st", "aa" * 32)
+    shutil.rmtree(job.dir)
+    job.dir.write_text("a file now")
+    store.finish(job, "done", {"result": {"pid": {"kp": 1.5}}})  # never raises
+    assert not job.on_disk and "NotADirectoryError" in job.disk_error
+    store.collect(job)
+    assert json.loads(store.outcome(job))["result"]["pid"]["kp"] == 1.5  # still here: the disk never took it
+    bad = tmp_path / "jobs" / "0123456789abcdef"
+    bad.mkdir()
+    (bad / "job.json").write_text("[" * 100_000)  # a corrupt record: skipped on load, no crash
+    again = _store(tmp_path / "jobs")
+    assert "0123456789abcdef" not in again.jobs
+
+
+def test_an_unusable_jobs_directory_is_bad_input_at_start(tmp_path: Path) -> None:
+    (tmp_path / "f").write_text("x")
+    r = subprocess.run(cli(*LTI, "bridge", "--robot", "x/r", "--listen", endpoint(free_port()),
+                           "--jobs-dir", str(tmp_path / "f" / "jobs")), cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--jobs-dir" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr

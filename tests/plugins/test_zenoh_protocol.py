@@ -209,3 +209,45 @@ def test_no_bridge_there_is_a_runtime_failure() -> None:
     for mode in ("client", "peer"):
         with pytest.raises(DriverError):
             anyio.run(run, mode)
+
+
+def test_replies_are_signed_for_one_request_and_owner_proofs_for_one_lease() -> None:
+    """The reply tag binds the lease, the request's channel and counter, the operation, ok or
+    error and the bytes (recomputed independently); the owner proof binds the lease."""
+    import hashlib
+    import hmac as _hmac
+
+    from urtune_wire.auth import check_owner_proof, owner_proof
+
+    key = bytes(range(32))
+    bridge, station = Signer(key, "c/r", "00112233aabbccdd"), Verifier(key, "c/r", "00112233aabbccdd")
+    body, meta = b'{"job":"ab12cd34ef56ab78","state":"done"}', b'{"offset":0}'
+    att = bridge.reply("tune", 7, "result", True, body, meta)
+    tag = station.check_reply("tune", 7, "result", att, body)
+    assert tag.ok and tag.meta == meta
+    head = b"urtune-reply/1|c/r|00112233aabbccdd|tune|7|result|ok|%d|" % len(meta)
+    assert tag.mac == _hmac.new(key, head + meta + body, hashlib.sha256).hexdigest()
+    for channel, n, op, payload in (("tune", 8, "result", body), ("lease", 7, "result", body), ("tune", 7, "jobs", body),
+                                    ("tune", 7, "result", body + b" ")):
+        with pytest.raises(AuthError):  # another request, channel, operation or body
+            station.check_reply(channel, n, op, att, payload)
+    forged = json.loads(att)
+    forged["ok"] = False  # a success turned into an error (or back) no longer verifies
+    with pytest.raises(AuthError):
+        station.check_reply("tune", 7, "result", json.dumps(forged).encode(), body)
+    with pytest.raises(AuthError):  # another key (an impersonator's own)
+        Verifier(bytes(32), "c/r", "00112233aabbccdd").check_reply("tune", 7, "result", att, body)
+    owner = bytes(range(1, 33))
+    p = owner_proof(owner, "c/r", "00112233aabbccdd", "result", "ab12cd34ef56ab78")
+    assert check_owner_proof(owner, "c/r", "00112233aabbccdd", "result", "ab12cd34ef56ab78", p)
+    assert not check_owner_proof(owner, "c/r", "ffeeddccbbaa9988", "result", "ab12cd34ef56ab78", p)  # another lease
+    assert not check_owner_proof(owner, "c/r", "00112233aabbccdd", "collect", "ab12cd34ef56ab78", p)  # another op
+    assert not check_owner_proof(owner, "c/r", "00112233aabbccdd", "result", "ab12cd34ef56ab78", "0" * 64)
+
+
+def test_bounded_depth_is_exact_across_chunks() -> None:
+    from urtune.bounded import _CHUNK, depth
+
+    raw = b"[" * 5 + b" " * (_CHUNK - 3) + b"[" * 7 + b"1" + b"]" * 12  # the deepest point lies beyond a chunk edge
+    assert depth(raw) == 12
+    assert depth(b'["' + b"[" * (_CHUNK + 10) + b'"]') == 1  # a string spanning chunks is no nesting

@@ -9,7 +9,9 @@ can declare queryables and tokens on any key, as on an open network.
 - a forged lease grant next to the bridge's makes the station refuse both (nothing moves);
 - two bridges with one ID: both say so, refuse leases and commands, the station refuses,
   nothing moves; when one leaves the other serves again; a duplicate appearing mid-tune
-  stops that tune.
+  stops that tune; two that cannot see each other are refused by the station;
+- the limit: with the robot's own bridge absent, whatever serves its ID is the robot to a
+  station (only access control decides who may serve).
 """
 
 from __future__ import annotations
@@ -249,3 +251,38 @@ def _all() -> dict[str, Any]:
     from urtune_wire.client import get_options
 
     return get_options()
+
+
+def test_two_listening_bridges_that_cannot_see_each_other_are_refused_by_the_station(tmp_path: Path, capsys: Any) -> None:
+    """Each bridge only listens; nothing routes between them, so neither sees the other —
+    the station that connects to both does, and commands neither."""
+    ep1, ep2 = endpoint(free_port()), endpoint(free_port())
+    with bridge_process(LTI, "dup/r3", "--listen", ep1, "--allow-commands") as a, \
+            bridge_process(LTI, "dup/r3", "--listen", ep2, "--allow-commands") as b:
+        s = raw_session(connect=(ep1, ep2))
+        try:
+            wait_alive(s, "dup/r3")
+            time.sleep(0.5)
+            rc = main(["--driver", "zenoh", "--robot", "dup/r3", "--connect", ep1, "--connect", ep2, "tune", *QUICK])
+            err = capsys.readouterr().err
+            counters = [json.loads(r.ok.payload.to_bytes())["counters"]
+                        for r in s.get("urtune/dup/r3/status", timeout=2.0, **_all()) if r.ok is not None]
+        finally:
+            s.close()
+        unseen = not any("ANOTHER BRIDGE" in line for line in a.lines + b.lines)  # type: ignore[attr-defined]
+    assert rc == 1 and "announced by 2 bridges" in err, err
+    assert unseen  # as docs/network.md says: they cannot see each other, the station can
+    assert len(counters) == 2 and all(c["leases_granted"] == 0 and c["steps"] == 0 for c in counters)
+
+
+def test_an_impersonator_alone_is_the_robot_to_a_station_without_access_control(tmp_path: Path) -> None:
+    """The limit the threat model states: with the robot's own bridge absent, anything that
+    serves its ID is the robot to a station — here a simulated plant's bridge under the name
+    of a real arm. No real robot moves, but the station takes the phantom's result. Only
+    access control (or mTLS) decides who may serve `urtune/ID/**`."""
+    with _router() as (router, ep), bridge_process(LTI, "cell9/ur10", "--connect", ep, "--allow-commands"):
+        wait_alive(router, "cell9/ur10")
+        out = tmp_path / "phantom.json"
+        rc = main(["--driver", "zenoh", "--robot", "cell9/ur10", "--connect", ep, "tune", *QUICK, "--json", str(out)])
+    assert rc in (0, 3)
+    assert json.loads(out.read_text())["driver"]["name"] == "lti"  # the phantom's plant, believed

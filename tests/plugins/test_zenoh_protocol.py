@@ -251,3 +251,25 @@ def test_bounded_depth_is_exact_across_chunks() -> None:
     raw = b"[" * 5 + b" " * (_CHUNK - 3) + b"[" * 7 + b"1" + b"]" * 12  # the deepest point lies beyond a chunk edge
     assert depth(raw) == 12
     assert depth(b'["' + b"[" * (_CHUNK + 10) + b'"]') == 1  # a string spanning chunks is no nesting
+
+
+def test_every_test_the_threat_model_names_exists() -> None:
+    """docs/network.md's threat model holds each line with a test: the tests it names exist."""
+    import re
+
+    root = Path(__file__).resolve().parents[2]
+    text = (root / "docs" / "network.md").read_text(encoding="utf-8")
+    model = text[text.index("## Threat model"):text.index("## Security: TLS")]
+    named = re.findall(r"`(test_zenoh_\w+\.py)?(?:::)?(test_\w+)?`", model)
+    files, current = set(), None
+    pairs = []
+    for f, name in named:
+        current = f or current
+        if f:
+            files.add(f)
+        if name:
+            pairs.append((current, name))
+    assert len(pairs) >= 15 and files
+    for f, name in pairs:
+        source = (root / "tests" / "plugins" / f).read_text(encoding="utf-8")
+        assert f"def {name}(" in source, f"{f}::{name} named by the threat model does not exist"

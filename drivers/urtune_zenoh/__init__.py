@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import os
 import socket
-import sys
 import threading
 from pathlib import Path
 from typing import Any, Callable, Literal
@@ -57,6 +56,7 @@ from urtune_wire.protocol import LeaseRequest, ProtocolError, StateTag, TuneRequ
 from urtune_wire.session import DEFAULT_ENDPOINT, POOL, SessionOptions, check_endpoint, resolve_mode, undeclare_all
 
 from .edge import EdgeRun
+from .notice import warn as _warn
 from .keyring import Keyring
 from .keyring import default_path as default_keyring
 
@@ -74,15 +74,6 @@ def _refusal(replies: SignedReplies) -> dict[str, Any] | None:
         if isinstance(d.get("error"), str):
             return d
     return None
-
-
-def _warn(message: str) -> None:
-    """A warning for the user on stderr (the driver has no other channel to the terminal)."""
-    try:
-        sys.stderr.write(f"urtune: warning: {message}\n")
-        sys.stderr.flush()
-    except (OSError, ValueError):
-        pass
 
 
 class ZenohConfig(DriverConfig):

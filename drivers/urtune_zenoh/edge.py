@@ -27,6 +27,8 @@ from urtune_wire.auth import AuthError, AuthTag
 from urtune_wire.errors import raise_error
 from urtune_wire.protocol import ProtocolError, loads_object
 
+from .notice import warn
+
 if TYPE_CHECKING:
     from . import ZenohDriver
 
@@ -76,8 +78,12 @@ class EdgeRun:
                     raise lost from None
                 self._keep_partial(exc, ended)
                 raise
-            with anyio.move_on_after(drv.config.timeout):
-                await self.collect(self.job)
+            try:
+                with anyio.move_on_after(drv.config.timeout):
+                    await self.collect(self.job)
+            except DriverError as exc:  # the outcome is here: not collecting only leaves it at the edge
+                warn(f"edge tune {self.job}: not collected ({exc}); it stays at the edge until "
+                      f"`urtune --driver zenoh --robot {drv.robot} jobs --collect {self.job}`")
         finally:
             try:
                 sub.undeclare()

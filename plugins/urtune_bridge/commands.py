@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import signal
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +17,9 @@ from urtune.errors import ConfigError, DriverError
 from urtune.inputs import ArgParser, finite_float
 
 from .jobs import MAX_BYTES, MAX_JOBS
+
+if sys.version_info < (3, 11):  # anyio's dependency there
+    from exceptiongroup import BaseExceptionGroup
 
 from urtune_wire.keys import key, robot_from_key, validate_robot
 from urtune_wire.session import DEFAULT_ENDPOINT, SessionOptions, check_endpoint, resolve_mode
@@ -105,10 +109,16 @@ def bridge(ctx: CommandContext, argv: list[str]) -> int:
     signalled: list[str] = []
 
     async def main() -> None:
-        async with anyio.create_task_group() as tg:
-            tg.start_soon(_stop_on_signals, tg.cancel_scope, ctx, signalled)
-            await b.serve()
-            tg.cancel_scope.cancel()
+        try:
+            async with anyio.create_task_group() as tg:
+                tg.start_soon(_stop_on_signals, tg.cancel_scope, ctx, signalled)
+                await b.serve()
+                tg.cancel_scope.cancel()
+        except BaseExceptionGroup as group:  # one failure (a port in use, a driver error): itself, so its exit code holds
+            leaves = _leaves(group)
+            if len(leaves) == 1:
+                raise leaves[0] from None
+            raise
 
     try:
         anyio.run(main)
@@ -122,6 +132,13 @@ def bridge(ctx: CommandContext, argv: list[str]) -> int:
     if signalled:  # ended by SIGTERM / SIGHUP: an interrupted run, as docs/cli.md says (130)
         return EXIT_INTERRUPTED
     return 0
+
+
+def _leaves(group: BaseExceptionGroup) -> list[BaseException]:  # type: ignore[type-arg]
+    out: list[BaseException] = []
+    for exc in group.exceptions:
+        out += _leaves(exc) if isinstance(exc, BaseExceptionGroup) else [exc]
+    return out
 
 
 def default_jobs_dir(robot: str) -> Path:

@@ -186,9 +186,10 @@ def robots(ctx: CommandContext, argv: list[str]) -> int:
     p.add_argument("--json", metavar="PATH", help="write the list as JSON to PATH ('-' for stdout)")
     ns = p.parse_args(argv)
     if ns.json is not None and ns.json != "-":
-        from urtune.files import check_output_file
+        from urtune.files import check_apart, check_output_file
 
         check_output_file(ns.json, what="--json")
+        check_apart({"--json": ns.json}, {"--zenoh-config": ns.zenoh_config, "--config": ctx.flags.get("config")})
     connect = _endpoints((ns.connect or []) + list(ctx.flags.get("connect") or [])) or (DEFAULT_ENDPOINT,)
     pattern = validate_robot(ctx.flags.get("robot") or ns.robot, pattern=True)
     options = SessionOptions(mode=resolve_mode(ns.mode, connect), connect=connect, config_file=ns.zenoh_config)

@@ -273,3 +273,41 @@ def test_every_test_the_threat_model_names_exists() -> None:
     for f, name in pairs:
         source = (root / "tests" / "plugins" / f).read_text(encoding="utf-8")
         assert f"def {name}(" in source, f"{f}::{name} named by the threat model does not exist"
+
+
+def test_a_signed_request_takes_one_signed_reply_and_rejects_the_rest() -> None:
+    """Over real zenoh: answers that are unsigned, signed for another request, and a second
+    copy of the genuine one are all counted as rejected; the genuine one is taken."""
+    from zenoh_support import endpoint, raw_session
+
+    from urtune_wire.client import signed_request
+
+    key, robot, lease = bytes(range(32)), "p/r1", "00112233aabbccdd"
+    bridge = Signer(key, robot, lease)
+    ep = endpoint(free_port())
+    server = raw_session(listen=(ep,))
+
+    def answer(q) -> None:
+        n = json.loads(q.attachment.to_bytes())["n"]
+        body = b'{"job":"ab12cd34ef56ab78","state":"done"}'
+        q.reply("urtune/p/r1/tune", b'{"forged":true}')  # no tag at all
+        q.reply("urtune/p/r1/tune", body, attachment=bridge.reply("tune", n + 1, "result", True, body))  # another request
+        q.reply("urtune/p/r1/tune", body, attachment=bridge.reply("tune", n, "result", True, body))  # the one
+        q.reply("urtune/p/r1/tune", body, attachment=bridge.reply("tune", n, "result", True, body))  # a copy of it
+
+    qable = server.declare_queryable("urtune/p/r1/tune", answer)
+    client = raw_session(connect=(ep,), mode="client")
+    try:
+        import time
+
+        time.sleep(0.3)
+        r = signed_request(client, "urtune/p/r1/tune", "tune", "result", b'{"op":"result"}', Signer(key, robot, lease),
+                           Verifier(key, robot, lease), timeout=2.0)
+    finally:
+        qable.undeclare()
+        client.close()
+        server.close()
+    assert r.ok is True and json.loads(r.payload)["state"] == "done"
+    # the unsigned and the misdirected ones came first; the copy is counted when it is in by
+    # the time the genuine one is taken (the request returns then), and is never taken
+    assert r.rejected in (2, 3), r

@@ -12,6 +12,7 @@ from typing import Any, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from urtune.calibration import AUTO_OMEGA_MIN, SURVEY_SECONDS
 from urtune.errors import ConfigError, SafetyError
 from urtune.inputs import InputModel, _is_number, format_validation_error, joint_index, shorten
 from urtune.messages import DriverInfo
@@ -20,10 +21,9 @@ __all__ = ["TuneSpec", "Limits", "joint_index", "load_spec"]
 
 #: The offset test's timeline (s): the ramp to/from the travel velocity, the settling at it
 #: before a test starts (the offset's transient must be dead: the slope sums the sine's
-#: transient alone), and the multisine survey (one lead-in and three fitted base periods).
+#: transient alone); the multisine survey's SURVEY_SECONDS is in urtune.calibration.
 TRAVEL_RAMP = 0.2
 TRAVEL_SETTLE = 0.8
-SURVEY_SECONDS = 2.0
 #: Travelling validation steps: the settling at the travel velocity before a step, and the
 #: rest at it after one (s).
 STEP_SETTLE = 0.3
@@ -31,8 +31,6 @@ STEP_REST = 0.4
 #: The default travel velocity (rad/s): fast enough that friction (a few mm/s wide) never
 #: sees a reversal with a useful sine on top, slow enough to fit the default excursion.
 DEFAULT_OFFSET = 0.04
-#: The lowest test frequency the automatic choice scans, rad/s (the survey's lowest tone).
-AUTO_OMEGA_MIN = 4 * 3.141592653589793
 
 
 class Limits(InputModel):
@@ -66,7 +64,7 @@ class TuneSpec(InputModel):
     ti: float | None = Field(None, ge=1e-3, le=100.0, description="Ti, s, when third_condition='fixed_ti'")
     td: float | None = Field(None, ge=1e-4, le=10.0, description="Td, s, when third_condition='fixed_td'")
     n_filter: float = Field(10.0, ge=2.0, le=100.0, description="derivative filter N (Td/N time constant)")
-    discrete_design: bool = Field(True, description="design with the discrete PID as it runs (falls back to ideal)")
+    discrete_design: bool = Field(True, description="design with the discrete PID as it runs (false: the ideal PID); no fallback: a discrete design that fails is no design")
     pre_roll: float = Field(0.5, ge=0.05, le=10.0, description="rest before the test (baseline, noise), s")
     post_roll: float = Field(0.5, ge=0.0, le=10.0, description="rest after the test, s")
     design_hold: float = Field(0.5, ge=0.0, le=10.0, description="arm held still while identifying and designing, s")

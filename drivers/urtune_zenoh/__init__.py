@@ -5,7 +5,7 @@
 
 - **real-time robots** (a real arm, or a driver served `--realtime`): the experiment runs
   *next to the robot*, on the bridge (`tune_at_edge`, used by `urtune tune` through
-  `remote_tune`); the station sends the TuneSpec, watches the events and receives the
+  `remote_tuner()`: the driver is a `urtune.engine.driver.RemoteTuner`); the station sends the TuneSpec, watches the events and receives the
   TuneResult. A 500 Hz loop never crosses the network.
 - **virtual-time robots** (sim, lti, replay; a lock-step bridge): the station drives the
   robot cycle by cycle; a `write()` is held until the next `read()`, which sends it tagged
@@ -52,7 +52,7 @@ from urtune_wire.auth import AuthError, AuthTag, Signer, Verifier
 from urtune_wire.client import SignedReplies, bridges_of, discover, query, signed_request
 from urtune_wire.keys import LEAVES, is_pattern, key, validate_robot
 from urtune_wire.mailbox import Mailbox
-from urtune_wire.protocol import LeaseRequest, ProtocolError, StateTag, TuneRequest, dumps, loads_object
+from urtune_wire.protocol import LeaseRequest, WireProtocolError, StateTag, TuneRequest, dumps, loads_object
 from urtune_wire.session import DEFAULT_ENDPOINT, POOL, SessionOptions, check_endpoint, resolve_mode, undeclare_all
 
 from .edge import EdgeRun
@@ -69,7 +69,7 @@ def _refusal(replies: SignedReplies) -> dict[str, Any] | None:
     for raw in replies.unsigned_errors:
         try:
             d = loads_object(raw, "refusal", bounded.REPLY)
-        except ProtocolError:
+        except WireProtocolError:
             continue
         if isinstance(d.get("error"), str):
             return d
@@ -216,7 +216,7 @@ class ZenohDriver(Driver):
                 info = DriverInfo.from_json(loads_object(ok[0][1], "info", bounded.REPLY))
                 status_replies = [r for r in await query(self._session, self._keys["status"], timeout=cfg.timeout) if r[2]]
                 self.bridge_status = loads_object(status_replies[0][1], "status", bounded.REPLY) if status_replies else {}
-            except (MessageError, ProtocolError) as exc:
+            except (MessageError, WireProtocolError) as exc:
                 raise DriverError(f"robot {cfg.robot!r}: the bridge sent a bad reply: {exc}") from None
             self.lockstep = self.bridge_status.get("mode") == "lockstep"
             self._entities.append(self._session.declare_subscriber(self._keys["error"], self._on_error))
@@ -253,7 +253,7 @@ class ZenohDriver(Driver):
                     return
                 verifier.check("state", tag.auth, payload)
             state = JointState.from_json(bounded.loads_object(payload, "state", bounded.REPLY, MessageError))
-        except (ProtocolError, MessageError, AuthError, ValueError):
+        except (WireProtocolError, MessageError, AuthError, ValueError):
             if self._verifier is not None:
                 self.forged += 1
             return  # not a state of ours: ignored (the read timeout catches silence)
@@ -273,7 +273,7 @@ class ZenohDriver(Driver):
                     return
                 att = sample.attachment
                 verifier.check("error", AuthTag.decode(att.to_bytes() if att is not None else None), payload)
-        except (ProtocolError, AuthError, ValueError):
+        except (WireProtocolError, AuthError, ValueError):
             self.forged += 1
             return
         if d.get("kind") == "closing":
@@ -370,7 +370,7 @@ class ZenohDriver(Driver):
                 raise DriverError(f"robot {self.robot!r}: true response failed: {d.get('message')}")
             P = np.array([complex(float(re), float(im)) for re, im in d["P"]])
             dP = np.array([complex(float(re), float(im)) for re, im in d["dP"]])
-        except (ProtocolError, KeyError, TypeError, ValueError) as exc:
+        except (WireProtocolError, KeyError, TypeError, ValueError) as exc:
             raise DriverError(f"robot {self.robot!r}: bad true-response reply: {exc}") from None
         return P, dP
 
@@ -385,11 +385,11 @@ class ZenohDriver(Driver):
         mode = self.config.edge
         return mode == "always" or (mode == "auto" and not self.lockstep)
 
-    @property
-    def remote_tune(self) -> Callable[..., Any] | None:
-        """How `urtune tune` runs a tune of this robot: on the bridge (`tune_at_edge`), or
-        None to drive it cycle by cycle from here (virtual-time robots, exactly)."""
-        return self.tune_at_edge if self.uses_edge else None
+    def remote_tuner(self) -> "ZenohDriver | None":
+        """How `urtune tune` runs a tune of this robot: on the bridge (this driver's
+        `tune_at_edge`), or None to drive it cycle by cycle from here (virtual-time robots,
+        exactly)."""
+        return self if self.uses_edge else None
 
     async def tune_at_edge(self, spec: Any, *, events: Callable[[Any], None] | None = None, taps: Any = None,
                            on_abort: Callable[[dict[str, Any]], None] | None = None) -> Any:
@@ -435,7 +435,7 @@ class ZenohDriver(Driver):
             return ok, replies.payload, replies.meta
         try:
             d = loads_object(replies.payload, "tune reply", limits)
-        except ProtocolError as exc:
+        except WireProtocolError as exc:
             raise DriverError(f"robot {self.robot!r}: bad tune reply: {exc}") from None
         if op == "start" and ok and isinstance(d.get("job"), str) and isinstance(d.get("owner_key"), str):
             self.keyring().add(d["job"], d["owner_key"])  # this station owns the job: its later requests prove it
@@ -496,7 +496,7 @@ class ZenohDriver(Driver):
             self.lockstep = d.get("mode") == "lockstep"
             timeout = float(d["timeout"])
             lease, secret = str(d["lease"]), bytes.fromhex(str(d["key"]))
-        except (ProtocolError, MessageError, KeyError, TypeError, ValueError) as exc:
+        except (WireProtocolError, MessageError, KeyError, TypeError, ValueError) as exc:
             raise DriverError(f"robot {self.robot!r}: bad lease reply: {exc}") from None
         self._seq, self._epoch = seq, epoch
         self._refusal = None
@@ -515,7 +515,7 @@ class ZenohDriver(Driver):
         for _, raw, ok in replies:
             try:
                 d = loads_object(raw, "lease reply", bounded.REPLY)
-            except ProtocolError:
+            except WireProtocolError:
                 runs.append("?")
                 continue
             runs.append(str(d.get("epoch", "?"))[:16])

@@ -1,4 +1,4 @@
-"""Issue #13 part 4: progress — joint k/N and an ETA planned from the spec, phase lines that
+"""Progress — joint k/N and an ETA planned from the spec, phase lines that
 name the joint, one live line on a terminal with aborts on their own line, progress of
 remote (edge) and fleet tunes at the station, and one confirmation for a multi-joint run
 on a real robot."""
@@ -16,7 +16,8 @@ from urtune.app.commands import cmd_tune
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, ExperimentAborted
 from urtune.messages import ExperimentEvent
-from urtune.app.progress import Progress, format_eta, planned_phases
+from urtune.app.progress import Progress, format_eta
+from urtune.engine.plan import planned_phases
 from urtune.spec import TuneSpec
 
 LINE = re.compile(r"^\[joint (\d)/(\d) (\w+)\] · (\w+): .*?(?: \(ETA (\d+):(\d\d)\))?$")
@@ -38,7 +39,8 @@ def _phase_lengths(events: list[dict[str, Any]], end: float) -> list[tuple[str, 
     return [(p, (starts[i + 1][1] if i + 1 < len(starts) else end) - t) for i, (p, t) in enumerate(starts)]
 
 
-@pytest.mark.parametrize("driver,args", [("lti", []), ("sim", ["-o", "rate=125"]), ("lti", ["--omega", "30", "--periods", "12"])])
+@pytest.mark.parametrize("driver,args", [("lti", []), ("sim", ["-o", "rate=125"]), ("lti", ["--omega", "30", "--periods", "12"]),
+                                         ("sim", ["--step", "0"]), ("sim", ["--offset", "0"])])
 def test_the_plan_matches_the_phases_the_engine_runs(driver, args, tmp_path):
     """The planned phases are the recorded ones, in order, each as long as it ran (to a
     cycle), except the return moves, whose length depends on the path (estimated)."""

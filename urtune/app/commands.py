@@ -14,19 +14,21 @@ from pydantic import Field, ValidationError
 from urtune.engine import registry
 from urtune.app.cliio import dump_json, load_json, load_toml
 from urtune.app.context import CommandContext
+from urtune.app.failure import FailedRun
 from urtune.errors import ConfigError, DesignError
+from urtune.messages import complex_json
 from urtune.inputs import ArgParser, InputModel, field_type, finite_float, format_validation_error, parse_joint_list, shorten
 from urtune.engine.interrupts import interrupted_by
-from urtune.app.progress import Progress, planned_phases, planned_seconds
+from urtune.app.progress import Progress
+from urtune.engine.plan import planned_phases, planned_seconds
 from urtune.spec import Limits, TuneSpec, joint_index, load_spec
 from urtune.app.summary import format_kc, format_tune, format_validation
 from urtune.app.export import cmd_export  # noqa: F401  (cli dispatches core commands by name from here)
-from urtune.results import SUMMARY_POINTS, slim_result
+from urtune.results import SUMMARY_POINTS, TuneResult, slim_result
 
 __all__ = ["cmd_tune", "cmd_validate", "cmd_kc", "cmd_drivers", "cmd_status", "spec_arguments", "spec_from_args"]
 
 
-_Parser = ArgParser
 
 
 def _omega_flag(text: str) -> str | float:
@@ -81,6 +83,8 @@ def _read_spec_file(path: Path) -> dict[str, Any]:
         data = load_json(path, "--spec")  # a spec, or a saved result as big as tune --json writes
         where = "the file"
         if isinstance(data, dict) and "spec" in data:  # a saved result: its spec, and the pose it ran at
+            if "identification" in data:  # a tune's result: the whole of it is checked here, at the edge
+                _saved_result(data, f"--spec {path}")
             saved, where, data = data, "spec", data["spec"]
             pose = _saved_pose(saved)
             if isinstance(data, dict) and pose is not None and "pose" not in data:
@@ -91,6 +95,15 @@ def _read_spec_file(path: Path) -> dict[str, Any]:
         raise ConfigError(f"--spec {path}: pose must be 'paper1', 'paper2' or 'q1,…,q6' in degrees, "
                           f"not {shorten(data['pose'])}")
     return data
+
+
+def _saved_result(data: Any, what: str) -> TuneResult:
+    """A saved tune result read as input, validated at the edge: a ConfigError (one line
+    naming the field) when it is not a complete TuneResult."""
+    try:
+        return TuneResult.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, prefix=f"{what}: ", model=TuneResult)) from None
 
 
 def _saved_pose(result: dict[str, Any]) -> str | None:
@@ -228,18 +241,28 @@ def _partial_of(exc: BaseException) -> dict[str, Any]:
     return {"stopped": getattr(exc, "stopped", True), **partial}
 
 
-def _write_outputs(ctx: CommandContext, results: list[dict[str, Any]], json_target: str | None, report: Path | None) -> None:
+#: What a tune run leaves per robot and joint: its TuneResult, or the record of its failure.
+RunOutcome = TuneResult | FailedRun
+
+
+def _json_of(r: RunOutcome) -> dict[str, Any]:
+    """The JSON dict of one outcome (the output edge: nothing before it dumps a result)."""
+    return r.model_dump(mode="json") if isinstance(r, TuneResult) else r.to_json()
+
+
+def _write_outputs(ctx: CommandContext, results: list[RunOutcome], json_target: str | None, report: Path | None) -> None:
     if json_target:
-        slim = [slim_result(r, ctx.flags.get("records", RECORDS_DEFAULT)) for r in results]  # the report keeps all
+        level = ctx.flags.get("records", RECORDS_DEFAULT)
+        slim = [slim_result(_json_of(r), level) for r in results]  # the report keeps all
         dump_json(slim[0] if len(slim) == 1 else slim, json_target)
-    if report is not None and any("pid" in r for r in results):
+    if report is not None and any(isinstance(r, TuneResult) for r in results):
         from urtune.app.report import write_reports
 
         ctx.say(f"report: {write_reports(results, report)}")
 
 
 async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label: str, out: Any,
-                    results: list[dict[str, Any]], aborted: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+                    results: list[RunOutcome], aborted: dict[str, Any] | None = None) -> list[RunOutcome]:
     """Tune each spec in turn on one robot, appending to `results` as each finishes (so a
     later joint's failure loses nothing of the earlier ones); `aborted` receives the
     partial record of a joint that was aborted or interrupted."""
@@ -260,11 +283,11 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
                            virtual=info.has("virtual_time"))
             # a robot that runs the experiment next to itself (a real-time robot behind a
             # zenoh bridge) is given the spec; any other is driven from here
-            remote = getattr(driver, "remote_tune", None)
+            remote = driver.remote_tuner()
             try:
                 if remote is not None:
-                    res = await remote(spec, events=progress, taps=getattr(driver, "taps", None),
-                                       on_abort=aborted.update if aborted is not None else None)
+                    res = await remote.tune_at_edge(spec, events=progress, taps=driver.taps,
+                                                    on_abort=aborted.update if aborted is not None else None)
                 else:
                     res = await tune(driver, spec, events=progress,
                                      on_abort=aborted.update if aborted is not None else None)
@@ -272,18 +295,17 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
                 progress.end_line()  # the error that follows gets a line of its own
                 raise
             progress.done()
-            d = res.model_dump(mode="json")
             if label:
-                d["robot"] = label.strip(" :[]")
-            results.append(d)
-            out.write(format_tune(d, label) + "\n")
+                res.robot = label.strip(" :[]")
+            results.append(res)
+            out.write(format_tune(res, label) + "\n")
             out.flush()
     return results
 
 
 def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune tune: the whole experiment, with a summary, --json and --report."""
-    p = _Parser(prog=ctx.prog, description="Identify, design and validate a PID for one or more joints.")
+    p = ArgParser(prog=ctx.prog, description="Identify, design and validate a PID for one or more joints.")
     spec_arguments(p)
     p.add_argument("--json", metavar="PATH|-", help="write the TuneResult JSON (a list for several joints/robots)")
     p.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots and index.html")
@@ -297,10 +319,10 @@ def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
     config = ctx.driver_config()
     ctx.check_outputs(json=ns.json, report=ns.report, inputs={"--spec": ns.spec})  # before anything connects or moves
 
-    results: list[dict[str, Any]] = []
+    results: list[RunOutcome] = []
     aborted: dict[str, Any] = {}
 
-    async def run() -> list[dict[str, Any]]:
+    async def run() -> list[RunOutcome]:
         configs = await cls.expand(config)
         if len(configs) == 1:
             return await _tune_one(ctx, configs[0], specs, "", out, results, aborted)
@@ -311,13 +333,12 @@ def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
                 await _tune_one(ctx, c, specs, label, out, results)
             except Exception as exc:  # one robot's failure does not stop the others
                 out.write(f"{label}failed: {exc}\n")
-                results.append({"robot": getattr(c, "robot", "?"), "error": str(exc),
-                                **_partial_of(exc)})
+                results.append(FailedRun.of_robot(getattr(c, "robot", "?"), str(exc), _partial_of(exc)))
 
         async with anyio.create_task_group() as tg:
             for c in configs:
                 tg.start_soon(one, c)
-        return sorted(results, key=lambda r: str(r.get("robot", "")))
+        return sorted(results, key=lambda r: str(r.robot if r.robot is not None else ""))
 
     try:
         results = anyio.run(run)
@@ -330,16 +351,16 @@ def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
     return exit_status(results)
 
 
-def exit_status(results: list[dict[str, Any]]) -> int:
+def exit_status(results: list[RunOutcome]) -> int:
     """1 when any robot or joint failed, 3 when any design was rejected by its verdict, else 0."""
-    if any("error" in r for r in results):
+    if any(isinstance(r, FailedRun) for r in results):
         return 1
-    if any(not (r.get("verdict") or {}).get("accepted", False) for r in results):
+    if any(not r.verdict.accepted for r in results if isinstance(r, TuneResult)):
         return 3
     return 0
 
 
-def _write_partial(ctx: CommandContext, exc: BaseException, results: list[dict[str, Any]],
+def _write_partial(ctx: CommandContext, exc: BaseException, results: list[RunOutcome],
                    aborted: dict[str, Any], target: str) -> None:
     """The partial record of an aborted or interrupted run (with the reason and every
     sample recorded so far), after the results of the joints already done; to stdout too."""
@@ -352,7 +373,7 @@ def _write_partial(ctx: CommandContext, exc: BaseException, results: list[dict[s
                              else str(getattr(exc, "reason", exc) or type(exc).__name__))
     failed = {"aborted": failed.pop("aborted"), **failed}
     try:
-        dump_json(failed if not results else [*results, failed], target)
+        dump_json(failed if not results else [*map(_json_of, results), failed], target)
     except (OSError, ValueError) as err:
         ctx.say(f"urtune: the partial record could not be written to {target}: {err}")
         return
@@ -391,6 +412,12 @@ def _load_pid_file(path: Path, joint: str | None) -> tuple[Any, dict[str, float]
     if not isinstance(saved, dict):
         raise ConfigError(f"--pid {path}: must be a JSON object ({{kp, ti, td}} or a saved result), not {_json_kind(saved)}")
     pid = saved.get("pid", saved)
+    if "identification" in saved:  # a tune's result: the whole of it is checked here, at the edge
+        result = _saved_result(saved, f"--pid {path}")
+        if result.pid is None:
+            raise ConfigError(f"--pid {path}: joint {result.joint} has no PID to validate "
+                              f"({'; '.join(result.verdict.reasons) or 'see its verdict'})")
+        pid = result.pid.model_dump(mode="json")
     if not isinstance(pid, dict):
         raise ConfigError(f"--pid {path}: pid must be an object {{kp, ti, td}}, not {_json_kind(pid)}")
     try:
@@ -402,7 +429,7 @@ def _load_pid_file(path: Path, joint: str | None) -> tuple[Any, dict[str, float]
 
 def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune validate --pid FILE: step tests of a saved PID versus the default controller."""
-    p = _Parser(prog=ctx.prog, description="Validation step tests with a PID saved by 'urtune tune --json'.")
+    p = ArgParser(prog=ctx.prog, description="Validation step tests with a PID saved by 'urtune tune --json'.")
     p.add_argument("--pid", type=Path, required=True, help="JSON from 'tune --json' (or {kp, ti, td})")
     spec_arguments(p)
     p.add_argument("--json", metavar="PATH|-", help="write the validation JSON")
@@ -471,7 +498,7 @@ def _complex(text: str, name: str, *, nonzero: bool = False) -> complex:
 def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune kc: design from a known point P, dP/dω at ω̄ (no robot)."""
     t = lambda name: field_type(TuneSpec, name)  # noqa: E731
-    p = _Parser(prog=ctx.prog, description="KC design from a known frequency point.")
+    p = ArgParser(prog=ctx.prog, description="KC design from a known frequency point.")
     p.add_argument("--omega", type=field_type(KcPoint, "omega"), required=True, help="frequency ω̄, rad/s")
     p.add_argument("--P", required=True, help="P(jω̄), e.g. -0.024+0.0145j")
     p.add_argument("--dP", required=True, help="dP/dω at ω̄, e.g. -3.86e-4+5.4e-4j")
@@ -504,7 +531,7 @@ def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
     if not all(math.isfinite(v) and v >= 0 for v in (d.kp, d.ti, d.td)):
         raise ConfigError(f"no usable design: Kp {d.kp:.4g}, Ti {d.ti:.4g}, Td {d.td:.4g} are not finite and positive "
                           "(the point is outside what a PID can shape)")
-    data = {"omega": ns.omega, "P": {"re": P.real, "im": P.imag}, "dP": {"re": dP.real, "im": dP.imag}, "pid": d.to_dict()}
+    data = {"omega": ns.omega, "P": complex_json(P), "dP": complex_json(dP), "pid": d.to_dict()}
     (ctx.stderr if ns.json == "-" else ctx.stdout).write(format_kc(data) + "\n")
     dump_json(data, ns.json)
     return 0
@@ -513,7 +540,7 @@ def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
 def cmd_drivers(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune drivers [NAME]: what entry points provide, one line each, importing nothing;
     with NAME, that driver's -o options (its class is imported, nothing connects)."""
-    p = _Parser(prog=ctx.prog, description="List installed drivers, plugins and commands (importing none of them); "
+    p = ArgParser(prog=ctx.prog, description="List installed drivers, plugins and commands (importing none of them); "
                 "with NAME, that driver's -o options with their defaults, ranges and meaning.")
     p.add_argument("name", nargs="?", help="a driver: list its options (nothing connects)")
     ns = p.parse_args(list(argv))
@@ -549,7 +576,7 @@ def _driver_help(ctx: CommandContext, name: str) -> int:
 
 def cmd_status(ctx: CommandContext, argv: Sequence[str]) -> int:
     """urtune status: connect, print the driver's info and one state, move nothing."""
-    p = _Parser(prog=ctx.prog, description="Connect, print what the driver reports, move nothing.")
+    p = ArgParser(prog=ctx.prog, description="Connect, print what the driver reports, move nothing.")
     p.add_argument("--json", metavar="PATH|-", help="write info and state as JSON")
     ns = p.parse_args(list(argv))
     ctx.record_by_default = False  # status moves nothing: recorded only when --record asks

@@ -54,8 +54,11 @@ def depth(raw: bytes) -> int:
     return deepest
 
 
-def loads(raw: bytes | bytearray | memoryview | None, what: str, limits: Limits, error: type[Exception] = ValueError) -> Any:
-    """Parse JSON within `limits`; anything else raises `error` naming `what`."""
+def loads(raw: bytes | bytearray | memoryview | None, what: str, limits: Limits, error: type[Exception] = ValueError,
+          *, constants: bool = False) -> Any:
+    """Parse JSON within `limits`; anything else raises `error` naming `what`. `constants`
+    lets NaN and ±Infinity through as floats (for an input whose schema then refuses them
+    naming the field), and so does a literal too large for a float (`1e999`, as infinity)."""
     if raw is None or len(raw) == 0:
         raise error(f"{what}: empty")
     raw = bytes(raw)
@@ -75,11 +78,13 @@ def loads(raw: bytes | bytearray | memoryview | None, what: str, limits: Limits,
         if len(s) > 2 * digits:
             raise ValueError(f"a number of {len(s)} characters, at most {2 * digits} allowed")
         f = float(s)
-        if not math.isfinite(f):
+        if not math.isfinite(f) and not constants:
             raise ValueError(f"{s[:40]} is out of range (not a finite number)")
         return f
 
     def parse_constant(s: str) -> Any:
+        if constants:
+            return float(s)
         raise ValueError(f"{s} is not allowed")
 
     try:

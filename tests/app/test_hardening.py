@@ -481,7 +481,7 @@ def test_a_deeply_nested_config_is_bad_input_on_one_line(tmp_path, text, flag):
     (lambda t: t.replace('"kp": ', '"kp": ' + "9" * 5000 + ', "kp0": ', 1), "integer of 5000 digits"),
     (lambda t: t.replace('"kp": ', '"kp": 0.' + "1" * 5000 + ', "kp0": ', 1), "number of 5002 characters"),
     (lambda t: "[" * 100_000 + t + "]" * 100_000, "nested deeper"),
-    (lambda t: t.replace('"kp": ', '"kp": 1e999, "x": ', 1), "out of range"),
+    (lambda t: t.replace('"kp": ', '"kp": 1e999, "x": ', 1), "kp"),  # parsed as infinity: refused naming the gain
 ])
 def test_export_of_absurd_numbers_or_nesting_is_bad_input_on_one_line(tmp_path, mutate, needle):
     res = _result(tmp_path)

@@ -59,11 +59,14 @@ def load_toml(path: Path, flag: str = "--config") -> dict[str, Any]:
 def load_json(path: Path, flag: str, *, saved_result: bool = True) -> Any:
     """A JSON file, read safely: a regular file of at most what the tool itself writes (a
     saved result: `MAX_RESULT_BYTES`; else `MAX_INPUT_BYTES`), nested at most
-    `bounded.SAVED_RESULT.max_depth` deep, numbers of at most 40 digits, no NaN; anything
-    else is a one-line ConfigError naming `flag`."""
+    `bounded.SAVED_RESULT.max_depth` deep, integers of at most 40 digits; NaN and
+    Infinity are parsed, for the schema to refuse naming the field; anything else is a
+    one-line ConfigError naming `flag`."""
     limit = MAX_RESULT_BYTES if saved_result else MAX_INPUT_BYTES
     data = read_input(path, what=flag, limit=limit)
     try:
-        return bounded.loads(data, f"{flag} {path}", bounded.Limits(limit, bounded.SAVED_RESULT.max_depth), ConfigError)
+        # NaN / Infinity parse (the schema refuses them naming the field); sizes, depth, digits do not
+        return bounded.loads(data, f"{flag} {path}", bounded.Limits(limit, bounded.SAVED_RESULT.max_depth), ConfigError,
+                             constants=True)
     except ConfigError as exc:  # worded as the file commands have always said it
         raise ConfigError(str(exc).replace(": not valid JSON (", ": not JSON (", 1)) from None

@@ -6,7 +6,7 @@ execution: the station's CPU per real-time robot and the fleet wall time for N =
 against direct RTDE tunes.
 
     python benchmarks/bench_zenoh.py [--quick] [--fleet-driver sim|lti] [--skip-fleet]
-                                     [--only edge-fleet|edge-rtde] [--edge-ns 1,2,4,8,16]
+                                     [--only edge-fleet|edge-rtde|edge-poll] [--edge-ns 1,2,4,8,16]
 
 The round trip is measured by the bridge itself: from publishing state k to the arrival
 of the command answering it (the client reads, runs a P controller, writes). Everything
@@ -338,12 +338,53 @@ def edge_rtde(runs: int, hogs: int, host: str = "127.0.0.51", old_path: bool = T
     return out
 
 
+def edge_poll(periods: int, driver: list[str]) -> dict[str, Any]:
+    """A lock-step bridge runs a virtual-time edge tune (`-o edge=always`); a station asks
+    for the job's outcome over and over while it computes: the request round trip shows
+    whether the bridge's serving loop keeps answering (it runs the tune off that loop)."""
+    import tempfile
+
+    from urtune.spec import TuneSpec
+    from urtune_zenoh import ZenohDriver
+
+    port = _port()
+    with tempfile.TemporaryDirectory() as tmp, \
+            _bridges([(driver, "bench/poll", ["--listen", _ep(port), "--allow-commands", "--jobs-dir", tmp])]):
+        s = _session(connect=(_ep(port),))
+        try:
+            _wait_alive(s, ["bench/poll"])
+        finally:
+            s.close()
+        state_before = os.environ.get("XDG_STATE_HOME")
+        os.environ["XDG_STATE_HOME"] = tmp  # the station's owner keys: not the user's
+
+        async def run() -> dict[str, Any]:
+            async with ZenohDriver(robot="bench/poll", connect=_ep(port), timeout=5.0) as d:
+                await d._acquire(observe_if_refused=False)
+                ok, reply, _ = await d.tune_request({"op": "start", "spec": TuneSpec(periods=periods, step=0).model_dump(mode="json")})
+                edge, rtts, state, t0 = d.edge_client(), [], "running", time.monotonic()
+                while state == "running":
+                    t = time.monotonic()
+                    state = (await edge.outcome(reply["job"]))["state"]
+                    rtts.append(time.monotonic() - t)
+                return {"tune_s": time.monotonic() - t0, "polls": len(rtts), "p50_ms": statistics.median(rtts) * 1e3,
+                        "p99_ms": sorted(rtts)[int(0.99 * (len(rtts) - 1))] * 1e3, "max_ms": max(rtts) * 1e3, "state": state}
+
+        try:
+            return anyio.run(run)
+        finally:
+            if state_before is None:
+                os.environ.pop("XDG_STATE_HOME", None)
+            else:
+                os.environ["XDG_STATE_HOME"] = state_before
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--fleet-driver", default="sim", choices=("sim", "lti"))
     ap.add_argument("--skip-fleet", action="store_true")
-    ap.add_argument("--only", choices=("edge-fleet", "edge-rtde"), help="run only this part")
+    ap.add_argument("--only", choices=("edge-fleet", "edge-rtde", "edge-poll"), help="run only this part")
     ap.add_argument("--edge-ns", default="1,2,4,8,16", help="fleet sizes for the edge benchmark")
     ap.add_argument("--edge-rate", type=int, default=500, help="control rate of the edge fleet's robots, Hz")
     ap.add_argument("--emu-noise", choices=("on", "off"), default="on", help="the RTDE emulator's noise and Coulomb friction")
@@ -354,6 +395,8 @@ def main() -> int:
         return _print_edge_fleet(a)
     if a.only == "edge-rtde":
         return _print_edge_rtde(a)
+    if a.only == "edge-poll":
+        return _print_edge_poll(a)
     secs = 3.0 if a.quick else 10.0
     reps = 1 if a.quick else 3
     print(f"state→command round trip, real-time lti bridge at 500 Hz, {secs:g} s per run, median of {reps} runs")
@@ -383,6 +426,21 @@ def main() -> int:
             print(f"| {row['n']} | {row['wall_s']:.1f} | {row['ok']}/{row['n']} | {row['wall_s'] / row['n']:.1f} | {row['local_single_s']:.1f} |", flush=True)
     _print_edge_fleet(a)
     _print_edge_rtde(a)
+    _print_edge_poll(a)
+    return 0
+
+
+def _print_edge_poll(a: argparse.Namespace) -> int:
+    reps = 1 if a.quick else 3
+    print(f"\nrequests answered during a virtual-time edge tune (lock-step bridge, -o edge=always): a station asks for "
+          f"the outcome back to back while the tune computes; median of {reps} runs; load average {os.getloadavg()[0]:.2f}")
+    print("| driver | periods | tune s | requests answered while running | p50 ms | p99 ms | max ms |")
+    print("|---|---|---|---|---|---|---|")
+    for drv, periods in ((["--driver", "lti"], 200), (["--driver", "sim"], 30)):
+        runs = [edge_poll(periods, drv) for _ in range(reps)]
+        med = {k: statistics.median(r[k] for r in runs) for k in ("tune_s", "polls", "p50_ms", "p99_ms", "max_ms")}
+        print(f"| {drv[1]} | {periods} | {med['tune_s']:.1f} | {med['polls']:.0f} | {med['p50_ms']:.1f} | "
+              f"{med['p99_ms']:.1f} | {med['max_ms']:.0f} |", flush=True)
     return 0
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 from typing import Any, Optional, Sequence
@@ -13,11 +12,10 @@ import anyio
 from pydantic import Field
 
 from urtune.engine import registry
-from urtune.app.cliio import dump_json, load_toml
+from urtune.app.cliio import dump_json, load_json, load_toml
 from urtune.app.context import CommandContext
 from urtune.app.failure import FailedRun
 from urtune.errors import ConfigError, DesignError
-from urtune.files import read_input_text
 from urtune.messages import complex_json
 from urtune.inputs import ArgParser, InputModel, field_type, finite_float, parse_joint_list, shorten
 from urtune.engine.interrupts import interrupted_by
@@ -83,11 +81,7 @@ def _read_spec_file(path: Path) -> dict[str, Any]:
         data: Any = load_toml(path, "--spec")
         where, data = ("[tune]", data["tune"]) if "tune" in data else ("the file", data)
     else:
-        text = read_input_text(path, what="--spec")
-        try:
-            data = json.loads(text)
-        except (ValueError, RecursionError) as exc:
-            raise ConfigError(f"--spec {path}: not valid JSON ({shorten(str(exc))})") from None
+        data = load_json(path, "--spec")  # a spec, or a saved result as big as tune --json writes
         where = "the file"
         if isinstance(data, dict) and "spec" in data:  # a saved result: its spec, and the pose it ran at
             if "identification" in data:  # a tune's result: the whole of it is checked here, at the edge
@@ -284,7 +278,8 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
             remote = driver.remote_tuner()
             try:
                 if remote is not None:
-                    res = await remote.tune_at_edge(spec, events=progress, taps=driver.taps)
+                    res = await remote.tune_at_edge(spec, events=progress, taps=driver.taps,
+                                                    on_abort=aborted.update if aborted is not None else None)
                 else:
                     res = await tune(driver, spec, events=progress,
                                      on_abort=aborted.update if aborted is not None else None)
@@ -314,7 +309,7 @@ def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
     out = ctx.stderr if ns.json == "-" else ctx.stdout
     cls = ctx.driver_class()
     config = ctx.driver_config()
-    ctx.check_outputs(json=ns.json, report=ns.report)  # before anything connects or moves
+    ctx.check_outputs(json=ns.json, report=ns.report, inputs={"--spec": ns.spec})  # before anything connects or moves
 
     results: list[RunOutcome] = []
     aborted: dict[str, Any] = {}
@@ -403,7 +398,7 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
         ns.joint = joint
         runs.append((spec_from_args(ctx, ns, base)[0], vg.PidSource.from_saved(saved, pid, str(ns.pid)), pid))
     ctx.driver_config()
-    ctx.check_outputs(json=ns.json)  # before anything connects or moves
+    ctx.check_outputs(json=ns.json, inputs={"--pid": ns.pid, "--spec": ns.spec})  # before anything connects or moves
     from urtune.engine.experiment import validate
 
     aborted: dict[str, Any] = {}

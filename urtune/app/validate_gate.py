@@ -7,7 +7,6 @@ will come from."""
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -16,7 +15,7 @@ from pydantic import Field, ValidationError
 
 from urtune.engine.gate import PidSource, result_picture, source_mismatch
 from urtune.errors import ConfigError
-from urtune.files import read_input_text
+from urtune.app.cliio import load_json
 from urtune.inputs import InputModel, format_validation_error, joint_index, parse_joint_list, shorten
 from urtune.results import TuneResult
 
@@ -84,11 +83,7 @@ def validation_pids(path: Path, joint: str | None) -> list[tuple[str | None, Any
     """One (joint asked, saved entry, gains) per joint --joint names (several: '2,3'), or the
     file's one PID when --joint is not given. A result list gives each joint its own entry;
     a joint it has none for, or several joints asked of a file with one PID, is refused."""
-    text = read_input_text(path, what="--pid")
-    try:
-        saved = json.loads(text)
-    except (ValueError, RecursionError) as exc:
-        raise ConfigError(f"--pid {path}: not valid JSON ({shorten(str(exc))})") from None
+    saved = load_json(path, "--pid")  # a saved result as big as tune --json writes, parsed bounded
     asked = parse_joint_list(joint) if joint is not None else [None]
     if isinstance(saved, list):  # a multi-joint (or fleet) result: each joint's entry
         entries = [r for r in saved if isinstance(r, dict) and "pid" in r]

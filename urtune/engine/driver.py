@@ -82,8 +82,10 @@ class RemoteTuner(Protocol):
     the spec instead of driving the robot cycle by cycle (`Driver.remote_tuner`)."""
 
     async def tune_at_edge(self, spec: "TuneSpec", *, events: Callable[[Any], None] | None = None,
-                           taps: "TapSet | None" = None) -> "TuneResult":
-        """Run `urtune.tune(spec)` where the robot is; the TuneResult, or the engine's error."""
+                           taps: "TapSet | None" = None,
+                           on_abort: Callable[[dict[str, Any]], None] | None = None) -> "TuneResult":
+        """Run `urtune.tune(spec)` where the robot is; the TuneResult, or the engine's error
+        (`on_abort` receives the partial record the edge kept when the run is interrupted)."""
         ...
 
 

@@ -135,7 +135,8 @@ def bench_recorder(quick: bool) -> None:
     msgs = _states(seconds * 500)
     print(f"1. recorder cost per 500 Hz cycle ({seconds} s sessions, {len(msgs)} cycles, median of {reps}; "
           f"cycle budget 2000 µs)\n")
-    print("| recorded per cycle | writer | encoder | compression | µs/cycle (median) | % of 2 ms | p99 µs | chunk-closing cycle µs (median) | MB/min |")
+    print("| recorded per cycle | writer | encoder | compression | µs/cycle (median) | % of 2 ms | p99 µs | chunk-closing cycle µs "
+          "(median) | MB/min |")
     print("|---|---|---|---|---|---|---|---|---|")
     variants = [(McapRecorder, "lean + writer thread", "fast", c, True) for c in ("zstd", "lz4", "none")]
     variants += [(McapRecorder, "lean, in the loop", "fast", "zstd", False),

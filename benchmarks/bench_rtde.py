@@ -46,11 +46,11 @@ def codec_times() -> dict[str, float]:
         pkg = r.pack(vals)
         payload = pkg[3:]
         n = 20000
-        res[f"{name}: encode µs"] = timeit.timeit(lambda: r.pack(vals), number=n) / n * 1e6
-        res[f"{name}: decode µs"] = timeit.timeit(lambda: r.unpack(payload), number=n) / n * 1e6
+        res[f"{name}: encode µs"] = timeit.timeit(lambda: r.pack(vals), number=n) / n * 1e6  # noqa: B023  (timed at once)
+        res[f"{name}: decode µs"] = timeit.timeit(lambda: r.unpack(payload), number=n) / n * 1e6  # noqa: B023
         reader = PackageReader()
         res[f"{name}: split+decode µs"] = timeit.timeit(
-            lambda: [r.unpack(p) for _, p in reader.feed(pkg)], number=n) / n * 1e6
+            lambda: [r.unpack(p) for _, p in reader.feed(pkg)], number=n) / n * 1e6  # noqa: B023
         res[f"{name}: bytes"] = len(pkg)
     return res
 
@@ -72,7 +72,7 @@ async def loop(seconds: float, secondary_port: int) -> dict:
         d.rtde.late = 0
         n = int(seconds / d.info.period)
         t0 = time.perf_counter()
-        for k in range(n):
+        for _ in range(n):
             w = 0.05 * math.sin(22.0 * s.t)  # a small sine on the wrist, like a test
             await d.write(JointCommand(s.t, (0.0, 0.0, 0.0, 0.0, 0.0, w)))
             s = await d.read()

@@ -423,7 +423,8 @@ def main() -> int:
         print("| N | wall s | robots tuned | wall / N | local single tune s |")
         print("|---|---|---|---|---|")
         for row in fleet(ns, a.fleet_driver, periods):
-            print(f"| {row['n']} | {row['wall_s']:.1f} | {row['ok']}/{row['n']} | {row['wall_s'] / row['n']:.1f} | {row['local_single_s']:.1f} |", flush=True)
+            print(f"| {row['n']} | {row['wall_s']:.1f} | {row['ok']}/{row['n']} | {row['wall_s'] / row['n']:.1f} | "
+                  f"{row['local_single_s']:.1f} |", flush=True)
     _print_edge_fleet(a)
     _print_edge_rtde(a)
     _print_edge_poll(a)

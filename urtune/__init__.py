@@ -57,7 +57,7 @@ _EXPORTS = {
     "IdentificationError": "errors",
 }
 
-__all__ = ["__version__", *_EXPORTS]
+__all__ = ["__version__", *_EXPORTS]  # noqa: PLE0604  (the keys of _EXPORTS: names)
 
 
 def __getattr__(name: str) -> Any:

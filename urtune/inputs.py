@@ -27,7 +27,7 @@ from typing import Annotated, Any, Iterable, Sequence
 
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError, model_validator
 
-from urtune.errors import MAX_ECHO, MAX_LINE, ConfigError, allowed, format_validation_error, one_line, shorten
+from urtune.errors import MAX_ECHO, ConfigError, allowed, format_validation_error, one_line, shorten
 from urtune.messages import UR_JOINT_NAMES
 
 __all__ = [

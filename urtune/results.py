@@ -84,8 +84,10 @@ class SpecRecord(Section):
     amplitude: float = Field(description="largest reference sine amplitude A, rad/s (lowered so the joint never reverses)")
     periods: int | None = Field(description="sine periods in the test (default: about sine_seconds)")
     sine_seconds: float = Field(description="sine test length when periods is not given, s (at least 6 periods)")
-    offset: float | None = Field(description="velocity the joint travels at during the tests, rad/s (0: the paper's test at rest; default 0.04, 0 on a driver whose plant is linear)")
-    reverse_settle: float = Field(description="settling after the travel reverses, before the sine, s (longer on a real robot while the test frequency is chosen)")
+    offset: float | None = Field(description="velocity the joint travels at during the tests, rad/s (0: the paper's test at rest; default "
+                                             "0.04, 0 on a driver whose plant is linear)")
+    reverse_settle: float = Field(description="settling after the travel reverses, before the sine, s (longer on a real robot while the "
+                                              "test frequency is chosen)")
     survey: bool = Field(description="run the multisine frequency survey (needed for omega='auto' and the predicted margins)")
     b: float | None = Field(description="PID setpoint weight on the proportional term (default: chosen by the tuner)")
     c: float = Field(description="PID setpoint weight on the derivative term")
@@ -93,11 +95,13 @@ class SpecRecord(Section):
     gm: float = Field(description="required gain margin (×)")
     pm: float = Field(description="required phase margin, degrees")
     third_condition: str = Field(description="PID third condition")
-    ti_ratio: float = Field(description="Ti = ti_ratio·Td when third_condition='ti_ratio' (8: a damped loop that beats the robot's own controller; 4 is the paper's classic rule)")
+    ti_ratio: float = Field(description="Ti = ti_ratio·Td when third_condition='ti_ratio' (8: a damped loop that beats the robot's own "
+                                        "controller; 4 is the paper's classic rule)")
     ti: float | None = Field(description="Ti, s, when third_condition='fixed_ti'")
     td: float | None = Field(description="Td, s, when third_condition='fixed_td'")
     n_filter: float = Field(description="derivative filter N (Td/N time constant)")
-    discrete_design: bool = Field(description="design with the discrete PID as it runs (false: the ideal PID); no fallback: a discrete design that fails is no design")
+    discrete_design: bool = Field(description="design with the discrete PID as it runs (false: the ideal PID); no fallback: a discrete "
+                                              "design that fails is no design")
     pre_roll: float = Field(description="rest before the test (baseline, noise), s")
     post_roll: float = Field(description="rest after the test, s")
     design_hold: float = Field(description="arm held still while identifying and designing, s")
@@ -124,7 +128,8 @@ class DriverRecord(Section):
     joint_names: list[str] = Field(description="the arm's joint names, base first")
     period: float = Field(description="controller sample period Ts, s")
     limits: JointLimitsRecord = Field(description="the driver's hard limits")
-    capabilities: list[str] = Field(description="what the driver declared: virtual_time, truth, real_robot, replay, linear, sim (urtune.messages.CAPABILITIES)")
+    capabilities: list[str] = Field(description="what the driver declared: virtual_time, truth, real_robot, replay, linear, sim "
+                                                "(urtune.messages.CAPABILITIES)")
     model: str = Field(description="robot model (e.g. ur10)")
     extra: dict[str, Any] = Field(description="driver-specific details (open-ended)")
 

@@ -49,11 +49,14 @@ class TuneSpec(InputModel):
     joint: int | str = Field(2, description="joint under test: UR name or the paper's 1-based number")
     omega: float | Literal["auto"] = Field(
         "auto", description="test frequency ω̄, rad/s, or 'auto' (chosen per joint from the frequency survey)")
-    amplitude: float = Field(0.1, ge=1e-3, le=1.0, description="largest reference sine amplitude A, rad/s (lowered so the joint never reverses)")
+    amplitude: float = Field(0.1, ge=1e-3, le=1.0, description="largest reference sine amplitude A, rad/s (lowered so the joint never "
+                                                               "reverses)")
     periods: int | None = Field(None, ge=4, le=500, description="sine periods in the test (default: about sine_seconds)")
     sine_seconds: float = Field(3.5, ge=0.5, le=60.0, description="sine test length when periods is not given, s (at least 6 periods)")
-    offset: float | None = Field(None, ge=0.0, le=0.5, description="velocity the joint travels at during the tests, rad/s (0: the paper's test at rest; default 0.04, 0 on a driver whose plant is linear)")
-    reverse_settle: float = Field(0.8, ge=0.3, le=10.0, description="settling after the travel reverses, before the sine, s (longer on a real robot while the test frequency is chosen)")
+    offset: float | None = Field(None, ge=0.0, le=0.5, description="velocity the joint travels at during the tests, rad/s (0: the paper's "
+                                                                   "test at rest; default 0.04, 0 on a driver whose plant is linear)")
+    reverse_settle: float = Field(0.8, ge=0.3, le=10.0, description="settling after the travel reverses, before the sine, s (longer on a "
+                                                                    "real robot while the test frequency is chosen)")
     survey: bool = Field(True, description="run the multisine frequency survey (needed for omega='auto' and the predicted margins)")
     b: float | None = Field(None, ge=0.0, le=1.0, description="PID setpoint weight on the proportional term (default: chosen by the tuner)")
     c: float = Field(0.0, ge=0.0, le=1.0, description="PID setpoint weight on the derivative term")
@@ -61,11 +64,13 @@ class TuneSpec(InputModel):
     gm: float = Field(2.0, gt=1.0, le=10.0, description="required gain margin (×)")
     pm: float = Field(45.0, gt=0.0, lt=90.0, description="required phase margin, degrees")
     third_condition: Literal["ti_ratio", "fixed_td", "fixed_ti"] = Field("ti_ratio", description="PID third condition")
-    ti_ratio: float = Field(8.0, ge=0.1, le=100.0, description="Ti = ti_ratio·Td when third_condition='ti_ratio' (8: a damped loop that beats the robot's own controller; 4 is the paper's classic rule)")
+    ti_ratio: float = Field(8.0, ge=0.1, le=100.0, description="Ti = ti_ratio·Td when third_condition='ti_ratio' (8: a damped loop that "
+                                                               "beats the robot's own controller; 4 is the paper's classic rule)")
     ti: float | None = Field(None, ge=1e-3, le=100.0, description="Ti, s, when third_condition='fixed_ti'")
     td: float | None = Field(None, ge=1e-4, le=10.0, description="Td, s, when third_condition='fixed_td'")
     n_filter: float = Field(10.0, ge=2.0, le=100.0, description="derivative filter N (Td/N time constant)")
-    discrete_design: bool = Field(True, description="design with the discrete PID as it runs (false: the ideal PID); no fallback: a discrete design that fails is no design")
+    discrete_design: bool = Field(True, description="design with the discrete PID as it runs (false: the ideal PID); no fallback: a "
+                                                    "discrete design that fails is no design")
     pre_roll: float = Field(0.5, ge=0.05, le=10.0, description="rest before the test (baseline, noise), s")
     post_roll: float = Field(0.5, ge=0.0, le=10.0, description="rest after the test, s")
     design_hold: float = Field(0.5, ge=0.0, le=10.0, description="arm held still while identifying and designing, s")

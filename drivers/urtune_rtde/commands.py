@@ -104,7 +104,8 @@ def emulate(ctx: Any, argv: list[str]) -> int:
     say = ctx.stderr.write
     say(f"urtune emulator: UR controller {'.'.join(map(str, emu.version[:2]))} at {emu.rate:g} Hz on "
         f"{args.bind} (RTDE {emu.rtde_port}, secondary {emu.secondary_port}, dashboard {emu.dashboard.port}"
-        + (f", control {emu.control.port}" if emu.control else "") + f"), arm: {emu.backend.name}, niceness {niceness}, loop {emu.scheduling}\n")
+        + (f", control {emu.control.port}" if emu.control else "") + f"), arm: {emu.backend.name}, niceness {niceness}, loop "
+                                                                     f"{emu.scheduling}\n")
     ctx.stderr.flush()
     if args.ready_file:
         with open(args.ready_file, "w") as f:

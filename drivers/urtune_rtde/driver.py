@@ -89,7 +89,8 @@ class RtdeConfig(DriverConfig):
     register_base: int = Field(24, ge=0, le=42, description="first RTDE register used (doubles register..+5, ints register..+1)")
     watchdog: float = Field(0.5, ge=0.008, le=5.0, description="robot side: stop the arm when the heartbeat stops for this long, s")
     package_timeout: float = Field(0.1, ge=0.004, le=5.0, description="driver side: no data package for this long is an error, s")
-    resync_after: float = Field(0.25, ge=0.004, le=5.0, description="a command written this long after its state arrived (the client paused), s, makes the next read skip to the newest package (at most half the watchdog)")
+    resync_after: float = Field(0.25, ge=0.004, le=5.0, description="a command written this long after its state arrived (the client "
+                                                                    "paused), s, makes the next read skip to the newest package (at most half the watchdog)")
     connect_timeout: float = Field(3.0, gt=0.0, le=60.0, description="time allowed to connect and set up, s")
     arm_timeout: float = Field(3.0, gt=0.0, le=60.0, description="time allowed for the control program to report active, s")
     acceleration: float = Field(40.0, gt=0.0, le=100.0, description="speedj acceleration, rad/s²")

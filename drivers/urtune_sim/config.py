@@ -70,11 +70,13 @@ class SimConfig(DriverConfig):
                               "during each the robot runs the last command that arrived, as a real-time robot does when "
                               "its client pauses (0: never)")
     stall_ms: float = Field(100.0, gt=0.0, le=1000.0, description="length of each client pause, ms")
-    command_filter: float = Field(30.0, ge=0.0, le=2000.0, description="corner of the controller's 2nd-order speed-command smoothing, rad/s (0 disables)")
+    command_filter: float = Field(30.0, ge=0.0, le=2000.0, description="corner of the controller's 2nd-order speed-command smoothing, "
+                                                                       "rad/s (0 disables)")
     accel_limit: float = Field(40.0, gt=0.0, le=1000.0, description="joint acceleration limit of the speed command, rad/s²")
     servo_bandwidth: float = Field(20.0, gt=0.0, le=200.0, description="natural frequency of the robot's joint servo, rad/s")
     servo_damping: float = Field(0.5, gt=0.0, le=5.0, description="damping ratio of the robot's joint servo")
-    friction_comp: float = Field(0.8, ge=0.0, le=1.5, description="fraction of the Coulomb friction the controller compensates (from the joint speed)")
+    friction_comp: float = Field(0.8, ge=0.0, le=1.5, description="fraction of the Coulomb friction the controller compensates (from the "
+                                                                  "joint speed)")
     gravity_comp: float = Field(1.0, ge=0.0, le=1.5, description="gravity compensation of the robot's controller, fraction of the model's")
     encoder_bits: int = Field(18, ge=0, le=32, description="motor encoder resolution, bits per motor turn (0: no quantisation)")
     gear_ratio: SixFloats = Field(None, description="gear ratio per joint (default: model table, 101)")

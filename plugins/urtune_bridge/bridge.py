@@ -735,7 +735,8 @@ class Bridge:
         if req.op == "acquire":
             if not self.allow_commands:
                 self.counters["leases_refused"] += 1
-                query.reply_err(dumps({"error": "read_only", "epoch": self.epoch, "message": f"robot {self.robot!r} is served read-only (bridge started without --allow-commands)"}))
+                query.reply_err(dumps({"error": "read_only", "epoch": self.epoch, "message": f"robot {self.robot!r} is served read-only "
+                                                                                             "(bridge started without --allow-commands)"}))
                 return
             if self.duplicates:
                 self.counters["leases_refused"] += 1
@@ -744,7 +745,9 @@ class Bridge:
                 return
             if lease is not None:
                 self.counters["leases_refused"] += 1
-                query.reply_err(dumps({"error": "held", "epoch": self.epoch, "message": f"robot {self.robot!r} is commanded by {lease.client!r} (lease expires in {max(0.0, lease.deadline - now):.2f} s unless renewed)"}))
+                expires = max(0.0, lease.deadline - now)
+                message = f"robot {self.robot!r} is commanded by {lease.client!r} (lease expires in {expires:.2f} s unless renewed)"
+                query.reply_err(dumps({"error": "held", "epoch": self.epoch, "message": message}))
                 return
             timeout = min(self.lease_timeout, max(MIN_LEASE_TIMEOUT, req.timeout or self.lease_timeout))
             lease_id, secret = secrets.token_hex(8), new_key()

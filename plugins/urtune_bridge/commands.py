@@ -60,14 +60,16 @@ def bridge(ctx: CommandContext, argv: list[str]) -> int:
     """`urtune --driver NAME bridge --robot ID [...]`: serve the driver until Ctrl-C."""
     p = ArgParser(prog=ctx.prog, description="Serve a driver over zenoh as urtune/ROBOT/... (read-only unless --allow-commands).")
     p.add_argument("--robot", help="robot ID to serve as, e.g. cell1/r1")
-    p.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT} unless --connect is given)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT} "
+                                                                         "unless --connect is given)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="endpoint to connect to, e.g. a zenoh router (repeatable)")
     p.add_argument("--mode", choices=("auto", "peer", "client", "router"), default="auto",
                    help="zenoh session mode (default auto: client when it only connects out, e.g. to a router — a leaf "
                         "the router routes for, so two bridges announcing one ID see each other — else peer)")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file (TLS, access control); flags override its endpoints")
     p.add_argument("--allow-commands", action="store_true", help="accept commands from the lease holder (default: read-only)")
-    p.add_argument("--lease-timeout", type=finite_float(0.05, 600, name="lease_timeout"), default=1.0, metavar="S", help="stop the robot and free the lease after this long without a word from the holder (default 1 s)")
+    p.add_argument("--lease-timeout", type=finite_float(0.05, 600, name="lease_timeout"), default=1.0, metavar="S",
+                   help="stop the robot and free the lease after this long without a word from the holder (default 1 s)")
     p.add_argument("--realtime", action="store_true", help="run a virtual-time driver paced to the wall clock instead of lock-step")
     p.add_argument("--jobs-dir", type=Path, metavar="DIR",
                    help="where edge tunes keep their outcome and session log until collected "
@@ -177,7 +179,8 @@ def robots(ctx: CommandContext, argv: list[str]) -> int:
     """`urtune robots [--connect ENDPOINT]`: the robots alive on the network and their drivers."""
     p = ArgParser(prog=ctx.prog, description="List the robots served by urtune bridges.")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help=f"endpoint to connect to (repeatable; default {DEFAULT_ENDPOINT})")
-    p.add_argument("--mode", choices=("auto", "peer", "client"), default="auto", help="zenoh session mode (default auto: client with one endpoint, peer with several)")
+    p.add_argument("--mode", choices=("auto", "peer", "client"), default="auto", help="zenoh session mode (default auto: client with one "
+                                                                                      "endpoint, peer with several)")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file")
     p.add_argument("--robot", default="**", help="only robots matching this pattern (default: all)")
     p.add_argument("--timeout", type=finite_float(0.0, 600, lo_open=True, name="timeout"), default=1.0,

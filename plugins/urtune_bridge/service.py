@@ -159,7 +159,7 @@ class TuneService:
                 query.reply_err(dumps({"error": "no_log", "message": f"job {job.id} has no session log on this bridge"}))
                 return
             total = path.stat().st_size
-            with open(path, "rb") as fh:
+            with open(path, "rb") as fh:  # noqa: ASYNC230  (one chunk of a local log; the page cache answers)
                 fh.seek(min(req.offset, total))
                 chunk = fh.read(LOG_CHUNK)
             query.reply(b.keys["tune"], chunk, attachment=dumps({"offset": req.offset, "size": len(chunk), "total": total,

@@ -88,7 +88,8 @@ def analyze(ctx: CommandContext, argv: list[str]) -> int:
                                             "(default /forward_velocity_controller/commands)")
     ros.add_argument("--command-index", type=int, help="position of the joint in the command array (default: UR order)")
     ros.add_argument("--amplitude", type=t("amplitude"), help="reference amplitude, rad/s (default: from the data)")
-    ros.add_argument("--start", type=finite_float(0.0, 1e6, name="start"), help="sine start, s from the first command (default: from the data)")
+    ros.add_argument("--start", type=finite_float(0.0, 1e6, name="start"), help="sine start, s from the first command (default: from the "
+                                                                                "data)")
     ros.add_argument("--open-loop", action="store_true", help="the command is the sine (no test controller)")
     parser.add_argument("--allow-incomplete", action="store_true",
                         help="analyse a sine window shorter than the recorded spec (flagged in the result)")

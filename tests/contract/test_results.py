@@ -265,7 +265,8 @@ def test_the_schema_modules_load_without_numpy_or_scipy():
     got = _run("import json, sys, urtune.results, urtune.messages, urtune.errors\n"
                "s = urtune.messages.result_json_schema()\n"
                "print(json.dumps({'heavy': sorted(m for m in ('numpy', 'scipy') if m in sys.modules), "
-               "'engine': sorted(m for m in sys.modules if m in ('urtune.engine.experiment', 'urtune.method.identify', 'urtune.method.kc')), "
+               "'engine': sorted(m for m in sys.modules if m in ('urtune.engine.experiment', 'urtune.method.identify', "
+               "'urtune.method.kc')), "
                "'defs': len(s['$defs'])}))")
     assert got["heavy"] == [] and got["engine"] == [] and got["defs"] > 20
 

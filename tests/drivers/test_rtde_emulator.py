@@ -78,8 +78,10 @@ def test_not_found_and_in_use_name_the_variable(emu):
     async def main():
         a = RtdeClient(emu.host, emu.rtde_port)
         b = RtdeClient(emu.host, emu.rtde_port)
-        await a.connect(); await b.connect()
-        await a.negotiate(); await b.negotiate()
+        await a.connect()
+        await b.connect()
+        await a.negotiate()
+        await b.negotiate()
         with pytest.raises(RtdeSetupError, match="no_such_variable .NOT_FOUND."):
             await a.setup_outputs(["timestamp", "no_such_variable"], 500)
         await a.setup_inputs(["input_double_register_30", "input_int_register_30"])
@@ -98,7 +100,8 @@ def test_several_clients_pause_start_text_messages_and_125hz(emu):
     async def main():
         clients = [RtdeClient(emu.host, emu.rtde_port) for _ in range(3)]
         for c in clients:
-            await c.connect(); await c.negotiate()
+            await c.connect()
+            await c.negotiate()
         await clients[0].setup_outputs(["timestamp", "actual_q", "robot_mode", "joint_mode", "runtime_state"], 500)
         await clients[1].setup_outputs(["timestamp"], 125)
         await clients[2].setup_outputs(["timestamp", "actual_digital_input_bits", "actual_tool_accelerometer"], 250)
@@ -326,7 +329,8 @@ def test_a_client_sending_garbage_is_dropped_and_others_are_unaffected(emu):
 
     async def main():
         good = RtdeClient(emu.host, emu.rtde_port)
-        await good.connect(); await good.negotiate()
+        await good.connect()
+        await good.negotiate()
         await good.setup_outputs(["timestamp"], 500)
         await good.start()
         bad = socket.create_connection((emu.host, emu.rtde_port))
@@ -362,20 +366,23 @@ def test_every_standard_output_variable_is_served_with_its_type(version):
             chunks, cur = [], []
             for n in table:
                 if len(",".join(cur + [n])) > 2000:
-                    chunks.append(cur); cur = []
+                    chunks.append(cur)
+                    cur = []
                 cur.append(n)
             chunks.append(cur)
             seen = {}
             for names in chunks:
                 c = RtdeClient(e.host, e.rtde_port)
-                await c.connect(); await c.negotiate()
+                await c.connect()
+                await c.negotiate()
                 r = await c.setup_outputs(names, rate)
                 assert list(r.types) == [table[n] for n in names]
                 await c.start()
                 seen.update(zip(names, await c.receive()))
                 await c.aclose()
             c = RtdeClient(e.host, e.rtde_port)
-            await c.connect(); await c.negotiate()
+            await c.connect()
+            await c.negotiate()
             with pytest.raises(RtdeSetupError):
                 await c.setup_outputs(list(table), rate)  # > 2048 bytes: refused
             await c.aclose()
@@ -419,7 +426,8 @@ def test_emulator_survives_random_and_mutated_client_bytes(emu):
 
     async def still_serving():
         c = RtdeClient(emu.host, emu.rtde_port)
-        await c.connect(); await c.negotiate()
+        await c.connect()
+        await c.negotiate()
         await c.setup_outputs(["timestamp"], 500)
         await c.start()
         t = [(await c.receive())[0] for _ in range(5)]
@@ -464,7 +472,8 @@ def test_cartesian_outputs_follow_the_dh_kinematics(emu):
 
     async def main():
         c = RtdeClient(emu.host, emu.rtde_port)
-        await c.connect(); await c.negotiate()
+        await c.connect()
+        await c.negotiate()
         await c.setup_outputs(["actual_q", "actual_TCP_pose", "actual_TCP_speed", "elbow_position"], 500)
         await c.start()
         v = await c.receive()

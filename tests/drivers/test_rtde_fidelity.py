@@ -132,7 +132,8 @@ def test_speed_slider_scales_speedj_and_the_driver_refuses_or_aborts():
         async def by_hand():
             """urtune's program sent by hand (no driver checks): speedj at slider × command."""
             rt = RtdeClient(e.host, e.rtde_port)
-            await rt.connect(); await rt.negotiate()
+            await rt.connect()
+            await rt.negotiate()
             await rt.setup_outputs(["actual_qd", "speed_scaling", "target_speed_fraction"], 500)
             rin = await rt.setup_inputs([f"input_double_register_{24 + i}" for i in range(6)]
                                         + ["input_int_register_24", "input_int_register_25"])
@@ -149,7 +150,8 @@ def test_speed_slider_scales_speedj_and_the_driver_refuses_or_aborts():
                 await anyio.sleep(0.002)
             await rt.send_inputs(rin, [0.0] * 6 + [hb, S.MODE_STOP])
             await anyio.sleep(0.1)
-            await rt.aclose(); await sc.aclose()
+            await rt.aclose()
+            await sc.aclose()
             return v
 
         qd, scaling, fraction = run(by_hand)
@@ -181,20 +183,23 @@ def test_inputs_apply_without_start_and_recipe_ids_count_separately():
     with e:
         async def main():
             writer = RtdeClient(e.host, e.rtde_port)
-            await writer.connect(); await writer.negotiate()
+            await writer.connect()
+            await writer.negotiate()
             out = await writer.setup_outputs(["timestamp"], 10)
             a = await writer.setup_inputs(["input_int_register_3", "input_bit_registers0_to_31"])
             b = await writer.setup_inputs(["standard_digital_output_mask", "standard_digital_output"])
             await writer.send_inputs(a, [-7, 0b1010_0000_0000_0000_0000_0000_0000_0101])  # no START sent
             await writer.send_inputs(b, [0b0000_1100, 0b0000_0100])
             reader = RtdeClient(e.host, e.rtde_port)
-            await reader.connect(); await reader.negotiate()
+            await reader.connect()
+            await reader.negotiate()
             await reader.setup_outputs(["input_int_register_3", "input_bit_registers0_to_31", "input_bit_register_64",
                                         "actual_digital_output_bits"], 500)
             await reader.start()
             await anyio.sleep(0.05)
             v = await reader.receive(newest=True)
-            await writer.aclose(); await reader.aclose()
+            await writer.aclose()
+            await reader.aclose()
             return (out.recipe_id, a.recipe_id, b.recipe_id), v
 
         ids, (reg, bits, bit64, dout) = run(main)
@@ -223,7 +228,8 @@ def test_stock_record_configuration_records_on_the_default_controller():
     with e:
         async def main():
             c = RtdeClient(e.host, e.rtde_port)
-            await c.connect(); await c.negotiate()
+            await c.connect()
+            await c.negotiate()
             r = await c.setup_outputs(list(STOCK_RECORD), 125)
             await c.start()
             v = [await c.receive() for _ in range(5)]

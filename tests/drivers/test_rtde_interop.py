@@ -45,7 +45,7 @@ def test_ur_rtde_receive_interface_reads_the_simulator(tmp_path, version, host):
         pairs = anyio.run(move)
         period = 0.002 if version.startswith("5") else 0.008
         t0 = None
-        for t, q2, qd2, rt, rq2, rqd2 in pairs:
+        for t, q2, qd2, rt, rq2, _rqd2 in pairs:
             # same controller clock; ur_rtde's reading is at most a few cycles newer than ours
             t0 = rt - t if t0 is None else t0
             lag = rt - t - t0
@@ -93,7 +93,8 @@ def test_control_socket_injects_a_protective_stop_into_a_running_emulate(tmp_pat
         f = ctl.makefile("rw")
 
         def cmd(line: str) -> str:
-            f.write(line + "\n"); f.flush()
+            f.write(line + "\n")
+            f.flush()
             return f.readline().strip()
 
         assert cmd("bogus").startswith("error: unknown command")

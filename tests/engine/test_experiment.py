@@ -12,6 +12,7 @@ from urtune.method.steps import step_metrics
 from urtune_lti import LtiDriver
 
 from conftest import DiscretePlant, rel
+import anyio.lowlevel
 
 
 def run(func):
@@ -202,7 +203,7 @@ def test_cancellation_stops_the_arm():
 
         async def read(self):
             s = await super().read()
-            await anyio.sleep(0)
+            await anyio.lowlevel.checkpoint()
             return s
 
     async def main():

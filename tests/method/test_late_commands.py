@@ -228,7 +228,7 @@ def test_rtde_driver_reports_the_commands_the_controller_ran_behind():
                 for k in range(400):
                     await d.write(JointCommand(s.t, (0.0,) * 6))
                     if k == 200:
-                        time.sleep(0.06)  # the client pauses 60 ms: 30 of the controller's cycles
+                        time.sleep(0.06)  # noqa: ASYNC251  the client pauses 60 ms: 30 of the controller's cycles
                     s = await d.read()
                     lags.append(s.command_lag)
                 await d.stop()

@@ -35,7 +35,7 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
         p = d / f"{comp}.mcap"
         taps = TapSet([McapRecorder(p, compression=comp, flush_interval=0.1)])
         drv = TappedDriver(LoopDriver(), taps, {"command": "tune", "driver": "loop"})
-        anyio.run(lambda: sine_session(drv, SMALL, events=taps, pre=10, post=20))
+        anyio.run(lambda: sine_session(drv, SMALL, events=taps, pre=10, post=20))  # noqa: B023  (called at once)
         out[comp] = p.read_bytes()
     return out
 

@@ -76,7 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("-V", "--version", action="store_true", help="print the version and exit")
     p.add_argument("--driver", default=None, help=f"driver name (default: {_default_driver()}; see 'urtune drivers')")
-    p.add_argument("-o", "--option", action="append", default=[], metavar="KEY=VALUE", help="driver option (repeatable; 'urtune drivers NAME' lists them)")
+    p.add_argument("-o", "--option", action="append", default=[], metavar="KEY=VALUE", help="driver option (repeatable; 'urtune drivers "
+                                                                                            "NAME' lists them)")
     p.add_argument("--config", type=Path, help="TOML file: [driver.NAME] options and a [tune] spec table")
     p.add_argument("--host", help="robot address (rtde driver)")
     p.add_argument("--rtde-port", help="RTDE port (default 30004)")

@@ -46,7 +46,8 @@ def spec_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--joint", help="joint(s): UR name or the paper's number; '2,3' tunes several in turn")
     p.add_argument("--omega", type=_omega_flag, help="test frequency, rad/s, or 'auto' (default: auto, chosen from a frequency survey)")
     p.add_argument("--amplitude", type=t("amplitude"), help="reference sine amplitude, rad/s (default 0.1)")
-    p.add_argument("--periods", type=t("periods"), help="sine periods (default: as many as fit in about 3.5 s, at least 6; sine_seconds in --spec sets the time)")
+    p.add_argument("--periods", type=t("periods"), help="sine periods (default: as many as fit in about 3.5 s, at least 6; sine_seconds "
+                                                        "in --spec sets the time)")
     p.add_argument("--offset", type=t("offset"), help="velocity the joint travels at during the tests, rad/s (default 0.04; 0: at rest)")
     p.add_argument("--b", type=t("b"), help="PID setpoint weight on P, 0–1 (default: chosen by the tuner)")
     p.add_argument("--test-gain", type=t("test_gain"), help="P gain of the test controller (default 0.5)")

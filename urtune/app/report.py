@@ -427,7 +427,7 @@ def _nyquist_inset(ax, d: Mapping[str, Any], span: float) -> None:
     L, rad = pt["L"], pt["radius"]
     h = max(3 * rad, 0.02 * span)
     ins = ax.inset_axes([0.03, 0.62, 0.34, 0.34])
-    for key, (w, Lc) in d["curves"].items():
+    for key, (_w, Lc) in d["curves"].items():
         ins.plot(Lc.real, Lc.imag, color="tab:blue" if key == "truth" else "tab:green", lw=1.2,
                  ls="-" if key == "truth" else "--")
     ins.add_patch(plt.Circle((L.real, L.imag), rad, color="k", alpha=0.18, lw=0))
@@ -673,7 +673,8 @@ def write_report(result: TuneResult, directory: str | Path, *, up: str | None = 
     images = []
     for name, fn, caption in (
         ("bode.png", _plot_bode, "Bode: measured picture and tones, identified point with its error bound, truth, PID and loop"),
-        ("nyquist.png", _plot_nyquist, "Nyquist: forbidden circle, loop with frequency ticks, loop point with its uncertainty disc and tangent"),
+        ("nyquist.png", _plot_nyquist, "Nyquist: forbidden circle, loop with frequency ticks, loop point with its uncertainty disc and "
+                                       "tangent"),
         ("sine.png", _plot_sine, "Closed-loop sine test: w, y, u, e and the transient, from the sine's start"),
         ("steps.png", _plot_steps, "Validation steps: velocity and command, robot's own controller vs tuned PID"),
     ):

@@ -134,7 +134,7 @@ class Driver(abc.ABC):
     async def stop(self) -> None:
         """Command the arm to stop (zero velocity, decelerating within limits)."""
 
-    async def close(self) -> None:
+    async def close(self) -> None:  # noqa: B027  (optional: a driver with nothing to release keeps it)
         """Release the connection. Called after `stop` on every exit."""
 
     # -- optional capabilities -------------------------------------------------------

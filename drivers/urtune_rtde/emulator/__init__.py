@@ -163,7 +163,7 @@ class Emulator:
                 next_t += period
                 delay = next_t - time.perf_counter()
                 if delay > 0:
-                    time.sleep(delay)
+                    time.sleep(delay)  # noqa: ASYNC251  (the ticker's own thread, not the event loop)
                 elif delay < -self.catch_up * period:  # the emulator did not run: resynchronise (see CATCH_UP)
                     self.overruns += 1
                     self.late_max = max(self.late_max, -delay)

@@ -149,6 +149,15 @@ class LtiDriver(Driver):
         if hasattr(self, "u"):
             self.u = np.zeros_like(self.u)
 
+    async def true_response_matrix(self, joints: Any, omega: np.ndarray, *, frictionless: bool = False) -> np.ndarray:
+        """The joints are independent copies of one plant: P on the diagonal, 0 elsewhere
+        (`frictionless` changes nothing: the plant is linear)."""
+        idx = [int(j) for j in joints]
+        if not idx or len(set(idx)) != len(idx) or not all(0 <= j < self.y.size for j in idx):
+            raise ValueError(f"joints must be distinct indices 0..{self.y.size - 1}, got {list(joints)}")
+        P, _ = await self.true_response(idx[0], omega)
+        return P[:, None, None] * np.eye(len(idx))[None, :, :]
+
     async def true_response(self, joint: int, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         w = np.atleast_1d(np.asarray(omega, float))
         z = np.exp(1j * w * self.ts)

@@ -43,12 +43,20 @@ def _pair(text: str, flag: str) -> tuple[float, float]:
 
 # -- response ---------------------------------------------------------------------------
 def response(ctx: CommandContext, argv: Sequence[str]) -> int:
-    """urtune response: P and dP/dω of the linearised sampled model at the start pose."""
+    """urtune response: P and dP/dω of the linearised sampled model at the start pose (with
+    --matrix, the frequency-response matrix of several joints)."""
+    from urtune.inputs import parse_joint_list
     from urtune.spec import joint_index
 
     p = _Parser(prog=ctx.prog, description="The simulator's exact small-signal response, velocity command → "
-                "measured velocity of one joint, from the linearised sampled closed model (no experiment).")
-    p.add_argument("--joint", default="2", help="UR name or the paper's 1-based number (default 2)")
+                "measured velocity of one joint (or, with --matrix, of every listed joint to every listed joint's "
+                "command), from the linearised sampled closed model (no experiment).")
+    p.add_argument("--joint", default=None, help="UR name or the paper's 1-based number (default 2); with --matrix "
+                   "a list, e.g. 2,3 (default all six)")
+    p.add_argument("--matrix", action="store_true", help="the frequency-response matrix of the --joint list: the "
+                   "listed joints travelling (their friction out), the others held (theirs kept)")
+    p.add_argument("--frictionless", action="store_true", help="with --matrix: every joint's Coulomb friction out "
+                   "(all six moving), as the together-margins use")
     p.add_argument("--omega", type=float, default=22.0, help="frequency, rad/s (default 22)")
     p.add_argument("--sweep", action="store_true", help="also a logarithmic frequency grid")
     p.add_argument("--points", type=int, default=200, help="grid points with --sweep (default 200)")
@@ -57,10 +65,16 @@ def response(ctx: CommandContext, argv: Sequence[str]) -> int:
     p.add_argument("--pose", help="start pose: paper1 | paper2 | q1,..,q6 in degrees")
     p.add_argument("--json", metavar="PATH|-", help="write the response as JSON")
     ns = p.parse_args(list(argv))
+    if ns.frictionless and not ns.matrix:
+        raise ConfigError("--frictionless: only with --matrix (one joint's truth keeps the held joints' friction)")
     try:
-        j = joint_index(ns.joint)
+        if ns.matrix:
+            joints = [joint_index(j) for j in parse_joint_list(ns.joint)] if ns.joint is not None else list(range(6))
+        else:
+            joints = [joint_index(ns.joint if ns.joint is not None else "2")]
     except (ValueError, KeyError) as exc:
         raise ConfigError(f"--joint: {exc}") from None
+    j = joints[0]
     if not (ns.omega > 0 and math.isfinite(ns.omega)):
         raise ConfigError(f"--omega: expected a positive frequency in rad/s, got {ns.omega}")
     if not 2 <= ns.points <= 100000:
@@ -79,19 +93,32 @@ def response(ctx: CommandContext, argv: Sequence[str]) -> int:
             nyq = math.pi / info.period
             if ns.omega >= nyq:
                 raise ConfigError(f"--omega: must be below the Nyquist frequency {nyq:.4g} rad/s")
-            state = await driver.read()
-            P, dP = await driver.true_response(j, np.array([ns.omega]))
-            out: dict[str, Any] = {
-                "driver": ctx.driver_name, "model": info.model, "period": info.period,
-                "joint": j + 1, "joint_name": info.joint_names[j],
-                "pose_deg": [math.degrees(x) for x in state.q],
-                "omega": ns.omega, "P": _cx(complex(P[0])), "dP": _cx(complex(dP[0])),
-            }
+            w = None
             if ns.sweep:
                 wmax = ns.wmax if ns.wmax is not None else 0.98 * nyq
                 if not 0 < ns.wmin < wmax < nyq:
                     raise ConfigError(f"--wmin/--wmax: need 0 < wmin < wmax < Nyquist {nyq:.4g} rad/s")
                 w = np.logspace(math.log10(ns.wmin), math.log10(wmax), ns.points)
+            state = await driver.read()
+            out: dict[str, Any] = {"driver": ctx.driver_name, "model": info.model, "period": info.period}
+            if ns.matrix:
+                out.update(_matrix_json(await driver.true_response_matrix(joints, np.array([ns.omega]),
+                                                                          frictionless=ns.frictionless)))
+                out.update(joints=[i + 1 for i in joints], joint_names=[info.joint_names[i] for i in joints],
+                           pose_deg=[math.degrees(x) for x in state.q], omega=ns.omega,
+                           others=("moving: every joint's friction out" if ns.frictionless or len(joints) == 6
+                                   else "held: their friction kept"))
+                if w is not None:
+                    Pg = await driver.true_response_matrix(joints, w, frictionless=ns.frictionless)
+                    out["sweep"] = {"omega": w.tolist(), "P_re": Pg.real.tolist(), "P_im": Pg.imag.tolist()}
+                return out
+            P, dP = await driver.true_response(j, np.array([ns.omega]))
+            out.update({
+                "joint": j + 1, "joint_name": info.joint_names[j],
+                "pose_deg": [math.degrees(x) for x in state.q],
+                "omega": ns.omega, "P": _cx(complex(P[0])), "dP": _cx(complex(dP[0])),
+            })
+            if w is not None:
                 Pg, dPg = await driver.true_response(j, w)
                 out["sweep"] = {"omega": w.tolist(), "P_re": Pg.real.tolist(), "P_im": Pg.imag.tolist(),
                                 "dP_re": dPg.real.tolist(), "dP_im": dPg.imag.tolist()}
@@ -99,18 +126,45 @@ def response(ctx: CommandContext, argv: Sequence[str]) -> int:
 
     out = anyio.run(run)
     stream = sys.stderr if ns.json == "-" else ctx.stdout
-    P, dP = complex(out["P"]["re"], out["P"]["im"]), complex(out["dP"]["re"], out["dP"]["im"])
-    stream.write(
-        f"joint {out['joint']} ({out['joint_name']}) on {ctx.driver_name} ({out['model']}), Ts = {out['period']:g} s, "
-        f"pose {', '.join(f'{x:.1f}' for x in out['pose_deg'])} deg\n"
-        f"  P(e^jωTs) at ω = {ns.omega:g} rad/s: {P.real:+.6g}{P.imag:+.6g}j  "
-        f"(|P| {abs(P):.4g}, {math.degrees(math.atan2(P.imag, P.real)):.2f}°)\n"
-        f"  dP/dω: {dP.real:+.6g}{dP.imag:+.6g}j s\n"
-    )
+    if ns.matrix:
+        stream.write(format_matrix(out, ctx.driver_name))
+    else:
+        P, dP = complex(out["P"]["re"], out["P"]["im"]), complex(out["dP"]["re"], out["dP"]["im"])
+        stream.write(
+            f"joint {out['joint']} ({out['joint_name']}) on {ctx.driver_name} ({out['model']}), Ts = {out['period']:g} s, "
+            f"pose {', '.join(f'{x:.1f}' for x in out['pose_deg'])} deg\n"
+            f"  P(e^jωTs) at ω = {ns.omega:g} rad/s: {P.real:+.6g}{P.imag:+.6g}j  "
+            f"(|P| {abs(P):.4g}, {math.degrees(math.atan2(P.imag, P.real)):.2f}°)\n"
+            f"  dP/dω: {dP.real:+.6g}{dP.imag:+.6g}j s\n"
+        )
     if "sweep" in out:
         stream.write(f"  sweep: {len(out['sweep']['omega'])} points, {out['sweep']['omega'][0]:.3g}…{out['sweep']['omega'][-1]:.4g} rad/s\n")
     _dump(out, ns.json)
     return 0
+
+
+def _matrix_json(P: np.ndarray) -> dict[str, Any]:
+    """One ω's matrix (shape (1, n, n)) as rows of {re, im}, with each row's largest coupling."""
+    M = P[0]
+    n = M.shape[0]
+    ratio = [max((abs(M[i, m]) / abs(M[i, i]) for m in range(n) if m != i), default=0.0) for i in range(n)]
+    return {"P": [[_cx(complex(M[i, m])) for m in range(n)] for i in range(n)], "coupling": ratio}
+
+
+def format_matrix(out: dict[str, Any], driver_name: str) -> str:
+    """The matrix as text: |P_im| and its phase per entry (row: the measured joint, column:
+    the commanded one), and each row's largest |P_im|/|P_ii|."""
+    names = out["joint_names"]
+    rows = [[complex(z["re"], z["im"]) for z in row] for row in out["P"]]
+    width = 17
+    lines = [f"P(e^jωTs) at ω = {out['omega']:g} rad/s on {driver_name} ({out['model']}), Ts = {out['period']:g} s, "
+             f"pose {', '.join(f'{x:.1f}' for x in out['pose_deg'])} deg; others {out['others']}",
+             "  |P| ∠P(deg), row: measured velocity of, column: velocity command of",
+             " " * 12 + "".join(f"{f'{j} {n}':>{width}}" for j, n in zip(out["joints"], names)) + "   max |Pij|/|Pii|"]
+    for (j, name), row, r in zip(zip(out["joints"], names), rows, out["coupling"]):
+        cells = "".join(f"{f'{abs(z):.3g} {math.degrees(math.atan2(z.imag, z.real)):+.0f}°':>{width}}" for z in row)
+        lines.append(f"{f'{j} {name}':<12}{cells}   {r:.3g}")
+    return "\n".join(lines) + "\n"
 
 
 # -- sweep ------------------------------------------------------------------------------

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Sequence
 
 import anyio
 import numpy as np
@@ -120,21 +120,25 @@ class SimDriver(Driver):
         """Nothing to release; the model stays for inspection."""
 
     # -- truth ---------------------------------------------------------------------
-    def linear_model(self, q: np.ndarray | None = None, joint: int | None = None, *, frictionless: bool = False):
+    def linear_model(self, q: np.ndarray | None = None, joint: int | Sequence[int] | None = None, *,
+                     frictionless: bool = False):
         """The linearised sampled closed model at pose q (default: the current pose) as a
-        test of `joint` sees it (its own friction out, the held joints' in; see truth.py)."""
+        test of `joint` sees it — or of several joints travelling together: their friction
+        out, the held joints' in (see truth.py); every joint's out if `frictionless`."""
         from .truth import linear_core, linearise
 
         if self.core is None:
             raise DriverError("sim: true_response needs connect() first")
         q = self.core.q.copy() if q is None else np.asarray(q, dtype=float)
-        key = (None if frictionless else joint, tuple(q.tolist()))
+        moving = None if frictionless or joint is None else (
+            (int(joint),) if isinstance(joint, (int, np.integer)) else tuple(sorted({int(j) for j in joint})))
+        key = (moving, tuple(q.tolist()))
         cached = self._lin_cache.get(key)
         if cached is not None:
             return cached
         if len(self._lin_cache) > 16:
             self._lin_cache.clear()
-        lin = self._lin_cache[key] = linearise(linear_core(self.config, joint, frictionless=frictionless), q)
+        lin = self._lin_cache[key] = linearise(linear_core(self.config, moving, frictionless=moving is None), q)
         return lin
 
     def true_response_sync(self, joint: int, omega) -> tuple[np.ndarray, np.ndarray]:
@@ -147,3 +151,17 @@ class SimDriver(Driver):
     async def true_response(self, joint: int, omega) -> tuple[np.ndarray, np.ndarray]:
         """Exact small-signal response of the sampled closed model (see `truth.py`)."""
         return self.true_response_sync(joint, omega)
+
+    def true_response_matrix_sync(self, joints: Sequence[int], omega, *, frictionless: bool = False) -> np.ndarray:
+        """P(e^{jωTs}) from the velocity commands of `joints` (0-based) to their measured
+        velocities at the current pose, shape (len(omega), n, n) ([k, i, m]: command of
+        joints[m] → velocity of joints[i]): the tuned joints travelling (their friction out),
+        the others held (theirs kept), or every joint's friction out if `frictionless`."""
+        idx = [int(j) for j in joints]
+        if not idx or len(set(idx)) != len(idx) or not all(0 <= j < 6 for j in idx):
+            raise ValueError(f"joints must be distinct indices 0..5, got {list(joints)}")
+        return self.linear_model(joint=idx, frictionless=frictionless).response_matrix(omega, idx)
+
+    async def true_response_matrix(self, joints: Sequence[int], omega, *, frictionless: bool = False) -> np.ndarray:
+        """The small-signal frequency-response matrix of the tuned joints (see the sync form)."""
+        return self.true_response_matrix_sync(joints, omega, frictionless=frictionless)

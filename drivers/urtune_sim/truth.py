@@ -14,18 +14,24 @@ left out; the held joints stay within ±v_c of rest, where their friction's slop
 is real static-friction stiffness that couples into the tested joint, and is kept.
 (`frictionless=True` gives the older truth with every joint's friction left out.) Encoder
 quantisation and noise are measurement effects, not dynamics, and are left out.
+
+For several joints tuned together (`frequency_response_matrix`): the matrix P(e^{jωTs})
+from the commands of the tuned joints to their measured velocities, either as the joint
+survey sees it (the tuned joints travel, their friction out; the others held, theirs kept)
+or with every joint's friction out (`frictionless=True`: all six moving).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
 from .config import SimConfig
 from .core import SimCore
 
-__all__ = ["LinearModel", "linearise", "frequency_response"]
+__all__ = ["LinearModel", "linear_core", "linearise", "frequency_response", "frequency_response_matrix"]
 
 
 @dataclass(frozen=True)
@@ -43,15 +49,22 @@ class LinearModel:
         the measured velocity of `joint`, for each ω in `omega` (rad/s)."""
         return frequency_response(self, joint, omega, input_joint=input_joint)
 
+    def response_matrix(self, omega, joints: Sequence[int] | None = None) -> np.ndarray:
+        """P(e^{jωTs}) from the commands of `joints` (default all six) to their measured
+        velocities: shape (len(omega), n, n), entry [k, i, m] from joint m's command to joint i."""
+        return frequency_response_matrix(self, omega, joints)
 
-def linear_core(config: SimConfig, joint: int | None = None, *, frictionless: bool = False) -> SimCore:
+
+def linear_core(config: SimConfig, joint: int | Sequence[int] | None = None, *,
+                frictionless: bool = False) -> SimCore:
     """A noise-free, quantisation-free copy of the simulator's step, with the Coulomb
-    friction of `joint` (the travelling one) removed — of every joint if `frictionless`
-    or no joint is given."""
+    friction of `joint` (the travelling one, or each of several) removed — of every joint
+    if `frictionless` or no joint is given."""
     if frictionless or joint is None:
         return SimCore(config.model_copy(update={"noise_std": 0.0, "encoder_bits": 0, "coulomb": 0.0}))
     core = SimCore(config.model_copy(update={"noise_std": 0.0, "encoder_bits": 0}))
-    core.remove_friction(joint)
+    for j in ([joint] if isinstance(joint, (int, np.integer)) else joint):
+        core.remove_friction(int(j))
     return core
 
 
@@ -103,3 +116,17 @@ def frequency_response(lin: LinearModel, joint: int, omega, *, input_joint: int 
         P[k] = c @ x
         dP[k] = -(c @ x2) * (1j * lin.ts * z)
     return P, dP
+
+
+def frequency_response_matrix(lin: LinearModel, omega, joints: Sequence[int] | None = None) -> np.ndarray:
+    """P(e^{jωTs}) = C_J (zI − A)⁻¹ B_J for the joints J (default all six), for each ω:
+    shape (len(omega), n, n), [k, i, m] from the command of J[m] to the velocity of J[i]."""
+    idx = list(range(lin.B.shape[1])) if joints is None else [int(j) for j in joints]
+    w = np.atleast_1d(np.asarray(omega, dtype=float))
+    b = lin.B[:, idx].astype(complex)
+    c = lin.C[idx]
+    eye = np.eye(lin.A.shape[0])
+    P = np.empty((w.size, len(idx), len(idx)), dtype=complex)
+    for k, wk in enumerate(w):
+        P[k] = c @ np.linalg.solve(np.exp(1j * wk * lin.ts) * eye - lin.A, b)
+    return P

@@ -118,6 +118,15 @@ class Driver(abc.ABC):
         the measured velocity of `joint` at the current pose (drivers with "truth")."""
         raise NotImplementedError(f"driver {self.name!r} does not know its true response")
 
+    async def true_response_matrix(self, joints: typing.Sequence[int], omega: np.ndarray, *,
+                                   frictionless: bool = False) -> np.ndarray:
+        """Exact small-signal frequency-response matrix P(e^{jωTs}) of several joints, shape
+        (len(omega), n, n), [k, i, m] from the velocity command of joints[m] to the measured
+        velocity of joints[i]: with those joints travelling and the others held (the joint
+        survey's conditions), or with every joint's friction out if `frictionless` (drivers
+        with "truth" that know their coupling)."""
+        raise NotImplementedError(f"driver {self.name!r} does not know its true response matrix")
+
     def suggested_spec(self) -> dict[str, Any] | None:
         """TuneSpec fields this driver recommends (the replay driver: the recorded spec)."""
         return None

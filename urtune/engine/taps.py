@@ -10,7 +10,7 @@ the engine stops the arm and aborts, saying what the log kept.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import anyio
 import numpy as np
@@ -168,6 +168,10 @@ class TappedDriver(Driver):
         P, dP = await self.inner.true_response(joint, omega)
         self.taps.truth(joint, omega, P, dP)
         return P, dP
+
+    async def true_response_matrix(self, joints: Sequence[int], omega: np.ndarray, *,
+                                   frictionless: bool = False) -> np.ndarray:
+        return await self.inner.true_response_matrix(joints, omega, frictionless=frictionless)
 
     def suggested_spec(self) -> dict[str, Any] | None:
         return self.inner.suggested_spec()

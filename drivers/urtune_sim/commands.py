@@ -14,15 +14,11 @@ import numpy as np
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, UrtuneError
 from urtune.inputs import ArgParser
+from urtune.messages import complex_json, complex_value
 
 __all__ = ["response", "sweep", "sweep_poses", "plot_sweep"]
 
 
-_Parser = ArgParser  # exit 2 with one line; empty values refused
-
-
-def _cx(z: complex) -> dict[str, float]:
-    return {"re": float(z.real), "im": float(z.imag)}
 
 
 def _dump(data: Any, target: str | None) -> None:
@@ -48,7 +44,7 @@ def response(ctx: CommandContext, argv: Sequence[str]) -> int:
     from urtune.inputs import parse_joint_list
     from urtune.spec import joint_index
 
-    p = _Parser(prog=ctx.prog, description="The simulator's exact small-signal response, velocity command → "
+    p = ArgParser(prog=ctx.prog, description="The simulator's exact small-signal response, velocity command → "
                 "measured velocity of one joint (or, with --matrix, of every listed joint to every listed joint's "
                 "command), from the linearised sampled closed model (no experiment).")
     p.add_argument("--joint", default=None, help="UR name or the paper's 1-based number (default 2); with --matrix "
@@ -116,7 +112,7 @@ def response(ctx: CommandContext, argv: Sequence[str]) -> int:
             out.update({
                 "joint": j + 1, "joint_name": info.joint_names[j],
                 "pose_deg": [math.degrees(x) for x in state.q],
-                "omega": ns.omega, "P": _cx(complex(P[0])), "dP": _cx(complex(dP[0])),
+                "omega": ns.omega, "P": complex_json(P[0]), "dP": complex_json(dP[0]),
             })
             if w is not None:
                 Pg, dPg = await driver.true_response(j, w)
@@ -129,7 +125,7 @@ def response(ctx: CommandContext, argv: Sequence[str]) -> int:
     if ns.matrix:
         stream.write(format_matrix(out, ctx.driver_name))
     else:
-        P, dP = complex(out["P"]["re"], out["P"]["im"]), complex(out["dP"]["re"], out["dP"]["im"])
+        P, dP = complex_value(out["P"]), complex_value(out["dP"])
         stream.write(
             f"joint {out['joint']} ({out['joint_name']}) on {ctx.driver_name} ({out['model']}), Ts = {out['period']:g} s, "
             f"pose {', '.join(f'{x:.1f}' for x in out['pose_deg'])} deg\n"
@@ -148,14 +144,14 @@ def _matrix_json(P: np.ndarray) -> dict[str, Any]:
     M = P[0]
     n = M.shape[0]
     ratio = [max((abs(M[i, m]) / abs(M[i, i]) for m in range(n) if m != i), default=0.0) for i in range(n)]
-    return {"P": [[_cx(complex(M[i, m])) for m in range(n)] for i in range(n)], "coupling": ratio}
+    return {"P": [[complex_json(M[i, m]) for m in range(n)] for i in range(n)], "coupling": ratio}
 
 
 def format_matrix(out: dict[str, Any], driver_name: str) -> str:
     """The matrix as text: |P_im| and its phase per entry (row: the measured joint, column:
     the commanded one), and each row's largest |P_im|/|P_ii|."""
     names = out["joint_names"]
-    rows = [[complex(z["re"], z["im"]) for z in row] for row in out["P"]]
+    rows = [[complex_value(z) for z in row] for row in out["P"]]
     width = 17
     lines = [f"P(e^jωTs) at ω = {out['omega']:g} rad/s on {driver_name} ({out['model']}), Ts = {out['period']:g} s, "
              f"pose {', '.join(f'{x:.1f}' for x in out['pose_deg'])} deg; others {out['others']}",
@@ -263,7 +259,7 @@ def sweep(ctx: CommandContext, argv: Sequence[str]) -> int:
 
     from .config import parse_pose
 
-    p = _Parser(prog=ctx.prog, description="Tune one joint at every pose of an N×N (q2, q3) grid and report "
+    p = ArgParser(prog=ctx.prog, description="Tune one joint at every pose of an N×N (q2, q3) grid and report "
                 "how Kp, Ti, Td and the true margins vary (simulator only).")
     spec_arguments(p)
     p.add_argument("--grid", type=int, default=3, help="N: grid points per axis (default 3)")

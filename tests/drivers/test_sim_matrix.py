@@ -130,7 +130,7 @@ def test_bad_joint_lists_are_refused():
             await drv.true_response_matrix(joints, [22.0])
     for joints in ([], [1, 1], [6], [-1]):
         with pytest.raises(ValueError, match="distinct indices"):
-            run(lambda: go(joints))
+            run(lambda joints=joints: go(joints))
 
 
 def test_lti_matrix_is_diagonal():

@@ -37,14 +37,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
 from urtune.errors import IdentificationError
 from urtune.method.disturbance import fitted_columns, laguerre_columns
-from urtune.method.rational import RationalFit, ResponseData, choose_order
-from urtune.method.survey import MAX_TONE_NOISE, FrequencyPicture
+from urtune.calibration import MAX_TONE_NOISE
+from urtune.method.rational import ResponseData, choose_order
+from urtune.method.survey import FrequencyPicture
 
 __all__ = ["JointMultisine", "MatrixPicture", "plan_joint_multisine", "fit_joint_multisine", "GROUPS",
            "SINGLE_BASE", "LEAD_IN", "MIN_FIT"]
@@ -106,7 +107,7 @@ class JointMultisine:
         return np.array([float(np.max(np.abs(np.sin(np.outer(t, w) + p) @ a)))
                          for w, a, p in zip(self.omega, self.amplitude, self.phase)])
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"omega": [w.tolist() for w in self.omega], "amplitude": [a.tolist() for a in self.amplitude],
                 "phase": [p.tolist() for p in self.phase], "base_period": self.base_period,
                 "periods": self.periods, "lead_in": self.lead_in}
@@ -127,7 +128,8 @@ MAX_SHAPING = 12.0
 def _prior_closed_loop(omega: np.ndarray, controller_gain: float) -> np.ndarray:
     """|T0| of the test loop with the prior plant (magnitudes only)."""
     p0 = (1 + (omega / PRIOR_BANDWIDTH) ** 2) ** -1.5
-    return controller_gain * p0 / (1 + controller_gain * p0)
+    out: np.ndarray = controller_gain * p0 / (1 + controller_gain * p0)
+    return out
 
 
 def plan_joint_multisine(n: int, period: float, motion: float | Sequence[float] = MOTION, *, controller_gain: float = 0.5,
@@ -194,7 +196,7 @@ class MatrixPicture:
     se_S_tones: tuple[np.ndarray, ...] = ()
     model_order: int = 0
     chi2_dof: float = float("nan")
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -227,9 +229,10 @@ class MatrixPicture:
         off = mag.copy()
         idx = np.arange(self.n)
         off[:, idx, idx] = 0.0
-        return off.max(axis=2) / diag
+        out: np.ndarray = off.max(axis=2) / diag
+        return out
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"joints": [j + 1 for j in self.joints], "omega": self.omega.tolist(),
                 "P_re": self.P.real.tolist(), "P_im": self.P.imag.tolist(), "se_P": self.se_P.tolist(),
                 "dc_gain": self.dc_gain.tolist(), "model_order": self.model_order,
@@ -276,8 +279,7 @@ def _tone_fit(t: np.ndarray, e: np.ndarray, ms: JointMultisine, disturbance: np.
         dia = np.sum(Rinv[: 2 * nt] ** 2, axis=1)  # diag((XᵀX)⁻¹) of the sine and cosine columns
         return coef, dia[:, None] * sigma2[None, :]
 
-    late = disturbance is not None
-    if not late:  # one design for every joint's error
+    if disturbance is None:  # one design for every joint's error
         coef, var = solve(X0, e[keep])
         Z[:] = coef[:nt] + 1j * coef[nt:2 * nt]
         SE[:] = np.sqrt(var[:nt] + var[nt:2 * nt])
@@ -320,7 +322,7 @@ def fit_joint_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: Seque
     if disturbance is not None:
         disturbance = np.asarray(disturbance, dtype=float)
         if disturbance.shape != (t.size, n) or not np.all(np.isfinite(disturbance)):
-            raise IdentificationError(f"joint survey: disturbance: expected one finite value per sample and joint")
+            raise IdentificationError("joint survey: disturbance: expected one finite value per sample and joint")
         if not np.any(disturbance):
             disturbance = None
     C = float(controller_gain)

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, Mapping
 
 import numpy as np
 
+from urtune.calibration import MAX_TONE_NOISE, ROLL_OFF, SURVEY_BASE_PERIOD, SURVEY_PERIODS
 from urtune.method.disturbance import fitted_columns
 from urtune.errors import IdentificationError
 
@@ -39,7 +41,7 @@ class Multisine:
     def duration(self) -> float:
         return self.base_period * (self.periods + 1)
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"omega": self.omega.tolist(), "amplitude": self.amplitude.tolist(), "phase": self.phase.tolist(),
                 "base_period": self.base_period, "periods": self.periods}
 
@@ -48,7 +50,7 @@ class Multisine:
 HARMONICS = (1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16)
 
 
-def plan_multisine(period: float, peak: float, *, base_period: float = 0.5, periods: int = 3,
+def plan_multisine(period: float, peak: float, *, base_period: float = SURVEY_BASE_PERIOD, periods: int = SURVEY_PERIODS,
                    max_fraction_of_nyquist: float = 0.5) -> Multisine:
     """Tones up to `max_fraction_of_nyquist`·π/Ts, amplitudes ∝ √harmonic, scaled so that
     the reference's peak is `peak` (rad/s)."""
@@ -69,10 +71,6 @@ def plan_multisine(period: float, peak: float, *, base_period: float = 0.5, peri
     return Multisine(omega, amp, phase, base_period, periods)
 
 
-#: Beyond the survey's band |P| falls at least as ω^−ROLL_OFF.
-ROLL_OFF = 2.0
-#: A tone whose P has a standard error above this fraction of |P| is left out of the picture.
-MAX_TONE_NOISE = 0.15
 
 
 @dataclass(frozen=True)
@@ -94,6 +92,25 @@ class FrequencyPicture:
         # the phase is odd in ω, the log-magnitude even: clamp their slopes at ω = 0 to match
         object.__setattr__(self, "_mag", CubicSpline(w, mag, bc_type=((1, 0.0), "not-a-knot")))
         object.__setattr__(self, "_ph", CubicSpline(w, ph, bc_type=("not-a-knot", "not-a-knot")))
+
+    @classmethod
+    def from_record(cls, pic: Any) -> "FrequencyPicture | None":
+        """The picture a result records (`survey.picture`: omega, P_re, P_im, se_P, dc_gain,
+        every field required by `urtune.results.Picture`), or None when it is absent or
+        unusable (fewer than 2 tones, lengths that differ, a P not finite or zero)."""
+        if hasattr(pic, "model_dump"):
+            pic = pic.model_dump()
+        if not isinstance(pic, Mapping):
+            return None
+        try:
+            w = np.asarray(pic["omega"], dtype=float)
+            P = np.asarray(pic["P_re"], dtype=float) + 1j * np.asarray(pic["P_im"], dtype=float)
+            se = np.asarray(pic["se_P"], dtype=float)
+            if w.size < 2 or not (w.size == P.size == se.size) or not np.all(np.isfinite(P)) or np.any(P == 0):
+                return None
+            return cls(w, P, se, float(pic["dc_gain"]))
+        except (KeyError, TypeError, ValueError):
+            return None
 
     @property
     def band(self) -> tuple[float, float]:
@@ -137,7 +154,7 @@ class FrequencyPicture:
             loo = 0.5 * abs(complex(d1) - complex(d0))
         return float(math.hypot(noise, loo))
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"omega": self.omega.tolist(), "P_re": self.P.real.tolist(), "P_im": self.P.imag.tolist(),
                 "se_P": self.se_P.tolist(), "dc_gain": self.dc_gain}
 

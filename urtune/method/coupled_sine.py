@@ -137,7 +137,7 @@ def other_sines_removed(t: np.ndarray, e: np.ndarray, omegas: np.ndarray | Seque
     base = (2 if drift else 1) + per  # the constant (and drift), then joint i's own columns
     clean = np.array(e, dtype=float)
     phasors = []
-    for j, k in enumerate(others):
+    for j in range(len(others)):
         b = base + j * per
         clean -= X[:, b:b + per] @ coef[b:b + per]
         phasors.append(complex(coef[b], coef[b + 1]))  # at the start (τ = 0): c·sin + d·cos → c + jd

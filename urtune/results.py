@@ -20,6 +20,7 @@ __all__ = [
     "SetpointWeight", "PredictedSteps", "Uncertainty", "PidResult", "Check", "Verdict", "Multisine",
     "Picture", "Survey", "Candidate", "OmegaChoice", "Validation", "Truth", "Trace", "SineTrace",
     "Records", "Event", "PhaseTiming", "Timing", "slim_result", "SlimLevel", "SUMMARY_POINTS",
+    "ArmSection", "ArmMatrixRecord", "RobotTime", "PhaseTime", "ArmSines",
 ]
 
 SlimLevel = Literal["none", "summary", "full"]
@@ -484,10 +485,71 @@ class Timing(Section):
     driver: dict[str, Any] | None = _opt("the driver's own counters (open-ended)")
 
 
+class ArmMatrixRecord(Section):
+    """The joint survey's frequency-response matrix of the tuned joints (urtune.method.joint_survey)."""
+
+    joints: list[int] = Field(description="the tuned joints, paper's 1-based numbers, in matrix order")
+    omega: list[float] = Field(description="frequency grid (every tone of every joint), rad/s")
+    P_re: list[list[list[float]]] = Field(description="Re P[f][i][m]: velocity command of joint m → measured velocity of joint i")
+    P_im: list[list[list[float]]] = Field(description="Im P[f][i][m]")
+    se_P: list[list[list[float]]] = Field(description="standard error (rms |error|) of each entry")
+    dc_gain: list[float] = Field(description="static gain of each diagonal entry (the travel's y/u)")
+    model_order: int = Field(description="poles of the common-pole rational model that joined the interleaved tones")
+    chi2_dof: float | None = Field(description="that model's weighted residual per degree of freedom (1: the noise)")
+    measured: dict[str, Any] = Field(description="per joint m: its tones and the measured column m of the loops' "
+                                     "sensitivity S there (S_re, S_im, se_S)")
+    pictures: list[list[Picture | None]] = Field(description="each entry's picture (null: lost in the noise)")
+
+
+class PhaseTime(Section):
+    """One run of a phase (a phase run twice is listed twice)."""
+
+    phase: str = Field(description="phase name (a repeat numbered: return_2)")
+    seconds: float = Field(description="driver time it ran, s")
+
+
+class RobotTime(Section):
+    """Every cycle the driver ran, counted once."""
+
+    total: float = Field(description="driver time of the whole run, s")
+    cycles: int = Field(description="controller cycles")
+    phases: list[PhaseTime] = Field(description="each phase run, in order")
+
+
+class ArmSines(Section):
+    """The parallel sine tests: every joint a pair of sines at ω̄ ± δ, all at once (urtune.method.coupled_sine)."""
+
+    omega: list[float] = Field(description="each joint's ω̄, rad/s")
+    delta: list[float] = Field(description="each joint's half gap δ of its pair, rad/s")
+    amplitude: list[float] = Field(description="each tone's amplitude, rad/s")
+    seconds: float = Field(description="how long they ran, s")
+    settle: float = Field(description="what was left out of the fit at the start, s")
+    fade: float = Field(description="the references' fade-in, s")
+    coupling: list[dict[str, Any]] = Field(description="per joint how the coupling was taken out (urtune.method.coupled_sine)")
+
+
+class ArmSection(Section):
+    """The arm tuned as one system (several joints at one pose): shared by every joint's result."""
+
+    OPTIONAL = frozenset({"truth"})
+
+    joints: list[int] = Field(description="the tuned joints, paper's 1-based numbers")
+    matrix: ArmMatrixRecord = Field(description="the joint survey's matrix")
+    multisine: dict[str, Any] = Field(description="the zippered multisines played (per joint: tones, amplitudes, phases)")
+    sines: ArmSines = Field(description="the parallel sine tests")
+    robot_time: RobotTime = Field(description="the run's true robot time")
+    baselines: list[float] = Field(description="each tuned joint's velocity at rest, rad/s")
+    noise_std: list[float] = Field(description="each tuned joint's velocity noise at rest, rad/s")
+    records: dict[str, Any] = Field(description="per phase the arm's per-cycle record (t, and per cycle a row per joint)")
+    notes: list[str] = Field(description="remarks on the arm's run")
+    truth: dict[str, Any] | None = _opt("the simulator's true matrix on the grid (joints travelling, others held; "
+                                        "and with every joint's friction out) and the measured one's errors")
+
+
 class TuneResult(Section):
     """Everything a tune produced, JSON-serialisable (complex numbers as {"re","im"})."""
 
-    OPTIONAL = frozenset({"timing", "robot"})
+    OPTIONAL = frozenset({"timing", "robot", "arm"})
 
     urtune_version: str = Field(description="the urtune version that ran the tune")
     spec: SpecRecord = Field(description="the TuneSpec as run")
@@ -510,6 +572,7 @@ class TuneResult(Section):
     notes: list[str] = Field(default_factory=list, description="remarks on the run (limits hit, lowered amplitude)")
     timing: Timing | None = _opt("late and missed cycles (real-time drivers only)")
     robot: str | None = _opt("the robot's name, when the CLI tuned several robots (a zenoh fleet)")
+    arm: ArmSection | None = _opt("several joints tuned together at one pose: the matrix, the sines, the robot time")
 
     def to_json(self, **kw: Any) -> str:
         """The result as a JSON string (keywords as `model_dump_json`)."""
@@ -554,12 +617,17 @@ def slim_result(result: dict[str, Any], level: SlimLevel) -> dict[str, Any]:
     if level == "full":
         return out
     truth = out.get("truth")
+    arm = out.get("arm")
     if level == "none":
         out["records"] = {}
         if isinstance(truth, dict):
             out["truth"] = {k: v for k, v in truth.items() if k not in _TRUTH_CURVE}
+        if isinstance(arm, dict):
+            out["arm"] = {**arm, "records": {}}
         return out
     out["records"] = _slim_records(out.get("records") or {}, SUMMARY_POINTS)
+    if isinstance(arm, dict):
+        out["arm"] = {**arm, "records": _slim_records(arm.get("records") or {}, SUMMARY_POINTS)}
     if isinstance(truth, dict) and isinstance(truth.get("omega"), list):
         out["truth"] = {**truth, **_decimate({k: truth[k] for k in _TRUTH_CURVE if k in truth}, SUMMARY_POINTS)}
     return out

@@ -12,14 +12,14 @@ from typing import Any, Callable, Sequence, TypeVar
 import anyio
 import numpy as np
 
-from urtune.engine.arm_session import ArmSession, ArmTrace
+from urtune.engine.arm_loop import ArmLoop, ArmTrace
 
 __all__ = ["measure_baselines", "travel_all", "compute_while", "post_roll_all", "return_all"]
 
 T = TypeVar("T")
 
 
-async def measure_baselines(sess: ArmSession) -> tuple[np.ndarray, np.ndarray]:
+async def measure_baselines(sess: ArmLoop) -> tuple[np.ndarray, np.ndarray]:
     """The pre-roll at rest: every tuned joint's baseline velocity and noise."""
     trace = sess.enter_arm("pre_roll", "at rest: measuring every tuned joint's baseline and noise")
     assert sess.state is not None
@@ -40,7 +40,7 @@ def _ramp(v_from: np.ndarray, v_to: np.ndarray, k: int, n: int) -> np.ndarray:
     return out
 
 
-async def travel_all(sess: ArmSession, v_from: Sequence[float], v_to: Sequence[float], settle: float, name: str,
+async def travel_all(sess: ArmLoop, v_from: Sequence[float], v_to: Sequence[float], settle: float, name: str,
                      ramp: float, *, until: Callable[[], bool] | None = None) -> ArmTrace:
     """Ramp every tuned joint's command from v_from to v_to (raised cosine over `ramp` s),
     then hold v_to for `settle` s (and, with `until`, on until it says so): the robot's own
@@ -62,7 +62,7 @@ async def travel_all(sess: ArmSession, v_from: Sequence[float], v_to: Sequence[f
     return trace
 
 
-async def compute_while(sess: ArmSession, compute: Callable[[], T], move: Callable[[Callable[[], bool]], Any]) -> T:
+async def compute_while(sess: ArmLoop, compute: Callable[[], T], move: Callable[[Callable[[], bool]], Any]) -> T:
     """Run `compute` while `move(done)` keeps the arm cycling: inline first on virtual-time
     drivers (deterministic: the motion's length never depends on the host), off the loop on
     real-time ones (in a forked child, `experiment._offload`), the motion extended until the
@@ -96,7 +96,7 @@ async def compute_while(sess: ArmSession, compute: Callable[[], T], move: Callab
     return value
 
 
-async def post_roll_all(sess: ArmSession) -> None:
+async def post_roll_all(sess: ArmLoop) -> None:
     """Every test loop holding a zero reference at rest."""
     trace = sess.enter_arm("post_roll", "test controllers holding zero reference")
     gains = np.array([s.test_gain for s in sess.specs])
@@ -107,14 +107,17 @@ async def post_roll_all(sess: ArmSession) -> None:
         await sess.cycle_all(-gains * y, zeros, trace, y)
 
 
-#: The return to the start pose: proportional gain (1/s), tolerance (rad), longest (s).
-RETURN_GAIN, RETURN_TOL, RETURN_LONGEST = 2.0, 2e-4, 8.0
+#: The return to the start pose: proportional gain (1/s), tolerance (rad), longest (s), and
+#: the fastest command (rad/s): every joint returns at once, and a coupled joint moves with
+#: the others too (on the sim's wrist 1, up to 3× what it is commanded).
+RETURN_GAIN, RETURN_TOL, RETURN_LONGEST, RETURN_SPEED = 3.0, 2e-4, 8.0, 0.1
 
 
-async def return_all(sess: ArmSession, name: str = "return") -> None:
-    """Back to the start pose, every tuned joint at once (at most half its speed limit)."""
+async def return_all(sess: ArmLoop, name: str = "return") -> None:
+    """Back to the start pose, every tuned joint at once (at most RETURN_SPEED, and half its
+    speed limit)."""
     trace = sess.enter_arm(name, "returning to the start pose")
-    vmax = np.array([0.5 * lim["velocity"] for lim in sess.arm_limits])
+    vmax = np.array([min(RETURN_SPEED, 0.5 * lim["velocity"]) for lim in sess.arm_limits])
     zeros = np.zeros(sess.n_tuned)
     q0 = np.array([sess.q0[j] for j in sess.joints])
     for _ in range(int(round(RETURN_LONGEST / sess.ts))):

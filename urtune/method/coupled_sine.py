@@ -1,27 +1,29 @@
 """Sine tests of several joints at once, each at its own frequency, with every test loop
-closed: each joint's P and dP/dω at its ω̄ as the single-joint test gives them, the
-coupling taken out with the measured matrix.
+closed: each joint's P and dP/dω at its ω̄, the coupling taken out with the measured matrix.
 
-All sines start together (w_m = A_m·sin(Ω_m·n) from n = 0, Ω_m distinct). Joint i's error
-is e_i = Σ_m S_im * w_m with S = (I + C·P)⁻¹ the closed loops' sensitivity matrix. So:
+Each joint i tracks a pair of sines at ω̄_i ± δ_i (`PairedSines`), every tone of every joint
+distinct; all start together (faded in) and the record is fitted once its transients have
+died (`settle`). Joint i's error is e_i = Σ_m S_im * w_m with S = (I + C·P)⁻¹ the closed
+loops' sensitivity matrix, so at each of its own two tones only its own reference excites:
 
-* at Ω_i only w_i excites: the fit of e_i at Ω_i gives S_ii (the sensitivity with every
-  other test loop closed), and the other joints' sines are fitted beside it as tones of
-  their own (steady states at Ω_m, drift included);
-* the transient sum at Ω_i (the slope, `urtune.method.identify`) also holds the other
-  sines' transients; their part is known in closed form from S_im at Ω_m (just fitted) and
-  at Ω_i (the joint survey's matrix): Σ_{n≥0} tr[n]·b⁻ⁿ = (A_m/2j)·[(S(b) − S(a))/(1 − a/b) −
-  (S(b) − S(ā))/(1 − ā/b)], a = e^{jΩ_m}, b = e^{jΩ_i}; it is subtracted, its uncertainty
-  added to the slope's;
-* the single-loop formulas then give the effective plant with the other test loops closed,
-  P_eff = (1 − S_ii)/(C_i·S_ii) = P_ii − q_i, q_i = P_io·(I + C_o·P_oo)⁻¹·C_o·P_oi (o: the other
-  joints), and P_ii = P_eff + q_i with q_i and dq_i/dω from the matrix (a second-order
-  correction: the coupling out and back).
+* one least-squares fit of e_i with a sine and a cosine at every tone of every joint (a
+  constant, and a drift of its own two tones as the joint travels through its start pose)
+  gives S_ii(ω̄_i ± δ_i) — the sensitivity with every other test loop closed — without the
+  others' sines, which are tones of their own in the fit;
+* P_eff = (1 − S_ii)/(C_i·S_ii) is the joint's plant with the other test loops closed,
+  P_ii − q_i, q_i = P_io·(I + C_o·P_oo)⁻¹·C_o·P_oi (o: the other joints); q_i, a second-order
+  term (the coupling out and back), comes from the joint survey's matrix, so
+  P_ii(ω̄_i ± δ_i) = P_eff + q_i;
+* P(ω̄) and dP/dω are the pair's mean and central difference, each corrected for the
+  curvature the picture of P_ii shows between the tones (δ²/2·P'' and δ²/6·P''').
+
+The slope is a difference of two steady states, not the paper's transient sum: with every
+joint's sine running at once the transient holds all their transients (first-order coupled),
+which the steady states do not.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -29,86 +31,117 @@ from typing import Any, Sequence
 import numpy as np
 
 from urtune.errors import IdentificationError
-from urtune.method.identify import FrequencyPoint, identify_closed_loop
+from urtune.method.identify import FrequencyPoint
 from urtune.method.joint_survey import MatrixPicture
 
-__all__ = ["CouplingTerms", "identify_coupled_sine", "coupling_terms", "other_sines_removed", "MIN_SEPARATION"]
+__all__ = ["PairedSines", "CouplingTerms", "plan_pairs", "identify_paired_sines", "coupling_terms",
+           "MIN_SEPARATION", "PAIR_HALF_GAP", "SETTLE", "FADE", "GRID", "assign_omegas", "half_gap"]
 
-#: Sines of different joints this far apart at least, rad/s (a fit window of 2.5 s resolves 2.5 rad/s).
-MIN_SEPARATION = 4.0
-#: Draws of the matrix within its standard errors for the corrections' uncertainty.
+#: Every tone on a grid of this step (rad/s), each pair at ω̄ ± one step, no two tones of the
+#: set on one point: over the ≈ 2.7 s window two tones a step apart correlate by
+#: sinc(Δω·T/2) < 0.25, and the drift of a joint's own tones (±1/T wide) stays off its neighbours'.
+GRID = 2.5
+MIN_SEPARATION = GRID
+PAIR_HALF_GAP = GRID
+#: The fit starts this long after the sines (s): the test loops' transients have died.
+SETTLE = 0.8
+#: The references fade in over this long (s).
+FADE = 0.3
+#: Draws of the matrix within its standard errors for the correction's uncertainty.
 DRAWS = 24
 
 
 @dataclass(frozen=True)
-class CouplingTerms:
-    """How the coupling entered joint i's sine test: the second-order term q_i(ω̄) (and its
-    slope) added to the effective plant, the other sines' transients taken out of the
-    transient sum (in dS/dω), each with its standard error."""
+class PairedSines:
+    """Per joint: ω̄ (rad/s), the half gap δ of its pair, the amplitude of each tone (rad/s);
+    w_i(t) = fade(t)·A_i·(sin((ω̄_i − δ_i)t) + sin((ω̄_i + δ_i)t))."""
 
-    q: complex
-    dq: complex
-    se_q: float
-    se_dq: float
-    dS_others: complex
-    se_dS_others: float
-    S_others: tuple[complex, ...]  # S_im at Ω_m as the fit of e_i measured it (m ≠ i)
-    P_effective: complex
-    dP_effective: complex
+    omega: np.ndarray
+    delta: np.ndarray
+    amplitude: np.ndarray
+    seconds: float
+    settle: float = SETTLE
+    fade: float = FADE
+
+    @property
+    def tones(self) -> np.ndarray:
+        """(n, 2): each joint's two tones."""
+        out: np.ndarray = np.column_stack([self.omega - self.delta, self.omega + self.delta])
+        return out
+
+    def samples(self, period: float) -> np.ndarray:
+        """(N, n) every joint's reference at every cycle of the sine phase."""
+        t = np.arange(int(round(self.seconds / period))) * period
+        f = np.where(t < self.fade, 0.5 * (1 - np.cos(np.pi * t / self.fade)), 1.0)
+        tones = self.tones
+        cols = [f * self.amplitude[k] * (np.sin(tones[k, 0] * t) + np.sin(tones[k, 1] * t)) for k in range(tones.shape[0])]
+        return np.column_stack(cols)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"omega": self.omega.tolist(), "delta": self.delta.tolist(), "amplitude": self.amplitude.tolist(),
+                "seconds": self.seconds, "settle": self.settle, "fade": self.fade}
+
+
+def half_gap(omega: float) -> float:
+    """δ of the pair at ω̄ (one grid step)."""
+    return PAIR_HALF_GAP
+
+
+def assign_omegas(wanted: Sequence[float], bands: Sequence[tuple[float, float]]) -> list[float]:
+    """Each joint's ω̄ on the grid, nearest (in log frequency) to what it wanted, its two tones
+    on grid points no other joint's tone takes, within its band; the joints in order."""
+    used: set[int] = set()
+    out = []
+    for want, (lo, hi) in zip(wanted, bands):
+        k_lo, k_hi = max(int(math.ceil(lo / GRID)), 2), max(int(math.floor(hi / GRID)), 3)
+        ks = sorted(range(k_lo, k_hi + 1), key=lambda k: abs(math.log(k * GRID / max(want, 1e-9))))
+        pick = next((k for k in ks if k - 1 not in used and k + 1 not in used), None)
+        if pick is None:  # the band is full: the nearest free point above it
+            pick = next(k for k in range(k_hi + 1, k_hi + 4 * len(bands) + 4) if k - 1 not in used and k + 1 not in used)
+        used |= {pick - 1, pick + 1}
+        out.append(pick * GRID)
+    return out
+
+
+def plan_pairs(omegas: Sequence[float], amplitudes: Sequence[float], seconds: float) -> PairedSines:
+    """The pairs at the given ω̄ (checked: every two tones of different joints MIN_SEPARATION apart)."""
+    om = np.asarray(omegas, dtype=float)
+    d = np.array([half_gap(w) for w in om])
+    ps = PairedSines(om, d, np.asarray(amplitudes, dtype=float), float(seconds))
+    tones = ps.tones
+    for k in range(om.size):
+        for m in range(k + 1, om.size):
+            gap = float(np.min(np.abs(tones[k][:, None] - tones[m][None, :])))
+            if gap < MIN_SEPARATION - 1e-9:
+                raise IdentificationError(f"paired sines: joints {k + 1} and {m + 1} have tones {gap:.3g} rad/s apart, "
+                                          f"closer than {MIN_SEPARATION:g} rad/s")
+    if seconds < settle_min(om):
+        raise IdentificationError(f"paired sines: {seconds:g} s leaves too short a window after the settle")
+    return ps
+
+
+def settle_min(omegas: np.ndarray) -> float:
+    """The shortest sine phase: the settle, then a window resolving every pair (one beat, 2π/(2δ))."""
+    d = np.array([half_gap(w) for w in omegas])
+    return SETTLE + 2 * math.pi / (2 * float(np.min(d)))
+
+
+@dataclass(frozen=True)
+class CouplingTerms:
+    """How the coupling entered joint i's sine test: the second-order term q_i added to its
+    plant with the other test loops closed, at its two tones, with standard errors."""
+
+    q: tuple[complex, complex]
+    se_q: tuple[float, float]
+    P_effective: tuple[complex, complex]
 
     def to_dict(self) -> dict[str, Any]:
         def c(z: complex) -> dict[str, float]:
             return {"re": float(z.real), "im": float(z.imag)}
-        return {"q": c(self.q), "dq": c(self.dq), "se_q": self.se_q, "se_dq": self.se_dq,
-                "dS_others": c(self.dS_others), "se_dS_others": self.se_dS_others,
-                "S_others": [c(z) for z in self.S_others], "P_effective": c(self.P_effective),
-                "dP_effective": c(self.dP_effective)}
-
-
-def _sensitivity(matrix_P: np.ndarray, C: np.ndarray) -> np.ndarray:
-    n = matrix_P.shape[-1]
-    out: np.ndarray = np.linalg.inv(np.eye(n) + C[:, None] * matrix_P)
-    return out
-
-
-def coupling_terms(matrix: MatrixPicture, i: int, omega: float, C: np.ndarray, *, h: float = 0.05,
-                   seed: int = 0) -> tuple[complex, complex, float, float, np.ndarray, np.ndarray]:
-    """The term the other closed test loops take from joint i's plant at ω,
-    q = P_io·(I + C_o·P_oo)⁻¹·C_o·P_oi (P_eff = P_ii − q), its slope (central difference of
-    the pictures), their standard errors (draws of the matrix within its errors: the value's
-    spread, the slope's at least in the same proportion), and S = (I + C·P)⁻¹ at ω with the
-    errors of its row i (for the other sines' transients)."""
-    others = [k for k in range(matrix.n) if k != i]
-
-    def q_of(P: np.ndarray) -> complex:
-        if not others:
-            return 0j
-        M = np.eye(len(others)) + C[others][:, None] * P[np.ix_(others, others)]
-        return complex(P[i, others] @ np.linalg.solve(M, C[others] * P[others, i]))
-
-    w = np.array([omega - h, omega, omega + h])
-    Pw = matrix.response(w)
-    qs = [q_of(Pw[k]) for k in range(3)]
-    q, dq = qs[1], (qs[2] - qs[0]) / (2 * h)
-    S = _sensitivity(Pw[1], C)
-    rng = np.random.default_rng(seed)
-    se = _picture_se(matrix, omega)
-    dev_q, dev_dq, dev_S = [], [], []
-    for _ in range(DRAWS):
-        z = (rng.standard_normal(se.shape) + 1j * rng.standard_normal(se.shape)) / math.sqrt(2)
-        Pd = Pw + (se * z)[None]  # one error across the three frequencies: the picture's is smooth
-        qd = [q_of(Pd[k]) for k in range(3)]
-        dev_q.append(qd[1] - q)
-        dev_dq.append((qd[2] - qd[0]) / (2 * h) - dq)
-        dev_S.append(_sensitivity(Pd[1], C)[i] - S[i])
-    se_q = float(np.sqrt(np.mean(np.abs(dev_q) ** 2)))
-    se_dq = max(float(np.sqrt(np.mean(np.abs(dev_dq) ** 2))), abs(dq) * se_q / max(abs(q), 1e-12))
-    se_S = np.sqrt(np.mean(np.abs(np.asarray(dev_S)) ** 2, axis=0))
-    return complex(q), complex(dq), se_q, se_dq, S, se_S
+        return {"q": [c(z) for z in self.q], "se_q": list(self.se_q), "P_effective": [c(z) for z in self.P_effective]}
 
 
 def _picture_se(matrix: MatrixPicture, omega: float) -> np.ndarray:
-    """(n, n) standard errors of the matrix at ω, interpolated from its grid."""
     out = np.empty((matrix.n, matrix.n))
     for i in range(matrix.n):
         for m in range(matrix.n):
@@ -116,99 +149,113 @@ def _picture_se(matrix: MatrixPicture, omega: float) -> np.ndarray:
     return out
 
 
-def other_sines_removed(t: np.ndarray, e: np.ndarray, omegas: np.ndarray | Sequence[float], i: int, *, start: float,
-                        drift: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Joint i's error with the other sines' steady states (fitted beside its own on the
-    settled second part of the record, each with its drift) subtracted everywhere, and
-    those steady states as S-like phasors per unit amplitude at the sines' start (the
-    caller divides by the amplitudes)."""
-    tt = np.asarray(t, dtype=float) - float(t[0])
-    n = np.arange(tt.size, dtype=float)
-    keep = tt >= start
-    tau = n / max(n[-1], 1.0)
-    cols = [np.ones_like(tt)] + ([tau] if drift else [])
-    others = [k for k in range(len(omegas)) if k != i]
-    for k in [i, *others]:
-        s, c = np.sin(omegas[k] * tt), np.cos(omegas[k] * tt)
-        cols += [s, c] + ([tau * s, tau * c] if drift else [])
-    X = np.column_stack(cols)
-    coef, *_ = np.linalg.lstsq(X[keep], e[keep], rcond=None)
-    per = 4 if drift else 2
-    base = (2 if drift else 1) + per  # the constant (and drift), then joint i's own columns
-    clean = np.array(e, dtype=float)
-    phasors = []
-    for j in range(len(others)):
-        b = base + j * per
-        clean -= X[:, b:b + per] @ coef[b:b + per]
-        phasors.append(complex(coef[b], coef[b + 1]))  # at the start (τ = 0): c·sin + d·cos → c + jd
-    return clean, np.array(phasors)
+def coupling_terms(matrix: MatrixPicture, i: int, omega: np.ndarray, C: np.ndarray, *, seed: int = 0
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """q_i = P_io·(I + C_o·P_oo)⁻¹·C_o·P_oi at each ω (the term the other closed test loops
+    take from joint i's plant) and its standard error (draws of the matrix within its errors)."""
+    others = [k for k in range(matrix.n) if k != i]
+    w = np.atleast_1d(np.asarray(omega, dtype=float))
+
+    def q_of(P: np.ndarray) -> complex:
+        if not others:
+            return 0j
+        M = np.eye(len(others)) + C[others][:, None] * P[np.ix_(others, others)]
+        return complex(P[i, others] @ np.linalg.solve(M, C[others] * P[others, i]))
+
+    Pw = matrix.response(w)
+    q = np.array([q_of(Pw[k]) for k in range(w.size)])
+    rng = np.random.default_rng(seed)
+    dev = np.zeros(w.size)
+    for _ in range(DRAWS):
+        for k in range(w.size):
+            se = _picture_se(matrix, float(w[k]))
+            z = (rng.standard_normal(se.shape) + 1j * rng.standard_normal(se.shape)) / math.sqrt(2)
+            dev[k] += abs(q_of(Pw[k] + se * z) - q[k]) ** 2
+    se_q: np.ndarray = np.sqrt(dev / DRAWS)
+    return q, se_q
 
 
-def _transient_sum(S_b: complex, S_a: complex, Om_m: float, Om_i: float, amp_m: float) -> complex:
-    """Σ_{n≥0} of the transient of S_im's response to amp_m·sin(Ω_m·n), times b⁻ⁿ (b = e^{jΩ_i})."""
-    a, b = np.exp(1j * Om_m), np.exp(1j * Om_i)
-    S_ab = np.conj(S_a)
-    return complex(amp_m / 2j * ((S_b - S_a) / (1 - a / b) - (S_b - S_ab) / (1 - np.conj(a) / b)))
-
-
-def identify_coupled_sine(t: np.ndarray, w: np.ndarray, e: np.ndarray, i: int, omegas: Sequence[float],
-                          amplitudes: Sequence[float], gains: Sequence[float], matrix: MatrixPicture, *,
-                          drift: bool = False, at: int | None = None, disturbance: np.ndarray | None = None,
-                          settle_start: float | None = None) -> tuple[FrequencyPoint, CouplingTerms]:
-    """Joint i's P and dP/dω at Ω_i from the parallel sines' record (see the module): t (N,),
-    w and e (N, n) every joint's reference and error, `omegas` and `amplitudes` every sine,
-    `gains` each joint's test gain, `matrix` the joint survey's (its joints in the same
-    order). The FrequencyPoint's S and dS are the sensitivity with every test loop closed;
-    P and dP/dω are joint i's own plant (the coupling corrections in CouplingTerms)."""
-    t = np.asarray(t, dtype=float)
+def identify_paired_sines(t: np.ndarray, w: np.ndarray, e: np.ndarray, i: int, sines: PairedSines,
+                          gains: Sequence[float], matrix: MatrixPicture, *, at: float | None = None
+                          ) -> tuple[FrequencyPoint, CouplingTerms]:
+    """Joint i's P and dP/dω at ω̄_i from the paired sines' record (see the module): t (N,),
+    w and e (N, n) every joint's reference and error, `gains` each joint's test gain,
+    `matrix` the joint survey's (joints in the same order), `at` the fraction of the fit
+    window where the joint passes its start pose (P reported there; None: the window's middle).
+    The FrequencyPoint's S is the sensitivity with every test loop closed (at ω̄, the pair's
+    mean); P and dP/dω are the joint's own plant."""
+    t = np.asarray(t, dtype=float) - float(np.asarray(t, dtype=float)[0])
     e = np.asarray(e, dtype=float)
-    w = np.asarray(w, dtype=float)
-    n = len(omegas)
-    if e.shape != (t.size, n) or w.shape != (t.size, n):
-        raise IdentificationError(f"coupled sines: expected (N, {n}) references and errors")
-    om = np.asarray(omegas, dtype=float)
+    n = sines.omega.size
+    if e.shape != (t.size, n) or np.asarray(w).shape != (t.size, n) or not np.all(np.isfinite(e)):
+        raise IdentificationError(f"paired sines: expected finite (N, {n}) references and errors")
+    keep = t >= sines.settle - 1e-9
+    tt = t[keep]
+    if tt.size < 40:
+        raise IdentificationError("paired sines: the record is too short after the settle")
+    tau = (tt - tt[0]) / max(tt[-1] - tt[0], 1e-12) - 0.5  # −½ … ½ over the window
+    tones = sines.tones
+    own = tones[i]
+    cols = [np.ones_like(tt), tau]
     for k in range(n):
-        for m in range(k + 1, n):
-            if abs(om[k] - om[m]) < MIN_SEPARATION - 1e-9:
-                raise IdentificationError(f"coupled sines: joints {k + 1} and {m + 1} at {om[k]:.4g} and {om[m]:.4g} "
-                                          f"rad/s, closer than {MIN_SEPARATION:g} rad/s")
+        for wk in tones[k]:
+            cols += [np.sin(wk * tt), np.cos(wk * tt)]
+    for wk in own:  # the own tones' drift along the travel: the pose changes their response
+        cols += [tau * np.sin(wk * tt), tau * np.cos(wk * tt)]
+    X = np.column_stack(cols)
+    Q, R = np.linalg.qr(X)
+    coef = np.linalg.solve(R, Q.T @ e[keep, i])
+    r = e[keep, i] - X @ coef
+    sigma2 = float(r @ r) / max(tt.size - X.shape[1], 1)
+    Rinv = np.linalg.solve(R, np.eye(R.shape[0]))
+    cov = (Rinv @ Rinv.T) * sigma2
+    base = 2 + 4 * i
+    drift = 2 + 4 * n
+    x = 0.0 if at is None else float(min(max(at, 0.0), 1.0)) - 0.5
+    A = float(sines.amplitude[i])
+    S = np.empty(2, dtype=complex)
+    se_S = np.empty(2)
+    for j in range(2):
+        a, b = base + 2 * j, drift + 2 * j
+        S[j] = complex(coef[a] + x * coef[b], coef[a + 1] + x * coef[b + 1]) / A
+        g = np.zeros(X.shape[1])
+        g[a], g[b] = 1.0, x
+        h = np.zeros(X.shape[1])
+        h[a + 1], h[b + 1] = 1.0, x
+        se_S[j] = math.sqrt(float(g @ cov @ g + h @ cov @ h)) / A
     C = np.asarray(gains, dtype=float)
-    ts = float(np.median(np.diff(t)))
-    start = 0.5 * (t[-1] - t[0]) if settle_start is None else settle_start
-    clean, phasors = other_sines_removed(t, e[:, i], om, i, start=start, drift=drift)
-    fp = identify_closed_loop(t, w[:, i], clean, float(om[i]), float(C[i]), drift=drift, at=at,
-                              disturbance=disturbance)
-    q, dq, se_q, se_dq, S_pic, se_S = coupling_terms(matrix, i, float(om[i]), C)
-    others = [k for k in range(n) if k != i]
-    Om_i = om[i] * ts
-    A_i = float(fp.amplitude)
-    corr, var = 0j, 0.0
-    S_meas = []
-    for j, k in enumerate(others):
-        S_a = complex(phasors[j]) / float(amplitudes[k])
-        S_meas.append(S_a)
-        tr = _transient_sum(complex(S_pic[i, k]), S_a, om[k] * ts, Om_i, float(amplitudes[k]))
-        corr += tr
-        # its sensitivity to S_im(b): ∂/∂S_b = (A_m/2j)·[1/(1 − a/b) − 1/(1 − ā/b)]
-        a, b = np.exp(1j * om[k] * ts), np.exp(1j * Om_i)
-        g = abs(float(amplitudes[k]) / 2 * (1 / (1 - a / b) - 1 / (1 - np.conj(a) / b)))
-        var += (g * float(se_S[k])) ** 2
-    # dS = −(2Ts/A)·Σ tr·e^{−jΩn} − kern·Im S: the other sines' part of the sum comes out
-    dS_others = complex(-(2 * ts / A_i) * corr)
-    se_dS_others = float(2 * ts / A_i * math.sqrt(var))
-    dS = complex(fp.dS or 0j) - dS_others
-    S = complex(fp.S or 0j)
-    S0 = complex(fp.S_start) if fp.S_start is not None else S
     Ci = float(C[i])
     P_eff = (1 - S) / (Ci * S)
-    dP_eff = -dS / (Ci * S0 * S0)
-    P = P_eff + q
-    dP = dP_eff + dq
-    se_P = math.hypot(fp.se_P, se_q)
-    se_dP = math.sqrt(fp.se_dP**2 + (se_dS_others / (Ci * abs(S0) ** 2)) ** 2 + se_dq**2)
-    terms = CouplingTerms(q=q, dq=dq, se_q=se_q, se_dq=se_dq, dS_others=dS_others,
-                          se_dS_others=se_dS_others, S_others=tuple(S_meas), P_effective=complex(P_eff),
-                          dP_effective=complex(dP_eff))
-    out = dataclasses.replace(fp, P=complex(P), dP=complex(dP), dS=dS, se_P=se_P, se_dP=se_dP,
-                              slope_method=fp.slope_method + "+coupled")
-    return out, terms
+    se_eff = se_S / (Ci * np.abs(S) ** 2)
+    q, se_q = coupling_terms(matrix, i, own, C)
+    Pp = P_eff + q
+    se_Pp = np.hypot(se_eff, se_q)
+    # the mean and the central difference, corrected by the picture's curvature between the tones
+    d = float(sines.delta[i])
+    w_bar = float(sines.omega[i])
+    pic = matrix.picture(i, i)
+    curv = third = 0j
+    if pic is not None:
+        hh = max(d, 0.5)
+        Pm, _ = pic.response(np.array([w_bar - hh, w_bar, w_bar + hh]))
+        curv = complex((Pm[2] - 2 * Pm[1] + Pm[0]) / hh**2)
+        _, dPm = pic.response(np.array([w_bar - hh, w_bar, w_bar + hh]))
+        third = complex((dPm[2] - 2 * dPm[1] + dPm[0]) / hh**2)
+    P = complex(0.5 * (Pp[0] + Pp[1]) - 0.5 * d * d * curv)
+    dP = complex((Pp[1] - Pp[0]) / (2 * d) - d * d / 6 * third)
+    se_P = 0.5 * float(np.hypot(se_Pp[0], se_Pp[1]))
+    se_dP = float(np.hypot(se_Pp[0], se_Pp[1])) / (2 * d)
+    # the curvature correction is a model's: half of it counts as error too
+    se_P = math.hypot(se_P, 0.25 * d * d * abs(curv))
+    se_dP = math.hypot(se_dP, d * d / 12 * abs(third))
+    S_bar = complex(1 / (1 + Ci * (P - 0.5 * (q[0] + q[1]))))
+    ts = float(np.median(np.diff(t)))
+    start = int(np.flatnonzero(keep)[0])
+    noise = math.sqrt(sigma2)
+    fp = FrequencyPoint(
+        omega=w_bar, P=P, dP=dP, S=S_bar, dS=None, controller_gain=Ci, period=ts, amplitude=A, start=0,
+        stop=int(t.size), window=(start, int(t.size)), transient_length=start, bias=float(coef[0]), noise_std=noise,
+        se_P=se_P, se_dP=se_dP, se_S=float(np.max(se_S)), se_dS=None, slope_method="paired sines (central difference)",
+        S_start=None)
+    return fp, CouplingTerms((complex(q[0]), complex(q[1])), (float(se_q[0]), float(se_q[1])),
+                             (complex(P_eff[0]), complex(P_eff[1])))

@@ -44,7 +44,7 @@ import numpy as np
 from urtune.errors import IdentificationError
 from urtune.method.disturbance import fitted_columns, laguerre_columns
 from urtune.calibration import MAX_TONE_NOISE
-from urtune.method.rational import ResponseData, choose_order
+from urtune.method.rational import ResponseData, choose_order, resampled_se
 from urtune.method.survey import FrequencyPicture
 
 __all__ = ["JointMultisine", "MatrixPicture", "plan_joint_multisine", "fit_joint_multisine", "GROUPS",
@@ -59,6 +59,10 @@ GROUPS = (1, 2, 3, 4, 5, 6, 7, 9)
 LEAD_IN = 0.5
 #: Shortest fitted window, s (the single survey fits 3 × 0.5 s).
 MIN_FIT = 1.5
+#: The static anchor of the rational model: S at this frequency (rad/s) taken as S(0) from
+#: the travel's gains (an integrating servo: no static coupling), with this standard error.
+STATIC_ANCHOR = 0.2
+STATIC_ANCHOR_SE = 0.02
 #: The lead-in's left-over transient in the window: Laguerre sequences at this pole (rad/s), this many.
 TRANSIENT_POLE = 10.0
 TRANSIENT_ORDER = 8
@@ -123,6 +127,10 @@ MOTION = 0.01
 PRIOR_BANDWIDTH = 30.0
 #: A tone's amplitude is at most this multiple of the joint's lowest tone's.
 MAX_SHAPING = 12.0
+#: Below this frequency (rad/s) each tone carries LOW_BOOST times the motion: there the
+#: servo resonates and the crossovers lie, and one joint's tones are fewest per octave.
+LOW_BAND = 40.0
+LOW_BOOST = 2.0
 
 
 def _prior_closed_loop(omega: np.ndarray, controller_gain: float) -> np.ndarray:
@@ -165,7 +173,7 @@ def plan_joint_multisine(n: int, period: float, motion: float | Sequence[float] 
         K = k.size
         ph = -math.pi * np.arange(K) * (np.arange(K) + 1) / K
         t0 = _prior_closed_loop(w, controller_gain)
-        weight = np.minimum(1.0 / t0, MAX_SHAPING / t0[0])
+        weight = np.minimum(1.0 / t0, MAX_SHAPING / t0[0]) * np.where(w < LOW_BAND, LOW_BOOST, 1.0)
         move = np.sin(np.outer(t, w) + ph) @ (weight * t0)  # the planned motion, tone phases as the reference's
         a = weight * (motions[m] / float(np.max(np.abs(move))))
         rate = controller_gain * float(np.max(np.abs(np.cos(np.outer(t, w) + ph) @ (a * w))))
@@ -306,7 +314,7 @@ def _tone_fit(t: np.ndarray, e: np.ndarray, ms: JointMultisine, disturbance: np.
 
 def fit_joint_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: Sequence[float], y_dc: Sequence[float],
                         ms: JointMultisine, controller_gain: float, *, joints: Sequence[int] | None = None,
-                        disturbance: np.ndarray | None = None) -> MatrixPicture:
+                        disturbance: np.ndarray | None = None, anchor: bool = True) -> MatrixPicture:
     """The matrix P(jω) of the tuned joints from a joint survey's record (see the module).
 
     t (N,) from the survey's start, w and e (N, n) every joint's reference and error
@@ -336,12 +344,21 @@ def fit_joint_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: Seque
         se_m = SEZ[m] / ms.amplitude[m][:, None]
         S_tones.append(S_m)
         se_tones.append(se_m)
+    # the static anchor: the joints' velocity servos integrate (a constant command is met, so
+    # P(0) has the travel's gains on its diagonal and no static coupling): S(0) = (I + C·P(0))⁻¹
+    dc_diag = np.array([float(y_dc[i]) / float(u_dc[i]) if u_dc[i] else 1.0 for i in range(n)])
+    dc_diag = np.where(np.isfinite(dc_diag) & (dc_diag > 0), dc_diag, 1.0)
+    S0 = np.linalg.inv(np.eye(n) + C * np.diag(dc_diag))
     for i in range(n):
         for m in range(n):
-            data.append(ResponseData(ms.omega[m], S_tones[m][:, i], np.maximum(se_tones[m][:, i], floor)))
+            w_m = np.concatenate([[STATIC_ANCHOR], ms.omega[m]]) if anchor else ms.omega[m]
+            v_m = np.concatenate([[S0[i, m]], S_tones[m][:, i]]) if anchor else S_tones[m][:, i]
+            se_m = np.concatenate([[STATIC_ANCHOR_SE], se_tones[m][:, i]]) if anchor else se_tones[m][:, i]
+            data.append(ResponseData(w_m, v_m, np.maximum(se_m, floor)))
     fit = choose_order(data)
     grid = np.sort(np.concatenate(ms.omega))
     S_val, S_se = fit.evaluate(grid)  # (n², F)
+    S_se = np.maximum(S_se, resampled_se(fit, data, grid))
     S = S_val.reshape(n, n, -1).transpose(2, 0, 1)
     seS = S_se.reshape(n, n, -1).transpose(2, 0, 1)
     try:
@@ -363,6 +380,11 @@ def fit_joint_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: Seque
         row: list[FrequencyPicture | None] = []
         for m in range(n):
             ok = seP[:, i, m] <= MAX_TONE_NOISE * np.abs(P[:, i, m])
+            if i == m and int(ok.sum()) < 3:
+                # a joint that the others' coupling drowns: its own tones (its measured column)
+                # with errors up to twice the limit, stated in the picture's standard errors
+                own = np.isin(grid, ms.omega[m]) & (seP[:, i, m] <= 2 * MAX_TONE_NOISE * np.abs(P[:, i, m]))
+                ok = ok | own
             if int(ok.sum()) < 3:
                 if i == m:
                     raise IdentificationError(

@@ -11,7 +11,9 @@ responses by vector fitting", IEEE Trans. Power Delivery 14(3), 1999): a linear 
 least-squares fit of σ(s)·H(s) ≈ p(s) with σ's poles fixed, then σ's zeros become the new
 poles, repeated. With the poles fixed the coefficients are linear in the data, so each
 response's value anywhere has a standard error from the fit's covariance. `choose_order`
-takes the fewest poles whose residuals match the measurement noise.
+takes the fewest poles whose residuals match the measurement noise; `resampled_se` gives the
+values' standard errors with the poles refitted to resampled data (the poles move with the
+noise too).
 
 It turns values measured at interleaved frequencies (one response here, another there)
 into one model valid at every frequency of the band: the joint survey's interpolation.
@@ -27,7 +29,7 @@ import numpy as np
 
 from urtune.errors import IdentificationError
 
-__all__ = ["ResponseData", "RationalFit", "fit_common_poles", "choose_order"]
+__all__ = ["ResponseData", "RationalFit", "fit_common_poles", "choose_order", "resampled_se"]
 
 
 @dataclass(frozen=True)
@@ -106,10 +108,17 @@ def _pole_block(poles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return A, b
 
 
+#: The least damping ratio a pole may have: a lighter one would be a resonance between the
+#: measured frequencies that no value shows (the fit's freedom, not the system's).
+MIN_DAMPING = 0.1
+
+
 def _ordered(roots: np.ndarray) -> np.ndarray:
-    """Stable (reflected into the left half-plane), conjugate pairs adjacent (+imag first),
-    then the real ones."""
+    """Stable (reflected into the left half-plane) and damped at least MIN_DAMPING,
+    conjugate pairs adjacent (+imag first), then the real ones."""
     roots = np.where(roots.real > 0, -roots.real + 1j * roots.imag, roots)
+    floor = -MIN_DAMPING * np.abs(roots)
+    roots = np.where(roots.real > floor, floor + 1j * roots.imag, roots)
     tol = 1e-9
     pairs = sorted((z for z in roots if z.imag > tol * max(1.0, abs(z))), key=abs)
     reals = sorted((z.real for z in roots if abs(z.imag) <= tol * max(1.0, abs(z))), key=abs)
@@ -205,3 +214,29 @@ def choose_order(data: Sequence[ResponseData], orders: Sequence[int] = (4, 6, 8,
     if best is None:
         raise IdentificationError("rational fit: no order could be fitted to the data")
     return best
+
+
+def resampled_se(fit: RationalFit, data: Sequence[ResponseData], omega: np.ndarray, *, draws: int = 10,
+                 seed: int = 0, iterations: int = 6) -> np.ndarray:
+    """(n_responses, len(ω)) standard errors of the fit's values at ω with the poles refitted
+    to the data perturbed within its standard errors (deterministic draws): what the noise
+    does to the poles too, which the covariance of fixed poles leaves out."""
+    rng = np.random.default_rng(seed)
+    val, _ = fit.evaluate(omega)
+    acc = np.zeros(val.shape)
+    done = 0
+    for _ in range(draws):
+        pert = []
+        for d in data:
+            se = np.asarray(d.se, dtype=float)
+            z = (rng.standard_normal(se.size) + 1j * rng.standard_normal(se.size)) / math.sqrt(2)
+            pert.append(ResponseData(d.omega, np.asarray(d.value) + se * z, se))
+        try:
+            f = fit_common_poles(pert, fit.order, iterations=iterations)
+        except (IdentificationError, np.linalg.LinAlgError):
+            continue
+        v, _ = f.evaluate(omega)
+        acc += np.abs(v - val) ** 2
+        done += 1
+    out: np.ndarray = np.sqrt(acc / max(done, 1))
+    return out

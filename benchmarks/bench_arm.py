@@ -1,0 +1,159 @@
+"""The whole arm at one pose, over a grid: the joint survey's matrix against the simulator's
+truth, each joint's identification at ω̄, the verdicts, and the robot time.
+
+    python benchmarks/bench_arm.py [--quick] [--workers 2] [--json out.json] [--one-at-a-time]
+
+Grid: poses (the paper's two configurations and two others) × payloads (0, 5, 10 kg) ×
+rates (500, 125 Hz), six joints tuned together (`urtune.engine.arm.tune_arm`), the tuner's
+defaults, noise and friction on. --quick: paper1 and paper2, 0 and 10 kg, both rates.
+--one-at-a-time runs the same cases through `urtune.tune` joint by joint (today's path) for
+the robot time and identification side by side.
+
+Matrix accuracy: the measured matrix on its grid against the truth with the tuned joints
+travelling and the others held (all six tuned: every joint's friction out), within the band
+that matters (15–80 rad/s): the diagonal's relative error (median over the grid, joints and
+cases), and each off-diagonal entry whose true |P_ij| ≥ 0.1·|P_ii| (the fraction within 15 %,
+and the 90th percentile) — every such (entry, frequency) where the entry has a picture.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+POSES = {"paper1": "paper1", "paper2": "paper2", "reach": "0,-60,-100,-110,90,0", "folded": "90,-130,120,-80,-90,45"}
+BAND = (15.0, 80.0)
+
+
+def one(case: tuple[str, float, float, int, bool]) -> dict[str, Any]:
+    """Tune six joints at one pose on the sim; the matrix and every joint against the truth."""
+    import anyio
+
+    import urtune
+    from urtune.engine.arm import tune_arm
+    from urtune_sim import SimDriver
+
+    pose, payload, rate, seed, alone = case
+    specs = [urtune.TuneSpec(joint=j) for j in range(1, 7)]
+
+    async def arm() -> dict[str, Any]:
+        async with SimDriver(pose=POSES[pose], payload=payload, rate=rate, seed=seed) as d:
+            t0 = time.perf_counter()
+            res = await tune_arm(d, specs)
+            wall = time.perf_counter() - t0
+            q0 = np.array(res[0].start_pose)
+            lin = d.linear_model(q0, joint=list(range(6)))
+            a = res[0].arm
+            assert a is not None
+            M = a.matrix
+            om = np.array(M.omega)
+            P = np.array(M.P_re) + 1j * np.array(M.P_im)
+            Pt = lin.response_matrix(om)
+        err = np.abs(P - Pt) / np.abs(Pt)
+        band = (om >= BAND[0]) & (om <= BAND[1])
+        diag = [float(x) for i in range(6) for x in err[band, i, i]]
+        has = np.array([[M.pictures[i][m] is not None for m in range(6)] for i in range(6)])
+        big = (np.abs(Pt) >= 0.1 * np.abs(np.einsum("fii->fi", Pt))[:, :, None]) & band[:, None, None]
+        big &= ~np.eye(6, dtype=bool)[None] & has[None]
+        joints = []
+        for r in res:
+            t = r.truth
+            joints.append({"joint": r.joint, "omega": r.omega, "accepted": r.verdict.accepted,
+                           "reasons": r.verdict.reasons[:1], "P_err": t.P_rel_error if t else None,
+                           "dP_err": t.dP_rel_error if t else None,
+                           "true_pm_moving": t.pm_deg if t else None, "true_gm_moving": t.gm if t else None})
+        return {"pose": pose, "payload": payload, "rate": rate, "robot_s": a.robot_time.total, "wall_s": wall,
+                "phases": [(p.phase, p.seconds) for p in a.robot_time.phases],
+                "diag_err": diag, "offdiag_err": [float(x) for x in err[big]], "joints": joints}
+
+    async def one_by_one() -> dict[str, Any]:
+        async with SimDriver(pose=POSES[pose], payload=payload, rate=rate, seed=seed) as d:
+            t0 = time.perf_counter()
+            joints, robot = [], 0.0
+            for s in specs:
+                r = await urtune.tune(d, s)
+                robot += sum(len(v.get("t", [])) for k, v in r.model_dump(mode="json")["records"].items()
+                             if isinstance(v, dict) and "t" in v) * d.info.period
+                robot += sum(len(v["t"]) for v in (r.model_dump(mode="json")["records"].get("steps") or {}).values()) \
+                    * d.info.period
+                t = r.truth
+                joints.append({"joint": r.joint, "omega": r.omega, "accepted": r.verdict.accepted,
+                               "P_err": t.P_rel_error if t else None, "dP_err": t.dP_rel_error if t else None})
+            return {"pose": pose, "payload": payload, "rate": rate, "robot_s": robot,
+                    "wall_s": time.perf_counter() - t0, "joints": joints}
+
+    try:
+        return anyio.run(one_by_one if alone else arm)
+    except Exception as exc:  # a failed run is a figure too
+        return {"pose": pose, "payload": payload, "rate": rate, "error": f"{type(exc).__name__}: {exc}"}
+
+
+def _pct(x: list[float], q: float) -> float:
+    return float(np.percentile(x, q)) if x else math.nan
+
+
+def summary(rows: list[dict[str, Any]]) -> str:
+    ok = [r for r in rows if "error" not in r]
+    lines = [f"{len(rows)} cases, {len(rows) - len(ok)} failed"]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"  {r['pose']:7s} {r['payload']:4.0f} kg {r['rate']:4.0f} Hz  FAILED: {r['error'][:100]}")
+            continue
+        acc = sum(j["accepted"] for j in r["joints"])
+        line = (f"  {r['pose']:7s} {r['payload']:4.0f} kg {r['rate']:4.0f} Hz  robot {r['robot_s']:5.1f} s  "
+                f"accepted {acc}/6  P err med {np.median([j['P_err'] for j in r['joints']]):.3f}  "
+                f"dP err med {np.median([j['dP_err'] for j in r['joints']]):.3f}")
+        if "diag_err" in r:
+            line += (f"  matrix diag med {np.median(r['diag_err']):.3f}  coupled ≤15 % "
+                     f"{np.mean(np.array(r['offdiag_err']) <= 0.15) if r['offdiag_err'] else math.nan:.2f}")
+        lines.append(line)
+    if ok:
+        joints = [j for r in ok for j in r["joints"]]
+        lines.append(f"robot time per six-joint tune: median {np.median([r['robot_s'] for r in ok]):.1f} s, "
+                     f"max {max(r['robot_s'] for r in ok):.1f} s")
+        lines.append(f"accepted {sum(j['accepted'] for j in joints)}/{len(joints)}; P error median "
+                     f"{np.median([j['P_err'] for j in joints]):.4f}, dP/dω error median "
+                     f"{np.median([j['dP_err'] for j in joints]):.3f}")
+        if "diag_err" in ok[0]:
+            d = [x for r in ok for x in r["diag_err"]]
+            o = [x for r in ok for x in r["offdiag_err"]]
+            lines.append(f"matrix, {BAND[0]:g}–{BAND[1]:g} rad/s: diagonal error median {np.median(d):.4f} "
+                         f"(90 % {_pct(d, 90):.3f}); coupled entries (|P_ij| ≥ 0.1·|P_ii|) within 15 %: "
+                         f"{np.mean(np.array(o) <= 0.15):.2f} of {len(o)} (90 % {_pct(o, 90):.3f})")
+            pm = [j["true_pm_moving"] for j in joints if j["accepted"] and j["true_pm_moving"] is not None]
+            if pm:
+                lines.append(f"accepted joints' true PM alone (others moving, open): min {min(pm):.1f}°, "
+                             f"median {np.median(pm):.1f}°")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--json", help="write the rows as JSON")
+    p.add_argument("--one-at-a-time", action="store_true", help="today's path, joint by joint")
+    ns = p.parse_args(argv)
+    poses = ["paper1", "paper2"] if ns.quick else list(POSES)
+    payloads = [0.0, 10.0] if ns.quick else [0.0, 5.0, 10.0]
+    cases = [(pose, m, rate, 0, ns.one_at_a_time) for pose in poses for m in payloads for rate in (500.0, 125.0)]
+    t0 = time.perf_counter()
+    with mp.Pool(ns.workers) as pool:
+        rows = pool.map(one, cases)
+    print(summary(rows))
+    print(f"wall {time.perf_counter() - t0:.0f} s")
+    if ns.json:
+        with open(ns.json, "w", encoding="utf-8") as f:
+            json.dump(rows, f)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

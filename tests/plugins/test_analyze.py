@@ -210,8 +210,8 @@ def test_a_gap_inside_the_sine_window_is_named_with_what_to_do(tmp_path):
 
 def test_analyze_an_rtde_session_recorded_against_the_emulator(tmp_path):
     """`urtune --driver rtde --record` against `urtune emulate`: arming in the first write
-    drops packages inside the pre-roll; analyze reads the sine window and reproduces the
-    identification and design the engine made on the robot."""
+    drops packages inside the pre-roll; analyze reads the sine window (and the survey) and
+    reproduces the identification and design the engine made on the robot, bit for bit."""
     import subprocess
 
     from emulator_support import URTUNE, Emulate
@@ -241,11 +241,32 @@ def test_analyze_an_rtde_session_recorded_against_the_emulator(tmp_path):
     r = json.loads(text)
     assert r["source"] == "urtune log" and r["omega"] == pytest.approx(recorded["omega"], rel=1e-9)
     assert r["start_s"] == pytest.approx(rlog.references[[x.phase for x in rlog.references].index("sine")].t)
-    # analyze identifies from the sine alone; tune combined the transient slope with the survey's
-    dg = recorded["identification"]["diagnostics"]
-    for key, want in (("P", recorded["identification"]["P"]), ("S", recorded["identification"]["S"]),
-                      ("dP", dg.get("dP_transient") or recorded["identification"]["dP"])):
-        assert rel(cx(r["identification"][key]), cx(want)) < 1e-12, key
-    if dg.get("dP_transient") is None:
-        for key in ("kp", "ti", "td"):
-            assert r["pid"][key] == pytest.approx(recorded["pid"][key], rel=1e-9), key
+    # analyze rebuilds the engine's inputs from the log (baseline, travel, late commands, the
+    # survey) and runs the same pipeline: the same identification and design, to the last bit
+    assert r["identification"] == recorded["identification"]
+    assert r["pid"] == recorded["pid"]
+
+
+@pytest.mark.parametrize("margins", [{}, {"gm": 2.5, "pm": 50.0}])
+def test_rosbag_designs_with_tunes_defaults_and_the_given_margins(tmp_path, plant, margins):
+    """A ROS 2 bag carries no spec: the design is tune's (TuneSpec's defaults: Ti = 8·Td,
+    N = 10, the discrete PID at the bag's period), GM/PM as given — the KC design of the
+    plant's exact P and dP/dω (scipy-built), to the identification's accuracy."""
+    from urtune.method.kc import kc_design
+    from urtune.spec import TuneSpec
+
+    bag = tmp_path / "cl.mcap"
+    closed_loop_bag(bag, plant)
+    r = analyze_path(bag, joint="2", omega=OMEGA, test_gain=C, **margins)
+    want = TuneSpec(**margins)
+    assert r["design"] == {"gm": want.gm, "pm": want.pm, "third_condition": "ti_ratio", "ti_ratio": want.ti_ratio,
+                           "discrete_design": True, "n_filter": want.n_filter}
+    P, dP = plant.response(OMEGA)
+    exact = kc_design(P[0], dP[0], OMEGA, gm=want.gm, pm_deg=want.pm, ti_ratio=want.ti_ratio, period=TS,
+                      n_filter=want.n_filter)
+    pid = r["pid"]
+    assert pid["ti"] / pid["td"] == pytest.approx(want.ti_ratio, rel=1e-9)
+    for key in ("kp", "ti", "td"):
+        assert pid[key] == pytest.approx(getattr(exact, key), rel=1e-6), key
+    assert pid["period"] == pytest.approx(TS) and pid["b"] == 1.0  # no survey: nothing to choose b from
+    assert not any("ideal" in n for n in r["notes"])  # no fallback to the ideal PID

@@ -33,16 +33,16 @@ from urtune.engine.arm_loop import ArmLoop, ArmTrace
 from urtune.engine.driver import Driver
 from urtune.engine.joint_survey import fit_joint_survey, run_joint_survey
 from urtune.engine.session import Abort, EventSink
-from urtune.errors import ConfigError, DesignError, DriverError, ExperimentAborted, IdentificationError, SafetyError
+from urtune.errors import ConfigError, SafetyError
 from urtune.method.coupled_sine import GRID, CouplingTerms, PairedSines, assign_omegas, half_gap, identify_paired_sines, plan_pairs
-from urtune.method.identify import FrequencyPoint
 from urtune.method.joint_survey import MOTION, JointMultisine, MatrixPicture, plan_joint_multisine
-from urtune.method.kc import PIDDesign
+from urtune.engine.assemble import version
+from urtune.engine.guard import stop_on_abort, timing
 from urtune.method.margins import loop_margins
 from urtune.method.pid import pid_response
-from urtune.method.predict import OmegaChoice, choose_weights, predicted_margins
+from urtune.method.pipeline import DesignOutcome, StepLimits, choose_test_omega, combine_slope, design_from_point
+from urtune.method.predict import OmegaChoice
 from urtune.method.survey import FrequencyPicture
-from urtune.method.verdict import judge
 from urtune.results import TuneResult
 from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 
@@ -69,23 +69,26 @@ MAX_SENSITIVITY = 6.0
 
 @dataclass(frozen=True)
 class JointOutcome:
-    """One tuned joint's part of the arm run: its point at ω̄, its KC design (None: none), the
-    prediction from its own entry's picture, the setpoint weights, the verdict's evidence."""
+    """One tuned joint's part of the arm run: where it sits in the set, its ω̄ and how it was
+    chosen, the pipeline's outcome (point, KC design, prediction, weights, error bound) on
+    its own entry's picture, and how the coupling entered its sine test."""
 
     index: int  # position among the tuned joints
     joint: int  # 0-based joint index
     spec: TuneSpec
     omega: float
     choice: OmegaChoice | None
-    point: FrequencyPoint
+    outcome: DesignOutcome
     coupling: CouplingTerms
-    design: PIDDesign | None
-    design_error: str | None
-    spread: dict[str, Any]
-    pid: dict[str, Any] | None  # the result's pid section (design, b, c, weights, prediction)
-    bound: dict[str, float]
-    disagreement: float | None
     amplitude: float
+
+    @property
+    def point(self) -> Any:
+        return self.outcome.point
+
+    @property
+    def design(self) -> Any:
+        return self.outcome.design
 
 
 @dataclass(frozen=True)
@@ -252,53 +255,26 @@ async def _run_sines(sess: ArmLoop, v: np.ndarray, sines: PairedSines) -> ArmTra
     return trace
 
 
-def _kc_options(spec: TuneSpec) -> dict[str, Any]:
-    return dict(gm=spec.gm, pm_deg=spec.pm, third_condition=spec.third_condition, ti_ratio=spec.ti_ratio,
-                ti=spec.ti, td=spec.td, n_filter=spec.n_filter)
-
-
 def _design_joint(k: int, sess: ArmLoop, matrix: MatrixPicture, sines: ArmTrace, pairs: PairedSines,
                   choices: Sequence[OmegaChoice | None]) -> JointOutcome:
-    """Joint k's identification (parallel sines, the coupling out), KC design, prediction and
-    setpoint weights — the single-joint pipeline's steps on its own entry's picture."""
-    from urtune.engine.experiment import _design, combine_slope, error_bound
-
+    """Joint k's identification (the paired sines, the coupling out) and the single-joint
+    pipeline's design on its own entry's picture (`urtune.method.pipeline.design_from_point`)."""
     spec = sess.specs[k]
     j = sess.joints[k]
     t = np.asarray(sines.t)
     W = sines.array("w")
     E = W - sines.array("y")
     q = sines.array("q")[:, k]
-    tt = t - t[0]
-    win = tt >= pairs.settle
+    win = (t - t[0]) >= pairs.settle
     at_k = int(np.argmin(np.abs(q[win] - sess.q0[j])))  # where the joint passes its start pose
     at = at_k / max(int(win.sum()) - 1, 1)
     picture = matrix.picture(k, k)
     assert picture is not None
     fp, terms = identify_paired_sines(t, W, E, k, pairs, [s.test_gain for s in sess.specs], matrix, at=at)
     fp = combine_slope(fp, picture)
-    bound, disagreement = error_bound(fp, picture, 0.0)
-    design: PIDDesign | None = None
-    design_error: str | None = None
-    spread: dict[str, Any] = {}
-    pid: dict[str, Any] | None = None
-    try:
-        design, _, spread = _design(spec, fp, sess.ts)
-    except DesignError as exc:
-        design_error = str(exc)
-    if design is not None:
-        m = predicted_margins(picture, design.kp, design.ti, design.td, sess.ts, spec.n_filter)
-        lim = sess.arm_limits[k]
-        weight: dict[str, Any] = {"b": spec.b, "c": spec.c, "reason": "given"}
-        if spec.b is None:
-            weight = choose_weights(picture, design.kp, design.ti, design.td, sess.ts, spec.n_filter,
-                                    spec.step_duration, spec.step or 0.05, lim["velocity"], lim["acceleration"])
-        b = weight["b"]
-        c = weight["c"] if spec.b is None and "predicted" in weight else spec.c
-        pid = {**design.to_dict(), "b": b, "c": c, "setpoint_weight": weight, "uncertainty": spread,
-               "predicted": m.to_dict()}
-    return JointOutcome(k, j, spec, float(pairs.omega[k]), choices[k], fp, terms, design, design_error, spread, pid,
-                        bound, disagreement, float(pairs.amplitude[k]))
+    lim = sess.arm_limits[k]
+    outcome = design_from_point(spec, fp, sess.ts, picture, StepLimits(lim["velocity"], lim["acceleration"]))
+    return JointOutcome(k, j, spec, float(pairs.omega[k]), choices[k], outcome, terms, float(pairs.amplitude[k]))
 
 
 async def _truth(driver: Driver, sess: ArmLoop, matrix: MatrixPicture, outcomes: Sequence[JointOutcome]
@@ -344,8 +320,8 @@ async def _truth(driver: Driver, sess: ArmLoop, matrix: MatrixPicture, outcomes:
             row.update(omega=grid.tolist(), L_re=L.real.tolist(), L_im=L.imag.tolist())
         row["P_rel_error"] = abs(o.point.P - P) / abs(P)
         row["dP_rel_error"] = abs(o.point.dP - dP) / abs(dP)
-        row["bound_covers_P"] = row["P_rel_error"] <= o.bound["P_rel"]
-        row["bound_covers_dP"] = row["dP_rel_error"] <= o.bound["dP_rel"]
+        row["bound_covers_P"] = row["P_rel_error"] <= o.outcome.bound["P_rel"]
+        row["bound_covers_dP"] = row["dP_rel_error"] <= o.outcome.bound["dP_rel"]
         per.append(row)
     return per, arm_truth
 
@@ -372,8 +348,6 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
                    together: Together | None = None) -> list[TuneResult]:
     """Tune several joints of one robot together at its current pose (see the module); one
     TuneResult per joint, each with the `arm` section they share."""
-    from urtune.engine.experiment import _choose_omega, _partial, _timing, _version
-
     specs = list(specs)
     info = driver.info
     _check_specs(specs, info)
@@ -390,11 +364,16 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
         ms = plan_joint_multisine(n, ts, motion, controller_gain=float(gains[0]), max_rate=0.5 * accel)
     sess.emit("info", "arm", joints=[j + 1 for j in sess.joints], specs=[s.model_dump(mode="json") for s in specs])
     notes: list[str] = []
-    matrix: MatrixPicture | None = None
-    outcomes: list[JointOutcome] = []
+    found: dict[str, Any] = {}
     extra: dict[str, Any] = {}
     verdicts: list[dict[str, Any] | None] = [None] * n
-    try:
+
+    def sections() -> dict[str, Any]:
+        return {"arm": {"records": {k: v.to_dict() for k, v in sess.arm_traces.items()},
+                        "robot_time": sess.robot_time(), "notes": notes,
+                        **({"matrix": found["matrix"].to_dict()} if "matrix" in found else {})}}
+
+    async with stop_on_abort(sess, on_abort, sections):
         await sess.first()
         legs = arm_plan(specs, info, sess.q0, ms, sine_seconds)
         worst = float(np.max(legs.extent / np.array([s.limits.max_excursion for s in specs])))
@@ -423,38 +402,35 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
             for k, s in enumerate(specs):
                 pic = mp.picture(k, k)
                 assert pic is not None
-                chosen.append(_choose_omega(s, pic, ts))
+                chosen.append(choose_test_omega(s, pic, ts))
             return mp, chosen
 
         reverse = max(s.reverse_settle for s in specs)
         matrix, choices = await compute_while(
             sess, fit_and_choose,
             lambda done: travel_all(sess, v0, -v0, reverse, "travel_back", 2 * TRAVEL_RAMP, until=done))
+        found["matrix"] = matrix
         diag_pics = [matrix.picture(k, k) for k in range(n)]
         omegas, moved = _distinct_omegas(choices, [p for p in diag_pics if p is not None])
         notes += moved
         for k, o in enumerate(omegas):
             sess.emit("info", "omega", joint=sess.joints[k] + 1, omega=o, reason=choices[k].reason)
-        seconds = sine_seconds
-        amps, lowered = _sine_amplitudes(specs, matrix, omegas, v0, seconds, ts)
+        amps, lowered = _sine_amplitudes(specs, matrix, omegas, v0, sine_seconds, ts)
         notes += lowered
-        pairs = plan_pairs(omegas, amps, seconds)
+        pairs = plan_pairs(omegas, amps, sine_seconds)
         sines = await _run_sines(sess, -v0, pairs)
         await travel_all(sess, -v0, np.zeros(n), 0.0, "travel_end", TRAVEL_RAMP)
         await post_roll_all(sess)
-        mp_final = matrix
 
         def identify_and_design() -> list[JointOutcome]:
-            return [_design_joint(k, sess, mp_final, sines, pairs, choices) for k in range(n)]
+            return [_design_joint(k, sess, matrix, sines, pairs, choices) for k in range(n)]
 
         async def hold(done: Callable[[], bool]) -> None:
             trace = sess.enter_arm("design", "identification and KC design of every joint; holding the arm still")
             zeros = np.zeros(n)
-            k = 0
-            while k < int(round(sess.spec.design_hold / ts)) or not done():
+            for _ in range(int(round(sess.spec.design_hold / ts))):
                 assert sess.state is not None
                 await sess.cycle_all(zeros, zeros, trace, sess.measured_all(sess.state))
-                k += 1
 
         outcomes = await compute_while(sess, identify_and_design, hold)
         if specs[0].return_to_start:
@@ -463,29 +439,6 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
             extra, verdicts = await together(ArmHandoff(sess, matrix, tuple(outcomes), tuple(specs)))
         sess.phase = "done"
         await sess.stop()
-    except (Abort, DriverError, IdentificationError, DesignError, OSError) as exc:
-        reason = str(exc) or type(exc).__name__
-        stopped = await sess.stop()
-        if not stopped and sess.stop_error:
-            reason += f"; stop: {sess.stop_error}"
-        sess.phase = "aborted"
-        try:
-            sess.emit("abort", reason)
-        except Exception:
-            pass
-        partial = _partial(sess, specs[0], {"arm": {"records": {k: v.to_dict() for k, v in sess.arm_traces.items()},
-                                                     "robot_time": sess.robot_time()}})
-        if on_abort is not None:
-            on_abort({"aborted": reason, "stopped": stopped, **partial})
-        if isinstance(exc, (IdentificationError, DesignError)):
-            exc.partial = partial  # type: ignore[attr-defined]
-            raise
-        raise ExperimentAborted(reason, partial=partial, stopped=stopped) from exc
-    except BaseException:
-        await sess.stop()
-        sess.phase = "aborted"
-        raise
-    assert matrix is not None
     truths, arm_truth = await _truth(driver, sess, matrix, outcomes)
     robot = sess.robot_time()
     arm: dict[str, Any] = {
@@ -500,11 +453,9 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
         **({"truth": arm_truth} if arm_truth is not None else {}),
         **extra,
     }
-    timing = _timing(sess, driver)
-    results = []
-    for o, truth, verdict in zip(outcomes, truths, verdicts):
-        results.append(_joint_result(sess, o, matrix, ms, truth, verdict, arm, robot["total"], timing, notes,
-                                     _version()))
+    found_timing = timing(sess, driver)
+    results = [_joint_result(sess, o, matrix, ms, truth, verdict, arm, robot["total"], found_timing, notes)
+               for o, truth, verdict in zip(outcomes, truths, verdicts)]
     if sess.taps is not None:
         for r in results:
             sess.taps.result(r.model_dump(mode="json"))
@@ -513,31 +464,27 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
 
 def _joint_result(sess: ArmLoop, o: JointOutcome, matrix: MatrixPicture, ms: JointMultisine,
                   truth: dict[str, Any] | None, verdict: dict[str, Any] | None, arm: dict[str, Any],
-                  motion: float, timing: dict[str, Any], notes: list[str], version: str) -> TuneResult:
+                  motion: float, found_timing: dict[str, Any], notes: list[str]) -> TuneResult:
     """Joint o's TuneResult: the single-joint schema, its records the joint's columns of the
     arm's traces, its survey its own entry of the matrix, and the arm section."""
     k = o.index
     spec = o.spec
     picture = matrix.picture(k, k)
     assert isinstance(picture, FrequencyPicture)
-    ident = o.point.to_dict()
-    ident["error_bound"] = {"P_rel": o.bound["P_rel"], "dP_rel": o.bound["dP_rel"]}
-    ident["error_bound_terms"] = o.bound
+    ident = o.outcome.identification()
     ident["coupling"] = o.coupling.to_dict()
     if verdict is None:
-        verdict = judge(spec=spec, design=o.pid, predicted=(o.pid or {}).get("predicted"), bound=o.bound,
-                        survey_disagreement=o.disagreement, validation=None, design_error=o.design_error)
+        verdict = o.outcome.verdict(spec)
     records: dict[str, Any] = {}
     for name, tr in sess.arm_traces.items():
         records["sine" if name == "arm_sines" else name] = tr.column(k)
     sine = records.get("sine")
     if sine is not None:
-        e = np.asarray(sine["w"]) - np.asarray(sine["y"])
-        sine["e"] = e.tolist()
+        sine["e"] = (np.asarray(sine["w"]) - np.asarray(sine["y"])).tolist()
     own_ms = {"omega": ms.omega[k].tolist(), "amplitude": ms.amplitude[k].tolist(), "phase": ms.phase[k].tolist(),
               "base_period": ms.base_period, "periods": ms.periods}
     data: dict[str, Any] = dict(
-        urtune_version=version,
+        urtune_version=version(),
         spec=spec.model_dump(mode="json"),
         driver=sess.info.to_dict(),
         joint=o.joint + 1,
@@ -546,7 +493,7 @@ def _joint_result(sess: ArmLoop, o: JointOutcome, matrix: MatrixPicture, ms: Joi
         baseline={"velocity": float(sess.baselines[k]), "noise_std": float(sess.noises[k])},
         omega=o.omega,
         identification=ident,
-        pid=o.pid,
+        pid=o.outcome.pid,
         verdict=verdict,
         motion_time=motion,
         survey={"multisine": own_ms, "picture": picture.to_dict()},
@@ -557,6 +504,6 @@ def _joint_result(sess: ArmLoop, o: JointOutcome, matrix: MatrixPicture, ms: Joi
         notes=list(notes),
         arm=arm,
     )
-    if timing:
-        data["timing"] = timing
+    if found_timing:
+        data["timing"] = found_timing
     return TuneResult.model_validate(data)

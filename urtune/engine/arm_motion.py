@@ -6,13 +6,12 @@ test loops holding zero, and the return to the start pose. Each records an `ArmT
 from __future__ import annotations
 
 import math
-import sys
 from typing import Any, Callable, Sequence, TypeVar
 
-import anyio
 import numpy as np
 
 from urtune.engine.arm_loop import ArmLoop, ArmTrace
+from urtune.engine.offload import compute_while_moving
 
 __all__ = ["measure_baselines", "travel_all", "compute_while", "post_roll_all", "return_all"]
 
@@ -63,37 +62,19 @@ async def travel_all(sess: ArmLoop, v_from: Sequence[float], v_to: Sequence[floa
 
 
 async def compute_while(sess: ArmLoop, compute: Callable[[], T], move: Callable[[Callable[[], bool]], Any]) -> T:
-    """Run `compute` while `move(done)` keeps the arm cycling: inline first on virtual-time
-    drivers (deterministic: the motion's length never depends on the host), off the loop on
-    real-time ones (in a forked child, `experiment._offload`), the motion extended until the
-    computation is done."""
-    if sess.info.has("virtual_time"):
-        value = compute()
+    """Run `compute` while `move` keeps the arm cycling (`move(done)` gets a `done` that is
+    always true here: the motion is its planned length): inline first on virtual-time drivers
+    (deterministic), off the loop on real-time ones (`urtune.engine.offload`), the last
+    command held after the motion until the computation is done."""
+    async def planned() -> None:
         await move(lambda: True)
-        return value
-    from urtune.engine.experiment import _offload, _plain_errors
 
-    box: dict[str, Any] = {}
+    async def more() -> None:  # the motion ended before the answer: keep its last command
+        assert sess.state is not None
+        trace = sess.arm_traces[sess.phase_log[-1][0]]
+        await sess.cycle_all(sess.u_prev_all, np.zeros(sess.n_tuned), trace, sess.measured_all(sess.state))
 
-    async def work() -> None:
-        try:
-            box["value"] = await _offload(compute)
-        except Exception as exc:  # re-raised below, outside the task group
-            box["error"] = exc
-
-    switch = sys.getswitchinterval()
-    sys.setswitchinterval(min(switch, 0.0005))
-    try:
-        with _plain_errors():
-            async with anyio.create_task_group() as tg:
-                tg.start_soon(work)
-                await move(lambda: bool(box))
-    finally:
-        sys.setswitchinterval(switch)
-    if "error" in box:
-        raise box["error"]
-    value: T = box["value"]
-    return value
+    return await compute_while_moving(sess, compute, planned, more)
 
 
 async def post_roll_all(sess: ArmLoop) -> None:

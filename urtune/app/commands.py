@@ -25,6 +25,7 @@ from urtune.app.progress import Progress
 from urtune.engine.plan import planned_phases, planned_seconds
 from urtune.spec import Limits, TuneSpec, joint_index, load_spec
 from urtune.app.summary import format_kc, format_tune, format_validation
+from urtune.app.arm_cli import arm_applies, tune_together
 from urtune.app.export import cmd_export  # noqa: F401  (cli dispatches core commands by name from here)
 from urtune.results import SUMMARY_POINTS, TuneResult, slim_result
 
@@ -282,6 +283,9 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
             specs = [load_spec({**base, **s.model_dump(exclude_unset=True)}) for s in specs]
         await _confirm(ctx, driver, specs, "closed-loop sine test and validation steps", fleet=bool(label))
         info = driver.info
+        if arm_applies(specs, bool(ctx.flags.get("one_at_a_time")), driver.remote_tuner()):
+            await tune_together(driver, specs, progress, out, label, results, aborted)
+            return results
         plans = [planned_phases(s, info) for s in specs]
         for k, spec in enumerate(specs):
             later = sum(d for plan in plans[k + 1:] for _, d in plan)
@@ -315,8 +319,11 @@ def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
     p.add_argument("--json", metavar="PATH|-", help="write the TuneResult JSON (a list for several joints/robots)")
     p.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots and index.html")
     _records_argument(p)
+    p.add_argument("--one-at-a-time", action="store_true", help="several joints: tune each alone, in turn (the "
+                   "default tunes them together: one joint survey, their sines at once, a matrix of their coupling)")
     ns = p.parse_args(list(argv))
     ctx.flags["records"] = ns.records
+    ctx.flags["one_at_a_time"] = ns.one_at_a_time
     _apply_pose(ctx, ns)
     specs = spec_from_args(ctx, ns)
     out = ctx.stderr if ns.json == "-" else ctx.stdout

@@ -46,7 +46,7 @@ from urtune.method.survey import FrequencyPicture
 from urtune.results import TuneResult
 from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 
-__all__ = ["tune_arm", "ArmHandoff", "JointOutcome", "arm_plan", "POSITION_SPEED"]
+__all__ = ["tune_arm", "ArmHandoff", "JointOutcome", "arm_plan", "planned_arm_phases", "POSITION_SPEED"]
 
 #: The positioning moves (before the survey leg, and the return) go at most this fast, rad/s.
 POSITION_SPEED = 0.1
@@ -186,12 +186,13 @@ def _tones_of(w: float) -> tuple[float, float]:
     return (w - d, w + d)
 
 
-def _distinct_omegas(choices: Sequence[OmegaChoice], pictures: Sequence[FrequencyPicture]) -> tuple[list[float], list[str]]:
+def _distinct_omegas(choices: Sequence[OmegaChoice], pictures: Sequence[FrequencyPicture],
+                     joints: Sequence[int]) -> tuple[list[float], list[str]]:
     """Each joint's ω̄ on the paired sines' grid (`assign_omegas`), nearest its own choice,
     within the band its picture supports; a move says so."""
     bands = [(p.band[0] + GRID, p.band[1] / 1.5) for p in pictures]  # each pair's lower tone inside its band
     got = assign_omegas([c.omega for c in choices], bands)
-    notes = [f"joint {k + 1} of the set: ω̄ {c.omega:.4g} → {w:.4g} rad/s (the sines run at once: each pair on "
+    notes = [f"joint {joints[k] + 1}: ω̄ {c.omega:.4g} → {w:.4g} rad/s (the sines run at once: each pair on "
              f"a {GRID:g} rad/s grid, no two tones on one point)" for k, (c, w) in enumerate(zip(choices, got))
              if abs(w - c.omega) > 0.5 * GRID]
     return got, notes
@@ -326,6 +327,16 @@ async def _truth(driver: Driver, sess: ArmLoop, matrix: MatrixPicture, outcomes:
     return per, arm_truth
 
 
+def planned_arm_phases(specs: Sequence[TuneSpec], info: Any) -> list[tuple[str, float]]:
+    """The arm's phases and their planned seconds (the progress display's plan)."""
+    n = len(specs)
+    ms = plan_joint_multisine(n, info.period, MOTION)
+    return [("pre_roll", specs[0].pre_roll), ("position", 1.1), ("travel_out", TRAVEL_SETTLE + 2 * TRAVEL_RAMP),
+            ("joint_survey", ms.duration), ("travel_back", max(s.reverse_settle for s in specs) + 2 * TRAVEL_RAMP),
+            ("arm_sines", SINE_SECONDS), ("travel_end", TRAVEL_RAMP), ("post_roll", specs[0].post_roll),
+            ("design", specs[0].design_hold), ("return", 2.0 if specs[0].return_to_start else 0.0)]
+
+
 def _check_specs(specs: Sequence[TuneSpec], info: Any) -> None:
     joints = [s.joint_index for s in specs]
     if len(specs) < 2:
@@ -411,7 +422,7 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
             lambda done: travel_all(sess, v0, -v0, reverse, "travel_back", 2 * TRAVEL_RAMP, until=done))
         found["matrix"] = matrix
         diag_pics = [matrix.picture(k, k) for k in range(n)]
-        omegas, moved = _distinct_omegas(choices, [p for p in diag_pics if p is not None])
+        omegas, moved = _distinct_omegas(choices, [p for p in diag_pics if p is not None], sess.joints)
         notes += moved
         for k, o in enumerate(omegas):
             sess.emit("info", "omega", joint=sess.joints[k] + 1, omega=o, reason=choices[k].reason)
@@ -501,7 +512,7 @@ def _joint_result(sess: ArmLoop, o: JointOutcome, matrix: MatrixPicture, ms: Joi
         truth=truth,
         records=records,
         events=sess.events,
-        notes=list(notes),
+        notes=[x for x in notes if not x.startswith("joint ") or x.startswith(f"joint {o.joint + 1}:")],
         arm=arm,
     )
     if found_timing:

@@ -63,6 +63,9 @@ ARM_OFFSET = 0.04
 SURVEY_SHARE = 0.4
 #: The paired sines' phase, s: their settle and a window that resolves every pair twice over.
 SINE_SECONDS = 3.5
+#: At most this many joints' sines at once: the others' loops are open meanwhile (their
+#: commands the travel alone), so each batch shares the room to a reversal among fewer.
+BATCH = 3
 #: The sine phase aborts when a joint's |e| exceeds this many times the sum of the amplitudes.
 MAX_SENSITIVITY = 6.0
 
@@ -198,28 +201,52 @@ def _distinct_omegas(choices: Sequence[OmegaChoice], pictures: Sequence[Frequenc
     return got, notes
 
 
+def _batches(matrix: MatrixPicture, n: int) -> list[list[int]]:
+    """The joints' sines in batches of at most BATCH, the most coupled pairs apart: each
+    joint, in order of its strongest coupling, into the batch whose members it is least
+    coupled to (|P_im·P_mi|/|P_ii·P_mm| at 25 rad/s), while the batch has room."""
+    if n <= BATCH:
+        return [list(range(n))]
+    nb = math.ceil(n / BATCH)
+    size = math.ceil(n / nb)
+    P = matrix.response(25.0)[0]
+    d = np.abs(np.diag(P))
+    c = np.abs(P * P.T) / np.outer(d, d)
+    np.fill_diagonal(c, 0.0)
+    order = sorted(range(n), key=lambda k: -float(c[k].max()))
+    out: list[list[int]] = [[] for _ in range(nb)]
+    for k in order:
+        room = [b for b in out if len(b) < size]
+        best = min(room, key=lambda b: (max((float(c[k, m]) for m in b), default=0.0), len(b)))
+        best.append(k)
+    return [sorted(b) for b in out if b]
+
+
 def _sine_amplitudes(specs: Sequence[TuneSpec], matrix: MatrixPicture, omegas: Sequence[float],
-                     v0: np.ndarray, seconds: float, ts: float) -> tuple[np.ndarray, list[str]]:
+                     v0: np.ndarray, seconds: float, ts: float, batch: Sequence[int] | None = None
+                     ) -> tuple[np.ndarray, list[str]]:
     """Each joint's tone amplitude: half its spec amplitude (its pair then peaks at it), all
     lowered alike so that no joint's predicted velocity deviation — Σ over every joint's two
     tones of |T_im(ω)|·a_m·sin(ω·t + ∠T_im(ω)) over the sine phase, T = I − (I + C·P)⁻¹ from
     the matrix — comes closer than REVERSAL_MARGIN to its travel velocity (it would reverse,
     and friction with it)."""
     n = len(specs)
-    a = np.array([s.amplitude / 2 for s in specs])
-    C = np.array([s.test_gain for s in specs])
+    batch = list(range(n)) if batch is None else list(batch)
+    a = np.array([specs[m].amplitude / 2 for m in batch])
+    C = np.zeros(n)
+    C[batch] = [specs[m].test_gain for m in batch]  # the other joints' loops are open meanwhile
     notes: list[str] = []
     if not np.any(v0):
         return a, notes
     tones = [w for om in omegas for w in _tones_of(float(om))]
-    owner = [m for m in range(n) for _ in range(2)]
+    owner = [m for m in batch for _ in range(2)]
     T = np.empty((n, len(tones)), dtype=complex)
     for k, (w, m) in enumerate(zip(tones, owner)):
         P = matrix.response(w)[0]
-        T[:, k] = (np.eye(n) - np.linalg.inv(np.eye(n) + C[:, None] * P))[:, m]
+        T[:, k] = (np.linalg.inv(np.eye(n) + P * C[None, :]) @ P * C[None, :])[:, m]  # y = (I + PC)⁻¹PC·w
     t = np.arange(int(round(seconds / ts))) * ts
     arg = np.outer(t, tones)
-    amp = a[owner]
+    amp = np.repeat(a, 2)
     dev = np.array([float(np.max(np.abs(np.sin(arg + np.angle(T[i])) @ (np.abs(T[i]) * amp)))) for i in range(n)])
     room = np.abs(v0) - REVERSAL_MARGIN
     scale = float(np.min(np.where(dev > 0, room / dev, np.inf)))
@@ -231,15 +258,18 @@ def _sine_amplitudes(specs: Sequence[TuneSpec], matrix: MatrixPicture, omegas: S
     return a, notes
 
 
-async def _run_sines(sess: ArmLoop, v: np.ndarray, sines: PairedSines) -> ArmTrace:
-    """Every joint's closed-loop pair of sines at once, travelling at v."""
-    C = np.array([s.test_gain for s in sess.specs])
-    W = sines.samples(sess.ts)
+async def _run_sines(sess: ArmLoop, v: np.ndarray, sines: PairedSines, batch: Sequence[int]) -> ArmTrace:
+    """The batch's closed-loop pairs of sines at once, every tuned joint travelling at v (the
+    others' loops open: their commands the travel alone)."""
+    C = np.zeros(sess.n_tuned)
+    C[list(batch)] = [sess.specs[m].test_gain for m in batch]
+    W = np.zeros((int(round(sines.seconds / sess.ts)), sess.n_tuned))
+    W[:, list(batch)] = sines.samples(sess.ts)
     e_max = MAX_SENSITIVITY * 2 * float(np.sum(sines.amplitude))
     trace = sess.enter_arm("arm_sines", "closed-loop sine pairs at once: " + ", ".join(
-        f"joint {j + 1} 2×{a:.3g} rad/s at {w:.4g}±{d:.3g} rad/s"
-        for j, a, w, d in zip(sess.joints, sines.amplitude, sines.omega, sines.delta)),
-        samples=int(W.shape[0]), omegas=sines.omega.tolist())
+        f"joint {sess.joints[m] + 1} 2×{a:.3g} rad/s at {w:.4g}±{d:.3g} rad/s"
+        for m, a, w, d in zip(batch, sines.amplitude, sines.omega, sines.delta)),
+        samples=int(W.shape[0]), omegas=sines.omega.tolist(), joints=[sess.joints[m] + 1 for m in batch])
     limited = sess.limited
     for n in range(W.shape[0]):
         assert sess.state is not None
@@ -257,25 +287,30 @@ async def _run_sines(sess: ArmLoop, v: np.ndarray, sines: PairedSines) -> ArmTra
 
 
 def _design_joint(k: int, sess: ArmLoop, matrix: MatrixPicture, sines: ArmTrace, pairs: PairedSines,
-                  choices: Sequence[OmegaChoice | None]) -> JointOutcome:
+                  batch: Sequence[int], choices: Sequence[OmegaChoice | None]) -> JointOutcome:
     """Joint k's identification (the paired sines, the coupling out) and the single-joint
     pipeline's design on its own entry's picture (`urtune.method.pipeline.design_from_point`)."""
     spec = sess.specs[k]
     j = sess.joints[k]
     t = np.asarray(sines.t)
-    W = sines.array("w")
-    E = W - sines.array("y")
+    cols = list(batch)
+    W = sines.array("w")[:, cols]
+    E = W - sines.array("y")[:, cols]
     q = sines.array("q")[:, k]
+    i = cols.index(k)
+    loop = np.zeros(sess.n_tuned)
+    loop[cols] = [sess.specs[m].test_gain for m in cols]
     win = (t - t[0]) >= pairs.settle
     at_k = int(np.argmin(np.abs(q[win] - sess.q0[j])))  # where the joint passes its start pose
     at = at_k / max(int(win.sum()) - 1, 1)
     picture = matrix.picture(k, k)
     assert picture is not None
-    fp, terms = identify_paired_sines(t, W, E, k, pairs, [s.test_gain for s in sess.specs], matrix, at=at)
+    fp, terms = identify_paired_sines(t, W, E, i, pairs, [sess.specs[m].test_gain for m in cols], matrix, at=at,
+                                      matrix_index=k, loop_gains=loop)
     fp = combine_slope(fp, picture)
     lim = sess.arm_limits[k]
     outcome = design_from_point(spec, fp, sess.ts, picture, StepLimits(lim["velocity"], lim["acceleration"]))
-    return JointOutcome(k, j, spec, float(pairs.omega[k]), choices[k], outcome, terms, float(pairs.amplitude[k]))
+    return JointOutcome(k, j, spec, float(pairs.omega[i]), choices[k], outcome, terms, float(pairs.amplitude[i]))
 
 
 async def _truth(driver: Driver, sess: ArmLoop, matrix: MatrixPicture, outcomes: Sequence[JointOutcome]
@@ -422,19 +457,29 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
             lambda done: travel_all(sess, v0, -v0, reverse, "travel_back", 2 * TRAVEL_RAMP, until=done))
         found["matrix"] = matrix
         diag_pics = [matrix.picture(k, k) for k in range(n)]
-        omegas, moved = _distinct_omegas(choices, [p for p in diag_pics if p is not None], sess.joints)
-        notes += moved
-        for k, o in enumerate(omegas):
-            sess.emit("info", "omega", joint=sess.joints[k] + 1, omega=o, reason=choices[k].reason)
-        amps, lowered = _sine_amplitudes(specs, matrix, omegas, v0, sine_seconds, ts)
-        notes += lowered
-        pairs = plan_pairs(omegas, amps, sine_seconds)
-        sines = await _run_sines(sess, -v0, pairs)
-        await travel_all(sess, -v0, np.zeros(n), 0.0, "travel_end", TRAVEL_RAMP)
+        batches = _batches(matrix, n)
+        runs: list[tuple[list[int], PairedSines, ArmTrace]] = []
+        v = -v0
+        for b, batch in enumerate(batches):
+            picks, moved = _distinct_omegas([choices[k] for k in batch],
+                                            [p for p in (diag_pics[k] for k in batch) if p is not None],
+                                            [sess.joints[k] for k in batch])
+            notes += moved
+            for k, o in zip(batch, picks):
+                sess.emit("info", "omega", joint=sess.joints[k] + 1, omega=o, reason=choices[k].reason)
+            amps, lowered = _sine_amplitudes(specs, matrix, picks, v0, sine_seconds, ts, batch)
+            notes += [f"joints {', '.join(str(sess.joints[k] + 1) for k in batch)}: {x}" for x in lowered]
+            pairs = plan_pairs(picks, amps, sine_seconds)
+            if b > 0:  # each batch on a leg of its own: reverse and settle first
+                await travel_all(sess, v, -v, reverse, "travel_turn", 2 * TRAVEL_RAMP)
+                v = -v
+            runs.append((batch, pairs, await _run_sines(sess, v, pairs, batch)))
+        await travel_all(sess, v, np.zeros(n), 0.0, "travel_end", TRAVEL_RAMP)
         await post_roll_all(sess)
+        where = {k: r for r in runs for k in r[0]}
 
         def identify_and_design() -> list[JointOutcome]:
-            return [_design_joint(k, sess, matrix, sines, pairs, choices) for k in range(n)]
+            return [_design_joint(k, sess, matrix, where[k][2], where[k][1], where[k][0], choices) for k in range(n)]
 
         async def hold(done: Callable[[], bool]) -> None:
             trace = sess.enter_arm("design", "identification and KC design of every joint; holding the arm still")
@@ -456,7 +501,11 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
         "joints": [j + 1 for j in sess.joints],
         "matrix": matrix.to_dict(),
         "multisine": ms.to_dict(),
-        "sines": {**pairs.to_dict(), "coupling": [o.coupling.to_dict() for o in outcomes]},
+        "sines": {"omega": [o.omega for o in outcomes], "delta": [float(where[o.index][1].delta[0]) for o in outcomes],
+                  "amplitude": [o.amplitude for o in outcomes], "seconds": sine_seconds,
+                  "settle": runs[0][1].settle, "fade": runs[0][1].fade,
+                  "batches": [[sess.joints[k] + 1 for k in r[0]] for r in runs],
+                  "coupling": [o.coupling.to_dict() for o in outcomes]},
         "robot_time": robot,
         "baselines": sess.baselines.tolist(), "noise_std": sess.noises.tolist(),
         "records": {name: tr.to_dict() for name, tr in sess.arm_traces.items()},

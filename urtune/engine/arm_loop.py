@@ -138,6 +138,7 @@ class ArmLoop(CycleLoop):
         qd = list(self._zeros)
         for k, j in enumerate(self.joints):
             qd[j] = float(sent[k])
+        self.cycles += 1
         trace.t.append(s.t)
         trace.w.append(tuple(float(x) for x in w))
         trace.y.append(tuple(float(x) for x in y))
@@ -183,6 +184,6 @@ class ArmLoop(CycleLoop):
     def robot_time(self) -> dict[str, Any]:
         """Every cycle the driver ran, counted once, with each phase run in order (a phase
         entered twice listed twice): the arm's true motion time."""
-        cycles = sum(len(tr) for tr in self.traces.values()) + sum(c for _, c in self.phase_log)
+        cycles = self.cycles
         return {"total": cycles * self.ts, "cycles": cycles,
                 "phases": [{"phase": name, "seconds": c * self.ts} for name, c in self.phase_log]}

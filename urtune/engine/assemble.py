@@ -53,7 +53,7 @@ async def assemble_result(sess: CycleLoop, driver: Driver, sine: Trace, omega: f
         if note:
             notes.append(note)
     out["notes"] = notes
-    motion = sum(len(tr.t) for tr in sess.traces.values()) * sess.ts
+    motion = sess.cycles * sess.ts  # every cycle the driver ran, counted once
     # the sections are built as JSON-shaped dicts and validated into the typed models once
     result = TuneResult.model_validate(dict(
         urtune_version=version(),

@@ -94,6 +94,8 @@ class CycleLoop:
         self._wall = 0.0
         self._clock: list[tuple[str, float, float]] = []  # (phase, driver time, wall time) per cycle, in order
         self.stop_error = ""
+        #: every cycle run, counted once (a phase run twice keeps only its last trace; this keeps them all)
+        self.cycles = 0
         lim = self.info.limits
         ok = len(lim.position_lower) == self.n and len(lim.position_upper) == self.n
         self._pos_lower = tuple(lim.position_lower) if ok else ()
@@ -170,6 +172,7 @@ class CycleLoop:
         qd = list(self._zeros if hold is None else hold)
         qd[self.j] = u
         trace.add(s.t, w, y, u)
+        self.cycles += 1
         if self._realtime:
             trace.wall.append(self._wall)
             self._clock.append((self.phase, s.t, self._wall))

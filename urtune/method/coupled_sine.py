@@ -176,14 +176,17 @@ def coupling_terms(matrix: MatrixPicture, i: int, omega: np.ndarray, C: np.ndarr
 
 
 def identify_paired_sines(t: np.ndarray, w: np.ndarray, e: np.ndarray, i: int, sines: PairedSines,
-                          gains: Sequence[float], matrix: MatrixPicture, *, at: float | None = None
+                          gains: Sequence[float], matrix: MatrixPicture, *, at: float | None = None,
+                          matrix_index: int | None = None, loop_gains: Sequence[float] | None = None
                           ) -> tuple[FrequencyPoint, CouplingTerms]:
     """Joint i's P and dP/dω at ω̄_i from the paired sines' record (see the module): t (N,),
     w and e (N, n) every joint's reference and error, `gains` each joint's test gain,
     `matrix` the joint survey's (joints in the same order), `at` the fraction of the fit
     window where the joint passes its start pose (P reported there; None: the window's middle).
-    The FrequencyPoint's S is the sensitivity with every test loop closed (at ω̄, the pair's
-    mean); P and dP/dω are the joint's own plant."""
+    When only some of the matrix's joints ran sines (a batch; the others travelled with their
+    loops open), `matrix_index` is joint i's place in the matrix and `loop_gains` every matrix
+    joint's test gain, 0 for an open loop. The FrequencyPoint's S is the sensitivity with the
+    other test loops closed (at ω̄, the pair's mean); P and dP/dω are the joint's own plant."""
     t = np.asarray(t, dtype=float) - float(np.asarray(t, dtype=float)[0])
     e = np.asarray(e, dtype=float)
     n = sines.omega.size
@@ -225,15 +228,17 @@ def identify_paired_sines(t: np.ndarray, w: np.ndarray, e: np.ndarray, i: int, s
         se_S[j] = math.sqrt(float(g @ cov @ g + h @ cov @ h)) / A
     C = np.asarray(gains, dtype=float)
     Ci = float(C[i])
+    mi = i if matrix_index is None else int(matrix_index)
+    CM = C if loop_gains is None else np.asarray(loop_gains, dtype=float)
     P_eff = (1 - S) / (Ci * S)
     se_eff = se_S / (Ci * np.abs(S) ** 2)
-    q, se_q = coupling_terms(matrix, i, own, C)
+    q, se_q = coupling_terms(matrix, mi, own, CM)
     Pp = P_eff + q
     se_Pp = np.hypot(se_eff, se_q)
     # the mean and the central difference, corrected by the picture's curvature between the tones
     d = float(sines.delta[i])
     w_bar = float(sines.omega[i])
-    pic = matrix.picture(i, i)
+    pic = matrix.picture(mi, mi)
     curv = third = 0j
     if pic is not None:
         hh = max(d, 0.5)

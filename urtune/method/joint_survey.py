@@ -383,8 +383,10 @@ def fit_joint_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: Seque
             if i == m and int(ok.sum()) < 3:
                 # a joint that the others' coupling drowns: its own tones (its measured column)
                 # with errors up to twice the limit, stated in the picture's standard errors
-                own = np.isin(grid, ms.omega[m]) & (seP[:, i, m] <= 2 * MAX_TONE_NOISE * np.abs(P[:, i, m]))
-                ok = ok | own
+                own = np.isin(grid, ms.omega[m])
+                ok = ok | (own & (seP[:, i, m] <= 2 * MAX_TONE_NOISE * np.abs(P[:, i, m])))
+                if int(ok.sum()) < 3:  # all its own tones: the picture's errors say how little they hold
+                    ok = ok | own
             if int(ok.sum()) < 3:
                 if i == m:
                     raise IdentificationError(

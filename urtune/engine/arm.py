@@ -249,7 +249,7 @@ def _sine_amplitudes(specs: Sequence[TuneSpec], matrix: MatrixPicture, omegas: S
     amp = np.repeat(a, 2)
     dev = np.array([float(np.max(np.abs(np.sin(arg + np.angle(T[i])) @ (np.abs(T[i]) * amp)))) for i in range(n)])
     room = np.abs(v0) - REVERSAL_MARGIN
-    scale = float(np.min(np.where(dev > 0, room / dev, np.inf)))
+    scale = float(np.min(np.divide(room, dev, out=np.full(n, np.inf), where=dev > 0)))
     if scale < 1.0:
         scale = max(scale, 0.2)
         a = a * scale

@@ -79,10 +79,7 @@ def one(case: tuple[str, float, float, int, bool]) -> dict[str, Any]:
             joints, robot = [], 0.0
             for s in specs:
                 r = await urtune.tune(d, s)
-                robot += sum(len(v.get("t", [])) for k, v in r.model_dump(mode="json")["records"].items()
-                             if isinstance(v, dict) and "t" in v) * d.info.period
-                robot += sum(len(v["t"]) for v in (r.model_dump(mode="json")["records"].get("steps") or {}).values()) \
-                    * d.info.period
+                robot += r.motion_time  # every cycle of the joint's run, counted once
                 t = r.truth
                 joints.append({"joint": r.joint, "omega": r.omega, "accepted": r.verdict.accepted,
                                "P_err": t.P_rel_error if t else None, "dP_err": t.dP_rel_error if t else None})

@@ -78,7 +78,7 @@ class ReplayDriver(Driver):
             raise ConfigError(f"{cfg.log}: the log holds no joint states: nothing to replay")
         rec = log.driver_info
         assert rec is not None
-        has_truth = bool(log.truths)
+        has_truth = bool(log.truths or log.truth_matrices)
         if cfg.info == "recorded":
             caps = rec.capabilities if has_truth else tuple(c for c in rec.capabilities if c != "truth")
             if "virtual_time" not in caps:
@@ -215,6 +215,22 @@ class ReplayDriver(Driver):
                 runs[-1] += 1
             previous = r.phase
         return runs
+
+    async def true_response_matrix(self, joints: Any, omega: np.ndarray, *, frictionless: bool = False) -> np.ndarray:
+        """The recorded driver's answer to the same question, exactly as recorded."""
+        self._load()
+        grid = np.asarray(omega, dtype=float)
+        want = [int(j) for j in joints]
+        for doc in self.log.truth_matrices:
+            if (doc["joints"] == want and doc["frictionless"] == bool(frictionless) and len(doc["omega"]) == grid.size
+                    and np.array_equal(doc["omega"], grid)):
+                n = len(want)
+                P = np.empty(len(doc["P_re"]), dtype=complex)  # re and im set apart: a −0.0 keeps its sign
+                P.real, P.imag = doc["P_re"], doc["P_im"]
+                return P.reshape(grid.size, n, n)
+        raise NotImplementedError(
+            f"replay: the log has no true response matrix of joints {want} on this frequency grid "
+            f"({len(self.log.truth_matrices)} recorded)")
 
     async def true_response(self, joint: int, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The recorded driver's answer to the same question, exactly as recorded."""

@@ -61,6 +61,7 @@ class SessionLog:
     results: list[dict[str, Any]] = field(default_factory=list)
     results_json: list[str] = field(default_factory=list)  # exactly as recorded
     truths: list[dict[str, Any]] = field(default_factory=list)  # true_response answers
+    truth_matrices: list[dict[str, Any]] = field(default_factory=list)  # true_response_matrix answers
     sequence: list[RecordedItem] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=dict)  # per topic, all channels
     other_topics: dict[str, str] = field(default_factory=dict)  # topic -> schema name
@@ -161,6 +162,15 @@ class SessionLog:
                 if ev.kind == "info" and "spec" in (ev.phase, ev.message) and isinstance(ev.data.get("spec"), dict):
                     if not self.specs:  # metadata is authoritative; the event is the fallback
                         self.specs.append(ev.data["spec"])
+            elif key == "truth" and isinstance(doc := json.loads(data), dict) and "joints" in doc:
+                joints, n = doc["joints"], len(doc["omega"])
+                if not (isinstance(joints, list) and 0 < len(joints) <= 64 and all(isinstance(j, int) for j in joints)
+                        and isinstance(doc.get("frictionless"), bool)) or any(
+                    not isinstance(doc[k], list) or len(doc[k]) != (n * len(joints) ** 2 if k != "omega" else n)
+                    or not all(isinstance(v, (int, float)) for v in doc[k]) for k in ("omega", "P_re", "P_im")
+                ):
+                    raise MessageError("true_response_matrix: malformed arrays")
+                self.truth_matrices.append(doc)
             elif key == "truth":
                 doc = json.loads(data)
                 n = len(doc["omega"])

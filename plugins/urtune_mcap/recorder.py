@@ -259,6 +259,16 @@ class McapRecorder(Tap):
         self._add("truth", None, _dumps(doc))
         self.flush()
 
+    def truth_matrix(self, joints: Any, omega: Any, frictionless: bool, P: Any) -> None:
+        import numpy as np
+
+        P = np.asarray(P, dtype=complex)
+        doc = {"joints": [int(j) for j in joints], "frictionless": bool(frictionless),
+               "omega": np.asarray(omega, dtype=float).tolist(),
+               "P_re": P.real.ravel().tolist(), "P_im": P.imag.ravel().tolist()}
+        self._add("truth", None, _dumps(doc))
+        self.flush()
+
     def close(self) -> None:
         """Write the summary and indexes; the file is then a complete, indexed MCAP."""
         w, f = self._writer, self._file

@@ -61,11 +61,24 @@ def test_replay_driver_bad_log_is_exit_2(tmp_path, capsys):
     assert "not an MCAP file" in capsys.readouterr().err
 
 
+def test_arm_session_replays_identically(tmp_path):
+    """Several joints tuned together (the arm path): the replay reproduces every byte,
+    the simulator's true matrix included (recorded with the session)."""
+    log, r1, r2 = tmp_path / "a.mcap", tmp_path / "a1.json", tmp_path / "a2.json"
+    assert main(["--driver", "sim", "--record", str(log), "tune", "--joint", "2,3", "--step", "0",
+                 "--json", str(r1)]) in (0, 3)
+    assert main(["--driver", "replay", "--log", str(log), "tune", "--joint", "2,3", "--json", str(r2)]) in (0, 3)
+    assert r1.read_bytes() == r2.read_bytes()
+    assert json.loads(r1.read_text())[0]["arm"]["truth"]["P_re"]
+    assert len(SessionLog.load(log).specs) == 2
+
+
 def test_multi_joint_session_replays_and_analyses_per_joint(tmp_path, capsys):
     log, r1, r2 = tmp_path / "m.mcap", tmp_path / "m1.json", tmp_path / "m2.json"
     assert main(["--driver", "lti", "-o", "noise_std=0.001", "--record", str(log), "tune", "--joint", "2,3",
-                 "--periods", "10", "--json", str(r1)]) == 0
-    assert main(["--driver", "replay", "--log", str(log), "tune", "--joint", "2,3", "--json", str(r2)]) == 0
+                 "--periods", "10", "--one-at-a-time", "--json", str(r1)]) == 0
+    assert main(["--driver", "replay", "--log", str(log), "tune", "--joint", "2,3", "--one-at-a-time",
+                 "--json", str(r2)]) == 0
     assert r1.read_bytes() == r2.read_bytes()
     recorded = json.loads(r1.read_text())
     assert [r["joint"] for r in recorded] == [2, 3]

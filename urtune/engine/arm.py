@@ -408,7 +408,9 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
     if np.all(speeds > 0):
         motion = np.maximum(SURVEY_SHARE * (speeds - REVERSAL_MARGIN), 0.2 * MOTION)
         ms = plan_joint_multisine(n, ts, motion, controller_gain=float(gains[0]), max_rate=0.5 * accel)
-    sess.emit("info", "arm", joints=[j + 1 for j in sess.joints], specs=[s.model_dump(mode="json") for s in specs])
+    for s in specs:  # as the single path does: a recorder keeps each spec, a replay runs them again
+        sess.emit("info", "spec", spec=s.model_dump(mode="json"))
+    sess.emit("info", "arm", joints=[j + 1 for j in sess.joints])
     notes: list[str] = []
     found: dict[str, Any] = {}
     extra: dict[str, Any] = {}

@@ -147,9 +147,8 @@ class ArmLoop(CycleLoop):
         if self._realtime:
             trace.wall.append(self._wall)
             self._clock.append((self.phase, s.t, self._wall))
-        if self.taps is not None:
-            for k, j in enumerate(self.joints):
-                self.taps.reference(Reference(s.t, j, float(w[k]), self.phase))
+        if self.taps is not None:  # one reference per cycle (a log's phases count cycles by them): the first joint's
+            self.taps.reference(Reference(s.t, self.joints[0], float(w[0]), self.phase))
         await self.driver.write(JointCommand(s.t, tuple(qd)))
         prev_t = s.t
         s = await self.driver.read()

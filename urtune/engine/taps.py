@@ -44,6 +44,8 @@ class Tap:
     def result(self, result: Mapping[str, Any]) -> None: ...
     def truth(self, joint: int, omega: np.ndarray, P: np.ndarray, dP: np.ndarray) -> None:
         """A `true_response` answer (so a recording can replay it exactly)."""
+    def truth_matrix(self, joints: Sequence[int], omega: np.ndarray, frictionless: bool, P: np.ndarray) -> None:
+        """A `true_response_matrix` answer (so a recording can replay it exactly)."""
     def close(self) -> None: ...
 
 
@@ -105,6 +107,9 @@ class TapSet(Tap):
 
     def truth(self, joint: int, omega: np.ndarray, P: np.ndarray, dP: np.ndarray) -> None:
         self._call("truth", joint, omega, P, dP)
+
+    def truth_matrix(self, joints: Sequence[int], omega: np.ndarray, frictionless: bool, P: np.ndarray) -> None:
+        self._call("truth_matrix", joints, omega, frictionless, P)
 
     def close(self) -> None:
         self._call("close")
@@ -171,7 +176,9 @@ class TappedDriver(Driver):
 
     async def true_response_matrix(self, joints: Sequence[int], omega: np.ndarray, *,
                                    frictionless: bool = False) -> np.ndarray:
-        return await self.inner.true_response_matrix(joints, omega, frictionless=frictionless)
+        P = await self.inner.true_response_matrix(joints, omega, frictionless=frictionless)
+        self.taps.truth_matrix(joints, omega, frictionless, P)
+        return P
 
     def suggested_spec(self) -> dict[str, Any] | None:
         return self.inner.suggested_spec()

@@ -150,7 +150,7 @@ def test_a_later_joint_failing_keeps_the_earlier_results(tmp_path):
     ctx = CommandContext(driver_name="lti", command="tune", stdout=io.StringIO(), stderr=io.StringIO())
     ctx.driver_class = lambda: FaultsLater  # type: ignore[method-assign]
     with pytest.raises(ExperimentAborted):
-        cmd_tune(ctx, ["--joint", "2,3", "--json", str(out)])
+        cmd_tune(ctx, ["--joint", "2,3", "--one-at-a-time", "--json", str(out)])
     done, failed = json.loads(out.read_text())
     assert done["joint"] == 2 and done["pid"]["kp"] > 0
     assert "protective_stop" in failed["aborted"] and failed["stopped"] is True

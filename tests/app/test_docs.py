@@ -120,7 +120,7 @@ def test_cli_doc_progress_line_is_one_the_tool_prints():
     doc_line = _block_after(CLI, "Elsewhere each phase is a").strip()
     eta = re.compile(r" \(ETA \d+:\d\d\)$")
     assert eta.search(doc_line)
-    code, _, err = _run(["--driver", "sim", "tune", "--joint", "2,3"])
+    code, _, err = _run(["--driver", "sim", "tune", "--joint", "2,3", "--one-at-a-time"])
     assert code == 0
     assert eta.sub("", doc_line) in [eta.sub("", ln) for ln in err.splitlines()]
 

@@ -393,11 +393,11 @@ def test_one_result_is_a_flat_page(tmp_path):
 
 
 def test_cli_tune_two_joints_writes_the_index(tmp_path, capsys):
-    """The README's `tune --joint 2,3 --report out/` gives out/index.html linking both joints."""
+    """`tune --joint 2,3 --one-at-a-time --report out/` gives out/index.html linking both joints."""
     from urtune.app.cli import main
 
     out = tmp_path / "out"
-    assert main(["--driver", "lti", "tune", "--joint", "2,3", "--report", str(out)]) == 0
+    assert main(["--driver", "lti", "tune", "--joint", "2,3", "--one-at-a-time", "--report", str(out)]) == 0
     assert f"report: {out / 'index.html'}" in capsys.readouterr().err
     links = _links((out / "index.html").read_text())
     assert links == ["joint2-shoulder/index.html", "joint3-elbow/index.html"]

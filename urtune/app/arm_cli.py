@@ -14,9 +14,11 @@ __all__ = ["tune_together", "arm_applies"]
 
 
 def arm_applies(specs: Sequence[TuneSpec], one_at_a_time: bool, remote: Any) -> bool:
-    """Several joints at one pose go together (the default), unless asked one at a time, or
-    the robot tunes at the edge (the edge runs one joint's tune at a time)."""
-    return len(specs) >= 2 and not one_at_a_time and remote is None
+    """Several joints at one pose go together (the default), unless asked one at a time, the
+    robot tunes at the edge (the edge runs one joint's tune at a time), or the specs ask for
+    what only the single-joint test runs (a given ω̄, no survey)."""
+    return (len(specs) >= 2 and not one_at_a_time and remote is None
+            and all(s.auto_omega and s.survey for s in specs))
 
 
 async def tune_together(driver: Any, specs: list[TuneSpec], progress: Progress, out: Any, label: str,

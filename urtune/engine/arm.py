@@ -325,7 +325,7 @@ async def _truth(driver: Driver, sess: ArmLoop, matrix: MatrixPicture, outcomes:
         free = await driver.true_response_matrix(sess.joints, matrix.omega, frictionless=True)
     except NotImplementedError:
         return [None] * len(outcomes), None
-    rel = np.abs(matrix.P - held) / np.abs(held)
+    rel = np.divide(np.abs(matrix.P - held), np.abs(held), out=np.full(held.shape, np.inf), where=np.abs(held) > 0)
     n = matrix.n
     diag = np.einsum("fii->fi", np.abs(held))
     kept = np.array([[matrix.pictures[i][m] is not None and True for m in range(n)] for i in range(n)])

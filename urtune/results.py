@@ -303,7 +303,7 @@ class Check(Section):
 class Verdict(Section):
     """Is the design good enough to recommend? From measured evidence only (never the truth)."""
 
-    OPTIONAL = frozenset({"beats_default"})
+    OPTIONAL = frozenset({"beats_default", "not_validated"})
 
     accepted: bool = Field(description="the design is recommended")
     reasons: list[str] = Field(description="why not (empty when accepted), each with advice")
@@ -312,6 +312,8 @@ class Verdict(Section):
                     "dP_error_bound, survey_agreement, iae_vs_default, overshoot_vs_default, settles")
     beats_default: bool | None = _opt("lower step IAE than the robot's own controller, at most 5 points more "
                                       "overshoot (null: no validation; absent: no design)")
+    not_validated: str | None = _opt("present when no step test ran on the arm (step 0): accepted on the measured "
+                                     "data only, not validated")
 
 
 # -- survey and the choice of ω̄ ----------------------------------------------------------------
@@ -439,7 +441,7 @@ class Records(Section):
     """Every phase's per-cycle record (other phases, if any, as further Trace-valued keys)."""
 
     OPTIONAL = frozenset({"sine", "steps", "pre_roll", "travel_out", "survey", "travel_back", "travel_end",
-                          "post_roll", "design", "return_"})
+                          "post_roll", "design", "return_", "return2"})
     __pydantic_extra__: dict[str, Trace] = Field(init=False)
 
     sine: SineTrace | None = _opt("the closed-loop sine test")
@@ -452,13 +454,15 @@ class Records(Section):
     post_roll: Trace | None = _opt("test controller holding zero reference")
     design: Trace | None = _opt("arm held still while identifying and designing")
     return_: Trace | None = Field(None, alias="return", description="return to the start pose")
+    return2: Trace | None = _opt("the second return to the start pose (a phase entered again keeps its earlier "
+                                 "traces as NAME2, NAME3…; the first return precedes the validation steps)")
 
 
 class Event(Section):
     """One experiment event (urtune.messages.ExperimentEvent)."""
 
     t: float = Field(description="driver time, s")
-    kind: str = Field(description="phase | progress | abort | info | result")
+    kind: str = Field(description="phase | progress | abort | info | warning | result")
     phase: str = Field(description="the phase the experiment was in")
     message: str = Field(description="what happened, in words")
     data: dict[str, Any] = Field(description="numbers of the event (open-ended)")
@@ -546,10 +550,33 @@ class ArmSection(Section):
                                         "and with every joint's friction out) and the measured one's errors")
 
 
+class PhaseEnvelope(Section):
+    """One phase's planned peak command and commanded acceleration (urtune.envelope)."""
+
+    command_velocity: float = Field(description="largest |command| the phase sends, rad/s")
+    command_acceleration: float = Field(description="largest |d command/dt| it plans, rad/s²")
+    what: str = Field(description="the phase, in words")
+
+
+class EnvelopeRecord(Section):
+    """The motion envelope announced before motion and enforced during it, with what was measured."""
+
+    peak_velocity: float = Field(description="announced peak joint velocity, rad/s (a joint measured faster aborts)")
+    peak_acceleration: float = Field(description="announced peak commanded acceleration, rad/s² (the limit, clamped to)")
+    planned_acceleration: float = Field(description="the phases' largest planned commanded acceleration, rad/s²")
+    command_velocity: float = Field(description="largest command any phase sends, rad/s (commands clamped to it)")
+    pid_range: float = Field(description="the PID's command range around the travel velocity, rad/s")
+    return_speed: float = Field(description="the returns' velocity cap, rad/s")
+    fastest: str = Field(description="the phase whose command sets the peak")
+    phases: dict[str, PhaseEnvelope] = Field(description="per phase kind")
+    measured_velocity: float = Field(description="largest |joint velocity| measured on any joint, rad/s")
+    measured_command_acceleration: float = Field(description="largest commanded acceleration sent, rad/s²")
+
+
 class TuneResult(Section):
     """Everything a tune produced, JSON-serialisable (complex numbers as {"re","im"})."""
 
-    OPTIONAL = frozenset({"timing", "robot", "arm"})
+    OPTIONAL = frozenset({"timing", "robot", "arm", "envelope"})
 
     urtune_version: str = Field(description="the urtune version that ran the tune")
     spec: SpecRecord = Field(description="the TuneSpec as run")
@@ -573,6 +600,7 @@ class TuneResult(Section):
     timing: Timing | None = _opt("late and missed cycles (real-time drivers only)")
     robot: str | None = _opt("the robot's name, when the CLI tuned several robots (a zenoh fleet)")
     arm: ArmSection | None = _opt("several joints tuned together at one pose: the matrix, the sines, the robot time")
+    envelope: EnvelopeRecord | None = _opt("the motion envelope announced and enforced, and the peaks measured")
 
     def to_json(self, **kw: Any) -> str:
         """The result as a JSON string (keywords as `model_dump_json`)."""
@@ -589,18 +617,42 @@ class ValidatedPid(Section):
     c: float = Field(description="setpoint weight on the derivative term")
 
 
+class GateRecord(Section):
+    """validate's gate: where the PID came from and what its predicted margins decided."""
+
+    OPTIONAL = frozenset({"picture", "margins_fail", "ran"})
+
+    source: str = Field(description="the gains and their source (joint, pose, driver, verdict), in words")
+    mismatch: list[str] = Field(description="what of the source does not fit this run (another joint, a rejected "
+                                            "result, another period)")
+    forced: bool = Field(description="run on a real robot with --force despite the gate")
+    picture: str | None = _opt("where the predicted margins came from (the saved picture, or a survey now)")
+    margins_fail: list[str] | None = _opt("the predicted margins that fail their limits")
+    ran: bool | None = _opt("whether the PID step ran")
+
+
 class ValidateResult(Section):
     """What `urtune validate` produced: a given PID's step tests against the robot's own controller."""
 
-    OPTIONAL = frozenset({"timing"})
+    OPTIONAL = frozenset({"timing", "joint_name", "start_pose", "predicted", "gate", "verdict", "survey", "envelope",
+                          "motion_time", "notes"})
 
     urtune_version: str = Field(description="the urtune version that ran the validation")
     spec: SpecRecord = Field(description="the TuneSpec as run (its step and limits)")
     driver: DriverRecord = Field(description="the driver")
     joint: int = Field(description="joint under test, the paper's 1-based number")
     pid: ValidatedPid = Field(description="the PID validated")
+    joint_name: str | None = _opt("its name")
+    start_pose: list[float] | None = _opt("joint positions at the start, rad")
+    predicted: Margins | None = _opt("the PID's margins predicted on a picture of this joint at this pose")
+    gate: GateRecord | None = _opt("where the PID came from and what the gate decided")
+    verdict: Verdict | None = _opt("whether the PID is recommended here, and why (as a tune's)")
     baseline: Baseline = Field(description="velocity offset and noise at rest")
-    validation: Validation = Field(description="the step tests")
+    survey: Survey | None = _opt("the survey measured for the prediction (absent: the saved result's picture)")
+    validation: Validation | None = Field(description="the step tests (null: the gate did not run them)")
+    envelope: EnvelopeRecord | None = _opt("the motion envelope announced and enforced, and the peaks measured")
+    motion_time: float | None = _opt("time the robot was driven, s")
+    notes: list[str] | None = _opt("remarks on the run (a gate overridden, limits hit)")
     records: Records = Field(description="per-cycle records of the steps")
     events: list[Event] = Field(description="every experiment event, in order")
     timing: Timing | None = _opt("late and missed cycles (real-time drivers only)")

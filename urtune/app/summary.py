@@ -111,6 +111,8 @@ def _verdict_line(r: TuneResult) -> list[str]:
         tail = ("; the PID tracks better than the robot's own controller" if beats
                 else "; but it does not beat the robot's own controller's step: keep the default unless you need the margins"
                 if beats is False else "")
+        if v.not_validated:
+            return [f"{head}: ACCEPTED on the measured data, NOT VALIDATED ON THE ARM — {v.not_validated.split(': ', 1)[-1]}"]
         return [f"{head}: ACCEPTED — every check on the measured data passed{tail}"]
     lines = [f"{head}: REJECTED — do not use this PID as it is:"]
     lines += [f"  - {why}" for why in v.reasons]
@@ -241,6 +243,10 @@ def _detail_lines(r: TuneResult) -> list[str]:
     if t:
         lines.append(f"  true identification error: P {_pct(t.P_rel_error)}, dP/dω {_pct(t.dP_rel_error)}")
     lines.append(f"  robot motion time {r.motion_time:.1f} s")
+    env = r.envelope
+    if env is not None:
+        lines.append(f"  peak joint velocity {env.measured_velocity:.3g} rad/s measured, ≤ {env.peak_velocity:.3g} "
+                     f"rad/s announced (the {env.fastest} command and the servo's overshoot; enforced)")
     for n in r.notes:
         lines.append(f"  note: {n}")
     return lines
@@ -299,4 +305,19 @@ def format_validation(r: dict[str, Any]) -> str:
             f" Td = {sig(p['td'], 3)} s, b = {p.get('b', 1):g}, c = {p.get('c', 0):g}"
             f" (ISA form{', derivative on the measurement' if not p.get('c') else ''},"
             f" at Ts = {_seconds(r['driver']['period'])})")
-    return "\n".join([head, *_validation_lines(Validation.model_validate(r["validation"]))])
+    lines = [head]
+    v = r.get("verdict") or {}
+    gate = r.get("gate") or {}
+    if v:
+        lines.append(f"verdict: {'ACCEPTED' if v.get('accepted') else 'REJECTED — do not use this PID as it is'}")
+        lines += [f"  - {why}" for why in v.get("reasons", [])]
+    if gate:
+        lines.append(f"source: {gate.get('source', '?')}")
+        pm = r.get("predicted") or {}
+        if pm:
+            lines.append(f"predicted from {gate.get('picture', '?')}: gain margin {sig(pm.get('gm') or math.inf, 2)}, "
+                         f"phase margin {sig(pm.get('pm_deg') or math.inf, 2)}°, Ms {sig(pm.get('ms') or math.inf, 3)}")
+    if r.get("validation"):
+        lines += _validation_lines(Validation.model_validate(r["validation"]))
+    lines += [f"  note: {n}" for n in r.get("notes", [])]
+    return "\n".join(lines)

@@ -16,7 +16,9 @@ import numpy as np
 from urtune.calibration import MAX_SENSITIVITY
 from urtune.engine.offload import compute_while_moving
 from urtune.engine.plan import RETURN_GAIN, RETURN_LONGEST, RETURN_TOL, travel_velocities
+from urtune.engine.room import LateTravel, sine_need
 from urtune.engine.session import Abort, CycleLoop, Trace
+from urtune.engine.watchdog import watchdog_for
 from urtune.messages import complex_json
 from urtune.method.survey import Multisine
 from urtune.spec import TRAVEL_RAMP
@@ -49,7 +51,7 @@ async def measure_baseline(sess: CycleLoop) -> Baseline:
         ys.append(s.qd[sess.j])
     arr = np.asarray(ys)
     base, noise = float(np.mean(arr)), float(np.std(arr))
-    sess.noise = noise
+    sess.noise, sess.baseline = noise, base
     return Baseline(base, noise)
 
 
@@ -175,7 +177,12 @@ async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine)
         if abs(e) > MAX_SENSITIVITY * peak:
             raise Abort(f"the test loop amplifies the reference (survey) {abs(e) / peak:.1f}× (> {MAX_SENSITIVITY:g}): "
                         f"it is unstable or nearly so at test gain {C:g}; lower --test-gain")
+        limited = sess.limited
         await sess.cycle(v0 + C * e, w, trace, y)
+        if sess.limited != limited and sess.last_limit == "velocity":  # u ≠ C·e: the fit would be wrong
+            raise Abort(f"the survey's command C·e = {v0 + C * e:+.3g} rad/s hit the velocity limit of the run's "
+                        f"motion envelope (|e| {abs(e):.3g} rad/s): the test loop amplifies the reference more than "
+                        f"the announcement allows, it is unstable or nearly so at test gain {C:g}; lower --test-gain")
     return trace
 
 
@@ -193,10 +200,14 @@ def _running_S(trace: Trace, spp: float, omega_d: float, A: float) -> complex:
 async def post_roll(sess: CycleLoop, baseline: float) -> None:
     trace = sess.enter("post_roll", "test controller holding zero reference")
     C = sess.spec.test_gain
+    watchdog = watchdog_for(sess, sess.spec.amplitude, "the test loop at rest")
     for _ in range(int(round(sess.spec.post_roll / sess.ts))):
         assert sess.state is not None
         y = sess.measured(sess.state, baseline)
         await sess.cycle(-C * y, 0.0, trace, y)
+        why = watchdog.update(-y)
+        if why:
+            raise Abort(f"{why}: unstable at test gain {C:g} (lower --test-gain)")
 
 
 async def compute_holding(sess: CycleLoop, baseline: float, compute: Callable[[], T], *, phase: str = "design",
@@ -222,22 +233,29 @@ async def compute_travelling(sess: CycleLoop, baseline: float, v_from: float, v_
                              name: str) -> T:
     """`compute()` while the travel reverses (ramp and `reverse_settle`, as `travel`), the
     settle extended at the new velocity on a real-time driver until the computation is done
-    (a replay of the session sets `reverse_settle` to what was recorded)."""
+    — only while the sine that follows keeps its room; then the joint holds at rest and, the
+    answer in, ramps back and settles (`room.LateTravel`). A replay of the session sets
+    `reverse_settle` to what was recorded."""
     traces: list[Trace] = []
+    late: list[LateTravel] = []
 
     async def planned() -> None:
         traces.append(await travel(sess, baseline, v_from, v_to, sess.spec.reverse_settle, name, ramp=2 * TRAVEL_RAMP))
 
     async def more() -> None:
-        assert sess.state is not None
-        await sess.cycle(v_to, 0.0, traces[0], sess.measured(sess.state, baseline + v_to))
+        if not late:
+            late.append(LateTravel(sess, baseline, v_to, traces[0], sine_need(sess.spec, v_to), sess.spec.reverse_settle))
+        await late[0].step()
 
-    return await compute_while_moving(sess, compute, planned, more)
+    value = await compute_while_moving(sess, compute, planned, more)
+    if late:
+        await late[0].resume()
+    return value
 
 
 async def return_to_start(sess: CycleLoop, baseline: float) -> None:
     trace = sess.enter("return", "returning to the start pose")
-    vmax = 0.5 * sess.limits["velocity"]
+    vmax = sess.envelope.return_speed  # announced: no faster than a step of the robot's own controller
     for _ in range(int(round(RETURN_LONGEST / sess.ts))):
         s = sess.state
         assert s is not None

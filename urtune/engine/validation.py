@@ -10,12 +10,15 @@ import numpy as np
 
 from urtune.engine.motion import travel
 from urtune.engine.plan import STEP_TAIL
-from urtune.engine.session import CycleLoop, Trace
+from urtune.engine.room import ensure_room, step_need
+from urtune.engine.session import Abort, CycleLoop, Trace
+from urtune.engine.watchdog import watchdog_for
 from urtune.method.pid import PID
 from urtune.method.steps import step_metrics
 from urtune.spec import STEP_REST, STEP_SETTLE, TRAVEL_RAMP, TuneSpec
 
 __all__ = ["step_profile", "step_test", "validation_steps", "VALIDATION_ROUNDS"]
+
 
 def step_profile(spec: TuneSpec, ts: float, travelling: bool = False) -> np.ndarray:
     """At rest: +step for T, rest T/2, −step for T, rest T/2 (the joint ends where it
@@ -34,19 +37,28 @@ async def step_test(sess: CycleLoop, mode: str, pid: PID | None, baseline: float
     command, the PID closes the loop around it; returns the step metrics."""
     spec = sess.spec
     sign = -1.0 if v0 < 0 else 1.0
+    await ensure_room(sess, baseline, v0, step_need(spec, v0), f"the {mode} step", STEP_SETTLE)
     trace = sess.enter(f"validate_{mode}", f"velocity step test, {mode} controller"
                        + (f", travelling at {v0:+.3g} rad/s" if v0 else ""), step=spec.step)
     profile = sign * step_profile(spec, sess.ts, travelling=bool(v0))
     if pid is not None:
         assert sess.state is not None
         pid.reset(0.0, sess.measured(sess.state, baseline + v0))
+    watchdog = watchdog_for(sess, spec.step, f"the {'PID' if pid is not None else 'default'} controller's step")
+    last_w = 0.0
     for w in profile:
         assert sess.state is not None
         y = sess.measured(sess.state, baseline + v0)
+        if w != last_w:
+            watchdog.reset()  # a new step: its transient is no oscillation
+            last_w = float(w)
         u = float(w) if pid is None else pid.update(float(w), y)
         await sess.cycle(v0 + u, float(w), trace, y)
         if pid is not None:
             pid.track(sess.u_prev - v0)  # what was sent: the engine's acceleration limit may have cut it
+        why = watchdog.update(float(w) - y)
+        if why:
+            raise Abort(f"{why}: the loop is unstable or nearly so" + ("; do not use this PID" if pid is not None else ""))
     if not v0:
         await sess.rest(STEP_TAIL, trace, baseline)
     n1 = int(round(spec.step_duration / sess.ts))
@@ -87,7 +99,7 @@ async def validation_steps(sess: CycleLoop, baseline: float, pid: PID | None, v0
             else:
                 await travel(sess, baseline, v0, -v0, STEP_SETTLE, "validate_reverse", ramp=2 * TRAVEL_RAMP)
                 metrics = await step_test(sess, "pid", pid, baseline, -v0)
-            trace = sess.traces[f"validate_{mode}"]
+            trace = sess.latest[f"validate_{mode}"]
             metrics = {**metrics, "late_cycles": _late_in(trace), "round": round_}
             last[mode] = (metrics, trace)
             if mode not in chosen and not metrics["late_cycles"]:
@@ -100,6 +112,6 @@ async def validation_steps(sess: CycleLoop, baseline: float, pid: PID | None, v0
     out: dict[str, Any] = {}
     for mode in modes:
         metrics, trace = chosen.get(mode) or last[mode]
-        sess.traces[f"validate_{mode}"] = trace  # the records show the step the metrics are from
+        sess.promote(f"validate_{mode}", trace)  # the records show the step the metrics are from
         out[mode] = metrics
     return out["default"], out.get("pid")

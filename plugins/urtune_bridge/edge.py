@@ -11,7 +11,7 @@ status follows the outcome exactly as a local run's would.
 from __future__ import annotations
 
 import time
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import anyio
 import numpy as np
@@ -72,6 +72,10 @@ class EdgeDriver(Driver):
 
     async def true_response(self, joint: int, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return await self.inner.true_response(joint, omega)
+
+    async def true_response_matrix(self, joints: Sequence[int], omega: np.ndarray, *,
+                                   frictionless: bool = False) -> np.ndarray:
+        return await self.inner.true_response_matrix(joints, omega, frictionless=frictionless)
 
     def stats(self) -> dict[str, Any] | None:
         return self.inner.stats()

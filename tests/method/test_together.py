@@ -1,0 +1,197 @@
+"""Together margins against an independent python-control MIMO reference: an analytic 2×2
+plant with coupling, discretised, the other loop closed with `control.feedback`, the broken
+loop's margins from `control.stability_margins`; the set's stability against the closed
+loop's poles; the disk margin against an exact μ for 2×2; and hand-checked cases (a
+decoupled plant: together = alone)."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from urtune.method.margins import loop_margins
+from urtune.method.pid import pid_response
+from urtune.method.together import (band_grid, controller_matrix, disk_margin, effective_plant, set_stability,
+                                    together_margins)
+
+TS = 0.002
+NF = 10.0
+
+
+def _pid_tf(kp: float, ti: float, td: float) -> control.TransferFunction:
+    """The discrete PID of urtune.method.pid, written out as a z-transfer function from its
+    docstring: Kp·[1 + (Ts/Ti)·z/(z − 1) + g·(z − 1)/(z − β)], g = Td·N/(Td + N·Ts)."""
+    z = control.tf([1, 0], [1], TS)
+    beta = td / (td + NF * TS)
+    g = td * NF / (td + NF * TS)
+    return kp * (1 + (TS / ti) * z / (z - 1) + g * (z - 1) / (z - beta))
+
+
+def _plant(coupling: float = 1.0) -> control.StateSpace:
+    """A velocity-servo-like 2×2 plant with coupling (each entry continuous, ZOH at TS; the
+    MIMO system assembled from the four SISO blocks: u → [u1, u2, u1, u2], y = sums)."""
+    s = control.tf("s")
+    entries = [1 / ((0.025 * s + 1) * (0.01 * s + 1)),
+               coupling * 0.8 * 0.02 * s / ((0.025 * s + 1) * (0.02 * s + 1)),  # inertial: band-pass
+               coupling * 0.9 * 0.02 * s / ((0.03 * s + 1) * (0.015 * s + 1)),
+               1.2 / ((0.02 * s + 1) * (0.012 * s + 1))]
+    blocks = control.append(*[control.c2d(control.ss(e), TS, method="zoh") for e in entries])
+    inputs = control.ss([], [], [], np.array([[1.0, 0], [0, 1], [1, 0], [0, 1]]), TS)
+    outputs = control.ss([], [], [], np.array([[1.0, 1, 0, 0], [0, 0, 1, 1]]), TS)
+    return outputs * blocks * inputs
+
+
+def _diag(a: control.TransferFunction | None, b: control.TransferFunction | None) -> control.StateSpace:
+    """diag(a, b) as a discrete state-space system (None: a zero entry)."""
+    zero = control.ss([], [], [], [[0.0]], TS)
+    return control.append(control.ss(a) if a is not None else zero, control.ss(b) if b is not None else zero)
+
+
+def _matrix(sys: control.StateSpace, w: np.ndarray) -> np.ndarray:
+    """P(e^{jωTs}) as (m, n, n) from python-control's own frequency response."""
+    fr = control.frequency_response(sys, w)
+    resp = np.asarray(fr.complex)  # (outputs, inputs, m)
+    return np.moveaxis(resp, -1, 0)
+
+
+PIDS = [(2.5, 0.04, 0.005), (2.0, 0.04, 0.005)]  # alone PM ≈ 79°, together ≈ 46°
+
+
+def test_discrete_pid_written_out_matches_pid_response():
+    w = np.logspace(0, 2.8, 50)
+    ref = np.asarray(control.frequency_response(_pid_tf(*PIDS[0]), w).complex).ravel()
+    mine, _ = pid_response(*PIDS[0], w, period=TS, n_filter=NF)
+    assert np.allclose(mine, ref, rtol=1e-10)
+
+
+@pytest.mark.parametrize("joint", [0, 1])
+def test_effective_plant_and_margins_match_control_feedback(joint):
+    sys = _plant()
+    other = 1 - joint
+    Kss = _diag(_pid_tf(*PIDS[0]) if other == 0 else None, _pid_tf(*PIDS[1]) if other == 1 else None)
+    closed = control.feedback(sys, Kss)  # u = r − K·y: the other loop closed, this one open
+    p_eff_ref = closed[joint, joint]
+    w = band_grid((1.0, 0.98 * math.pi / TS), 900)
+    P = _matrix(sys, w)
+    C = controller_matrix(PIDS, w, period=TS, n_filter=NF)
+    mine = effective_plant(P, C, joint)
+    ref = np.asarray(control.frequency_response(p_eff_ref, w).complex).ravel()
+    assert np.allclose(mine, ref, rtol=1e-7, atol=1e-10)
+    # the broken loop's margins: python-control on C_i·P_eff,i versus ours on the grid (its
+    # frequency-response method: the polynomial one is ill-conditioned at this order)
+    L_ref = control.ss(_pid_tf(*PIDS[joint])) * p_eff_ref
+    gm, pm, sm, wg, wp, _ = control.stability_margins(L_ref, method="frd")
+    m = together_margins(w, P, PIDS, period=TS, n_filter=NF).together[joint]
+    assert m.pm_deg == pytest.approx(pm, abs=0.05)
+    assert m.w_pm == pytest.approx(wp, rel=2e-3)
+    assert m.gm == pytest.approx(gm, rel=2e-3)
+    assert m.w_gm == pytest.approx(wg, rel=2e-3)
+    assert 1 / m.ms == pytest.approx(sm, rel=2e-3)  # stability margin: the distance to −1
+    # and the coupling matters here: together differs from alone
+    alone = together_margins(w, P, PIDS, period=TS, n_filter=NF).alone[joint]
+    assert abs(alone.pm_deg - m.pm_deg) > 1.0
+
+
+def test_decoupled_plant_together_equals_alone():
+    sys = _plant(coupling=0.0)
+    w = band_grid((1.0, 1000.0), 800)
+    P = _matrix(sys, w)
+    tm = together_margins(w, P, PIDS, period=TS, n_filter=NF)
+    for a, t in zip(tm.alone, tm.together):
+        assert t.pm_deg == pytest.approx(a.pm_deg, abs=1e-9)
+        assert t.ms == pytest.approx(a.ms, rel=1e-12)
+        assert (t.gm == a.gm) or t.gm == pytest.approx(a.gm, rel=1e-12)
+    assert tm.stability.stable is True
+    # decoupled: the simultaneous disk margin is the worse of the two SISO disk margins
+    siso = []
+    for i in range(2):
+        L = control.ss(_pid_tf(*PIDS[i])) * control.ss(sys[i, i])
+        dm, _, _ = control.disk_margins(L, w)
+        siso.append(dm)
+    assert tm.disk.alpha == pytest.approx(min(siso), rel=1e-3)
+
+
+def _poles_outside(sys: control.StateSpace, pids) -> int:
+    K = _diag(_pid_tf(*pids[0]), _pid_tf(*pids[1]))
+    closed = control.feedback(sys * K, np.eye(2))
+    return int(np.sum(np.abs(closed.poles()) > 1 + 1e-9))
+
+
+@pytest.mark.parametrize("scale", [0.5, 1.0, 1.2, 1.5, 3.0])
+def test_set_stability_agrees_with_the_closed_loop_poles(scale):
+    """Gains scaled up until the set goes unstable: the generalized Nyquist count on the
+    grid (its ends closed by the stated assumptions) gives the closed loop's unstable poles."""
+    sys = _plant()
+    pids = [(kp * scale, ti, td) for kp, ti, td in PIDS]
+    w = band_grid((0.05, 0.999 * math.pi / TS), 6000)
+    P = _matrix(sys, w)
+    C = controller_matrix(pids, w, period=TS, n_filter=NF)
+    st = set_stability(w, P, C)
+    want = _poles_outside(sys, pids)
+    if st.stable is None:  # the loop gain at the top must then really be ≥ 1
+        assert st.top_gain >= 1.0
+        return
+    assert st.unstable_poles == want
+    assert st.stable is (want == 0)
+
+
+def test_set_stability_from_a_band_only():
+    """On a band that stops where σ̄(L) < 1 the count is the same as on the full circle; on a
+    band that stops where the loop gain is still above 1 the criterion says it cannot decide."""
+    sys = _plant()
+    full = band_grid((0.05, 0.999 * math.pi / TS), 6000)
+    band = band_grid((10.0, 400.0), 2000)
+    for pids in (PIDS, [(kp * 3.0, ti, td) for kp, ti, td in PIDS]):
+        a = set_stability(full, _matrix(sys, full), controller_matrix(pids, full, period=TS, n_filter=NF))
+        b = set_stability(band, _matrix(sys, band), controller_matrix(pids, band, period=TS, n_filter=NF))
+        if b.stable is not None:
+            assert b.unstable_poles == a.unstable_poles
+    low = band_grid((10.0, 30.0), 200)
+    c = set_stability(low, _matrix(sys, low), controller_matrix(PIDS, low, period=TS, n_filter=NF))
+    assert c.stable is None and "cannot be decided" in c.reason
+
+
+def _mu_exact_2x2(M: np.ndarray) -> float:
+    """μ(M) for two complex scalar blocks: max over unitary diagonal U of ρ(M·U) (exact for
+    complex blocks), a brute-force scan of the relative phase."""
+    th = np.linspace(0, 2 * math.pi, 1441)
+    rho = [np.max(np.abs(np.linalg.eigvals(M @ np.diag([1.0, np.exp(1j * t)])))) for t in th]
+    return float(max(rho))
+
+
+def test_disk_margin_matches_an_exact_mu_on_the_coupled_plant():
+    sys = _plant()
+    w = band_grid((20.0, 400.0), 60)  # the peak of μ lies in here
+    P = _matrix(sys, w)
+    C = controller_matrix(PIDS, w, period=TS, n_filter=NF)
+    dm = disk_margin(w, P, C)
+    S = np.linalg.inv(np.eye(2)[None] + C[:, :, None] * P)
+    mu = [_mu_exact_2x2(S[k] - 0.5 * np.eye(2)) for k in range(w.size)]
+    alpha = 1 / max(mu)
+    assert dm.alpha == pytest.approx(alpha, rel=2e-3)
+    assert 0.2 < dm.alpha < 0.5  # the coupling takes it well below either loop's own (> 0.6)
+    assert dm.gm == pytest.approx((2 + dm.alpha) / (2 - dm.alpha))
+    assert dm.pm_deg == pytest.approx(math.degrees(2 * math.atan(dm.alpha / 2)))
+
+
+def test_single_joint_matrix_is_the_siso_loop():
+    sys = _plant()
+    w = band_grid((1.0, 1000.0), 1000)
+    P = _matrix(sys, w)[:, :1, :1]
+    tm = together_margins(w, P, PIDS[:1], period=TS, n_filter=NF)
+    C, _ = pid_response(*PIDS[0], w, period=TS, n_filter=NF)
+    ref = loop_margins(w, P[:, 0, 0] * C)
+    assert tm.together[0] == ref and tm.alone[0] == ref
+
+
+def test_bad_shapes_are_refused():
+    w = band_grid((1.0, 10.0), 5)
+    with pytest.raises(ValueError, match="shape"):
+        effective_plant(np.zeros((5, 2, 3)), np.zeros((5, 2)), 0)
+    with pytest.raises(ValueError, match="one PID per joint"):
+        together_margins(w, np.ones((5, 2, 2)), PIDS[:1], period=TS, n_filter=NF)
+    with pytest.raises(ValueError, match="band"):
+        band_grid((10.0, 1.0))

@@ -11,78 +11,39 @@ import math
 import control
 import numpy as np
 import pytest
+from mimo_support import NF, TS, diag, matrix, pid_tf, plant, poles_outside
 
 from urtune.method.margins import loop_margins
 from urtune.method.pid import pid_response
 from urtune.method.together import (band_grid, controller_matrix, disk_margin, effective_plant, set_stability,
                                     together_margins)
 
-TS = 0.002
-NF = 10.0
-
-
-def _pid_tf(kp: float, ti: float, td: float) -> control.TransferFunction:
-    """The discrete PID of urtune.method.pid, written out as a z-transfer function from its
-    docstring: Kp·[1 + (Ts/Ti)·z/(z − 1) + g·(z − 1)/(z − β)], g = Td·N/(Td + N·Ts)."""
-    z = control.tf([1, 0], [1], TS)
-    beta = td / (td + NF * TS)
-    g = td * NF / (td + NF * TS)
-    return kp * (1 + (TS / ti) * z / (z - 1) + g * (z - 1) / (z - beta))
-
-
-def _plant(coupling: float = 1.0) -> control.StateSpace:
-    """A velocity-servo-like 2×2 plant with coupling (each entry continuous, ZOH at TS; the
-    MIMO system assembled from the four SISO blocks: u → [u1, u2, u1, u2], y = sums)."""
-    s = control.tf("s")
-    entries = [1 / ((0.025 * s + 1) * (0.01 * s + 1)),
-               coupling * 0.8 * 0.02 * s / ((0.025 * s + 1) * (0.02 * s + 1)),  # inertial: band-pass
-               coupling * 0.9 * 0.02 * s / ((0.03 * s + 1) * (0.015 * s + 1)),
-               1.2 / ((0.02 * s + 1) * (0.012 * s + 1))]
-    blocks = control.append(*[control.c2d(control.ss(e), TS, method="zoh") for e in entries])
-    inputs = control.ss([], [], [], np.array([[1.0, 0], [0, 1], [1, 0], [0, 1]]), TS)
-    outputs = control.ss([], [], [], np.array([[1.0, 1, 0, 0], [0, 0, 1, 1]]), TS)
-    return outputs * blocks * inputs
-
-
-def _diag(a: control.TransferFunction | None, b: control.TransferFunction | None) -> control.StateSpace:
-    """diag(a, b) as a discrete state-space system (None: a zero entry)."""
-    zero = control.ss([], [], [], [[0.0]], TS)
-    return control.append(control.ss(a) if a is not None else zero, control.ss(b) if b is not None else zero)
-
-
-def _matrix(sys: control.StateSpace, w: np.ndarray) -> np.ndarray:
-    """P(e^{jωTs}) as (m, n, n) from python-control's own frequency response."""
-    fr = control.frequency_response(sys, w)
-    resp = np.asarray(fr.complex)  # (outputs, inputs, m)
-    return np.moveaxis(resp, -1, 0)
-
-
 PIDS = [(2.5, 0.04, 0.005), (2.0, 0.04, 0.005)]  # alone PM ≈ 79°, together ≈ 46°
 
 
 def test_discrete_pid_written_out_matches_pid_response():
     w = np.logspace(0, 2.8, 50)
-    ref = np.asarray(control.frequency_response(_pid_tf(*PIDS[0]), w).complex).ravel()
+    ref = np.asarray(control.frequency_response(pid_tf(*PIDS[0]), w).complex).ravel()
     mine, _ = pid_response(*PIDS[0], w, period=TS, n_filter=NF)
     assert np.allclose(mine, ref, rtol=1e-10)
 
 
 @pytest.mark.parametrize("joint", [0, 1])
 def test_effective_plant_and_margins_match_control_feedback(joint):
-    sys = _plant()
+    sys = plant()
     other = 1 - joint
-    Kss = _diag(_pid_tf(*PIDS[0]) if other == 0 else None, _pid_tf(*PIDS[1]) if other == 1 else None)
+    Kss = diag(pid_tf(*PIDS[0]) if other == 0 else None, pid_tf(*PIDS[1]) if other == 1 else None)
     closed = control.feedback(sys, Kss)  # u = r − K·y: the other loop closed, this one open
     p_eff_ref = closed[joint, joint]
     w = band_grid((1.0, 0.98 * math.pi / TS), 900)
-    P = _matrix(sys, w)
+    P = matrix(sys, w)
     C = controller_matrix(PIDS, w, period=TS, n_filter=NF)
     mine = effective_plant(P, C, joint)
     ref = np.asarray(control.frequency_response(p_eff_ref, w).complex).ravel()
     assert np.allclose(mine, ref, rtol=1e-7, atol=1e-10)
     # the broken loop's margins: python-control on C_i·P_eff,i versus ours on the grid (its
     # frequency-response method: the polynomial one is ill-conditioned at this order)
-    L_ref = control.ss(_pid_tf(*PIDS[joint])) * p_eff_ref
+    L_ref = control.ss(pid_tf(*PIDS[joint])) * p_eff_ref
     gm, pm, sm, wg, wp, _ = control.stability_margins(L_ref, method="frd")
     m = together_margins(w, P, PIDS, period=TS, n_filter=NF).together[joint]
     assert m.pm_deg == pytest.approx(pm, abs=0.05)
@@ -96,9 +57,9 @@ def test_effective_plant_and_margins_match_control_feedback(joint):
 
 
 def test_decoupled_plant_together_equals_alone():
-    sys = _plant(coupling=0.0)
+    sys = plant(coupling=0.0)
     w = band_grid((1.0, 1000.0), 800)
-    P = _matrix(sys, w)
+    P = matrix(sys, w)
     tm = together_margins(w, P, PIDS, period=TS, n_filter=NF)
     for a, t in zip(tm.alone, tm.together):
         assert t.pm_deg == pytest.approx(a.pm_deg, abs=1e-9)
@@ -108,29 +69,23 @@ def test_decoupled_plant_together_equals_alone():
     # decoupled: the simultaneous disk margin is the worse of the two SISO disk margins
     siso = []
     for i in range(2):
-        L = control.ss(_pid_tf(*PIDS[i])) * control.ss(sys[i, i])
+        L = control.ss(pid_tf(*PIDS[i])) * control.ss(sys[i, i])
         dm, _, _ = control.disk_margins(L, w)
         siso.append(dm)
     assert tm.disk.alpha == pytest.approx(min(siso), rel=1e-3)
-
-
-def _poles_outside(sys: control.StateSpace, pids) -> int:
-    K = _diag(_pid_tf(*pids[0]), _pid_tf(*pids[1]))
-    closed = control.feedback(sys * K, np.eye(2))
-    return int(np.sum(np.abs(closed.poles()) > 1 + 1e-9))
 
 
 @pytest.mark.parametrize("scale", [0.5, 1.0, 1.2, 1.5, 3.0])
 def test_set_stability_agrees_with_the_closed_loop_poles(scale):
     """Gains scaled up until the set goes unstable: the generalized Nyquist count on the
     grid (its ends closed by the stated assumptions) gives the closed loop's unstable poles."""
-    sys = _plant()
+    sys = plant()
     pids = [(kp * scale, ti, td) for kp, ti, td in PIDS]
     w = band_grid((0.05, 0.999 * math.pi / TS), 6000)
-    P = _matrix(sys, w)
+    P = matrix(sys, w)
     C = controller_matrix(pids, w, period=TS, n_filter=NF)
     st = set_stability(w, P, C)
-    want = _poles_outside(sys, pids)
+    want = poles_outside(sys, pids)
     if st.stable is None:  # the loop gain at the top must then really be ≥ 1
         assert st.top_gain >= 1.0
         return
@@ -141,16 +96,16 @@ def test_set_stability_agrees_with_the_closed_loop_poles(scale):
 def test_set_stability_from_a_band_only():
     """On a band that stops where σ̄(L) < 1 the count is the same as on the full circle; on a
     band that stops where the loop gain is still above 1 the criterion says it cannot decide."""
-    sys = _plant()
+    sys = plant()
     full = band_grid((0.05, 0.999 * math.pi / TS), 6000)
     band = band_grid((10.0, 400.0), 2000)
     for pids in (PIDS, [(kp * 3.0, ti, td) for kp, ti, td in PIDS]):
-        a = set_stability(full, _matrix(sys, full), controller_matrix(pids, full, period=TS, n_filter=NF))
-        b = set_stability(band, _matrix(sys, band), controller_matrix(pids, band, period=TS, n_filter=NF))
+        a = set_stability(full, matrix(sys, full), controller_matrix(pids, full, period=TS, n_filter=NF))
+        b = set_stability(band, matrix(sys, band), controller_matrix(pids, band, period=TS, n_filter=NF))
         if b.stable is not None:
             assert b.unstable_poles == a.unstable_poles
     low = band_grid((10.0, 30.0), 200)
-    c = set_stability(low, _matrix(sys, low), controller_matrix(PIDS, low, period=TS, n_filter=NF))
+    c = set_stability(low, matrix(sys, low), controller_matrix(PIDS, low, period=TS, n_filter=NF))
     assert c.stable is None and "cannot be decided" in c.reason
 
 
@@ -162,10 +117,10 @@ def _mu_exact_2x2(M: np.ndarray) -> float:
     return float(max(rho))
 
 
-def test_disk_margin_matches_an_exact_mu_on_the_coupled_plant():
-    sys = _plant()
+def test_disk_margin_matches_an_exact_mu_on_the_coupledplant():
+    sys = plant()
     w = band_grid((20.0, 400.0), 60)  # the peak of μ lies in here
-    P = _matrix(sys, w)
+    P = matrix(sys, w)
     C = controller_matrix(PIDS, w, period=TS, n_filter=NF)
     dm = disk_margin(w, P, C)
     S = np.linalg.inv(np.eye(2)[None] + C[:, :, None] * P)
@@ -178,9 +133,9 @@ def test_disk_margin_matches_an_exact_mu_on_the_coupled_plant():
 
 
 def test_single_joint_matrix_is_the_siso_loop():
-    sys = _plant()
+    sys = plant()
     w = band_grid((1.0, 1000.0), 1000)
-    P = _matrix(sys, w)[:, :1, :1]
+    P = matrix(sys, w)[:, :1, :1]
     tm = together_margins(w, P, PIDS[:1], period=TS, n_filter=NF)
     C, _ = pid_response(*PIDS[0], w, period=TS, n_filter=NF)
     ref = loop_margins(w, P[:, 0, 0] * C)

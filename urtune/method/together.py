@@ -26,7 +26,7 @@ certified where it was measured. Pure numerics (numpy).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -34,7 +34,7 @@ import numpy as np
 from urtune.method.margins import Margins, loop_margins
 from urtune.method.pid import pid_response
 
-__all__ = ["PIDGains", "controller_matrix", "effective_plant", "effective_plants", "loop_at_a_time",
+__all__ = ["PIDGains", "controller_matrix", "effective_plant", "effective_plants", "band_margins", "loop_at_a_time",
            "SetStability", "set_stability", "DiskMargin", "disk_margin", "TogetherMargins", "together_margins",
            "band_grid"]
 
@@ -91,10 +91,21 @@ def effective_plants(P: np.ndarray, C: np.ndarray) -> np.ndarray:
     return np.stack([effective_plant(P, C, i) for i in range(P.shape[1])], axis=-1)
 
 
+def band_margins(omega: np.ndarray, L: np.ndarray) -> Margins:
+    """`loop_margins` of L on the band, with the phase margin NaN (not certified) when the
+    gain crossover may lie outside the band: |L| below 1 at its bottom (an integrating loop
+    crosses 1 lower down) or above 1 at its top."""
+    m = loop_margins(omega, L)
+    if abs(L[0]) < 1.0 or abs(L[-1]) > 1.0:
+        return replace(m, pm_deg=math.nan, w_pm=None)
+    return m
+
+
 def loop_at_a_time(omega: np.ndarray, P: np.ndarray, C: np.ndarray) -> list[Margins]:
-    """GM, PM and Ms of each joint's loop broken at its command, the others closed."""
+    """GM, PM and Ms of each joint's loop broken at its command, the others closed, over the
+    band (`band_margins`)."""
     Pe = effective_plants(P, C)
-    return [loop_margins(omega, Pe[:, i] * C[:, i]) for i in range(Pe.shape[1])]
+    return [band_margins(omega, Pe[:, i] * C[:, i]) for i in range(Pe.shape[1])]
 
 
 @dataclass(frozen=True)
@@ -128,8 +139,8 @@ def _wrap(x: np.ndarray | float) -> np.ndarray | float:
     return np.pi - np.mod(np.pi - np.asarray(x), 2 * np.pi)
 
 
-def set_stability(omega: np.ndarray, P: np.ndarray, C: np.ndarray, *, integrating: Sequence[bool] | None = None
-                  ) -> SetStability:
+def set_stability(omega: np.ndarray, P: np.ndarray, C: np.ndarray, *, integrating: Sequence[bool] | None = None,
+                  loci: bool = True) -> SetStability:
     """Closed-loop stability of the whole set by the generalized Nyquist criterion.
 
     The open loop L = P·diag(C) is stable apart from the PIDs' integrators at z = 1 (the
@@ -144,6 +155,8 @@ def set_stability(omega: np.ndarray, P: np.ndarray, C: np.ndarray, *, integratin
     - above the band, σ̄(L) stays below 1 as it is at the band's top (checked: otherwise
       `stable` is None), so each 1 + λ_k keeps a positive real part and det(I + L) returns
       to a positive real number at ω = π/Ts without circling the origin.
+
+    `loci` False skips the characteristic loci's distance to −1 over the band (reported only).
     """
     P, C = _check(P, C)
     w = np.asarray(omega, dtype=float)
@@ -151,23 +164,25 @@ def set_stability(omega: np.ndarray, P: np.ndarray, C: np.ndarray, *, integratin
     n_int = n if integrating is None else int(sum(bool(x) for x in integrating))
     L = P * C[:, None, :]  # P·diag(C)
     F = np.linalg.det(np.eye(n)[None] + L)
-    lam = np.linalg.eigvals(L)
-    dist = np.abs(1 + lam).min(axis=1)
-    k_min = int(np.argmin(dist))
+    if loci:
+        dist = np.abs(1 + np.linalg.eigvals(L)).min(axis=1)
+        k_min = int(np.argmin(dist))
+        d_min, w_d = float(dist[k_min]), float(w[k_min])
+    else:
+        d_min = w_d = math.nan
+    lam_lo, lam_hi = np.linalg.eigvals(L[0]), np.linalg.eigvals(L[-1])
     band_change = float(np.sum(_wrap(np.diff(np.angle(F)))))
-    below = float(np.sum(_wrap(np.angle(1 + lam[0]) + math.pi / 2))) if n_int == n else float(
-        np.sum(_wrap(np.angle(1 + lam[0]))))  # without integrators every locus starts on the real axis
+    below = float(np.sum(_wrap(np.angle(1 + lam_lo) + math.pi / 2))) if n_int == n else float(
+        np.sum(_wrap(np.angle(1 + lam_lo))))  # without integrators every locus starts on the real axis
     top_gain = float(np.linalg.svd(L[-1], compute_uv=False)[0])
-    above = -float(np.sum(np.angle(1 + lam[-1])))  # Re(1 + λ) > 0 there: principal values
+    above = -float(np.sum(np.angle(1 + lam_hi)))  # Re(1 + λ) > 0 there: principal values
     change = below + band_change + above
     expected = n_int * math.pi / 2
     if n_int not in (0, n):
-        return SetStability(None, None, math.degrees(change), math.degrees(expected), top_gain,
-                            float(dist[k_min]), float(w[k_min]),
+        return SetStability(None, None, math.degrees(change), math.degrees(expected), top_gain, d_min, w_d,
                             "some loops integrate and some do not: the low-frequency closure is not stated for that")
     if not top_gain < 1.0:
-        return SetStability(None, None, math.degrees(change), math.degrees(expected), top_gain,
-                            float(dist[k_min]), float(w[k_min]),
+        return SetStability(None, None, math.degrees(change), math.degrees(expected), top_gain, d_min, w_d,
                             f"loop gain σ̄(L) = {top_gain:.2f} ≥ 1 at the band's top ({w[-1]:.3g} rad/s): "
                             "the set's stability cannot be decided from the measured band")
     poles = int(round((expected - change) / math.pi))
@@ -175,8 +190,7 @@ def set_stability(omega: np.ndarray, P: np.ndarray, C: np.ndarray, *, integratin
     why = (f"generalized Nyquist: Δ arg det(I + L) = {math.degrees(change):.0f}° "
            f"(stable: {math.degrees(expected):.0f}°)"
            + ("" if stable else f": {poles} closed-loop pole{'s' if abs(poles) != 1 else ''} outside the unit circle"))
-    return SetStability(stable, poles, math.degrees(change), math.degrees(expected), top_gain,
-                        float(dist[k_min]), float(w[k_min]), why)
+    return SetStability(stable, poles, math.degrees(change), math.degrees(expected), top_gain, d_min, w_d, why)
 
 
 @dataclass(frozen=True)
@@ -195,33 +209,37 @@ class DiskMargin:
                 "pm_deg": _finite(self.pm_deg)}
 
 
-def _mu_upper(M: np.ndarray) -> float:
-    """Upper bound of μ(M) for diagonal complex perturbations: min over positive diagonal D
-    of σ̄(D·M·D⁻¹), from Osborne's balancing of |M| refined by a few coordinate passes."""
-    n = M.shape[0]
-    s0 = float(np.linalg.svd(M, compute_uv=False)[0])
-    if n == 1:
-        return s0
+def _osborne(M: np.ndarray) -> np.ndarray:
+    """σ̄(D·M·D⁻¹) with D from Osborne's balancing of |M| (row and column norms of the
+    off-diagonal part made equal), for a stack of matrices (m, n, n): an upper bound of μ for
+    diagonal complex perturbations, never above σ̄(M)."""
     A = np.abs(M)
-    d = np.ones(n)
-    for _ in range(50):  # Osborne: row and column norms of D|M|D⁻¹ made equal
-        B = A * d[:, None] / d[None, :]
-        r = np.sqrt(np.sum(B**2, axis=1) - np.diag(B) ** 2)
-        c = np.sqrt(np.sum(B**2, axis=0) - np.diag(B) ** 2)
+    m, n, _ = A.shape
+    off = 1.0 - np.eye(n)[None]
+    d = np.ones((m, n))
+    for _ in range(60):
+        B = A * off * d[:, :, None] / d[:, None, :]
+        r = np.sqrt(np.sum(B**2, axis=2))
+        c = np.sqrt(np.sum(B**2, axis=1))
         ok = (r > 0) & (c > 0)
-        if not ok.any():
-            break
         f = np.where(ok, np.sqrt(np.where(ok, c, 1.0) / np.where(ok, r, 1.0)), 1.0)
         d = d * f
         if np.max(np.abs(np.log(f))) < 1e-6:
             break
+    scaled = M * d[:, :, None] / d[:, None, :]
+    return np.minimum(np.linalg.svd(scaled, compute_uv=False)[:, 0], np.linalg.svd(M, compute_uv=False)[:, 0]), d
+
+
+def _refine(M: np.ndarray, d: np.ndarray, start: float) -> float:
+    """min over positive diagonal D of σ̄(D·M·D⁻¹), from Osborne's D by coordinate passes."""
+    n = M.shape[0]
 
     def sv(x: np.ndarray) -> float:
         e = np.exp(x)
         return float(np.linalg.svd(M * e[:, None] / e[None, :], compute_uv=False)[0])
 
     x = np.log(d)
-    best = sv(x)
+    best = min(sv(x), start)
     step = 0.5
     while step > 1e-3:
         improved = False
@@ -234,7 +252,26 @@ def _mu_upper(M: np.ndarray) -> float:
                     x, best, improved = y, v, True
         if not improved:
             step /= 2
-    return min(best, s0)
+    return best
+
+
+def _mu_peak(M: np.ndarray) -> tuple[float, int]:
+    """The largest upper bound of μ over a stack of matrices, and where: Osborne's bound
+    everywhere, refined (by `_refine`) from the highest down until no unrefined bound can
+    exceed the refined maximum — so the peak is an upper bound at every frequency."""
+    ub, d = _osborne(M)
+    if M.shape[1] == 1:
+        k = int(np.argmax(ub))
+        return float(ub[k]), k
+    order = np.argsort(-ub)
+    peak, at = -math.inf, int(order[0])
+    for k in order:
+        if ub[k] <= peak:
+            break
+        v = _refine(M[k], d[k], float(ub[k]))
+        if v > peak:
+            peak, at = v, int(k)
+    return float(peak), at
 
 
 def disk_margin(omega: np.ndarray, P: np.ndarray, C: np.ndarray) -> DiskMargin:
@@ -245,10 +282,8 @@ def disk_margin(omega: np.ndarray, P: np.ndarray, C: np.ndarray) -> DiskMargin:
     n = P.shape[1]
     Li = C[:, :, None] * P  # diag(C)·P
     S = np.linalg.inv(np.eye(n)[None] + Li)
-    M = S - 0.5 * np.eye(n)[None]
-    peaks = np.array([_mu_upper(M[k]) for k in range(M.shape[0])])
-    k = int(np.argmax(peaks))
-    alpha = 1.0 / peaks[k] if peaks[k] > 0 else math.inf
+    peak, k = _mu_peak(S - 0.5 * np.eye(n)[None])
+    alpha = 1.0 / peak if peak > 0 else math.inf
     gm = (2 + alpha) / (2 - alpha) if alpha < 2 else math.inf
     return DiskMargin(float(alpha), float(np.asarray(omega)[k]), float(gm), math.degrees(2 * math.atan(alpha / 2)))
 
@@ -263,7 +298,7 @@ class TogetherMargins:
     alone: tuple[Margins, ...]
     together: tuple[Margins, ...]
     stability: SetStability
-    disk: DiskMargin
+    disk: DiskMargin | None  # None: not computed
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     def for_joint(self, joint: int) -> tuple[Margins, Margins]:
@@ -274,12 +309,14 @@ class TogetherMargins:
     def to_dict(self) -> dict[str, Any]:
         return {"joints": [j + 1 for j in self.joints], "band": list(self.band),
                 "alone": [m.to_dict() for m in self.alone], "together": [m.to_dict() for m in self.together],
-                "stability": self.stability.to_dict(), "disk": self.disk.to_dict(), "notes": list(self.notes)}
+                "stability": self.stability.to_dict(), "disk": None if self.disk is None else self.disk.to_dict(),
+                "notes": list(self.notes)}
 
 
 def together_margins(omega: np.ndarray, P: np.ndarray, pids: Sequence[PIDGains], *, period: float,
-                     n_filter: float, joints: Sequence[int] | None = None) -> TogetherMargins:
-    """Alone and together margins of each joint, the set's stability and disk margin, for the
+                     n_filter: float, joints: Sequence[int] | None = None, disk: bool = True) -> TogetherMargins:
+    """Alone and together margins of each joint, the set's stability and (unless `disk` is
+    False: a search's inner loop) its disk margin and the loci's distance to −1, for the
     matrix P sampled on `omega` (the measured band) and the PIDs as they will run."""
     w = np.asarray(omega, dtype=float)
     P = np.asarray(P, dtype=complex)
@@ -287,10 +324,10 @@ def together_margins(omega: np.ndarray, P: np.ndarray, pids: Sequence[PIDGains],
     if len(pids) != n:
         raise ValueError(f"one PID per joint of the matrix: {n} joints, {len(pids)} PIDs")
     C = controller_matrix(pids, w, period=period, n_filter=n_filter)
-    alone = tuple(loop_margins(w, P[:, i, i] * C[:, i]) for i in range(n))
+    alone = tuple(band_margins(w, P[:, i, i] * C[:, i]) for i in range(n))
     together = tuple(loop_at_a_time(w, P, C))
     integrating = [math.isfinite(ti) for _, ti, _ in pids]
-    stab = set_stability(w, P, C, integrating=integrating)
-    disk = disk_margin(w, P, C)
+    stab = set_stability(w, P, C, integrating=integrating, loci=disk)
+    dm = disk_margin(w, P, C) if disk else None
     return TogetherMargins(tuple(range(n)) if joints is None else tuple(int(j) for j in joints),
-                           (float(w[0]), float(w[-1])), alone, together, stab, disk)
+                           (float(w[0]), float(w[-1])), alone, together, stab, dm)

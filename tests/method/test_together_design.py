@@ -1,0 +1,117 @@
+"""Designs that hold together: on an analytic coupled 2×2 plant whose alone designs lose
+their margins together, the redesign meets the target in both views — checked against
+python-control (the other loop closed with `control.feedback`, the closed set's poles) —
+with the least detuning; a decoupled plant keeps its designs; an impossible set says so."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+from mimo_support import NF, TS, diag, matrix, pid_tf, plant, poles_outside
+
+from urtune.method.predict import predicted_margins
+from urtune.method.survey import FrequencyPicture
+from urtune.method.together import band_grid, together_margins
+from urtune.method.together_design import SCALES, JointDesign, MarginSpec, hold_together
+from urtune.method.verdict import _circle_ms
+
+SPEC = MarginSpec(gm=2.0, pm_deg=45.0, ms=1.05 * _circle_ms(2.0, 45.0), period=TS, n_filter=NF)
+BAND = band_grid((5.0, 500.0), 600)
+PIDS = [(2.5, 0.04, 0.005), (2.0, 0.04, 0.005)]
+
+
+def _reference_margins(sys: control.StateSpace, pids, joint: int) -> tuple[float, float]:
+    """python-control: the other loop closed by feedback, the broken loop's (GM, PM)."""
+    other = pid_tf(*pids[1 - joint])
+    K = diag(other if joint == 1 else None, other if joint == 0 else None)
+    p_eff = control.feedback(sys, K)[joint, joint]
+    gm, pm, *_ = control.stability_margins(control.ss(pid_tf(*pids[joint])) * p_eff, method="frd")
+    return gm, pm
+
+
+def test_decoupled_plant_keeps_the_alone_designs():
+    P = matrix(plant(0.0), BAND)
+    ad = hold_together(BAND, P, [JointDesign(i, *p) for i, p in enumerate(PIDS)], SPEC)
+    assert ad.holds and ad.scales == (1.0, 1.0) and ad.changed == ()
+    assert [d.gains for d in ad.designs] == PIDS
+
+
+def test_coupled_plant_redesign_holds_together_by_python_control():
+    sys = plant(1.0, 1.1, 1.1)
+    P = matrix(sys, BAND)
+    ad = hold_together(BAND, P, [JointDesign(i, *p) for i, p in enumerate(PIDS)], SPEC)
+    # the alone designs fail together (python-control says so too) ...
+    for j in (0, 1):
+        _, pm = _reference_margins(sys, PIDS, j)
+        assert pm < 30.0
+        assert ad.before.together[j].pm_deg == pytest.approx(pm, abs=0.1)
+    # ... the redesign holds: every loop meets the target with the other closed, the set is stable
+    assert ad.holds and ad.changed
+    final = [d.gains for d in ad.designs]
+    for j in (0, 1):
+        gm, pm = _reference_margins(sys, final, j)
+        assert pm >= SPEC.pm_deg - 0.1 and gm >= SPEC.gm * 0.999
+        assert ad.views[j].together.pm_deg == pytest.approx(pm, abs=0.1)
+    assert poles_outside(sys, final) == 0 and ad.margins.stability.stable
+    # each design slowed by one of the allowed factors: Kp·κ, Ti/κ, Td/κ
+    for d, k, (kp, ti, td) in zip(ad.designs, ad.scales, PIDS):
+        assert k in SCALES
+        assert (d.kp, d.ti, d.td) == pytest.approx((kp * k, ti / k, td / k))
+
+
+def test_the_redesign_is_the_least_detuning_that_holds():
+    """Raising any scaled joint back by one step breaks the hold, and no set with fewer steps
+    down in all holds."""
+    sys = plant(1.0, 1.1, 1.1)
+    P = matrix(sys, BAND)
+    ad = hold_together(BAND, P, [JointDesign(i, *p) for i, p in enumerate(PIDS)], SPEC)
+    steps = [SCALES.index(k) for k in ad.scales]
+
+    def holds(idx) -> bool:
+        pids = [(kp * SCALES[i], ti / SCALES[i], td / SCALES[i]) for (kp, ti, td), i in zip(PIDS, idx)]
+        tm = together_margins(BAND, P, pids, period=TS, n_filter=NF, disk=False)
+        return bool(tm.stability.stable) and all(SPEC.shortfall(m) <= 0 for m in tm.together)
+
+    assert holds(steps)
+    total = sum(steps)
+    for a in range(len(SCALES)):
+        for b in range(len(SCALES)):
+            if a + b < total:
+                assert not holds((a, b)), (a, b)
+
+
+def test_the_held_view_is_judged_too():
+    """A joint whose own (held) picture is stiffer than the matrix's diagonal: its design
+    fails held though it holds together, and is scaled until it meets the target there."""
+    sys = plant(0.0)
+    P = matrix(sys, BAND)
+    tones = np.array([12.6, 25.1, 37.7, 50.3, 62.8, 75.4, 88.0, 100.5, 125.7, 150.8, 175.9, 201.1])
+    # what the joint sees with the others held: more gain and more lag than the matrix says
+    stiff = 2.0 * matrix(sys, tones)[:, 0, 0] * np.exp(-1j * tones * 0.004)
+    picture = FrequencyPicture(tones, stiff, 1e-4 * np.abs(stiff), 2.0)
+    designs = [JointDesign(0, *PIDS[0], picture=picture), JointDesign(1, *PIDS[1])]
+    held_before = predicted_margins(picture, *PIDS[0], TS, NF)
+    assert SPEC.shortfall(held_before) > 0
+    ad = hold_together(BAND, P, designs, SPEC)
+    assert ad.holds and ad.scales[0] < 1.0 and ad.scales[1] == 1.0
+    held_after = predicted_margins(picture, *ad.designs[0].gains, TS, NF)
+    assert SPEC.shortfall(held_after) == 0 and ad.views[0].held == held_after
+
+
+def test_a_set_that_cannot_hold_on_the_band_says_so():
+    """Measured only above 60 rad/s: the scaled loops cross over below the band, where nothing
+    certifies them, so no scaling holds; the result says which joints fall short."""
+    sys = plant(1.0, 1.3, 1.3)
+    band = band_grid((60.0, 500.0), 400)
+    ad = hold_together(band, matrix(sys, band), [JointDesign(i, *p) for i, p in enumerate(PIDS)], SPEC)
+    assert not ad.holds
+    assert any("no scaling" in n for n in ad.notes)
+    assert any(math.isnan(v.together.pm_deg) or SPEC.shortfall(v.together) > 0 for v in ad.views)
+
+
+def test_mismatched_designs_are_refused():
+    with pytest.raises(ValueError, match="designs are given"):
+        hold_together(BAND, np.ones((BAND.size, 2, 2)), [JointDesign(0, *PIDS[0])], SPEC)

@@ -1,0 +1,261 @@
+"""Designs that hold together: each joint's KC design judged with every other tuned PID
+running, and where it fails, redesigned until the set meets the specification in both views.
+
+The two views of joint i's loop (docs/method.md §7):
+
+- **held** — the other joints held still, as the single-joint test sees them: the joint's own
+  survey picture (`FrequencyPicture`), margins exactly as the single-joint verdict predicts
+  them (`predicted_margins`);
+- **together** — the other tuned joints moving under their PIDs, as the joint survey sees
+  them: the measured matrix with the other loops closed (`together.effective_plant`).
+
+The redesign slows each failing joint's KC design by a factor κ_i: Kp·κ_i, Ti/κ_i, Td/κ_i —
+for the ideal PID C(jω) → κ_i·C(jω/κ_i), the same loop shape the tangency gave, at a
+crossover κ_i times lower, where the joint lags less and the other loops (whose closed-loop
+response makes the effective plant's notch near their own crossover) interact less. Starting from κ = 1 (the alone designs), every joint that
+falls short is lowered one step at a time, together, until every joint meets the
+specification in both views and the set is stable; then each κ is raised back, one joint and
+one step at a time, as far as the set still holds (`_least_detuning`). Why not a KC design at the effective plant: on
+the simulator's paper pose, KC designs iterated at each joint's effective plant (Gauss–Seidel,
+ω̄ re-chosen on it) converge to nearly pure integrators on the shoulder and elbow (Kp 0.13–0.16
+against 1.9 alone), whose together steps have 1.7× the robot's own controller's IAE; slowing
+the alone designs by κ = 0.7 holds the same margins at 1.05× (docs/method.md §7). Scaling
+Kp alone (Ti, Td kept) needs κ = 0.5 there and fails at 125 Hz with 10 kg, where slowing holds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
+
+from urtune.method.margins import Margins
+from urtune.method.predict import predicted_margins
+from urtune.method.together import TogetherMargins, together_margins
+
+__all__ = ["JointDesign", "MarginSpec", "Views", "ArmDesign", "hold_together", "SCALES"]
+
+#: The factors κ the redesign may slow a joint's KC design by, largest first.
+SCALES: tuple[float, ...] = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.42, 0.35, 0.3, 0.25)
+
+
+class PictureLike(Protocol):
+    """What the held view needs of a single-joint picture (urtune.method.survey.FrequencyPicture)."""
+
+    @property
+    def band(self) -> tuple[float, float]: ...
+
+    def response(self, omega: Any) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@dataclass(frozen=True)
+class JointDesign:
+    """One joint's design as the single-joint pipeline made it: the PID (ISA form, setpoint
+    weights b, c) and, when it ran, the joint's own survey picture (the held view)."""
+
+    joint: int  # 0-based joint index
+    kp: float
+    ti: float
+    td: float
+    b: float = 1.0
+    c: float = 0.0
+    picture: PictureLike | None = None
+
+    def scaled(self, kappa: float) -> "JointDesign":
+        """The design slowed by κ: Kp·κ, Ti/κ, Td/κ (the ideal PID's C(jω) becomes κ·C(jω/κ),
+        the same loop shape at a crossover κ times lower); b raised to 1 when κ < 1 (the
+        slower loop overshoots less, and b < 1 would only slow it further)."""
+        if kappa == 1.0:
+            return self
+        return replace(self, kp=self.kp * kappa, ti=self.ti / kappa, td=self.td / kappa, b=1.0)
+
+    @property
+    def gains(self) -> tuple[float, float, float]:
+        return (self.kp, self.ti, self.td)
+
+
+@dataclass(frozen=True)
+class MarginSpec:
+    """What every view must meet: GM ≥ gm, PM ≥ pm_deg, Ms ≤ ms (the design target; the
+    verdict then allows its tolerance below it), and the PID's period and filter."""
+
+    gm: float
+    pm_deg: float
+    ms: float
+    period: float
+    n_filter: float
+
+    def slack(self, m: Margins | None) -> float:
+        """The margins' least surplus over the target, relative (negative: short by that
+        much; None margins: 1, nothing to meet; not certified on the band: −inf)."""
+        if m is None:
+            return 1.0
+        if math.isnan(m.pm_deg) or math.isnan(m.gm):
+            return -math.inf
+        pm = m.pm_deg if math.isfinite(m.pm_deg) else 180.0
+        return min(m.gm / self.gm - 1.0, pm / self.pm_deg - 1.0, 1.0 - m.ms / self.ms)
+
+    def shortfall(self, m: Margins | None) -> float:
+        """How far the margins fall short, relative (0: all met)."""
+        return max(-self.slack(m), 0.0)
+
+
+@dataclass(frozen=True)
+class Views:
+    """A joint's margins in each view: held (None without its own picture), alone with the
+    others moving (the matrix diagonal, their PIDs open) and together."""
+
+    held: Margins | None
+    moving: Margins
+    together: Margins
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"held": None if self.held is None else self.held.to_dict(), "moving": self.moving.to_dict(),
+                "together": self.together.to_dict()}
+
+
+@dataclass(frozen=True)
+class ArmDesign:
+    """The set of designs that hold together, and how they were found."""
+
+    designs: tuple[JointDesign, ...]  # final, in the matrix's joint order
+    scales: tuple[float, ...]  # κ per joint (1: the alone design kept)
+    views: tuple[Views, ...]  # final margins per joint
+    margins: TogetherMargins  # final: alone/together per joint, the set's stability and disk margin
+    before: TogetherMargins  # the alone designs run together
+    holds: bool  # every joint meets the target in both views and the set is stable
+    spec: MarginSpec
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def changed(self) -> tuple[int, ...]:
+        """0-based indices of the joints whose design was scaled."""
+        return tuple(d.joint for d, k in zip(self.designs, self.scales) if k != 1.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "holds": self.holds,
+            "target": {"gm": self.spec.gm, "pm_deg": self.spec.pm_deg, "ms": self.spec.ms},
+            "joints": [{"joint": d.joint + 1, "kp": d.kp, "ti": d.ti, "td": d.td, "b": d.b, "c": d.c,
+                        "scale": k, "views": v.to_dict()}
+                       for d, k, v in zip(self.designs, self.scales, self.views)],
+            "stability": self.margins.stability.to_dict(),
+            "disk": None if self.margins.disk is None else self.margins.disk.to_dict(),
+            "before": self.before.to_dict(), "notes": list(self.notes),
+        }
+
+
+def _held(design: JointDesign, spec: MarginSpec) -> Margins | None:
+    if design.picture is None:
+        return None
+    return predicted_margins(design.picture, design.kp, design.ti, design.td, spec.period,  # type: ignore[arg-type]
+                             spec.n_filter)
+
+
+def _evaluate(omega: np.ndarray, P: np.ndarray, designs: Sequence[JointDesign], spec: MarginSpec,
+              disk: bool = False) -> tuple[TogetherMargins, list[Views], list[float], float]:
+    """Margins of the set in every view, each joint's shortfall (worst view) and the set's
+    (1 when it is not stable)."""
+    tm = together_margins(omega, P, [d.gains for d in designs], period=spec.period, n_filter=spec.n_filter,
+                          joints=[d.joint for d in designs], disk=disk)
+    views = [Views(_held(d, spec), a, t) for d, a, t in zip(designs, tm.alone, tm.together)]
+    short = [max(spec.shortfall(v.held), spec.shortfall(v.together)) for v in views]
+    unstable = 0.0 if tm.stability.stable else 1.0
+    return tm, views, short, unstable
+
+
+def hold_together(omega: np.ndarray, P: np.ndarray, designs: Sequence[JointDesign], spec: MarginSpec
+                  ) -> ArmDesign:
+    """Judge the alone designs together on the measured matrix P (sampled on `omega`, the
+    measured band; joints in `designs` order) and scale the failing ones until every joint
+    meets `spec` held and together and the set is stable (see the module docstring)."""
+    designs = tuple(designs)
+    if P.shape[1:] != (len(designs), len(designs)):
+        raise ValueError(f"the matrix is {P.shape[1]}×{P.shape[2]} but {len(designs)} designs are given")
+    n = len(designs)
+    before, views, short, unstable = _evaluate(omega, P, designs, spec, disk=True)
+
+    def worst(sh: list[float], un: float) -> float:
+        return max(max(sh, default=0.0), un)
+
+    def worst_slack(slack: list[float], un: float) -> float:
+        return worst([max(-x, 0.0) for x in slack], un)
+
+    notes: list[str] = []
+    held: dict[tuple[int, int], Margins | None] = {}
+
+    def at(k: tuple[int, ...]) -> tuple[list[float], float]:
+        scaled = [d.scaled(SCALES[i]) for d, i in zip(designs, k)]
+        for j, (d, i) in enumerate(zip(scaled, k)):
+            if (j, i) not in held:
+                held[(j, i)] = _held(d, spec)
+        tm = together_margins(omega, P, [d.gains for d in scaled], period=spec.period, n_filter=spec.n_filter,
+                              disk=False)
+        slack = [min(spec.slack(held[(j, i)]), spec.slack(t)) for j, (i, t) in enumerate(zip(k, tm.together))]
+        return slack, (0.0 if tm.stability.stable else 1.0)
+
+    kappa = tuple([0] * n)
+    if worst(short, unstable) > 0.0:
+        kappa = _least_detuning(at, n, [s > 0 for s in short], worst_slack)
+    final = tuple(d.scaled(SCALES[i]) for d, i in zip(designs, kappa))
+    tm, views, short, unstable = _evaluate(omega, P, final, spec, disk=True)
+    holds = worst(short, unstable) <= 0.0
+    scales = tuple(SCALES[i] for i in kappa)
+    if any(k != 1.0 for k in scales):
+        notes.append("scaled to hold together: " + ", ".join(
+            f"joint {d.joint + 1} slowed ×{k:g}" for d, k in zip(designs, scales) if k != 1.0))
+    if not holds:
+        notes.append(f"no scaling down to ×{SCALES[-1]:g} makes the set meet the target together: "
+                     + ", ".join(f"joint {d.joint + 1} " + (f"{s:.0%} short" if math.isfinite(s) else
+                                                             "not certified on the measured band")
+                                 for d, s in zip(designs, short) if s > 0)
+                     + ("" if not unstable else "; the set is not stable"))
+    return ArmDesign(final, scales, tuple(views), tm, before, holds, spec, tuple(notes))
+
+
+Evaluate = Callable[[tuple[int, ...]], tuple[list[float], float]]  # scales → (slack per joint, unstable)
+
+
+def _least_detuning(at: Evaluate, n: int, failing: list[bool], worst: Callable[[list[float], float], float]
+                    ) -> tuple[int, ...]:
+    """Scales (indices into SCALES) that make the set hold with little detuning: every joint
+    that falls short lowered one step at a time, together, until none does (a joint stops as
+    soon as it meets the target; a joint not certified on the band — its crossover below it —
+    is not lowered further; an unstable set with no joint short lowers them all); then each
+    joint raised back while the set still holds (`_raise_back`). Without a set that holds, the
+    one with the least worst shortfall."""
+    k = tuple([0] * n)
+    best: tuple[float, tuple[int, ...]] = (math.inf, k)
+    while True:
+        slack, un = at(k)
+        w = worst(slack, un)
+        if w < best[0]:
+            best = (w, k)
+        if w <= 0.0:
+            return _raise_back(at, k, worst)
+        short = [j for j in range(n) if slack[j] < 0.0]
+        movable = [j for j in short if math.isfinite(slack[j]) and k[j] + 1 < len(SCALES)]
+        if not short and un:
+            movable = [j for j in range(n) if k[j] + 1 < len(SCALES)]
+        if not movable:
+            return best[1]
+        k = tuple(k[j] + 1 if j in movable else k[j] for j in range(n))
+
+
+def _raise_back(at: Evaluate, k: tuple[int, ...], worst: Callable[[list[float], float], float]
+                ) -> tuple[int, ...]:
+    """Raise single joints' scales one step at a time while the set holds; among the raises
+    that hold, the one that leaves the set the most slack (the smallest over the joints)."""
+    while True:
+        options = []
+        for j in range(len(k)):
+            if k[j] > 0:
+                trial = k[:j] + (k[j] - 1,) + k[j + 1:]
+                slack, un = at(trial)
+                if worst(slack, un) <= 0.0:
+                    options.append((-min(slack), j, trial))
+        if not options:
+            return k
+        k = min(options)[2]

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["Check", "judge", "MARGIN_TOLERANCE"]
+__all__ = ["Check", "judge", "with_checks", "MARGIN_TOLERANCE"]
 
 #: A predicted margin may fall this far below the specification before the design is
 #: rejected (the acceptance target is 0.9 of the specification on the true margins; the
@@ -93,6 +93,15 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
     return {"accepted": accepted, "reasons": reasons, "checks": checks, "beats_default": beats_default(validation)}
 
 
+def with_checks(verdict: dict[str, Any], checks: dict[str, dict[str, Any]], advice: dict[str, str]
+                ) -> dict[str, Any]:
+    """The verdict with further named checks (the together margins: urtune/method/
+    together_verdict.py): each failed one rejects the design with its reason and advice."""
+    reasons = list(verdict["reasons"]) + [_reason(name, c, advice) for name, c in checks.items() if not c["passed"]]
+    return {**verdict, "accepted": verdict["accepted"] and all(c["passed"] for c in checks.values()),
+            "reasons": reasons, "checks": {**verdict["checks"], **checks}}
+
+
 def beats_default(validation: dict[str, Any] | None) -> bool | None:
     """Lower step IAE than the robot's own controller and at most 5 points more overshoot
     (None without a validation)."""
@@ -127,6 +136,6 @@ _ADVICE = {
 }
 
 
-def _reason(name: str, c: dict[str, Any]) -> str:
+def _reason(name: str, c: dict[str, Any], advice: dict[str, str] | None = None) -> str:
     v = "-" if c["value"] is None else f"{c['value']:.3g}"
-    return f"{name} {v} (limit {c['limit']:.3g}): {_ADVICE.get(name, c['what'])}"
+    return f"{name} {v} (limit {c['limit']:.3g}): {(advice or _ADVICE).get(name, c['what'])}"

@@ -1,0 +1,69 @@
+"""The verdict's together checks: from the measured matrix only (never the sim's truth).
+
+Each tuned joint is held to the same limits together as alone — its GM, PM and Ms with every
+other tuned PID closed (`together.loop_at_a_time` over the measured band) — and the whole set
+must be stable (the generalized Nyquist count, `together.set_stability`). A joint whose
+together margins fail is rejected (exit 3) with the reason, even when it passes alone; a set
+that is not stable, or whose stability the band cannot decide, rejects every joint in it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from urtune.method.together import TogetherMargins
+from urtune.method.verdict import MARGIN_TOLERANCE, Check, _circle_ms, with_checks
+
+__all__ = ["together_checks", "judge_together", "TOGETHER_ADVICE"]
+
+TOGETHER_ADVICE = {
+    "together_gm": "with the other tuned PIDs running this loop is closer to instability than asked: the joints "
+                   "are coupled near crossover; tune fewer joints together, or relax --gm",
+    "together_pm": "with the other tuned PIDs running this loop has too little phase margin: the joints are "
+                   "coupled near crossover; tune fewer joints together, or a lower omega",
+    "together_ms": "with the other tuned PIDs running this loop amplifies disturbances too much",
+    "set_stable": "the tuned PIDs together are not stable (or the measured band cannot show that they are): "
+                  "do not run them together",
+}
+
+
+def _value(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def together_checks(margins: TogetherMargins, joint: int, spec: Any) -> dict[str, dict[str, Any]]:
+    """The together checks of one joint (0-based index) from the set's margins: GM and PM
+    against MARGIN_TOLERANCE × the specification, Ms against 1.15 × the circle's (the alone
+    checks' limits), and the set's stability. A margin the band does not certify (NaN: the
+    gain crossover may lie outside it) fails."""
+    _, m = margins.for_joint(joint)
+    gm_lim, pm_lim = MARGIN_TOLERANCE * spec.gm, MARGIN_TOLERANCE * spec.pm
+    ms_lim = 1.15 * _circle_ms(spec.gm, spec.pm)
+    band = f"{margins.band[0]:.3g}–{margins.band[1]:.3g} rad/s"
+    checks = {
+        "together_gm": Check(_value(m.gm), gm_lim, _passes_min(m.gm, gm_lim),
+                             f"gain margin with the other tuned PIDs closed, over the measured band {band}"),
+        "together_pm": Check(_value(m.pm_deg), pm_lim, _passes_min(m.pm_deg, pm_lim),
+                             f"phase margin with the other tuned PIDs closed, °, over the measured band {band}"
+                             + ("; not certified: the gain crossover may lie outside the band"
+                                if math.isnan(m.pm_deg) else "")),
+        "together_ms": Check(_value(m.ms), ms_lim, math.isfinite(m.ms) and m.ms <= ms_lim,
+                             f"peak sensitivity with the other tuned PIDs closed, over the measured band {band}"),
+    }
+    st = margins.stability
+    checks["set_stable"] = Check(None if st.unstable_poles is None else float(st.unstable_poles), 0.0,
+                                 st.stable is True, f"closed-loop poles of the whole set outside the unit circle "
+                                 f"(generalized Nyquist over {band}): {st.reason}")
+    return checks
+
+
+def _passes_min(x: float, limit: float) -> bool:
+    """x ≥ limit, ∞ (no crossing in the band) passing as the alone checks pass it, NaN failing."""
+    return not math.isnan(x) and x >= limit
+
+
+def judge_together(verdict: dict[str, Any], margins: TogetherMargins, joint: int, spec: Any) -> dict[str, Any]:
+    """A joint's single-joint verdict with its together checks added."""
+    return with_checks(verdict, together_checks(margins, joint, spec), TOGETHER_ADVICE)
+

@@ -16,9 +16,10 @@ from urtune.method.predict import predicted_margins
 from urtune.method.survey import FrequencyPicture
 from urtune.method.together import band_grid, together_margins
 from urtune.method.together_design import SCALES, JointDesign, MarginSpec, hold_together
+from urtune.calibration import AUTO_MS_FACTOR
 from urtune.method.verdict import _circle_ms
 
-SPEC = MarginSpec(gm=2.0, pm_deg=45.0, ms=1.05 * _circle_ms(2.0, 45.0), period=TS, n_filter=NF)
+SPEC = MarginSpec(gm=2.0, pm_deg=45.0, ms=AUTO_MS_FACTOR * _circle_ms(2.0, 45.0), period=TS, n_filter=NF)
 BAND = band_grid((5.0, 500.0), 600)
 PIDS = [(2.5, 0.04, 0.005), (2.0, 0.04, 0.005)]
 

@@ -27,6 +27,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
+from urtune.messages import complex_json
 from urtune.errors import DesignError
 from urtune.method.pid import ideal_pid_response, pid_response
 
@@ -119,9 +120,9 @@ class PIDDesign:
             "kp": self.kp, "ti": self.ti, "td": self.td, "ki": self.ki, "kd": self.kd,
             "b": self.b, "c": self.c,
             "alpha_deg": self.alpha_deg,
-            "L": {"re": self.L.real, "im": self.L.imag},
-            "dL": {"re": self.dL.real, "im": self.dL.imag},
-            "C": {"re": self.C.real, "im": self.C.imag},
+            "L": complex_json(self.L),
+            "dL": complex_json(self.dL),
+            "C": complex_json(self.C),
             "slope_mismatch_deg": self.slope_mismatch_deg,
             "slope_mismatch": math.radians(self.slope_mismatch_deg),
             "omega": self.omega, "gm": self.gm, "pm_deg": self.pm_deg, "Cc": self.Cc, "R": self.R,
@@ -269,7 +270,10 @@ class _Problem:
         best = np.argmin(score, axis=1)
         rows = np.arange(n)
         ok = ok_c & np.isfinite(score[rows, best])
-        pick = lambda a: np.where(ok, a[rows, best], np.nan)  # noqa: E731
+
+        def pick(a: np.ndarray) -> np.ndarray:
+            return np.where(ok, a[rows, best], np.nan)
+
         return ok, pick(kp), pick(ti), pick(td), F[rows, best], dF[rows, best]
 
     def evaluate(self, alpha: np.ndarray) -> _Eval:
@@ -478,7 +482,7 @@ def _search(prob: _Problem, amax: float, step: float) -> _Found:
         else:
             rejected.append((float(roots[k]), why))
     preferred = [k for k in good if ev.clockwise[k]]
-    chosen = (preferred or good or [None])[0]
+    chosen = (preferred or good)[0] if (preferred or good) else None
     return _Found(feasible, roots, chosen, tuple(rejected), ev)
 
 
@@ -584,12 +588,12 @@ def kc_design(
     α ∈ [0°, alpha_max] gives an exact tangency with a non-degenerate PID; its
     `omega_direction` says which way to move ω̄.
     """
-    return _design(P, dP, omega, gm=gm, pm_deg=pm_deg, third_condition=third_condition, ti_ratio=ti_ratio,
+    return _solve_design(P, dP, omega, gm=gm, pm_deg=pm_deg, third_condition=third_condition, ti_ratio=ti_ratio,
                    ti=ti, td=td, period=period, n_filter=n_filter, alpha_max_deg=alpha_max_deg,
                    grid_deg=grid_deg, probe=True)
 
 
-def _design(P: complex, dP: complex, omega: float, *, gm: float, pm_deg: float, third_condition: str,
+def _solve_design(P: complex, dP: complex, omega: float, *, gm: float, pm_deg: float, third_condition: str,
             ti_ratio: float, ti: float | None, td: float | None, period: float | None, n_filter: float,
             alpha_max_deg: float, grid_deg: float, probe: bool) -> PIDDesign:
     P, dP = complex(P), complex(dP)
@@ -661,7 +665,7 @@ def _failure(prob: _Problem, found: _Found, amax: float, step: float, alpha_max_
         what = (f"every tangency ({form} PID) {where} gives a degenerate PID: "
                 + "; ".join(f"{math.degrees(a):.2f}°: {why}" for a, why in found.rejected))
     direction, w_new = _probe_direction(prob, amax, step) if probe else (0, None)
-    if direction:
+    if direction and w_new is not None:
         move = "higher" if direction > 0 else "lower"
         why = (f"try a {move} test frequency (omega): the first-order extrapolation P(ω) ≈ P + dP/dω·(ω − ω̄) "
                f"has an acceptable tangency at ω ≈ {w_new:.3g} rad/s ({(w_new / w - 1) * 100:+.0f} %)")
@@ -704,7 +708,7 @@ def design_uncertainty(
     got: list[tuple[float, float, float]] = []
     for zp, zd in z:
         try:
-            d = _design(P + se_P * zp, dP + se_dP * zd, omega, probe=False, **kw)
+            d = _solve_design(P + se_P * zp, dP + se_dP * zd, omega, probe=False, **kw)
         except DesignError:
             continue
         got.append((d.kp, d.ti, d.td))

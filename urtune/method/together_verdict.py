@@ -13,7 +13,8 @@ import math
 from typing import Any
 
 from urtune.method.together import TogetherMargins
-from urtune.method.verdict import MARGIN_TOLERANCE, Check, _circle_ms, with_checks
+from urtune.calibration import MARGIN_TOLERANCE, VERDICT_MS_FACTOR
+from urtune.method.verdict import _circle_ms, check_record, with_checks
 
 __all__ = ["together_checks", "judge_together", "TOGETHER_ADVICE"]
 
@@ -34,25 +35,25 @@ def _value(x: float | None) -> float | None:
 
 def together_checks(margins: TogetherMargins, joint: int, spec: Any) -> dict[str, dict[str, Any]]:
     """The together checks of one joint (0-based index) from the set's margins: GM and PM
-    against MARGIN_TOLERANCE × the specification, Ms against 1.15 × the circle's (the alone
-    checks' limits), and the set's stability. A margin the band does not certify (NaN: the
+    against MARGIN_TOLERANCE × the specification, Ms against VERDICT_MS_FACTOR × the circle's
+    (the alone checks' limits), and the set's stability. A margin the band does not certify (NaN: the
     gain crossover may lie outside it) fails."""
     _, m = margins.for_joint(joint)
     gm_lim, pm_lim = MARGIN_TOLERANCE * spec.gm, MARGIN_TOLERANCE * spec.pm
-    ms_lim = 1.15 * _circle_ms(spec.gm, spec.pm)
+    ms_lim = VERDICT_MS_FACTOR * _circle_ms(spec.gm, spec.pm)
     band = f"{margins.band[0]:.3g}–{margins.band[1]:.3g} rad/s"
     checks = {
-        "together_gm": Check(_value(m.gm), gm_lim, _passes_min(m.gm, gm_lim),
+        "together_gm": check_record(_value(m.gm), gm_lim, _passes_min(m.gm, gm_lim),
                              f"gain margin with the other tuned PIDs closed, over the measured band {band}"),
-        "together_pm": Check(_value(m.pm_deg), pm_lim, _passes_min(m.pm_deg, pm_lim),
+        "together_pm": check_record(_value(m.pm_deg), pm_lim, _passes_min(m.pm_deg, pm_lim),
                              f"phase margin with the other tuned PIDs closed, °, over the measured band {band}"
                              + ("; not certified: the gain crossover may lie outside the band"
                                 if math.isnan(m.pm_deg) else "")),
-        "together_ms": Check(_value(m.ms), ms_lim, math.isfinite(m.ms) and m.ms <= ms_lim,
+        "together_ms": check_record(_value(m.ms), ms_lim, math.isfinite(m.ms) and m.ms <= ms_lim,
                              f"peak sensitivity with the other tuned PIDs closed, over the measured band {band}"),
     }
     st = margins.stability
-    checks["set_stable"] = Check(None if st.unstable_poles is None else float(st.unstable_poles), 0.0,
+    checks["set_stable"] = check_record(None if st.unstable_poles is None else float(st.unstable_poles), 0.0,
                                  st.stable is True, f"closed-loop poles of the whole set outside the unit circle "
                                  f"(generalized Nyquist over {band}): {st.reason}")
     return checks

@@ -77,12 +77,14 @@ def effective_plant(P: np.ndarray, C: np.ndarray, i: int) -> np.ndarray:
         raise ValueError(f"joint index {i} outside 0..{n - 1}")
     o = [k for k in range(n) if k != i]
     if not o:
-        return P[:, i, i].copy()
+        alone: np.ndarray = P[:, i, i].copy()
+        return alone
     Poo = P[:, o][:, :, o]
     Co = C[:, o]
     M = np.eye(len(o))[None] + Co[:, :, None] * Poo  # I + C_o·P_oo
     X = np.linalg.solve(M, (Co * P[:, o, i])[..., None])[..., 0]  # (I + C_o P_oo)⁻¹ C_o P_o,i
-    return P[:, i, i] - np.einsum("kj,kj->k", P[:, i, o], X)
+    out: np.ndarray = P[:, i, i] - np.einsum("kj,kj->k", P[:, i, o], X)
+    return out
 
 
 def effective_plants(P: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -134,9 +136,10 @@ def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
-def _wrap(x: np.ndarray | float) -> np.ndarray | float:
+def _wrap(x: np.ndarray | float) -> np.ndarray:
     """Angle into (−π, π]."""
-    return np.pi - np.mod(np.pi - np.asarray(x), 2 * np.pi)
+    out: np.ndarray = np.pi - np.mod(np.pi - np.asarray(x), 2 * np.pi)
+    return out
 
 
 def set_stability(omega: np.ndarray, P: np.ndarray, C: np.ndarray, *, integrating: Sequence[bool] | None = None,
@@ -209,10 +212,10 @@ class DiskMargin:
                 "pm_deg": _finite(self.pm_deg)}
 
 
-def _osborne(M: np.ndarray) -> np.ndarray:
+def _osborne(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """σ̄(D·M·D⁻¹) with D from Osborne's balancing of |M| (row and column norms of the
     off-diagonal part made equal), for a stack of matrices (m, n, n): an upper bound of μ for
-    diagonal complex perturbations, never above σ̄(M)."""
+    diagonal complex perturbations, never above σ̄(M); and the scalings D (m, n)."""
     A = np.abs(M)
     m, n, _ = A.shape
     off = 1.0 - np.eye(n)[None]

@@ -12,11 +12,13 @@ The two views of joint i's loop (docs/method.md §7):
 The redesign slows each failing joint's KC design by a factor κ_i: Kp·κ_i, Ti/κ_i, Td/κ_i —
 for the ideal PID C(jω) → κ_i·C(jω/κ_i), the same loop shape the tangency gave, at a
 crossover κ_i times lower, where the joint lags less and the other loops (whose closed-loop
-response makes the effective plant's notch near their own crossover) interact less. Starting from κ = 1 (the alone designs), every joint that
-falls short is lowered one step at a time, together, until every joint meets the
-specification in both views and the set is stable; then each κ is raised back, one joint and
-one step at a time, as far as the set still holds (`_least_detuning`). Why not a KC design at the effective plant: on
-the simulator's paper pose, KC designs iterated at each joint's effective plant (Gauss–Seidel,
+response makes the effective plant's notch near their own crossover) interact less.
+Starting from κ = 1 (the alone designs), every joint that falls short is lowered one step at
+a time, together, until every joint meets the specification in both views and the set is
+stable; then each κ is raised back, one joint and one step at a time, as far as the set
+still holds (`_least_detuning`).
+
+Why not a KC design at the effective plant: on the simulator's paper pose, KC designs iterated at each joint's effective plant (Gauss–Seidel,
 ω̄ re-chosen on it) converge to nearly pure integrators on the shoulder and elbow (Kp 0.13–0.16
 against 1.9 alone), whose together steps have 1.7× the robot's own controller's IAE; slowing
 the alone designs by κ = 0.7 holds the same margins at 1.05× (docs/method.md §7). Scaling

@@ -18,11 +18,12 @@ a time, together, until every joint meets the specification in both views and th
 stable; then each κ is raised back, one joint and one step at a time, as far as the set
 still holds (`_least_detuning`).
 
-Why not a KC design at the effective plant: on the simulator's paper pose, KC designs iterated at each joint's effective plant (Gauss–Seidel,
-ω̄ re-chosen on it) converge to nearly pure integrators on the shoulder and elbow (Kp 0.13–0.16
-against 1.9 alone), whose together steps have 1.7× the robot's own controller's IAE; slowing
-the alone designs by κ = 0.7 holds the same margins at 1.05× (docs/method.md §7). Scaling
-Kp alone (Ti, Td kept) needs κ = 0.5 there and fails at 125 Hz with 10 kg, where slowing holds.
+Why not a KC design at the effective plant: on the simulator's paper pose, KC designs
+iterated at each joint's effective plant (Gauss–Seidel, ω̄ re-chosen on it) converge to
+nearly pure integrators on the shoulder and elbow (Kp 0.13–0.16 against 1.9 alone), whose
+together steps have 1.7× the robot's own controller's IAE; slowing the alone designs by
+κ = 0.7 holds the same margins at 1.05× (docs/method.md §7). Scaling Kp alone (Ti, Td kept)
+needs κ = 0.5 there and fails at 125 Hz with 10 kg, where slowing holds.
 """
 
 from __future__ import annotations

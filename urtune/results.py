@@ -20,6 +20,8 @@ __all__ = [
     "SetpointWeight", "PredictedSteps", "Uncertainty", "PidResult", "Check", "Verdict", "Multisine",
     "Picture", "Survey", "Candidate", "OmegaChoice", "Validation", "Truth", "Trace", "SineTrace",
     "Records", "Event", "PhaseTiming", "Timing", "slim_result", "SlimLevel", "SUMMARY_POINTS",
+    "SetStability", "DiskMargin", "TogetherJoint", "TogetherMargins", "TogetherStepMetrics", "TogetherStep",
+    "TogetherValidation", "TogetherTruthJoint", "TogetherTruth", "MatrixRecord", "PhaseRun", "RobotTime", "ArmResult",
 ]
 
 SlimLevel = Literal["none", "summary", "full"]
@@ -514,6 +516,150 @@ class TuneResult(Section):
     def to_json(self, **kw: Any) -> str:
         """The result as a JSON string (keywords as `model_dump_json`)."""
         return self.model_dump_json(**kw)
+
+
+# -- the arm: the tuned joints as one system (several joints tuned at one pose) ------------------
+
+class SetStability(Section):
+    """The whole set's stability by the generalized Nyquist criterion over the measured band."""
+
+    stable: bool | None = Field(description="every closed-loop pole inside the unit circle (null: the band cannot decide)")
+    unstable_poles: int | None = Field(description="closed-loop poles outside the unit circle the count implies")
+    phase_change_deg: float | None = Field(description="Δ arg det(I + L) from ω → 0+ to π/Ts, as counted, degrees")
+    expected_deg: float = Field(description="what a stable set gives: 90° per integrating loop")
+    top_gain: float | None = Field(description="σ̄(L) at the band's top (below 1 for the count to hold)")
+    min_distance: float | None = Field(description="smallest |1 + λ| of the characteristic loci over the band")
+    w_min_distance: float | None = Field(description="where, rad/s")
+    reason: str = Field(description="the count, or why there is no decision, in words")
+
+
+class DiskMargin(Section):
+    """The set's simultaneous balanced disk margin: every loop's gain and phase perturbed at once."""
+
+    alpha: float | None = Field(description="disk margin α (a certified lower bound: μ bounded above)")
+    w: float | None = Field(description="frequency of the worst case, rad/s")
+    gm: float | None = Field(description="every loop's gain may change within [1/gm, gm] at once (×)")
+    pm_deg: float | None = Field(description="or every loop's phase by ±pm_deg at once, degrees")
+
+
+class TogetherJoint(Section):
+    """One tuned joint's loop in each view, over the measured band."""
+
+    OPTIONAL = frozenset({"held", "before", "b"})
+
+    joint: int = Field(description="the joint, the paper's 1-based number")
+    alone: Margins = Field(description="its loop with the other joints moving and their PIDs open (the matrix diagonal)")
+    together: Margins = Field(description="its loop with every other tuned PID closed (the effective plant)")
+    certified: bool = Field(description="the together phase margin is certified on the band (its crossover inside it)")
+    held: Margins | None = _opt("its loop with the other joints held (its own survey picture, as the single-joint verdict)")
+    before: Margins | None = _opt("together, with the alone designs (before any redesign)")
+    scale: float = Field(description="κ the design was slowed by to hold together (1: the alone design kept)")
+    kp: float = Field(description="the PID run together: Kp")
+    ti: float = Field(description="Ti, s")
+    td: float = Field(description="Td, s")
+    b: float | None = _opt("its setpoint weight b (1 when slowed)")
+
+
+class TogetherMargins(Section):
+    """The tuned PIDs run together: each joint's margins with the others closed, the whole
+    set's stability and disk margin, from the measured matrix only (never the truth)."""
+
+    band: list[float] = Field(description="the measured band the margins hold over, rad/s [lo, hi]")
+    holds: bool = Field(description="every joint meets the specification held and together, and the set is stable")
+    joints: list[TogetherJoint] = Field(description="per tuned joint, in the matrix's order")
+    stability: SetStability = Field(description="the whole set's stability")
+    disk: DiskMargin | None = Field(description="the whole set's simultaneous disk margin (null: not computed)")
+    notes: list[str] = Field(default_factory=list, description="how the designs were changed to hold together, or why not")
+
+
+class TogetherStepMetrics(StepMetrics):
+    """A together step's metrics on the stepped joint, and its cross-talk on the others."""
+
+    crosstalk: float | None = Field(description="largest |velocity| of the other tuned joints per unit step (rad/s per rad/s)")
+    crosstalk_joint: int | None = Field(description="the joint it occurs on (1-based)")
+
+
+class TogetherStep(Section):
+    """A step on one joint while the others hold their reference: the robot's own controller
+    on every joint versus every tuned PID running."""
+
+    OPTIONAL = frozenset({"skipped"})
+
+    joint: int = Field(description="the stepped joint, 1-based")
+    default: TogetherStepMetrics = Field(description="every joint on the robot's own controller")
+    pid: TogetherStepMetrics | None = Field(description="every tuned PID running (null: not run)")
+    beats_default: bool | None = Field(description="lower IAE than the robot's own, at most 5 points more overshoot")
+    skipped: str | None = _opt("why the PID step was not run")
+
+
+class TogetherValidation(Section):
+    """The validation with every tuned PID running at once."""
+
+    OPTIONAL = frozenset({"skipped"})
+
+    step: float = Field(description="velocity step, rad/s")
+    duration: float = Field(description="each step's duration, s")
+    travelling: list[float] = Field(description="per tuned joint, the travel velocity the steps ran at, rad/s (0: at rest)")
+    joints: list[TogetherStep] = Field(description="a step on each tuned joint in turn")
+    beats_default: int = Field(description="how many joints' together steps beat the robot's own controller")
+    skipped: str | None = _opt("why the together steps were not run (a real robot and a set predicted to fail)")
+
+
+class TogetherTruthJoint(Section):
+    """A joint's true margins from the simulator's linear model with every joint's friction out."""
+
+    joint: int = Field(description="the joint, 1-based")
+    alone: Margins = Field(description="its loop alone (the others moving, their PIDs open)")
+    together: Margins = Field(description="its loop with every other tuned PID closed")
+
+
+class TogetherTruth(Section):
+    """The simulator's exact together margins (drivers with truth and the matrix): for
+    comparison only, never used by the verdict."""
+
+    model: str = Field(description="which linear model (the 6×6 small-signal model, every joint's friction out)")
+    joints: list[TogetherTruthJoint] = Field(description="per tuned joint")
+    stability: SetStability = Field(description="the true set's stability (generalized Nyquist on the whole circle)")
+    disk: DiskMargin | None = Field(description="the true set's simultaneous disk margin")
+
+
+class MatrixRecord(Section):
+    """The measured n×n frequency-response matrix of the tuned joints (the joint survey)."""
+
+    joints: list[int] = Field(description="the tuned joints, 1-based, in matrix order")
+    omega: list[float] = Field(description="frequency grid, rad/s")
+    P_re: list[list[list[float]]] = Field(description="real part of P[f][i][m] (joint m's command → joint i's velocity)")
+    P_im: list[list[list[float]]] = Field(description="imaginary part")
+    se_P: list[list[list[float]]] = Field(description="standard error of each entry")
+
+
+class PhaseRun(Section):
+    """One phase as it ran (a phase run twice is listed twice)."""
+
+    phase: str = Field(description="the phase's name")
+    seconds: float = Field(description="its driver time, s")
+
+
+class RobotTime(Section):
+    """Every cycle the driver ran, counted once."""
+
+    total: float = Field(description="robot time of the whole arm tune, s")
+    cycles: int = Field(description="controller cycles")
+    phases: list[PhaseRun] = Field(description="each phase run, in order")
+
+
+class ArmResult(Section):
+    """The arm-level section of a tune of several joints at one pose, beside the per-joint
+    results: the measured matrix, the together margins, the together validation, the robot time."""
+
+    OPTIONAL = frozenset({"truth", "validation", "robot_time", "matrix"})
+
+    joints: list[int] = Field(description="the tuned joints, 1-based")
+    matrix: MatrixRecord | None = _opt("the measured matrix (the joint survey)")
+    together: TogetherMargins = Field(description="the margins with every tuned PID running, from the matrix")
+    validation: TogetherValidation | None = _opt("the together steps (absent: not run)")
+    robot_time: RobotTime | None = _opt("the arm tune's robot time")
+    truth: TogetherTruth | None = _opt("the simulator's exact together margins (comparison only)")
 
 
 # -- slimming ------------------------------------------------------------------------------------

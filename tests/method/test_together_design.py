@@ -116,3 +116,16 @@ def test_a_set_that_cannot_hold_on_the_band_says_so():
 def test_mismatched_designs_are_refused():
     with pytest.raises(ValueError, match="designs are given"):
         hold_together(BAND, np.ones((BAND.size, 2, 2)), [JointDesign(0, *PIDS[0])], SPEC)
+
+
+def test_the_record_is_the_results_together_section():
+    from urtune.results import TogetherMargins
+
+    sys = plant(1.0, 1.1, 1.1)
+    ad = hold_together(BAND, matrix(sys, BAND), [JointDesign(i, *p) for i, p in enumerate(PIDS)], SPEC)
+    rec = TogetherMargins.model_validate(ad.to_dict())
+    dumped = rec.model_dump(mode="json")
+    assert dumped == ad.to_dict() | {"joints": dumped["joints"]}
+    for row, d, v in zip(dumped["joints"], ad.designs, ad.views):
+        assert row["kp"] == d.kp and row["together"]["pm_deg"] == v.together.pm_deg and row["certified"]
+    assert dumped["stability"]["stable"] is True and dumped["holds"] is True

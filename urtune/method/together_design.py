@@ -138,16 +138,18 @@ class ArmDesign:
         return tuple(d.joint for d, k in zip(self.designs, self.scales) if k != 1.0)
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "holds": self.holds,
-            "target": {"gm": self.spec.gm, "pm_deg": self.spec.pm_deg, "ms": self.spec.ms},
-            "joints": [{"joint": d.joint + 1, "kp": d.kp, "ti": d.ti, "td": d.td, "b": d.b, "c": d.c,
-                        "scale": k, "views": v.to_dict()}
-                       for d, k, v in zip(self.designs, self.scales, self.views)],
-            "stability": self.margins.stability.to_dict(),
-            "disk": None if self.margins.disk is None else self.margins.disk.to_dict(),
-            "before": self.before.to_dict(), "notes": list(self.notes),
-        }
+        """The arm result's `together` section (urtune.results.TogetherMargins)."""
+        joints = []
+        for d, k, v, before in zip(self.designs, self.scales, self.views, self.before.together):
+            row: dict[str, Any] = {"joint": d.joint + 1, "alone": v.moving.to_dict(), "together": v.together.to_dict(),
+                                   "certified": not math.isnan(v.together.pm_deg), "scale": k,
+                                   "kp": d.kp, "ti": d.ti, "td": d.td, "b": d.b, "before": before.to_dict()}
+            if v.held is not None:
+                row["held"] = v.held.to_dict()
+            joints.append(row)
+        return {"band": list(self.margins.band), "holds": self.holds, "joints": joints,
+                "stability": self.margins.stability.to_dict(),
+                "disk": None if self.margins.disk is None else self.margins.disk.to_dict(), "notes": list(self.notes)}
 
 
 def _held(design: JointDesign, spec: MarginSpec) -> Margins | None:

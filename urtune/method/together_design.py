@@ -1,11 +1,12 @@
 """Designs that hold together: each joint's KC design judged with every other tuned PID
 running, and where it fails, redesigned until the set meets the specification in both views.
 
-The two views of joint i's loop (docs/method.md §7):
+The views of joint i's loop, each of which must meet the specification (docs/method.md §7):
 
-- **held** — the other joints held still, as the single-joint test sees them: the joint's own
-  survey picture (`FrequencyPicture`), margins exactly as the single-joint verdict predicts
-  them (`predicted_margins`);
+- **held** — the other joints held still, as a single-joint test sees them: the joint's own
+  survey picture (`FrequencyPicture`) when it has one, margins exactly as the single-joint
+  verdict predicts them (`predicted_margins`);
+- **alone, the others moving** — the matrix's diagonal P_ii, the other PIDs not running;
 - **together** — the other tuned joints moving under their PIDs, as the joint survey sees
   them: the measured matrix with the other loops closed (`together.effective_plant`).
 
@@ -166,7 +167,7 @@ def _evaluate(omega: np.ndarray, P: np.ndarray, designs: Sequence[JointDesign], 
     tm = together_margins(omega, P, [d.gains for d in designs], period=spec.period, n_filter=spec.n_filter,
                           joints=[d.joint for d in designs], disk=disk)
     views = [Views(_held(d, spec), a, t) for d, a, t in zip(designs, tm.alone, tm.together)]
-    short = [max(spec.shortfall(v.held), spec.shortfall(v.together)) for v in views]
+    short = [max(spec.shortfall(v.held), spec.shortfall(v.moving), spec.shortfall(v.together)) for v in views]
     unstable = 0.0 if tm.stability.stable else 1.0
     return tm, views, short, unstable
 
@@ -174,8 +175,8 @@ def _evaluate(omega: np.ndarray, P: np.ndarray, designs: Sequence[JointDesign], 
 def hold_together(omega: np.ndarray, P: np.ndarray, designs: Sequence[JointDesign], spec: MarginSpec
                   ) -> ArmDesign:
     """Judge the alone designs together on the measured matrix P (sampled on `omega`, the
-    measured band; joints in `designs` order) and scale the failing ones until every joint
-    meets `spec` held and together and the set is stable (see the module docstring)."""
+    measured band; joints in `designs` order) and slow the failing ones until every joint
+    meets `spec` in every view and the set is stable (see the module docstring)."""
     designs = tuple(designs)
     if P.shape[1:] != (len(designs), len(designs)):
         raise ValueError(f"the matrix is {P.shape[1]}×{P.shape[2]} but {len(designs)} designs are given")
@@ -198,7 +199,8 @@ def hold_together(omega: np.ndarray, P: np.ndarray, designs: Sequence[JointDesig
                 held[(j, i)] = _held(d, spec)
         tm = together_margins(omega, P, [d.gains for d in scaled], period=spec.period, n_filter=spec.n_filter,
                               disk=False)
-        slack = [min(spec.slack(held[(j, i)]), spec.slack(t)) for j, (i, t) in enumerate(zip(k, tm.together))]
+        slack = [min(spec.slack(held[(j, i)]), spec.slack(a), spec.slack(t))
+                 for j, (i, a, t) in enumerate(zip(k, tm.alone, tm.together))]
         return slack, (0.0 if tm.stability.stable else 1.0)
 
     kappa = tuple([0] * n)

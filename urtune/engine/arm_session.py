@@ -2,7 +2,7 @@
 command each cycle (the untuned ones are held at zero), each within its own limits; the
 monitor watches every tuned joint; every phase records one trace with a column per joint.
 
-It extends `Session` (the one-joint machinery): the driver, the events, the excursion and
+It extends `CycleLoop` (the one-joint machinery): the driver, the events, the excursion and
 position monitor of every joint, the late/missed-cycle timing and the stop are the same.
 """
 
@@ -15,7 +15,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from urtune.engine.driver import Driver
-from urtune.engine.session import Abort, EventSink, Session
+from urtune.engine.session import Abort, EventSink, CycleLoop
 from urtune.messages import JointCommand, JointState, Reference
 from urtune.method.disturbance import command_deviation
 from urtune.spec import TuneSpec
@@ -71,8 +71,8 @@ class ArmTrace:
         return d
 
 
-class ArmSession(Session):
-    """A `Session` for several tuned joints commanded together (see the module)."""
+class ArmSession(CycleLoop):
+    """A `CycleLoop` for several tuned joints commanded together (see the module)."""
 
     def __init__(self, driver: Driver, specs: Sequence[TuneSpec], events: EventSink | None) -> None:
         super().__init__(driver, specs[0], events)

@@ -1,0 +1,142 @@
+"""Validation together: a step on each tuned joint in turn while the others hold their
+reference, with every tuned PID running at once, against the robot's own controller doing
+the same (every joint on it, the stepped one's command stepped).
+
+As the single-joint validation does, the steps run travelling when the tests did (every
+tuned joint at its own travel velocity, so Coulomb friction is a constant torque and the
+loop is the one the joint survey measured): out at +v0 for the robot's own controller's
+step, back at −v0 for the PIDs' step, so each joint's pair ends where it began; at rest
+(v0 = 0, a linear plant) the step goes up, rests, down and rests. Each step reports the
+stepped joint's IAE, overshoot and settling (`step_metrics`) and the cross-talk: the largest
+|velocity| of the other tuned joints per unit step.
+
+On a real robot, a set whose predicted together margins fail is not run (the robot's own
+controller's steps neither: nothing to compare), and the result says why.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from urtune.calibration import BEATS_OVERSHOOT
+from urtune.engine.arm_motion import travel_all
+from urtune.engine.arm_session import ArmSession, ArmTrace
+from urtune.engine.validation import step_profile
+from urtune.method.pid import PID
+from urtune.method.steps import PEAK_SMOOTHING, step_metrics
+from urtune.spec import STEP_REST, STEP_SETTLE, TRAVEL_RAMP
+
+__all__ = ["together_steps", "planned_seconds", "crosstalk"]
+
+
+def planned_seconds(n: int, step_duration: float, travelling: bool) -> float:
+    """Robot time of the together steps of n joints (the plan, for the budget and the ETA)."""
+    if travelling:
+        per = (TRAVEL_RAMP + STEP_SETTLE + step_duration + STEP_REST  # out, the robot's own step
+               + 2 * TRAVEL_RAMP + STEP_SETTLE + step_duration + STEP_REST  # back, the PIDs' step
+               + TRAVEL_RAMP)  # to rest
+    else:
+        per = 2 * (3 * step_duration + 0.3)  # up T, rest T/2, down T, rest T/2, then 0.3 s; twice
+    return n * per
+
+
+def crosstalk(y: np.ndarray, stepped: int, step: float, ts: float) -> tuple[float | None, int | None]:
+    """The largest change of the other joints' velocity from its value at the step's start,
+    per unit step, over the record (y: (N, n)), read from its PEAK_SMOOTHING moving average
+    as the overshoot is (the raw record's peak is the noise's; what is left of the travel's
+    settling at the start is not the step's), and which (matrix index); None with one joint."""
+    others = [k for k in range(y.shape[1]) if k != stepped]
+    if not others or step == 0 or y.shape[0] == 0:
+        return None, None
+    width = max(int(round(PEAK_SMOOTHING / ts)), 1)
+    kernel = np.ones(width) / width
+    smooth = np.column_stack([np.convolve(y[:, k], kernel, mode="valid") for k in others])
+    peaks = np.max(np.abs(smooth - smooth[0]), axis=0) / abs(step)
+    k = int(np.argmax(peaks))
+    return float(peaks[k]), others[k]
+
+
+async def _step(sess: ArmSession, stepped: int, mode: str, pids: Sequence[PID] | None, v0: np.ndarray,
+                step: float, duration: float, name: str) -> dict[str, Any]:
+    """One step on matrix joint `stepped`: the robot's own controllers (pids None: commands
+    v0 plus the step) or every tuned PID closing its loop round the robot's (references 0
+    but the stepped joint's), relative to each joint's travel velocity; the metrics."""
+    n = sess.n_tuned
+    travelling = bool(np.any(v0))
+    sign = -1.0 if v0[stepped] < 0 else 1.0
+    spec = sess.spec.model_copy(update={"step": step, "step_duration": duration})
+    profile = sign * step_profile(spec, sess.ts, travelling=travelling)
+    joint = sess.joints[stepped]
+    trace: ArmTrace = sess.enter_arm(name, f"together step on joint {joint + 1}, {mode} controller"
+                                     + (" (every tuned PID running)" if pids is not None else ""), step=step)
+    assert sess.state is not None
+    if pids is not None:
+        y0 = sess.measured_all(sess.state, v0)
+        for k, pid in enumerate(pids):
+            pid.reset(0.0, float(y0[k]))
+    zeros = np.zeros(n)
+    for w in profile:
+        assert sess.state is not None
+        y = sess.measured_all(sess.state, v0)
+        ref = zeros.copy()
+        ref[stepped] = float(w)
+        if pids is None:
+            u = v0 + ref
+        else:
+            u = v0 + np.array([pid.update(float(ref[k]), float(y[k])) for k, pid in enumerate(pids)])
+        await sess.cycle_all(u, ref, trace, y)
+        if pids is not None:
+            for k, pid in enumerate(pids):
+                pid.track(float(sess.u_prev_all[k] - v0[k]))  # what was sent: the limits may have cut it
+    if not travelling:
+        for _ in range(int(round(0.3 / sess.ts))):
+            assert sess.state is not None
+            await sess.cycle_all(zeros, zeros, trace, sess.measured_all(sess.state))
+    n1 = int(round(duration / sess.ts))
+    t = np.asarray(trace.t[:n1])
+    Y = trace.array("y")
+    m = step_metrics(t, sign * Y[:n1, stepped], step, float(sess.noises[stepped]))
+    x, k = crosstalk(Y[:n1], stepped, step, sess.ts)
+    return {**m, "crosstalk": x, "crosstalk_joint": None if k is None else sess.joints[k] + 1}
+
+
+def _beats(default: dict[str, Any], pid: dict[str, Any] | None) -> bool | None:
+    if pid is None or default.get("iae") is None or pid.get("iae") is None:
+        return None
+    if default.get("overshoot_pct") is None or pid.get("overshoot_pct") is None:
+        return None
+    return bool(pid["iae"] < default["iae"] and pid["overshoot_pct"] <= default["overshoot_pct"] + BEATS_OVERSHOOT)
+
+
+async def together_steps(sess: ArmSession, pids: Sequence[PID], v0: Sequence[float], *, step: float,
+                         duration: float, holds: bool) -> dict[str, Any]:
+    """The together validation (see the module): `pids` one per tuned joint (in the session's
+    order), `v0` each joint's travel velocity (0: at rest), `holds` whether the set's
+    predicted together margins pass (a real robot runs nothing when they do not). Returns the
+    arm result's `validation` section (urtune.results.TogetherValidation)."""
+    v = np.asarray(v0, dtype=float)
+    if len(pids) != sess.n_tuned or v.size != sess.n_tuned:
+        raise ValueError(f"one PID and one travel velocity per tuned joint ({sess.n_tuned})")
+    out: dict[str, Any] = {"step": step, "duration": duration, "travelling": [float(abs(x)) for x in v],
+                           "joints": [], "beats_default": 0}
+    if not holds and sess.info.has("real_robot"):
+        out["skipped"] = "together steps not run on the real robot: the set's predicted together margins fail"
+        return out
+    travelling = bool(np.any(v))
+    for i in range(sess.n_tuned):
+        joint = sess.joints[i]
+        if travelling:
+            await travel_all(sess, np.zeros_like(v), v, STEP_SETTLE, f"together_travel_j{joint + 1}", TRAVEL_RAMP)
+            default = await _step(sess, i, "default", None, v, step, duration, f"together_default_j{joint + 1}")
+            await travel_all(sess, v, -v, STEP_SETTLE, f"together_reverse_j{joint + 1}", 2 * TRAVEL_RAMP)
+            tuned = await _step(sess, i, "pid", pids, -v, step, duration, f"together_pid_j{joint + 1}")
+            await travel_all(sess, -v, np.zeros_like(v), 0.0, f"together_stop_j{joint + 1}", TRAVEL_RAMP)
+        else:
+            default = await _step(sess, i, "default", None, v, step, duration, f"together_default_j{joint + 1}")
+            tuned = await _step(sess, i, "pid", pids, v, step, duration, f"together_pid_j{joint + 1}")
+        beats = _beats(default, tuned)
+        out["joints"].append({"joint": joint + 1, "default": default, "pid": tuned, "beats_default": beats})
+        out["beats_default"] += int(bool(beats))
+    return out

@@ -37,7 +37,7 @@ def _controllers(gains, ts):
     return control.append(*[control.ss(pid_tf(*g)) for g in gains])
 
 
-@pytest.mark.parametrize("scale", [1.0, 1.6])
+@pytest.mark.parametrize("scale", [1.0, 2.0, 2.5])
 def test_sim_truth_stability_and_margins_agree_with_python_control(scale):
     from urtune_sim import SimDriver
 
@@ -47,7 +47,7 @@ def test_sim_truth_stability_and_margins_agree_with_python_control(scale):
     G = _plant(lin, JOINTS, ts)
     closed = control.feedback(G * _controllers(gains, ts), np.eye(2))
     outside = int(np.sum(np.abs(closed.poles()) > 1 + 1e-9))
-    assert (outside > 0) is (scale > 1.5)  # the scaled set is unstable: both branches are checked
+    assert (outside > 0) is (scale > 2.2)  # ×2.5 is unstable: both branches are checked
     assert t["stability"]["unstable_poles"] == outside and t["stability"]["stable"] is (outside == 0)
     if outside:
         return

@@ -39,10 +39,26 @@ from urtune.method.margins import Margins
 from urtune.method.predict import predicted_margins
 from urtune.method.together import TogetherMargins, together_margins
 
-__all__ = ["JointDesign", "MarginSpec", "Views", "ArmDesign", "hold_together", "SCALES"]
+__all__ = ["JointDesign", "MarginSpec", "Views", "ArmDesign", "hold_together", "design_arm", "margin_target",
+           "MatrixLike", "SCALES", "BAND_POINTS"]
+
+#: Points of the log grid the measured band is sampled on for the margins.
+BAND_POINTS = 600
 
 #: The factors κ the redesign may slow a joint's KC design by, largest first.
 SCALES: tuple[float, ...] = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.42, 0.35, 0.3, 0.25)
+
+
+class MatrixLike(Protocol):
+    """What the together design needs of the measured matrix (urtune.method.joint_survey.MatrixPicture)."""
+
+    @property
+    def joints(self) -> tuple[int, ...]: ...
+
+    @property
+    def band(self) -> tuple[float, float]: ...
+
+    def response(self, omega: Any) -> np.ndarray: ...
 
 
 class PictureLike(Protocol):
@@ -266,3 +282,28 @@ def _raise_back(at: Evaluate, k: tuple[int, ...], worst: Callable[[list[float], 
         if not options:
             return k
         k = min(options)[2]
+
+
+def margin_target(spec: Any, period: float) -> MarginSpec:
+    """The design target for a TuneSpec: its GM and PM, and the Ms the automatic ω̄ asks for
+    (AUTO_MS_FACTOR × the forbidden circle's), with the PID's period and filter."""
+    from urtune.calibration import AUTO_MS_FACTOR
+    from urtune.method.verdict import _circle_ms
+
+    return MarginSpec(float(spec.gm), float(spec.pm), AUTO_MS_FACTOR * _circle_ms(spec.gm, spec.pm), period,
+                      float(spec.n_filter))
+
+
+def design_arm(matrix: MatrixLike, designs: Sequence[JointDesign], spec: Any, period: float,
+               points: int = BAND_POINTS) -> ArmDesign:
+    """`hold_together` on the measured matrix sampled over its band: the entry point of an arm
+    tune (the designs in any order; the result in the matrix's joint order)."""
+    from urtune.method.together import band_grid
+
+    by_joint = {d.joint: d for d in designs}
+    missing = [j + 1 for j in matrix.joints if j not in by_joint]
+    if missing:
+        raise ValueError(f"no design for joint(s) {missing} of the matrix")
+    w = band_grid(matrix.band, points)
+    return hold_together(w, np.asarray(matrix.response(w)), [by_joint[j] for j in matrix.joints],
+                         margin_target(spec, period))

@@ -1,0 +1,153 @@
+"""The design and check side of tuning the arm as one system, over a grid of simulated arms:
+each joint tuned alone (today's one-at-a-time path), the designs judged and redesigned on the
+joint survey's matrix (here the simulator's own matrix as the joint survey sees it — the
+tuned joints travelling, the others held — so this measures the design and the checks, not
+the survey), the together checks, the together steps on the simulator, and the truth's
+together margins (every joint's friction out). Prints a markdown table for docs/benchmarks.md.
+
+    python benchmarks/bench_together.py [--quick] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Any
+
+import anyio
+import numpy as np
+
+from urtune import TuneSpec, tune
+from urtune.engine.arm_motion import measure_baselines, return_all
+from urtune.engine.arm_session import ArmSession
+from urtune.engine.together_steps import together_steps
+from urtune.engine.together_truth import together_truth
+from urtune.method.pid import PID
+from urtune.method.survey import FrequencyPicture
+from urtune.method.together_design import JointDesign, design_arm
+from urtune.method.together_verdict import judge_together
+
+#: The survey's band (its tones: 4π … 64π rad/s).
+BAND = (4 * math.pi, 64 * math.pi)
+
+GRID = [
+    {"pose": "paper1"}, {"pose": "paper2"},
+    {"pose": "0,-70,-100,-60,90,0", "payload": 5.0},
+    {"pose": "paper2", "payload": 10.0},
+    {"pose": "paper1", "rate": 125.0},
+    {"pose": "paper2", "payload": 10.0, "rate": 125.0},
+    {"pose": "0,-70,-100,-60,90,0", "payload": 10.0, "rate": 125.0},
+    {"pose": "30,-100,-60,-110,90,0", "payload": 2.0},
+]
+
+
+class TruthMatrix:
+    """The simulator's matrix as the joint survey sees it, on the survey's band."""
+
+    def __init__(self, driver: Any, joints: list[int]) -> None:
+        self.driver, self.joints, self.band = driver, tuple(joints), BAND
+
+    def response(self, omega: Any) -> np.ndarray:
+        return np.asarray(self.driver.true_response_matrix_sync(list(self.joints), omega))
+
+
+def _picture(r: dict[str, Any]) -> FrequencyPicture | None:
+    s = r.get("survey")
+    if not s:
+        return None
+    p = s["picture"]
+    return FrequencyPicture(np.array(p["omega"]), np.array(p["P_re"]) + 1j * np.array(p["P_im"]), np.array(p["se_P"]),
+                            float(p["dc_gain"]))
+
+
+async def case(opts: dict[str, Any]) -> dict[str, Any]:
+    from urtune_sim import SimDriver
+
+    joints = list(range(6))
+    async with SimDriver(**opts) as d:
+        ts = d.info.period
+        results = [(await tune(d, TuneSpec(joint=j + 1))).model_dump(mode="json") for j in joints]
+        spec = TuneSpec()
+        alone_ok = [r["verdict"]["accepted"] and r["pid"] is not None for r in results]
+        designed = [j for j, ok in zip(joints, alone_ok) if ok]
+        out: dict[str, Any] = {"case": opts, "alone_accepted": sum(alone_ok)}
+        if len(designed) < 2:
+            return out | {"skipped": "fewer than two joints accepted alone"}
+        des = [JointDesign(j, r["pid"]["kp"], r["pid"]["ti"], r["pid"]["td"], r["pid"]["b"], r["pid"]["c"], _picture(r))
+               for j, r in zip(joints, results) if r["verdict"]["accepted"] and r["pid"] is not None]
+        t0 = time.perf_counter()
+        ad = design_arm(TruthMatrix(d, designed), des, spec, ts)
+        out["design_seconds"] = time.perf_counter() - t0
+        verdicts = [judge_together(r["verdict"], ad.margins, j, spec) for j, r in zip(joints, results) if j in designed]
+        sess = ArmSession(d, [TuneSpec(joint=j + 1) for j in designed], None)
+        await sess.first()
+        await measure_baselines(sess)
+        pids = [PID(x.kp, x.ti, x.td, ts, spec.n_filter, -lim["velocity"], lim["velocity"], b=x.b, c=x.c)
+                for x, lim in zip(ad.designs, sess.arm_limits)]
+        val = await together_steps(sess, pids, [0.04] * len(designed), step=spec.step, duration=spec.step_duration,
+                                   holds=ad.holds)
+        await return_all(sess)
+        truth_alone = await together_truth(d, designed, [(r["pid"]["kp"], r["pid"]["ti"], r["pid"]["td"])
+                                                         for j, r in zip(joints, results) if j in designed],
+                                           period=ts, n_filter=spec.n_filter)
+        truth = await together_truth(d, designed, [x.gains for x in ad.designs], period=ts, n_filter=spec.n_filter)
+    assert truth is not None and truth_alone is not None
+    rows = []
+    for k, j in enumerate(designed):
+        tt, ta, v = truth["joints"][k]["together"], truth_alone["joints"][k]["together"], verdicts[k]
+        step = val["joints"][k] if val["joints"] else {}
+        rows.append({"joint": j + 1, "scale": ad.scales[k], "accepted": v["accepted"],
+                     "true_pm_alone_designs": ta["pm_deg"], "true_pm": tt["pm_deg"], "true_gm": tt["gm"],
+                     "pred_pm": ad.views[k].together.pm_deg, "beats": step.get("beats_default"),
+                     "iae_ratio": (step["pid"]["iae"] / step["default"]["iae"]) if step else None,
+                     "reasons": v["reasons"]})
+    return out | {"holds": ad.holds, "joints": rows, "true_stable": truth["stability"]["stable"]}
+
+
+def _f(x: Any, spec: str = ".1f") -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="the first two cases only")
+    ap.add_argument("--json", help="write every case's rows here")
+    args = ap.parse_args()
+    cases = GRID[:2] if args.quick else GRID
+    done = []
+    for opts in cases:
+        t0 = time.perf_counter()
+        r = anyio.run(case, opts)
+        r["seconds"] = time.perf_counter() - t0
+        done.append(r)
+        print(json.dumps(r["case"]), f"{r['seconds']:.0f} s", file=sys.stderr)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(done, f, indent=1)
+    print("| case | joint | slowed | accepted | true PM, alone designs together | true PM / GM together | "
+          "predicted PM together | together IAE / robot's own | beats |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    unsafe = accepted = total = beats = 0
+    for r in done:
+        name = ", ".join(f"{k}={v}" for k, v in r["case"].items())
+        for row in r.get("joints", []):
+            total += 1
+            accepted += bool(row["accepted"])
+            if row["accepted"] and ((row["true_pm"] or 0) < 40.5 or (row["true_gm"] or math.inf) < 1.8):
+                unsafe += 1
+            beats += bool(row["accepted"] and row["beats"])
+            print(f"| {name} | {row['joint']} | {'-' if row['scale'] == 1 else '×' + format(row['scale'], 'g')} | "
+                  f"{'yes' if row['accepted'] else 'no'} | {_f(row['true_pm_alone_designs'])}° | "
+                  f"{_f(row['true_pm'])}° / {_f(row['true_gm'], '.2f')} | {_f(row['pred_pm'])}° | "
+                  f"{_f(row['iae_ratio'], '.2f')} | {row['beats']} |")
+    alone = sum(r["alone_accepted"] for r in done)
+    print(f"\njoints accepted alone: {alone} of {6 * len(done)}; judged together: {total}; accepted together: "
+          f"{accepted} ({accepted / max(total, 1):.0%}); accepted with true together PM < 40.5° or GM < 1.8: {unsafe}; "
+          f"accepted that beat the robot's own controller together: {beats} ({beats / max(accepted, 1):.0%})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,111 @@
+"""The arm's part of the tune summary: each tuned joint's margins together next to alone,
+the whole set's stability, the together validation, and (sim) the truth's together margins,
+from the arm result's section as JSON (`urtune.results.ArmResult`)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+__all__ = ["format_arm", "together_margin_lines", "together_step_lines"]
+
+
+def _deg(x: Any) -> str:
+    return "-" if x is None else f"{x:.0f}°"
+
+
+def _gm(x: Any) -> str:
+    return "∞" if x is None else f"{x:.2g}"
+
+
+def _ms(x: Any) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def _margins(m: Mapping[str, Any] | None, certified: bool = True) -> str:
+    if not m:
+        return "-"
+    pm = _deg(m.get("pm_deg")) if certified else "not certified"
+    return f"PM {pm:>4}  GM {_gm(m.get('gm')):>4}  Ms {_ms(m.get('ms'))}"
+
+
+def together_margin_lines(together: Mapping[str, Any], names: Mapping[int, str] | None = None) -> list[str]:
+    """Per joint: alone (held, the others moving) and together, with the redesign's factor."""
+    names = names or {}
+    lo, hi = together.get("band") or (math.nan, math.nan)
+    lines = [f"together margins (every other tuned PID running), from the measured matrix over {lo:.3g}–{hi:.3g} rad/s:",
+             f"  {'joint':<12} {'alone, others held':<30} {'alone, others moving':<30} {'together':<30} slowed"]
+    for row in together.get("joints") or []:
+        j = int(row["joint"])
+        name = f"{j} {names.get(j, '')}".strip()
+        scale = row.get("scale", 1.0)
+        lines.append(f"  {name:<12} {_margins(row.get('held')):<30} {_margins(row.get('alone')):<30} "
+                     f"{_margins(row.get('together'), bool(row.get('certified', True))):<30} "
+                     + ("-" if scale == 1.0 else f"×{scale:g}"))
+        before = row.get("before")
+        if scale != 1.0 and before:
+            lines.append(f"  {'':<12} the alone design together would have: {_margins(before)}")
+    st = together.get("stability") or {}
+    word = {True: "stable", False: "NOT stable", None: "stability not decided"}[st.get("stable")]
+    lines.append(f"  the whole set: {word} ({st.get('reason', '')})")
+    disk = together.get("disk")
+    if disk and disk.get("alpha") is not None:
+        lines.append(f"  simultaneous disk margin α = {disk['alpha']:.2f}: every loop's gain within ×{_gm(disk.get('gm'))} "
+                     f"or phase within ±{_deg(disk.get('pm_deg'))} at once")
+    for note in together.get("notes") or []:
+        lines.append(f"  note: {note}")
+    return lines
+
+
+def together_step_lines(validation: Mapping[str, Any], names: Mapping[int, str] | None = None) -> list[str]:
+    """Per joint: the together step with every tuned PID running against the robot's own."""
+    names = names or {}
+    if validation.get("skipped"):
+        return [f"together validation: {validation['skipped']}"]
+    step = validation.get("step", 0.0)
+    lines = [f"together validation: a {step:g} rad/s step on each joint in turn, the others holding their reference "
+             "(robot's own controller on every joint vs every tuned PID running)",
+             f"  {'joint':<12} {'IAE own → PID':<24} {'overshoot own → PID':<22} {'cross-talk own → PID':<22} beats"]
+    for row in validation.get("joints") or []:
+        j = int(row["joint"])
+        d, p = row.get("default") or {}, row.get("pid") or {}
+        ratio = (p["iae"] / d["iae"]) if d.get("iae") and p.get("iae") is not None else None
+
+        def pct(x: Any) -> str:
+            return "-" if x is None else f"{x:.1f} %"
+
+        def xt(x: Any) -> str:
+            return "-" if x is None else f"{x:.2f}"
+
+        iae = "-" if ratio is None else f"{d['iae']:.2g} → {p['iae']:.2g} (×{ratio:.2f})"
+        beats = {True: "yes", False: "no", None: "-"}[row.get("beats_default")]
+        name = f"{j} {names.get(j, '')}".strip()
+        lines.append(f"  {name:<12} {iae:<24} {pct(d.get('overshoot_pct')) + ' → ' + pct(p.get('overshoot_pct')):<22} "
+                     f"{xt(d.get('crosstalk')) + ' → ' + xt(p.get('crosstalk')):<22} {beats}")
+    n = len(validation.get("joints") or [])
+    lines.append(f"  {validation.get('beats_default', 0)} of {n} joints beat the robot's own controller together")
+    return lines
+
+
+def _truth_lines(truth: Mapping[str, Any]) -> list[str]:
+    lines = ["true together margins (the driver's own model, every joint's friction out; the verdict never uses them):"]
+    for row in truth.get("joints") or []:
+        lines.append(f"  joint {row['joint']}: alone {_margins(row.get('alone'))}   together {_margins(row.get('together'))}")
+    st = truth.get("stability") or {}
+    lines.append(f"  the true set: {'stable' if st.get('stable') else 'NOT stable' if st.get('stable') is False else '-'}")
+    return lines
+
+
+def format_arm(arm: Mapping[str, Any], names: Mapping[int, str] | None = None) -> str:
+    """The arm section as text (after the per-joint summaries)."""
+    lines: list[str] = []
+    if arm.get("together"):
+        lines += together_margin_lines(arm["together"], names)
+    if arm.get("validation"):
+        lines += together_step_lines(arm["validation"], names)
+    if arm.get("truth"):
+        lines += _truth_lines(arm["truth"])
+    rt = arm.get("robot_time")
+    if rt:
+        lines.append(f"robot time of the arm tune: {rt['total']:.1f} s (every cycle the driver ran, counted once)")
+    return "\n".join(lines) + ("\n" if lines else "")

@@ -104,7 +104,8 @@ async def case(opts: dict[str, Any]) -> dict[str, Any]:
                      "pred_pm": ad.views[k].together.pm_deg, "beats": step.get("beats_default"),
                      "iae_ratio": (step["pid"]["iae"] / step["default"]["iae"]) if step else None,
                      "reasons": v["reasons"]})
-    return out | {"holds": ad.holds, "joints": rows, "true_stable": truth["stability"]["stable"]}
+    arm = {"joints": [j + 1 for j in designed], "together": ad.to_dict(), "validation": val, "truth": truth}
+    return out | {"holds": ad.holds, "joints": rows, "true_stable": truth["stability"]["stable"], "arm": arm}
 
 
 def _f(x: Any, spec: str = ".1f") -> str:
@@ -114,7 +115,8 @@ def _f(x: Any, spec: str = ".1f") -> str:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="the first two cases only")
-    ap.add_argument("--json", help="write every case's rows here")
+    ap.add_argument("--json", help="write every case's rows (and its arm section) here")
+    ap.add_argument("--summary", action="store_true", help="print the first case's arm summary (docs/cli.md)")
     args = ap.parse_args()
     cases = GRID[:2] if args.quick else GRID
     done = []
@@ -127,6 +129,11 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(done, f, indent=1)
+    if args.summary and done and "arm" in done[0]:
+        from urtune.messages import UR_JOINT_NAMES
+        from urtune.app.arm_summary import format_arm
+
+        print(format_arm(done[0]["arm"], {k + 1: n for k, n in enumerate(UR_JOINT_NAMES)}))
     print("| case | joint | slowed | accepted | true PM, alone designs together | true PM / GM together | "
           "predicted PM together | together IAE / robot's own | beats |")
     print("|---|---|---|---|---|---|---|---|---|")

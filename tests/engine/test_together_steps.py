@@ -69,10 +69,10 @@ def test_lti_decoupled_steps_are_the_plants_own_and_without_crosstalk():
 
 def _linear_sequence(lin, joints, gains, v0, ts, limits):
     """The simulator's linear model (x⁺ = A x + B u, y = C x, from rest) run through the same
-    commands the engine sends, joint after joint — ramp to +v0 and settle, the robot's own step,
-    reverse to −v0 and settle, every PID closed for the PIDs' step, ramp to rest — with the
-    engine's limits: an independent simulation of what the engine ran. Returns per stepped
-    joint {mode: (metrics, cross-talk)}."""
+    commands the engine sends, joint after joint — ramp to ±v0 (each joint towards its start
+    position) and settle, the robot's own step, reverse and settle, every PID closed for the
+    PIDs' step, ramp to rest — with the engine's limits: an independent simulation of what the
+    engine ran. Returns per stepped joint {mode: (metrics, cross-talk)}."""
     n = len(joints)
     v = np.asarray(v0, float)
     du = np.array([lim["acceleration"] for lim in limits]) * ts
@@ -118,11 +118,13 @@ def _linear_sequence(lin, joints, gains, v0, ts, limits):
 
     out = []
     for stepped in range(n):
-        travel(np.zeros(n), v, TRAVEL_RAMP, STEP_SETTLE)
-        pair = {"default": step(v, None, stepped)}
-        travel(v, -v, 2 * TRAVEL_RAMP, STEP_SETTLE)
-        pair["pid"] = step(-v, _pids(gains, ts, limits), stepped)
-        travel(-v, np.zeros(n), TRAVEL_RAMP, 0.0)
+        q = state["x"][joints]  # the linear model's first six states are the positions
+        vp = np.where(q > 0, -1.0, np.where(q < 0, 1.0, 1.0)) * np.abs(v)  # each leg heads back to the start
+        travel(np.zeros(n), vp, TRAVEL_RAMP, STEP_SETTLE)
+        pair = {"default": step(vp, None, stepped)}
+        travel(vp, -vp, 2 * TRAVEL_RAMP, STEP_SETTLE)
+        pair["pid"] = step(-vp, _pids(gains, ts, limits), stepped)
+        travel(-vp, np.zeros(n), TRAVEL_RAMP, 0.0)
         out.append(pair)
     return out
 
@@ -187,3 +189,29 @@ def test_one_pid_and_velocity_per_joint():
                 await together_steps(sess, [], [0.0, 0.0], step=STEP, duration=DURATION, holds=True)
 
     anyio.run(main)
+
+
+def test_the_arm_returns_first_when_a_pair_would_leave_the_excursion_limit():
+    """Started 0.14 rad from the start pose (beyond 0.9 of the 0.15 rad limit), the arm goes
+    back to the start pose before the first pair, and no joint ever leaves the limit."""
+    from urtune.engine.arm_motion import travel_all
+
+    async def main():
+        async with LtiDriver(num=[1.0]) as d:  # unit static gain: a command is the velocity
+            sess = ArmSession(d, [TuneSpec(joint=2), TuneSpec(joint=3)], None)
+            await sess.first()
+            await measure_baselines(sess)
+            await travel_all(sess, [0.0, 0.0], [0.175, 0.175], 0.6, "away", 0.2)
+            await travel_all(sess, [0.175, 0.175], [0.0, 0.0], 0.0, "stop", 0.2)
+            start = max(abs(d.q[j]) for j in (1, 2))
+            pids = _pids([(0.4, 0.05, 0.006, 1.0)] * 2, sess.ts, sess.arm_limits)
+            out = await together_steps(sess, pids, [0.04, 0.04], step=STEP, duration=DURATION, holds=True)
+            peak = max(max(abs(row[k]) for row in tr.q) for name, tr in sess.arm_traces.items()
+                       if name.startswith("together_") for k in range(2))
+            return out, start, peak, [p["phase"] for p in sess.robot_time()["phases"]]
+
+    out, start, peak, phases = anyio.run(main)
+    assert start > 0.9 * 0.15 and len(out["joints"]) == 2
+    assert phases.index("together_return_j2") < phases.index("together_travel_j2")
+    assert "together_return_j3" not in phases  # after the return every pair fits
+    assert peak < 0.15

@@ -5,7 +5,9 @@ the same (every joint on it, the stepped one's command stepped).
 As the single-joint validation does, the steps run travelling when the tests did (every
 tuned joint at its own travel velocity, so Coulomb friction is a constant torque and the
 loop is the one the joint survey measured): out at +v0 for the robot's own controller's
-step, back at −v0 for the PIDs' step, so each joint's pair ends where it began; at rest
+step, back at −v0 for the PIDs' step, so each joint's pair ends about where it began (each
+pair's first leg heads back towards the start pose, and the arm returns to it first when a
+leg would leave EXCURSION_USE of the excursion limit: what is left over adds up); at rest
 (v0 = 0, a linear plant) the step goes up, rests, down and rests. Each step reports the
 stepped joint's IAE, overshoot and settling (`step_metrics`) and the cross-talk: the largest
 |velocity| of the other tuned joints per unit step.
@@ -21,7 +23,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from urtune.calibration import BEATS_OVERSHOOT
-from urtune.engine.arm_motion import travel_all
+from urtune.engine.arm_motion import return_all, travel_all
 from urtune.engine.arm_session import ArmSession, ArmTrace
 from urtune.engine.validation import step_profile
 from urtune.method.pid import PID
@@ -102,6 +104,30 @@ async def _step(sess: ArmSession, stepped: int, mode: str, pids: Sequence[PID] |
     return {**m, "crosstalk": x, "crosstalk_joint": None if k is None else sess.joints[k] + 1}
 
 
+#: A pair of steps may take a joint at most this fraction of the excursion limit from the start pose.
+EXCURSION_USE = 0.9
+
+
+async def _pair_directions(sess: ArmSession, stepped: int, v0: np.ndarray, step: float, duration: float) -> np.ndarray:
+    """Each joint's travel direction for the next pair of steps: its first leg heads back
+    towards the start pose (a pair ends about where it began, but what is left over adds up
+    over n joints: the robot's own controller and the PIDs do not travel exactly alike); if a
+    leg would still take a joint beyond EXCURSION_USE of the excursion limit, the arm returns
+    to the start pose first."""
+    assert sess.state is not None
+    offset = np.array([sess.state.q[j] - sess.q0[j] for j in sess.joints])
+    speed = np.abs(v0)
+    sign = np.where(offset > 0, -1.0, np.where(offset < 0, 1.0, np.sign(v0)))
+    leg = speed * (TRAVEL_RAMP / 2 + STEP_SETTLE + duration + STEP_REST)
+    leg[stepped] += abs(step) * duration
+    limit = EXCURSION_USE * np.array([lim["excursion"] for lim in sess.arm_limits])
+    if np.any(np.maximum(np.abs(offset), np.abs(offset + sign * leg)) > limit):
+        await return_all(sess, f"together_return_j{sess.joints[stepped] + 1}")
+        sign = np.sign(v0)
+    out: np.ndarray = sign * speed
+    return out
+
+
 def _beats(default: dict[str, Any], pid: dict[str, Any] | None) -> bool | None:
     if pid is None or default.get("iae") is None or pid.get("iae") is None:
         return None
@@ -128,6 +154,7 @@ async def together_steps(sess: ArmSession, pids: Sequence[PID], v0: Sequence[flo
     for i in range(sess.n_tuned):
         joint = sess.joints[i]
         if travelling:
+            v = await _pair_directions(sess, i, v, step, duration)
             await travel_all(sess, np.zeros_like(v), v, STEP_SETTLE, f"together_travel_j{joint + 1}", TRAVEL_RAMP)
             default = await _step(sess, i, "default", None, v, step, duration, f"together_default_j{joint + 1}")
             await travel_all(sess, v, -v, STEP_SETTLE, f"together_reverse_j{joint + 1}", 2 * TRAVEL_RAMP)

@@ -1,7 +1,7 @@
 """The truth's together margins (simulator only): each tuned joint's true margins alone and
 with every other tuned PID closed, and the true set's stability and disk margin, from the
 driver's small-signal matrix with every joint's friction out (all joints moving). For
-comparison only: the verdict never sees it (docs/method.md §7)."""
+comparison only: the verdict never sees it (docs/method.md §11)."""
 
 from __future__ import annotations
 

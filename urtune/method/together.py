@@ -2,7 +2,7 @@
 
 P(jω) is the n×n matrix of the tuned joints (entry [k, i, m]: joint m's velocity command
 to joint i's measured velocity at ω_k), C(jω) the diagonal of their PIDs as they will run
-(the discrete `pid_response`). Two views of the set (docs/method.md §7):
+(the discrete `pid_response`). Two views of the set (docs/method.md §11):
 
 - **Loop at a time**: the loop broken at joint i's command with every other tuned PID
   closed sees the effective plant
@@ -12,7 +12,7 @@ to joint i's measured velocity at ω_k), C(jω) the diagonal of their PIDs as th
   and its GM, PM and Ms with C_i are read as for one joint (`loop_margins`). A decoupled
   plant gives P_eff,i = P_ii: together = alone.
 - **The whole set**: stability by the generalized Nyquist criterion (MacFarlane & Postlethwaite
-  1977; Skogestad & Postlethwaite, *Multivariable Feedback Control*, §4.9): the phase of
+  1977; Skogestad & Postlethwaite, *Multivariable Feedback Control*, ch. 4): the phase of
   det(I + L(e^{jωTs})), L = P·diag(C), over the band, the band's ends closed by stated
   assumptions (`set_stability`); and the simultaneous disk margin (Blight, Dailey & Gangsaas
   1994; Seiler, Packard & Gahinet 2020): every loop's gain and phase perturbed at once and

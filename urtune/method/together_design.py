@@ -1,7 +1,7 @@
 """Designs that hold together: each joint's KC design judged with every other tuned PID
 running, and where it fails, redesigned until the set meets the specification in both views.
 
-The views of joint i's loop, each of which must meet the specification (docs/method.md §7):
+The views of joint i's loop, each of which must meet the specification (docs/method.md §11):
 
 - **held** — the other joints held still, as a single-joint test sees them: the joint's own
   survey picture (`FrequencyPicture`) when it has one, margins exactly as the single-joint
@@ -23,7 +23,7 @@ Why not a KC design at the effective plant: on the simulator's paper pose, KC de
 iterated at each joint's effective plant (Gauss–Seidel, ω̄ re-chosen on it) converge to
 nearly pure integrators on the shoulder and elbow (Kp 0.13–0.16 against 1.9 alone), whose
 together steps have 1.7× the robot's own controller's IAE; slowing the alone designs by
-κ = 0.7 holds the same margins at 1.05× (docs/method.md §7). Scaling Kp alone (Ti, Td kept)
+κ = 0.7 holds the same margins at 1.05× (docs/method.md §11). Scaling Kp alone (Ti, Td kept)
 needs κ = 0.5 there and fails at 125 Hz with 10 kg, where slowing holds.
 """
 

@@ -5,7 +5,7 @@ tuned joints travelling, the others held — so this measures the design and the
 the survey), the together checks, the together steps on the simulator, and the truth's
 together margins (every joint's friction out). Prints a markdown table for docs/benchmarks.md.
 
-    python benchmarks/bench_together.py [--quick] [--json out.json]
+    python benchmarks/bench_together.py [--quick] [--json out.json] [--summary] [--no-weights]
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from urtune.engine.together_steps import together_steps
 from urtune.engine.together_truth import together_truth
 from urtune.method.pid import PID
 from urtune.method.survey import FrequencyPicture
-from urtune.method.together_design import JointDesign, design_arm
+from urtune.method.together_design import JointDesign, design_arm, together_weights
 from urtune.method.together_verdict import judge_together
 
 #: The survey's band (its tones: 4π … 64π rad/s).
@@ -63,7 +63,7 @@ def _picture(r: dict[str, Any]) -> FrequencyPicture | None:
                             float(p["dc_gain"]))
 
 
-async def case(opts: dict[str, Any]) -> dict[str, Any]:
+async def case(opts: dict[str, Any], weights: bool = True) -> dict[str, Any]:
     from urtune_sim import SimDriver
 
     joints = list(range(6))
@@ -80,6 +80,9 @@ async def case(opts: dict[str, Any]) -> dict[str, Any]:
                for j, r in zip(joints, results) if r["verdict"]["accepted"] and r["pid"] is not None]
         t0 = time.perf_counter()
         ad = design_arm(TruthMatrix(d, designed), des, spec, ts)
+        if weights:
+            lim = spec.effective_limits(d.info)
+            ad = together_weights(TruthMatrix(d, designed), ad, spec, ts, lim["velocity"], lim["acceleration"])
         out["design_seconds"] = time.perf_counter() - t0
         verdicts = [judge_together(r["verdict"], ad.margins, j, spec) for j, r in zip(joints, results) if j in designed]
         sess = ArmSession(d, [TuneSpec(joint=j + 1) for j in designed], None)
@@ -117,12 +120,13 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="the first two cases only")
     ap.add_argument("--json", help="write every case's rows (and its arm section) here")
     ap.add_argument("--summary", action="store_true", help="print the first case's arm summary (docs/cli.md)")
+    ap.add_argument("--no-weights", action="store_true", help="keep the alone setpoint weights (b = 1 where slowed)")
     args = ap.parse_args()
     cases = GRID[:2] if args.quick else GRID
     done = []
     for opts in cases:
         t0 = time.perf_counter()
-        r = anyio.run(case, opts)
+        r = anyio.run(case, opts, not args.no_weights)
         r["seconds"] = time.perf_counter() - t0
         done.append(r)
         print(json.dumps(r["case"]), f"{r['seconds']:.0f} s", file=sys.stderr)

@@ -129,3 +129,47 @@ def test_the_record_is_the_results_together_section():
     for row, d, v in zip(dumped["joints"], ad.designs, ad.views):
         assert row["kp"] == d.kp and row["together"]["pm_deg"] == v.together.pm_deg and row["certified"]
     assert dumped["stability"]["stable"] is True and dumped["holds"] is True
+
+
+class _Matrix:
+    """The coupled plant as a measured matrix (MatrixLike)."""
+
+    joints = (1, 2)
+    band = (5.0, 500.0)
+
+    def __init__(self, sys):
+        self.sys = sys
+
+    def response(self, w):
+        return matrix(self.sys, np.atleast_1d(w))
+
+
+def test_a_together_step_is_the_step_of_the_effective_plant():
+    """The step on joint 1 with every PID closed and joint 2 holding zero, by python-control on
+    the coupled 2×2 plant, equals the SISO step predicted on joint 1's EffectivePicture."""
+    from urtune.method.predict import predict_steps
+    from urtune.method.together_design import EffectivePicture
+
+    sys = plant(1.0, 1.1, 1.1)
+    pids = [(kp * 0.7, ti / 0.7, td / 0.7) for kp, ti, td in PIDS]
+    eff = EffectivePicture(_Matrix(sys), 0, pids, TS, NF)
+    t, _, ys = predict_steps(eff, *pids[0], TS, NF, 0.4, np.array([1.0]))
+    z = control.tf([1, 0], [1], TS)
+    kp, ti, _ = pids[0]
+    reference_path = diag(kp * (1 + (TS / ti) * z / (z - 1)), None)  # b = 1, c = 0: no derivative of r
+    closed = control.feedback(sys, diag(pid_tf(*pids[0]), pid_tf(*pids[1]))) * reference_path
+    resp = control.step_response(closed, T=t, input=0)
+    y = np.asarray(resp.outputs)[0]  # joint 1's response to joint 1's step
+    assert np.max(np.abs(ys[0] - y)) < 2e-3
+
+
+def test_together_weights_keep_the_margins_and_a_given_b():
+    from urtune.method.together_design import together_weights
+    from urtune.spec import TuneSpec
+
+    m = _Matrix(plant(1.0, 1.1, 1.1))
+    ad = hold_together(BAND, matrix(m.sys, BAND), [JointDesign(i, *p) for i, p in enumerate(PIDS)], SPEC)
+    wt = together_weights(m, ad, TuneSpec(), TS, 0.5, 20.0)
+    assert [d.gains for d in wt.designs] == [d.gains for d in ad.designs]
+    assert all(0.0 <= d.b <= 1.0 and 0.0 <= d.c <= 1.0 for d in wt.designs)
+    assert together_weights(m, ad, TuneSpec(b=0.6), TS, 0.5, 20.0) is ad

@@ -40,7 +40,7 @@ from urtune.method.predict import predicted_margins
 from urtune.method.together import TogetherMargins, together_margins
 
 __all__ = ["JointDesign", "MarginSpec", "Views", "ArmDesign", "hold_together", "design_arm", "margin_target",
-           "MatrixLike", "SCALES", "BAND_POINTS"]
+           "MatrixLike", "EffectivePicture", "together_weights", "SCALES", "BAND_POINTS"]
 
 #: Points of the log grid the measured band is sampled on for the margins.
 BAND_POINTS = 600
@@ -307,3 +307,52 @@ def design_arm(matrix: MatrixLike, designs: Sequence[JointDesign], spec: Any, pe
     w = band_grid(matrix.band, points)
     return hold_together(w, np.asarray(matrix.response(w)), [by_joint[j] for j in matrix.joints],
                          margin_target(spec, period))
+
+
+class EffectivePicture:
+    """Joint i's effective plant as a picture (what `predict.choose_weights` reads): the
+    measured matrix's response with every other tuned PID closed, at any ω (the matrix's
+    own interpolation and roll-off beyond its band). A step on joint i with the others
+    holding a zero reference is exactly the step of this SISO loop."""
+
+    def __init__(self, matrix: MatrixLike, i: int, pids: Sequence[tuple[float, float, float]], period: float,
+                 n_filter: float) -> None:
+        self.matrix, self.i, self.pids, self.period, self.n_filter = matrix, i, list(pids), period, n_filter
+
+    @property
+    def band(self) -> tuple[float, float]:
+        return self.matrix.band
+
+    def response(self, omega: Any) -> tuple[np.ndarray, np.ndarray]:
+        """P_eff,i(jω) (dP/dω not given: zeros; the step simulations do not use it)."""
+        from urtune.method.together import controller_matrix, effective_plant
+
+        w = np.maximum(np.atleast_1d(np.asarray(omega, dtype=float)), 1e-6)  # ω = 0: the integrators' limit
+        P = np.asarray(self.matrix.response(w))
+        C = controller_matrix(self.pids, w, period=self.period, n_filter=self.n_filter)
+        Pe = effective_plant(P, C, self.i)
+        return Pe, np.zeros_like(Pe)
+
+
+def together_weights(matrix: MatrixLike, arm: ArmDesign, spec: Any, period: float, velocity: float,
+                     acceleration: float) -> ArmDesign:
+    """Each joint's setpoint weights (b, c) chosen for its together step: `choose_weights` —
+    the single-joint rule, steps simulated as they will run under the engine's limits — on the
+    joint's effective plant (`EffectivePicture`) instead of its own picture. b and c shape only
+    the response to the reference, so every margin stays as designed. A spec that gives b keeps it."""
+    from urtune.method.predict import choose_weights
+
+    if spec.b is not None:
+        return arm
+    gains = [d.gains for d in arm.designs]
+    out = []
+    notes = list(arm.notes)
+    for i, d in enumerate(arm.designs):
+        eff = EffectivePicture(matrix, i, gains, period, float(spec.n_filter))
+        wt = choose_weights(eff, d.kp, d.ti, d.td, period, float(spec.n_filter),  # type: ignore[arg-type]
+                            float(spec.step_duration), float(spec.step or 0.05), velocity, acceleration)
+        if (wt["b"], wt["c"]) != (d.b, d.c):
+            notes.append(f"joint {d.joint + 1}: setpoint weights b = {wt['b']:g}, c = {wt['c']:g} for the together step "
+                         f"({wt['reason']})")
+        out.append(replace(d, b=float(wt["b"]), c=float(wt["c"])))
+    return replace(arm, designs=tuple(out), notes=tuple(notes))

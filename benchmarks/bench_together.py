@@ -107,7 +107,7 @@ async def case(opts: dict[str, Any], weights: bool = True) -> dict[str, Any]:
                      "pred_pm": ad.views[k].together.pm_deg, "beats": step.get("beats_default"),
                      "iae_ratio": (step["pid"]["iae"] / step["default"]["iae"]) if step else None,
                      "reasons": v["reasons"]})
-    arm = {"joints": [j + 1 for j in designed], "together": ad.to_dict(), "validation": val, "truth": truth}
+    arm = {"joints": [j + 1 for j in designed], "together": ad.to_dict(), "validation": val, "together_truth": truth}
     return out | {"holds": ad.holds, "joints": rows, "true_stable": truth["stability"]["stable"], "arm": arm}
 
 

@@ -21,7 +21,7 @@ __all__ = [
     "Picture", "Survey", "Candidate", "OmegaChoice", "Validation", "Truth", "Trace", "SineTrace",
     "Records", "Event", "PhaseTiming", "Timing", "slim_result", "SlimLevel", "SUMMARY_POINTS",
     "SetStability", "DiskMargin", "TogetherJoint", "TogetherMargins", "TogetherStepMetrics", "TogetherStep",
-    "TogetherValidation", "TogetherTruthJoint", "TogetherTruth", "MatrixRecord", "PhaseRun", "RobotTime", "ArmResult",
+    "TogetherValidation", "TogetherTruthJoint", "TogetherTruth",
 ]
 
 SlimLevel = Literal["none", "summary", "full"]
@@ -519,6 +519,8 @@ class TuneResult(Section):
 
 
 # -- the arm: the tuned joints as one system (several joints tuned at one pose) ------------------
+# The arm section (the matrix, the sines, the robot time) carries these beside it:
+# `together` (TogetherMargins), `validation` (TogetherValidation), `together_truth` (TogetherTruth).
 
 class SetStability(Section):
     """The whole set's stability by the generalized Nyquist criterion over the measured band."""
@@ -621,45 +623,6 @@ class TogetherTruth(Section):
     joints: list[TogetherTruthJoint] = Field(description="per tuned joint")
     stability: SetStability = Field(description="the true set's stability (generalized Nyquist on the whole circle)")
     disk: DiskMargin | None = Field(description="the true set's simultaneous disk margin")
-
-
-class MatrixRecord(Section):
-    """The measured n×n frequency-response matrix of the tuned joints (the joint survey)."""
-
-    joints: list[int] = Field(description="the tuned joints, 1-based, in matrix order")
-    omega: list[float] = Field(description="frequency grid, rad/s")
-    P_re: list[list[list[float]]] = Field(description="real part of P[f][i][m] (joint m's command → joint i's velocity)")
-    P_im: list[list[list[float]]] = Field(description="imaginary part")
-    se_P: list[list[list[float]]] = Field(description="standard error of each entry")
-
-
-class PhaseRun(Section):
-    """One phase as it ran (a phase run twice is listed twice)."""
-
-    phase: str = Field(description="the phase's name")
-    seconds: float = Field(description="its driver time, s")
-
-
-class RobotTime(Section):
-    """Every cycle the driver ran, counted once."""
-
-    total: float = Field(description="robot time of the whole arm tune, s")
-    cycles: int = Field(description="controller cycles")
-    phases: list[PhaseRun] = Field(description="each phase run, in order")
-
-
-class ArmResult(Section):
-    """The arm-level section of a tune of several joints at one pose, beside the per-joint
-    results: the measured matrix, the together margins, the together validation, the robot time."""
-
-    OPTIONAL = frozenset({"truth", "validation", "robot_time", "matrix"})
-
-    joints: list[int] = Field(description="the tuned joints, 1-based")
-    matrix: MatrixRecord | None = _opt("the measured matrix (the joint survey)")
-    together: TogetherMargins = Field(description="the margins with every tuned PID running, from the matrix")
-    validation: TogetherValidation | None = _opt("the together steps (absent: not run)")
-    robot_time: RobotTime | None = _opt("the arm tune's robot time")
-    truth: TogetherTruth | None = _opt("the simulator's exact together margins (comparison only)")
 
 
 # -- slimming ------------------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from urtune.engine.together_steps import together_steps
 from urtune.method.pid import PID
 from urtune.method.together import band_grid
 from urtune.method.together_design import JointDesign, design_arm
-from urtune.results import ArmResult
+from urtune.results import TogetherMargins, TogetherValidation
 from urtune.spec import TuneSpec
 from urtune_lti import LtiDriver
 
@@ -60,7 +60,9 @@ def arm():
                "matrix": {"joints": [2, 3], "omega": grid.tolist(), "P_re": P.real.tolist(), "P_im": P.imag.tolist(),
                           "se_P": (1e-3 * np.abs(P)).tolist()},
                "robot_time": {"total": 12.5, "cycles": 6250, "phases": [{"phase": "joint_survey", "seconds": 2.0}]}}
-    return ArmResult.model_validate(section).model_dump(mode="json"), traces, ad, m
+    section["together"] = TogetherMargins.model_validate(section["together"]).model_dump(mode="json")
+    section["validation"] = TogetherValidation.model_validate(section["validation"]).model_dump(mode="json")
+    return section, traces, ad, m
 
 
 def test_summary_shows_together_next_to_alone(arm):

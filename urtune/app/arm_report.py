@@ -1,7 +1,8 @@
 """The arm's report page: the measured matrix (a magnitude grid, every entry against its
 row's diagonal, each joint's together crossover marked), the coupling at crossover, and the
-together steps, from the arm result's section as JSON (`urtune.results.ArmResult`) and the
-together steps' records (the `ArmTrace` dicts, by phase name).
+together steps, from the arm section of a result as JSON (its `matrix`: joints, omega, P_re,
+P_im, se_P; its `together` and `validation`) and the together steps' records (the per-cycle
+arm trace dicts, by phase name).
 
 `write_arm_report(arm, directory, traces)` writes `arm.html` with `matrix.png`,
 `coupling.png` and `together_steps.png` beside it; the data behind each plot comes from a

@@ -1,6 +1,7 @@
 """The arm's part of the tune summary: each tuned joint's margins together next to alone,
 the whole set's stability, the together validation, and (sim) the truth's together margins,
-from the arm result's section as JSON (`urtune.results.ArmResult`)."""
+from the arm section of a result as JSON: its `together` (urtune.results.TogetherMargins),
+`validation` (TogetherValidation), `together_truth` (TogetherTruth) and `robot_time`."""
 
 from __future__ import annotations
 
@@ -103,8 +104,8 @@ def format_arm(arm: Mapping[str, Any], names: Mapping[int, str] | None = None) -
         lines += together_margin_lines(arm["together"], names)
     if arm.get("validation"):
         lines += together_step_lines(arm["validation"], names)
-    if arm.get("truth"):
-        lines += _truth_lines(arm["truth"])
+    if arm.get("together_truth"):
+        lines += _truth_lines(arm["together_truth"])
     rt = arm.get("robot_time")
     if rt:
         lines.append(f"robot time of the arm tune: {rt['total']:.1f} s (every cycle the driver ran, counted once)")

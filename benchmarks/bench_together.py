@@ -45,13 +45,17 @@ GRID = [
 
 
 class TruthMatrix:
-    """The simulator's matrix as the joint survey sees it, on the survey's band."""
+    """The simulator's matrix as the joint survey sees it (every joint asked for travelling in
+    it, the others held), on the survey's band, of the joints that have a design (a joint whose
+    design was rejected alone runs no PID, but it moved in the survey)."""
 
-    def __init__(self, driver: Any, joints: list[int]) -> None:
-        self.driver, self.joints, self.band = driver, tuple(joints), BAND
+    def __init__(self, driver: Any, surveyed: list[int], joints: list[int]) -> None:
+        self.driver, self.surveyed, self.joints, self.band = driver, list(surveyed), tuple(joints), BAND
+        self.idx = [self.surveyed.index(j) for j in joints]
 
     def response(self, omega: Any) -> np.ndarray:
-        return np.asarray(self.driver.true_response_matrix_sync(list(self.joints), omega))
+        full = np.asarray(self.driver.true_response_matrix_sync(self.surveyed, omega))
+        return full[:, self.idx][:, :, self.idx]
 
 
 def _picture(r: dict[str, Any]) -> FrequencyPicture | None:
@@ -79,10 +83,10 @@ async def case(opts: dict[str, Any], weights: bool = True) -> dict[str, Any]:
         des = [JointDesign(j, r["pid"]["kp"], r["pid"]["ti"], r["pid"]["td"], r["pid"]["b"], r["pid"]["c"], _picture(r))
                for j, r in zip(joints, results) if r["verdict"]["accepted"] and r["pid"] is not None]
         t0 = time.perf_counter()
-        ad = design_arm(TruthMatrix(d, designed), des, spec, ts)
+        ad = design_arm(TruthMatrix(d, joints, designed), des, spec, ts)
         if weights:
             lim = spec.effective_limits(d.info)
-            ad = together_weights(TruthMatrix(d, designed), ad, spec, ts, lim["velocity"], lim["acceleration"])
+            ad = together_weights(TruthMatrix(d, joints, designed), ad, spec, ts, lim["velocity"], lim["acceleration"])
         out["design_seconds"] = time.perf_counter() - t0
         verdicts = [judge_together(r["verdict"], ad.margins, j, spec) for j, r in zip(joints, results) if j in designed]
         sess = ArmSession(d, [TuneSpec(joint=j + 1) for j in designed], None)

@@ -27,7 +27,7 @@ from urtune.engine.together_steps import together_steps
 from urtune.engine.together_truth import together_truth
 from urtune.method.pid import PID
 from urtune.method.survey import FrequencyPicture
-from urtune.method.together_design import JointDesign, design_arm, together_weights
+from urtune.method.together_design import JointDesign, design_arm
 from urtune.method.together_verdict import judge_together
 
 #: The survey's band (its tones: 4π … 64π rad/s).
@@ -83,10 +83,9 @@ async def case(opts: dict[str, Any], weights: bool = True) -> dict[str, Any]:
         des = [JointDesign(j, r["pid"]["kp"], r["pid"]["ti"], r["pid"]["td"], r["pid"]["b"], r["pid"]["c"], _picture(r))
                for j, r in zip(joints, results) if r["verdict"]["accepted"] and r["pid"] is not None]
         t0 = time.perf_counter()
-        ad = design_arm(TruthMatrix(d, joints, designed), des, spec, ts)
-        if weights:
-            lim = spec.effective_limits(d.info)
-            ad = together_weights(TruthMatrix(d, joints, designed), ad, spec, ts, lim["velocity"], lim["acceleration"])
+        lim = spec.effective_limits(d.info)
+        ad = design_arm(TruthMatrix(d, joints, designed), des, spec, ts,
+                        (lim["velocity"], lim["acceleration"]) if weights else None)
         out["design_seconds"] = time.perf_counter() - t0
         verdicts = [judge_together(r["verdict"], ad.margins, j, spec) for j, r in zip(joints, results) if j in designed]
         sess = ArmSession(d, [TuneSpec(joint=j + 1) for j in designed], None)

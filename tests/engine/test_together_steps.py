@@ -96,22 +96,13 @@ def _linear_sequence(lin, joints, gains, v0, ts, limits):
         for _ in range(int(round(settle / ts))):
             cycle(b)
 
-    def pid_cycle(vt, pids, ref):
-        y = lin.C[joints] @ state["x"] - vt
-        _, sent = cycle(vt + np.array([p.update(ref[i], y[i]) for i, p in enumerate(pids)]))
-        for i, p in enumerate(pids):
-            p.track(sent[i] - vt[i])
-
-    def hold(vt, pids):  # the PIDs take over, bumpless, and hold a zero reference
-        y0 = lin.C[joints] @ state["x"] - vt
-        for p, y in zip(pids, y0):
-            p.reset(0.0, float(y), reference=0.0)
-        for _ in range(int(round(STEP_SETTLE / ts))):
-            pid_cycle(vt, pids, np.zeros(n))
-
     def step(vt, pids, stepped):
         sign = -1.0 if vt[stepped] < 0 else 1.0
         ys = []
+        if pids:
+            y0 = lin.C[joints] @ state["x"] - vt
+            for p, y in zip(pids, y0):
+                p.reset(0.0, float(y))
         for k in range(n1 + n_rest):
             y = lin.C[joints] @ state["x"] - vt
             ref = np.zeros(n)
@@ -131,10 +122,8 @@ def _linear_sequence(lin, joints, gains, v0, ts, limits):
         vp = np.where(q > 0, -1.0, np.where(q < 0, 1.0, 1.0)) * np.abs(v)  # each leg heads back to the start
         travel(np.zeros(n), vp, TRAVEL_RAMP, STEP_SETTLE)
         pair = {"default": step(vp, None, stepped)}
-        travel(vp, -vp, 2 * TRAVEL_RAMP, 0.0)
-        pids = _pids(gains, ts, limits)
-        hold(-vp, pids)
-        pair["pid"] = step(-vp, pids, stepped)
+        travel(vp, -vp, 2 * TRAVEL_RAMP, STEP_SETTLE)
+        pair["pid"] = step(-vp, _pids(gains, ts, limits), stepped)
         travel(-vp, np.zeros(n), TRAVEL_RAMP, 0.0)
         out.append(pair)
     return out

@@ -40,7 +40,7 @@ def planned_seconds(n: int, step_duration: float, travelling: bool) -> float:
                + 2 * TRAVEL_RAMP + STEP_SETTLE + step_duration + STEP_REST  # back, the PIDs' step
                + TRAVEL_RAMP)  # to rest
     else:
-        per = 2 * (3 * step_duration + 0.3) + STEP_SETTLE  # up T, rest T/2, down T, rest T/2, 0.3 s; twice; the hold
+        per = 2 * (3 * step_duration + 0.3)  # up T, rest T/2, down T, rest T/2, then 0.3 s; twice
     return n * per
 
 
@@ -60,35 +60,11 @@ def crosstalk(y: np.ndarray, stepped: int, step: float, ts: float) -> tuple[floa
     return float(peaks[k]), others[k]
 
 
-async def _pid_cycle(sess: ArmSession, pids: Sequence[PID], v0: np.ndarray, ref: np.ndarray, trace: ArmTrace) -> None:
-    """One cycle with every tuned PID closing its loop round the robot's (relative to v0)."""
-    assert sess.state is not None
-    y = sess.measured_all(sess.state, v0)
-    u = v0 + np.array([pid.update(float(ref[k]), float(y[k])) for k, pid in enumerate(pids)])
-    await sess.cycle_all(u, ref, trace, y)
-    for k, pid in enumerate(pids):
-        pid.track(float(sess.u_prev_all[k] - v0[k]))  # what was sent: the limits may have cut it
-
-
-async def _pids_hold(sess: ArmSession, pids: Sequence[PID], v0: np.ndarray, seconds: float, name: str) -> None:
-    """Every tuned PID takes over (bumpless) and holds a zero reference for `seconds`, so the
-    PIDs' step starts from their own steady state, as the robot's own step starts from its."""
-    trace = sess.enter_arm(name, "every tuned PID holding its reference before the together step")
-    assert sess.state is not None
-    y0 = sess.measured_all(sess.state, v0)
-    for k, pid in enumerate(pids):
-        pid.reset(0.0, float(y0[k]), reference=0.0)
-    ref = np.zeros(sess.n_tuned)
-    for _ in range(int(round(seconds / sess.ts))):
-        await _pid_cycle(sess, pids, v0, ref, trace)
-
-
 async def _step(sess: ArmSession, stepped: int, mode: str, pids: Sequence[PID] | None, v0: np.ndarray,
                 step: float, duration: float, name: str) -> dict[str, Any]:
     """One step on matrix joint `stepped`: the robot's own controllers (pids None: commands
     v0 plus the step) or every tuned PID closing its loop round the robot's (references 0
-    but the stepped joint's; they are running already, `_pids_hold`), relative to each
-    joint's travel velocity; the metrics."""
+    but the stepped joint's), relative to each joint's travel velocity; the metrics."""
     n = sess.n_tuned
     travelling = bool(np.any(v0))
     sign = -1.0 if v0[stepped] < 0 else 1.0
@@ -98,6 +74,10 @@ async def _step(sess: ArmSession, stepped: int, mode: str, pids: Sequence[PID] |
     trace: ArmTrace = sess.enter_arm(name, f"together step on joint {joint + 1}, {mode} controller"
                                      + (" (every tuned PID running)" if pids is not None else ""), step=step)
     assert sess.state is not None
+    if pids is not None:
+        y0 = sess.measured_all(sess.state, v0)
+        for k, pid in enumerate(pids):
+            pid.reset(0.0, float(y0[k]))
     zeros = np.zeros(n)
     for w in profile:
         assert sess.state is not None
@@ -105,9 +85,13 @@ async def _step(sess: ArmSession, stepped: int, mode: str, pids: Sequence[PID] |
         ref = zeros.copy()
         ref[stepped] = float(w)
         if pids is None:
-            await sess.cycle_all(v0 + ref, ref, trace, y)
+            u = v0 + ref
         else:
-            await _pid_cycle(sess, pids, v0, ref, trace)
+            u = v0 + np.array([pid.update(float(ref[k]), float(y[k])) for k, pid in enumerate(pids)])
+        await sess.cycle_all(u, ref, trace, y)
+        if pids is not None:
+            for k, pid in enumerate(pids):
+                pid.track(float(sess.u_prev_all[k] - v0[k]))  # what was sent: the limits may have cut it
     if not travelling:
         for _ in range(int(round(0.3 / sess.ts))):
             assert sess.state is not None
@@ -173,13 +157,11 @@ async def together_steps(sess: ArmSession, pids: Sequence[PID], v0: Sequence[flo
             v = await _pair_directions(sess, i, v, step, duration)
             await travel_all(sess, np.zeros_like(v), v, STEP_SETTLE, f"together_travel_j{joint + 1}", TRAVEL_RAMP)
             default = await _step(sess, i, "default", None, v, step, duration, f"together_default_j{joint + 1}")
-            await travel_all(sess, v, -v, 0.0, f"together_reverse_j{joint + 1}", 2 * TRAVEL_RAMP)
-            await _pids_hold(sess, pids, -v, STEP_SETTLE, f"together_hold_j{joint + 1}")
+            await travel_all(sess, v, -v, STEP_SETTLE, f"together_reverse_j{joint + 1}", 2 * TRAVEL_RAMP)
             tuned = await _step(sess, i, "pid", pids, -v, step, duration, f"together_pid_j{joint + 1}")
             await travel_all(sess, -v, np.zeros_like(v), 0.0, f"together_stop_j{joint + 1}", TRAVEL_RAMP)
         else:
             default = await _step(sess, i, "default", None, v, step, duration, f"together_default_j{joint + 1}")
-            await _pids_hold(sess, pids, v, STEP_SETTLE, f"together_hold_j{joint + 1}")
             tuned = await _step(sess, i, "pid", pids, v, step, duration, f"together_pid_j{joint + 1}")
         beats = _beats(default, tuned)
         out["joints"].append({"joint": joint + 1, "default": default, "pid": tuned, "beats_default": beats})

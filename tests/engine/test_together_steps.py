@@ -102,7 +102,7 @@ def _linear_sequence(lin, joints, gains, v0, ts, limits):
         if pids:
             y0 = lin.C[joints] @ state["x"] - vt
             for p, y in zip(pids, y0):
-                p.reset(0.0, float(y))
+                p.reset(0.0, float(y), reference=0.0)
         for k in range(n1 + n_rest):
             y = lin.C[joints] @ state["x"] - vt
             ref = np.zeros(n)
@@ -119,7 +119,7 @@ def _linear_sequence(lin, joints, gains, v0, ts, limits):
     out = []
     for stepped in range(n):
         q = state["x"][joints]  # the linear model's first six states are the positions
-        vp = np.where(q > 0, -1.0, np.where(q < 0, 1.0, 1.0)) * np.abs(v)  # each leg heads back to the start
+        vp = np.where(q > 0.01, -1.0, np.where(q < -0.01, 1.0, 1.0)) * np.abs(v)  # back to the start, if 0.01 rad off
         travel(np.zeros(n), vp, TRAVEL_RAMP, STEP_SETTLE)
         pair = {"default": step(vp, None, stepped)}
         travel(vp, -vp, 2 * TRAVEL_RAMP, STEP_SETTLE)

@@ -74,10 +74,10 @@ async def _step(sess: ArmSession, stepped: int, mode: str, pids: Sequence[PID] |
     trace: ArmTrace = sess.enter_arm(name, f"together step on joint {joint + 1}, {mode} controller"
                                      + (" (every tuned PID running)" if pids is not None else ""), step=step)
     assert sess.state is not None
-    if pids is not None:
+    if pids is not None:  # the PIDs take over bumpless: their first command is the robot's (v0)
         y0 = sess.measured_all(sess.state, v0)
         for k, pid in enumerate(pids):
-            pid.reset(0.0, float(y0[k]))
+            pid.reset(0.0, float(y0[k]), reference=0.0)
     zeros = np.zeros(n)
     for w in profile:
         assert sess.state is not None
@@ -106,6 +106,9 @@ async def _step(sess: ArmSession, stepped: int, mode: str, pids: Sequence[PID] |
 
 #: A pair of steps may take a joint at most this fraction of the excursion limit from the start pose.
 EXCURSION_USE = 0.9
+#: A joint this far from its start position (rad) starts its next pair's first leg back towards it;
+#: nearer, in its own travel direction.
+DRIFT = 0.01
 
 
 async def _pair_directions(sess: ArmSession, stepped: int, v0: np.ndarray, step: float, duration: float) -> np.ndarray:
@@ -117,7 +120,7 @@ async def _pair_directions(sess: ArmSession, stepped: int, v0: np.ndarray, step:
     assert sess.state is not None
     offset = np.array([sess.state.q[j] - sess.q0[j] for j in sess.joints])
     speed = np.abs(v0)
-    sign = np.where(offset > 0, -1.0, np.where(offset < 0, 1.0, np.sign(v0)))
+    sign = np.where(offset > DRIFT, -1.0, np.where(offset < -DRIFT, 1.0, np.sign(v0)))
     leg = speed * (TRAVEL_RAMP / 2 + STEP_SETTLE + duration + STEP_REST)
     leg[stepped] += abs(step) * duration
     limit = EXCURSION_USE * np.array([lim["excursion"] for lim in sess.arm_limits])

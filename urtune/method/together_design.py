@@ -46,7 +46,7 @@ __all__ = ["JointDesign", "MarginSpec", "Views", "ArmDesign", "hold_together", "
 BAND_POINTS = 600
 
 #: The factors κ the redesign may slow a joint's KC design by, largest first.
-SCALES: tuple[float, ...] = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.42, 0.35, 0.3, 0.25)
+SCALES: tuple[float, ...] = (1.0, 0.95, 0.9, 0.85, 0.8, 0.75, 0.7, 0.65, 0.6, 0.55, 0.5, 0.45, 0.4, 0.35, 0.3, 0.25)
 
 
 class MatrixLike(Protocol):

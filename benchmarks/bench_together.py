@@ -22,7 +22,7 @@ import numpy as np
 
 from urtune import TuneSpec, tune
 from urtune.engine.arm_motion import measure_baselines, return_all
-from urtune.engine.arm_session import ArmSession
+from urtune.engine.arm_loop import ArmLoop
 from urtune.engine.together_steps import together_steps
 from urtune.engine.together_truth import together_truth
 from urtune.method.pid import PID
@@ -88,7 +88,7 @@ async def case(opts: dict[str, Any], weights: bool = True) -> dict[str, Any]:
                         (lim["velocity"], lim["acceleration"]) if weights else None)
         out["design_seconds"] = time.perf_counter() - t0
         verdicts = [judge_together(r["verdict"], ad.margins, j, spec) for j, r in zip(joints, results) if j in designed]
-        sess = ArmSession(d, [TuneSpec(joint=j + 1) for j in designed], None)
+        sess = ArmLoop(d, [TuneSpec(joint=j + 1) for j in designed], None)
         await sess.first()
         await measure_baselines(sess)
         pids = [PID(x.kp, x.ti, x.td, ts, spec.n_filter, -lim["velocity"], lim["velocity"], b=x.b, c=x.c)

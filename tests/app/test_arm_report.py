@@ -14,7 +14,7 @@ from mimo_support import TS, matrix, plant
 from urtune.app.arm_report import crossover_coupling, matrix_data, together_step_data, write_arm_report
 from urtune.app.arm_summary import format_arm
 from urtune.engine.arm_motion import measure_baselines
-from urtune.engine.arm_session import ArmSession
+from urtune.engine.arm_loop import ArmLoop
 from urtune.engine.together_steps import together_steps
 from urtune.method.pid import PID
 from urtune.method.together import band_grid
@@ -48,7 +48,7 @@ def arm():
 
     async def steps():
         async with LtiDriver() as d:
-            sess = ArmSession(d, [TuneSpec(joint=j + 1) for j in m.joints], None)
+            sess = ArmLoop(d, [TuneSpec(joint=j + 1) for j in m.joints], None)
             await sess.first()
             await measure_baselines(sess)
             pids = [PID(x.kp, x.ti, x.td, sess.ts, 10.0, -0.5, 0.5, b=x.b) for x in ad.designs]

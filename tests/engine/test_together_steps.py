@@ -11,7 +11,7 @@ import pytest
 from scipy import signal
 
 from urtune.engine.arm_motion import measure_baselines, return_all
-from urtune.engine.arm_session import ArmSession
+from urtune.engine.arm_loop import ArmLoop
 from urtune.engine.together_steps import crosstalk, planned_seconds, together_steps
 from urtune.method.pid import PID
 from urtune.method.steps import step_metrics
@@ -26,7 +26,7 @@ def _pids(gains, ts, limits):
 
 
 async def _run(driver, joints, gains, v0, holds=True):
-    sess = ArmSession(driver, [TuneSpec(joint=j + 1) for j in joints], None)
+    sess = ArmLoop(driver, [TuneSpec(joint=j + 1) for j in joints], None)
     await sess.first()
     await measure_baselines(sess)
     out = await together_steps(sess, _pids(gains, sess.ts, sess.arm_limits), v0, step=STEP, duration=DURATION,
@@ -168,7 +168,7 @@ def test_a_real_robot_does_not_run_a_set_predicted_to_fail():
     async def main():
         async with BridgedLti() as d:
             assert d.info.has("real_robot")
-            sess = ArmSession(d, [TuneSpec(joint=2), TuneSpec(joint=3)], None)
+            sess = ArmLoop(d, [TuneSpec(joint=2), TuneSpec(joint=3)], None)
             await sess.first()
             before = len(MOVED)
             out = await together_steps(sess, _pids([(0.4, 0.05, 0.006, 1.0)] * 2, sess.ts, sess.arm_limits),
@@ -183,7 +183,7 @@ def test_a_real_robot_does_not_run_a_set_predicted_to_fail():
 def test_one_pid_and_velocity_per_joint():
     async def main():
         async with LtiDriver() as d:
-            sess = ArmSession(d, [TuneSpec(joint=2), TuneSpec(joint=3)], None)
+            sess = ArmLoop(d, [TuneSpec(joint=2), TuneSpec(joint=3)], None)
             await sess.first()
             with pytest.raises(ValueError, match="one PID"):
                 await together_steps(sess, [], [0.0, 0.0], step=STEP, duration=DURATION, holds=True)
@@ -198,7 +198,7 @@ def test_the_arm_returns_first_when_a_pair_would_leave_the_excursion_limit():
 
     async def main():
         async with LtiDriver(num=[1.0]) as d:  # unit static gain: a command is the velocity
-            sess = ArmSession(d, [TuneSpec(joint=2), TuneSpec(joint=3)], None)
+            sess = ArmLoop(d, [TuneSpec(joint=2), TuneSpec(joint=3)], None)
             await sess.first()
             await measure_baselines(sess)
             await travel_all(sess, [0.0, 0.0], [0.175, 0.175], 0.6, "away", 0.2)

@@ -6,20 +6,19 @@ test loops holding zero, and the return to the start pose. Each records an `ArmT
 from __future__ import annotations
 
 import math
-import sys
 from typing import Any, Callable, Sequence, TypeVar
 
-import anyio
 import numpy as np
 
-from urtune.engine.arm_session import ArmSession, ArmTrace
+from urtune.engine.arm_loop import ArmLoop, ArmTrace
+from urtune.engine.offload import compute_while_moving
 
 __all__ = ["measure_baselines", "travel_all", "compute_while", "post_roll_all", "return_all"]
 
 T = TypeVar("T")
 
 
-async def measure_baselines(sess: ArmSession) -> tuple[np.ndarray, np.ndarray]:
+async def measure_baselines(sess: ArmLoop) -> tuple[np.ndarray, np.ndarray]:
     """The pre-roll at rest: every tuned joint's baseline velocity and noise."""
     trace = sess.enter_arm("pre_roll", "at rest: measuring every tuned joint's baseline and noise")
     assert sess.state is not None
@@ -40,7 +39,7 @@ def _ramp(v_from: np.ndarray, v_to: np.ndarray, k: int, n: int) -> np.ndarray:
     return out
 
 
-async def travel_all(sess: ArmSession, v_from: Sequence[float], v_to: Sequence[float], settle: float, name: str,
+async def travel_all(sess: ArmLoop, v_from: Sequence[float], v_to: Sequence[float], settle: float, name: str,
                      ramp: float, *, until: Callable[[], bool] | None = None) -> ArmTrace:
     """Ramp every tuned joint's command from v_from to v_to (raised cosine over `ramp` s),
     then hold v_to for `settle` s (and, with `until`, on until it says so): the robot's own
@@ -62,41 +61,23 @@ async def travel_all(sess: ArmSession, v_from: Sequence[float], v_to: Sequence[f
     return trace
 
 
-async def compute_while(sess: ArmSession, compute: Callable[[], T], move: Callable[[Callable[[], bool]], Any]) -> T:
-    """Run `compute` while `move(done)` keeps the arm cycling: inline first on virtual-time
-    drivers (deterministic: the motion's length never depends on the host), off the loop on
-    real-time ones (in a forked child, `experiment._offload`), the motion extended until the
-    computation is done."""
-    if sess.info.has("virtual_time"):
-        value = compute()
+async def compute_while(sess: ArmLoop, compute: Callable[[], T], move: Callable[[Callable[[], bool]], Any]) -> T:
+    """Run `compute` while `move` keeps the arm cycling (`move(done)` gets a `done` that is
+    always true here: the motion is its planned length): inline first on virtual-time drivers
+    (deterministic), off the loop on real-time ones (`urtune.engine.offload`), the last
+    command held after the motion until the computation is done."""
+    async def planned() -> None:
         await move(lambda: True)
-        return value
-    from urtune.engine.experiment import _offload, _plain_errors
 
-    box: dict[str, Any] = {}
+    async def more() -> None:  # the motion ended before the answer: keep its last command
+        assert sess.state is not None
+        trace = sess.arm_traces[sess.phase_log[-1][0]]
+        await sess.cycle_all(sess.u_prev_all, np.zeros(sess.n_tuned), trace, sess.measured_all(sess.state))
 
-    async def work() -> None:
-        try:
-            box["value"] = await _offload(compute)
-        except Exception as exc:  # re-raised below, outside the task group
-            box["error"] = exc
-
-    switch = sys.getswitchinterval()
-    sys.setswitchinterval(min(switch, 0.0005))
-    try:
-        with _plain_errors():
-            async with anyio.create_task_group() as tg:
-                tg.start_soon(work)
-                await move(lambda: bool(box))
-    finally:
-        sys.setswitchinterval(switch)
-    if "error" in box:
-        raise box["error"]
-    value: T = box["value"]
-    return value
+    return await compute_while_moving(sess, compute, planned, more)
 
 
-async def post_roll_all(sess: ArmSession) -> None:
+async def post_roll_all(sess: ArmLoop) -> None:
     """Every test loop holding a zero reference at rest."""
     trace = sess.enter_arm("post_roll", "test controllers holding zero reference")
     gains = np.array([s.test_gain for s in sess.specs])
@@ -107,14 +88,17 @@ async def post_roll_all(sess: ArmSession) -> None:
         await sess.cycle_all(-gains * y, zeros, trace, y)
 
 
-#: The return to the start pose: proportional gain (1/s), tolerance (rad), longest (s).
-RETURN_GAIN, RETURN_TOL, RETURN_LONGEST = 2.0, 2e-4, 8.0
+#: The return to the start pose: proportional gain (1/s), tolerance (rad), longest (s), and
+#: the fastest command (rad/s): every joint returns at once, and a coupled joint moves with
+#: the others too (on the sim's wrist 1, up to 3× what it is commanded).
+RETURN_GAIN, RETURN_TOL, RETURN_LONGEST, RETURN_SPEED = 3.0, 2e-4, 8.0, 0.1
 
 
-async def return_all(sess: ArmSession, name: str = "return") -> None:
-    """Back to the start pose, every tuned joint at once (at most half its speed limit)."""
+async def return_all(sess: ArmLoop, name: str = "return") -> None:
+    """Back to the start pose, every tuned joint at once (at most RETURN_SPEED, and half its
+    speed limit)."""
     trace = sess.enter_arm(name, "returning to the start pose")
-    vmax = np.array([0.5 * lim["velocity"] for lim in sess.arm_limits])
+    vmax = np.array([min(RETURN_SPEED, 0.5 * lim["velocity"]) for lim in sess.arm_limits])
     zeros = np.zeros(sess.n_tuned)
     q0 = np.array([sess.q0[j] for j in sess.joints])
     for _ in range(int(round(RETURN_LONGEST / sess.ts))):

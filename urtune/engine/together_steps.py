@@ -24,7 +24,7 @@ import numpy as np
 
 from urtune.calibration import BEATS_OVERSHOOT
 from urtune.engine.arm_motion import return_all, travel_all
-from urtune.engine.arm_session import ArmSession, ArmTrace
+from urtune.engine.arm_loop import ArmLoop, ArmTrace
 from urtune.engine.validation import step_profile
 from urtune.method.pid import PID
 from urtune.method.steps import PEAK_SMOOTHING, step_metrics
@@ -60,7 +60,7 @@ def crosstalk(y: np.ndarray, stepped: int, step: float, ts: float) -> tuple[floa
     return float(peaks[k]), others[k]
 
 
-async def _step(sess: ArmSession, stepped: int, mode: str, pids: Sequence[PID] | None, v0: np.ndarray,
+async def _step(sess: ArmLoop, stepped: int, mode: str, pids: Sequence[PID] | None, v0: np.ndarray,
                 step: float, duration: float, name: str) -> dict[str, Any]:
     """One step on matrix joint `stepped`: the robot's own controllers (pids None: commands
     v0 plus the step) or every tuned PID closing its loop round the robot's (references 0
@@ -111,7 +111,7 @@ EXCURSION_USE = 0.9
 DRIFT = 0.01
 
 
-async def _pair_directions(sess: ArmSession, stepped: int, v0: np.ndarray, step: float, duration: float) -> np.ndarray:
+async def _pair_directions(sess: ArmLoop, stepped: int, v0: np.ndarray, step: float, duration: float) -> np.ndarray:
     """Each joint's travel direction for the next pair of steps: its first leg heads back
     towards the start pose (a pair ends about where it began, but what is left over adds up
     over n joints: the robot's own controller and the PIDs do not travel exactly alike); if a
@@ -139,7 +139,7 @@ def _beats(default: dict[str, Any], pid: dict[str, Any] | None) -> bool | None:
     return bool(pid["iae"] < default["iae"] and pid["overshoot_pct"] <= default["overshoot_pct"] + BEATS_OVERSHOOT)
 
 
-async def together_steps(sess: ArmSession, pids: Sequence[PID], v0: Sequence[float], *, step: float,
+async def together_steps(sess: ArmLoop, pids: Sequence[PID], v0: Sequence[float], *, step: float,
                          duration: float, holds: bool) -> dict[str, Any]:
     """The together validation (see the module): `pids` one per tuned joint (in the session's
     order), `v0` each joint's travel velocity (0: at rest), `holds` whether the set's

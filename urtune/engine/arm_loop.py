@@ -20,7 +20,7 @@ from urtune.messages import JointCommand, JointState, Reference
 from urtune.method.disturbance import command_deviation
 from urtune.spec import TuneSpec
 
-__all__ = ["ArmSession", "ArmTrace"]
+__all__ = ["ArmLoop", "ArmTrace"]
 
 
 @dataclass
@@ -71,7 +71,7 @@ class ArmTrace:
         return d
 
 
-class ArmSession(CycleLoop):
+class ArmLoop(CycleLoop):
     """A `CycleLoop` for several tuned joints commanded together (see the module)."""
 
     def __init__(self, driver: Driver, specs: Sequence[TuneSpec], events: EventSink | None) -> None:

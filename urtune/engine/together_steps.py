@@ -60,7 +60,7 @@ def crosstalk(y: np.ndarray, stepped: int, step: float, ts: float) -> tuple[floa
     return float(peaks[k]), others[k]
 
 
-async def _step(sess: ArmLoop, stepped: int, mode: str, pids: Sequence[PID] | None, v0: np.ndarray,
+async def _step(sess: ArmLoop, stepped: int, mode: str, pids: Sequence[PID | None] | None, v0: np.ndarray,
                 step: float, duration: float, name: str) -> dict[str, Any]:
     """One step on matrix joint `stepped`: the robot's own controllers (pids None: commands
     v0 plus the step) or every tuned PID closing its loop round the robot's (references 0
@@ -77,7 +77,8 @@ async def _step(sess: ArmLoop, stepped: int, mode: str, pids: Sequence[PID] | No
     if pids is not None:  # the PIDs take over bumpless: their first command is the robot's (v0)
         y0 = sess.measured_all(sess.state, v0)
         for k, pid in enumerate(pids):
-            pid.reset(0.0, float(y0[k]), reference=0.0)
+            if pid is not None:
+                pid.reset(0.0, float(y0[k]), reference=0.0)
     zeros = np.zeros(n)
     for w in profile:
         assert sess.state is not None
@@ -86,12 +87,14 @@ async def _step(sess: ArmLoop, stepped: int, mode: str, pids: Sequence[PID] | No
         ref[stepped] = float(w)
         if pids is None:
             u = v0 + ref
-        else:
-            u = v0 + np.array([pid.update(float(ref[k]), float(y[k])) for k, pid in enumerate(pids)])
+        else:  # a joint without a PID (no design) stays on the robot's own controller
+            u = v0 + np.array([float(ref[k]) if pid is None else pid.update(float(ref[k]), float(y[k]))
+                               for k, pid in enumerate(pids)])
         await sess.cycle_all(u, ref, trace, y)
         if pids is not None:
             for k, pid in enumerate(pids):
-                pid.track(float(sess.u_prev_all[k] - v0[k]))  # what was sent: the limits may have cut it
+                if pid is not None:
+                    pid.track(float(sess.u_prev_all[k] - v0[k]))  # what was sent: the limits may have cut it
     if not travelling:
         for _ in range(int(round(0.3 / sess.ts))):
             assert sess.state is not None
@@ -139,12 +142,13 @@ def _beats(default: dict[str, Any], pid: dict[str, Any] | None) -> bool | None:
     return bool(pid["iae"] < default["iae"] and pid["overshoot_pct"] <= default["overshoot_pct"] + BEATS_OVERSHOOT)
 
 
-async def together_steps(sess: ArmLoop, pids: Sequence[PID], v0: Sequence[float], *, step: float,
+async def together_steps(sess: ArmLoop, pids: Sequence[PID | None], v0: Sequence[float], *, step: float,
                          duration: float, holds: bool) -> dict[str, Any]:
     """The together validation (see the module): `pids` one per tuned joint (in the session's
-    order), `v0` each joint's travel velocity (0: at rest), `holds` whether the set's
-    predicted together margins pass (a real robot runs nothing when they do not). Returns the
-    arm result's `validation` section (urtune.results.TogetherValidation)."""
+    order; None: a joint without a design, on the robot's own controller and not stepped), `v0`
+    each joint's travel velocity (0: at rest), `holds` whether the set's predicted together
+    margins pass (a real robot runs nothing when they do not). Returns the arm result's
+    `validation` section (urtune.results.TogetherValidation)."""
     v = np.asarray(v0, dtype=float)
     if len(pids) != sess.n_tuned or v.size != sess.n_tuned:
         raise ValueError(f"one PID and one travel velocity per tuned joint ({sess.n_tuned})")
@@ -156,6 +160,8 @@ async def together_steps(sess: ArmLoop, pids: Sequence[PID], v0: Sequence[float]
     travelling = bool(np.any(v))
     for i in range(sess.n_tuned):
         joint = sess.joints[i]
+        if pids[i] is None:
+            continue
         if travelling:
             v = await _pair_directions(sess, i, v, step, duration)
             await travel_all(sess, np.zeros_like(v), v, STEP_SETTLE, f"together_travel_j{joint + 1}", TRAVEL_RAMP)

@@ -224,7 +224,7 @@ def hold_together(omega: np.ndarray, P: np.ndarray, designs: Sequence[JointDesig
         kappa = _least_detuning(at, n, [s > 0 for s in short], worst_slack)
     final = tuple(d.scaled(SCALES[i]) for d, i in zip(designs, kappa))
     tm, views, short, unstable = _evaluate(omega, P, final, spec, disk=True)
-    holds = worst(short, unstable) <= 0.0
+    holds = bool(worst(short, unstable) <= 0.0)
     scales = tuple(SCALES[i] for i in kappa)
     if any(k != 1.0 for k in scales):
         notes.append("scaled to hold together: " + ", ".join(

@@ -14,11 +14,12 @@ without a design (its verdict stays).
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from urtune.engine.arm import ArmHandoff
+from urtune.engine.arm_motion import compute_while, return_all
 from urtune.engine.together_steps import together_steps
 from urtune.engine.together_truth import together_truth
 from urtune.method.pid import PID
@@ -62,8 +63,19 @@ async def together_stage(handoff: ArmHandoff) -> tuple[dict[str, Any], list[dict
     def design() -> Any:
         return design_arm(matrix, designs, spec, ts, (velocity, acceleration))
 
-    sess.emit("info", "together design: the designs judged with every tuned PID running")
-    arm = design()  # on the arm held at rest: a computation of a second or two, the arm not moving
+    async def hold(done: Callable[[], bool]) -> None:
+        """The arm held at rest while the set is designed: design_hold s (a fixed count, so a
+        virtual-time run stays deterministic), longer on a real robot if the computation is."""
+        trace = sess.enter_arm("together_design", "the designs judged with every tuned PID running; "
+                               "holding the arm still")
+        zeros = np.zeros(sess.n_tuned)
+        k = 0
+        while k < int(round(spec.design_hold / ts)) or not done():
+            assert sess.state is not None
+            await sess.cycle_all(zeros, zeros, trace, sess.measured_all(sess.state))
+            k += 1
+
+    arm = await compute_while(sess, design, hold)  # off the loop on a real-time driver
     predicted_ok = arm.margins.stability.stable is True and all(
         c["passed"] for d in arm.designs for c in together_checks(arm.margins, d.joint, spec).values())
     index = {o.joint: o for o in outcomes}
@@ -77,8 +89,6 @@ async def together_stage(handoff: ArmHandoff) -> tuple[dict[str, Any], list[dict
         validation = await together_steps(sess, pids, v0, step=float(spec.step), duration=float(spec.step_duration),
                                           holds=predicted_ok)
         if spec.return_to_start:
-            from urtune.engine.arm_motion import return_all
-
             await return_all(sess, "together_return")
     steps = {row["joint"]: row for row in (validation or {}).get("joints", [])}
     for d in arm.designs:

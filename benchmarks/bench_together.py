@@ -28,7 +28,7 @@ from urtune.engine.together_truth import together_truth
 from urtune.method.pid import PID
 from urtune.method.survey import FrequencyPicture
 from urtune.method.together_design import JointDesign, design_arm
-from urtune.method.together_verdict import judge_together
+from urtune.method.together_verdict import judge_joint
 
 #: The survey's band (its tones: 4π … 64π rad/s).
 BAND = (4 * math.pi, 64 * math.pi)
@@ -87,7 +87,6 @@ async def case(opts: dict[str, Any], weights: bool = True) -> dict[str, Any]:
         ad = design_arm(TruthMatrix(d, joints, designed), des, spec, ts,
                         (lim["velocity"], lim["acceleration"]) if weights else None)
         out["design_seconds"] = time.perf_counter() - t0
-        verdicts = [judge_together(r["verdict"], ad.margins, j, spec) for j, r in zip(joints, results) if j in designed]
         sess = ArmLoop(d, [TuneSpec(joint=j + 1) for j in designed], None)
         await sess.first()
         await measure_baselines(sess)
@@ -96,6 +95,15 @@ async def case(opts: dict[str, Any], weights: bool = True) -> dict[str, Any]:
         val = await together_steps(sess, pids, [0.04] * len(designed), step=spec.step, duration=spec.step_duration,
                                    holds=ad.holds)
         await return_all(sess)
+        steps = {row["joint"]: row for row in val["joints"]}
+        verdicts = []
+        for j, v in zip(designed, ad.views):
+            r = results[j]
+            row = steps.get(j + 1)
+            agreement = r["verdict"]["checks"].get("survey_agreement", {}).get("value")
+            verdicts.append(judge_joint(spec, joint=j, design=r["pid"], predicted=(v.held or v.moving).to_dict(),
+                                        bound=r["identification"]["error_bound"], survey_disagreement=agreement,
+                                        step=None if row is None else {"step": spec.step, **row}, margins=ad.margins))
         truth_alone = await together_truth(d, designed, [(r["pid"]["kp"], r["pid"]["ti"], r["pid"]["td"])
                                                          for j, r in zip(joints, results) if j in designed],
                                            period=ts, n_filter=spec.n_filter)

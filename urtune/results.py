@@ -637,7 +637,7 @@ class DiskMargin(Section):
 class TogetherJoint(Section):
     """One tuned joint's loop in each view, over the measured band."""
 
-    OPTIONAL = frozenset({"held", "before", "b"})
+    OPTIONAL = frozenset({"held", "before", "b", "c"})
 
     joint: int = Field(description="the joint, the paper's 1-based number")
     alone: Margins = Field(description="its loop with the other joints moving and their PIDs open (the matrix diagonal)")
@@ -649,7 +649,8 @@ class TogetherJoint(Section):
     kp: float = Field(description="the PID run together: Kp")
     ti: float = Field(description="Ti, s")
     td: float = Field(description="Td, s")
-    b: float | None = _opt("its setpoint weight b (1 when slowed)")
+    b: float | None = _opt("its setpoint weight b (chosen for the together step)")
+    c: float | None = _opt("its setpoint weight c (chosen for the together step)")
 
 
 class TogetherMargins(Section):

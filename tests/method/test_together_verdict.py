@@ -80,3 +80,21 @@ def test_limits_are_the_alone_checks():
     assert c["together_gm"]["limit"] == GOOD["checks"]["predicted_gm"]["limit"]
     assert c["together_ms"]["limit"] == GOOD["checks"]["predicted_ms"]["limit"]
     assert np.isfinite(c["together_ms"]["value"])
+
+
+def test_an_arm_joint_is_judged_on_the_pid_it_runs_and_its_together_step():
+    from urtune.method.together_verdict import judge_joint
+
+    tm = _margins(0.0)
+    kw = dict(joint=0, design={"slope_mismatch_deg": 0.0}, bound={"P_rel": 0.03, "dP_rel": 0.2},
+              survey_disagreement=0.02, margins=tm)
+    good = {"step": 0.05, "default": {"iae": 0.005, "overshoot_pct": 10.0}, "pid": {"iae": 0.004, "overshoot_pct": 9.0,
+                                                                                   "settling_time": 0.2}}
+    v = judge_joint(SPEC, predicted=tm.alone[0].to_dict(), step=good, **kw)
+    assert v["accepted"] and v["checks"]["predicted_pm"]["value"] == tm.alone[0].pm_deg
+    slow = {**good, "pid": {**good["pid"], "iae": 0.006}}  # 1.2× the robot's own, together
+    v = judge_joint(SPEC, predicted=tm.alone[0].to_dict(), step=slow, **kw)
+    assert not v["accepted"] and v["reasons"][0].startswith("iae_vs_default")
+    skipped = {"step": 0.05, "default": {}, "pid": None, "skipped": "not run"}
+    v = judge_joint(SPEC, predicted=tm.alone[0].to_dict(), step=skipped, **kw)
+    assert not v["accepted"] and "not run" in v["reasons"]

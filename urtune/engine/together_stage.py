@@ -8,7 +8,8 @@ Given the hand-off (the session, at rest at the start pose; the matrix; each joi
 of the single-joint pipeline on its own entry), it returns the arm section's further fields —
 `together` (urtune.results.TogetherMargins, with the PID each joint runs together),
 `validation` (TogetherValidation), `together_truth` (TogetherTruth) — and each joint's verdict
-(its single-joint checks on the together step, with the together checks), None for a joint
+(`together_verdict.judge_joint`: its single-joint checks with the margins of the PID it runs
+together and its together step as the validation, then the together checks), None for a joint
 without a design (its verdict stays).
 """
 
@@ -24,7 +25,7 @@ from urtune.engine.together_steps import together_steps
 from urtune.engine.together_truth import together_truth
 from urtune.method.pid import PID
 from urtune.method.together_design import JointDesign, design_arm
-from urtune.method.together_verdict import judge_together, together_checks
+from urtune.method.together_verdict import judge_joint, together_checks
 
 __all__ = ["together_stage", "SubMatrix"]
 
@@ -91,15 +92,17 @@ async def together_stage(handoff: ArmHandoff) -> tuple[dict[str, Any], list[dict
         if spec.return_to_start:
             await return_all(sess, "together_return")
     steps = {row["joint"]: row for row in (validation or {}).get("joints", [])}
-    for d in arm.designs:
+    for d, v in zip(arm.designs, arm.views):
         o = index[d.joint]
         row = steps.get(d.joint + 1)
-        single = None
+        step: dict[str, Any] | None = None
         if row is not None:
-            single = {"step": float(spec.step), "default": row["default"], "pid": row["pid"]}
+            step = {"step": float(spec.step), "default": row["default"], "pid": row["pid"]}
         elif validation is not None and validation.get("skipped"):
-            single = {"step": float(spec.step), "default": {}, "pid": None, "skipped": validation["skipped"]}
-        verdicts[o.index] = judge_together(o.outcome.verdict(spec, single), arm.margins, d.joint, spec)
+            step = {"step": float(spec.step), "default": {}, "pid": None, "skipped": validation["skipped"]}
+        verdicts[o.index] = judge_joint(spec, joint=d.joint, design=o.outcome.pid, predicted=v.moving.to_dict(),
+                                        bound=o.outcome.bound, survey_disagreement=o.outcome.disagreement, step=step,
+                                        margins=arm.margins, design_error=o.outcome.error)
     extra: dict[str, Any] = {"together": arm.to_dict()}
     if validation is not None:
         extra["validation"] = validation

@@ -160,7 +160,7 @@ class ArmDesign:
         for d, k, v, before in zip(self.designs, self.scales, self.views, self.before.together):
             row: dict[str, Any] = {"joint": d.joint + 1, "alone": v.moving.to_dict(), "together": v.together.to_dict(),
                                    "certified": not math.isnan(v.together.pm_deg), "scale": k,
-                                   "kp": d.kp, "ti": d.ti, "td": d.td, "b": d.b, "before": before.to_dict()}
+                                   "kp": d.kp, "ti": d.ti, "td": d.td, "b": d.b, "c": d.c, "before": before.to_dict()}
             if v.held is not None:
                 row["held"] = v.held.to_dict()
             joints.append(row)

@@ -14,9 +14,9 @@ from typing import Any
 
 from urtune.method.together import TogetherMargins
 from urtune.calibration import MARGIN_TOLERANCE, VERDICT_MS_FACTOR
-from urtune.method.verdict import _circle_ms, check_record, with_checks
+from urtune.method.verdict import _circle_ms, check_record, judge, with_checks
 
-__all__ = ["together_checks", "judge_together", "TOGETHER_ADVICE"]
+__all__ = ["together_checks", "judge_together", "judge_joint", "TOGETHER_ADVICE"]
 
 TOGETHER_ADVICE = {
     "together_gm": "with the other tuned PIDs running this loop is closer to instability than asked: the joints "
@@ -68,3 +68,19 @@ def judge_together(verdict: dict[str, Any], margins: TogetherMargins, joint: int
     """A joint's single-joint verdict with its together checks added."""
     return with_checks(verdict, together_checks(margins, joint, spec), TOGETHER_ADVICE)
 
+
+def judge_joint(spec: Any, *, joint: int, design: dict[str, Any] | None, predicted: dict[str, Any] | None,
+                bound: dict[str, float] | None, survey_disagreement: float | None, step: dict[str, Any] | None,
+                margins: TogetherMargins, design_error: str | None = None) -> dict[str, Any]:
+    """A tuned joint's verdict in an arm tune: the single-joint checks (`verdict.judge`) with
+    the margins `predicted` for the PID it runs together (alone, the others moving: a slowed
+    design is judged as it runs, not as KC first made it) and its together step as the
+    validation (the steps it will see: every tuned PID running), then the together checks."""
+    validation = None
+    if step is not None:
+        validation = {"step": step.get("step"), "default": step.get("default") or {}, "pid": step.get("pid")}
+        if step.get("skipped"):
+            validation["skipped"] = step["skipped"]
+    alone = judge(spec=spec, design=design, predicted=predicted, bound=bound, survey_disagreement=survey_disagreement,
+                  validation=validation, design_error=design_error)
+    return judge_together(alone, margins, joint, spec)

@@ -150,3 +150,30 @@ def test_bad_shapes_are_refused():
         together_margins(w, np.ones((5, 2, 2)), PIDS[:1], period=TS, n_filter=NF)
     with pytest.raises(ValueError, match="band"):
         band_grid((10.0, 1.0))
+
+
+def test_a_matrix_is_sampled_from_its_measured_points():
+    class Measured:
+        band = (10.0, 100.0)
+        omega = np.array([10.0, 20.0, 50.0, 100.0])
+        P = np.array([[[1.0 + 1j]], [[2.0 - 1j]], [[0.5j]], [[-1.0]]])
+
+        def response(self, w):  # a picture that would say otherwise: never read
+            return np.zeros((np.size(w), 1, 1), complex)
+
+    from urtune.method.together import sample_matrix
+
+    w, P = sample_matrix(Measured(), 7)
+    assert w[0] == pytest.approx(10.0) and w[-1] == pytest.approx(100.0)
+    assert P[0, 0, 0] == pytest.approx(1 + 1j) and P[-1, 0, 0] == pytest.approx(-1.0)
+    k = int(np.argmin(np.abs(w - np.sqrt(10.0 * 100.0))))  # log-midway between 20 and 50: exactly interpolated
+    f = (np.log(w[k]) - np.log(20.0)) / (np.log(50.0) - np.log(20.0))
+    assert P[k, 0, 0] == pytest.approx((1 - f) * (2 - 1j) + f * 0.5j)
+
+    class Picture:
+        band = (10.0, 100.0)
+
+        def response(self, w):
+            return np.full((np.size(w), 1, 1), 3.0 + 0j)
+
+    assert np.all(sample_matrix(Picture(), 5)[1] == 3.0)

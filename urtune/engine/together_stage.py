@@ -38,6 +38,8 @@ class SubMatrix:
         self.matrix, self.keep = matrix, list(keep)
         self.joints = tuple(matrix.joints[k] for k in self.keep)
         self.band = matrix.band
+        self.omega = matrix.omega  # the measured points (together.sample_matrix reads them)
+        self.P = np.asarray(matrix.P)[:, self.keep][:, :, self.keep]
 
     def response(self, omega: Any) -> np.ndarray:
         P = np.asarray(self.matrix.response(omega))

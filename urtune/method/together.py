@@ -34,7 +34,7 @@ import numpy as np
 from urtune.method.margins import Margins, loop_margins
 from urtune.method.pid import pid_response
 
-__all__ = ["PIDGains", "controller_matrix", "effective_plant", "effective_plants", "band_margins", "loop_at_a_time",
+__all__ = ["PIDGains", "sample_matrix", "controller_matrix", "effective_plant", "effective_plants", "band_margins", "loop_at_a_time",
            "SetStability", "set_stability", "DiskMargin", "disk_margin", "TogetherMargins", "together_margins",
            "band_grid"]
 
@@ -48,6 +48,27 @@ def band_grid(band: tuple[float, float], points: int = 600) -> np.ndarray:
     if not (0 < lo < hi and math.isfinite(hi)):
         raise ValueError(f"band must be 0 < lo < hi (got {band})")
     return np.logspace(math.log10(lo), math.log10(hi), int(points))
+
+
+def sample_matrix(matrix: Any, points: int = 600) -> tuple[np.ndarray, np.ndarray]:
+    """The measured matrix on a log grid over its band, shape (points, n, n). A matrix that
+    keeps its measured points (`omega`, `P`: urtune.method.joint_survey.MatrixPicture) is read
+    from them, linearly interpolated in log ω between them (re and im): the entries' own pictures
+    smooth a coupled entry's shape — on the simulator's paper pose their interpolation put the
+    elbow's together PM 8° above what the points give, and the points agree with the truth to
+    1°. Any other matrix is asked for its `response` on the grid."""
+    w = band_grid(matrix.band, points)
+    omega, P = getattr(matrix, "omega", None), getattr(matrix, "P", None)
+    if omega is None or P is None:
+        return w, np.asarray(matrix.response(w))
+    lw, lg = np.log(np.asarray(omega, dtype=float)), np.log(w)
+    P = np.asarray(P, dtype=complex)
+    n = P.shape[1]
+    out = np.empty((w.size, n, n), dtype=complex)
+    for i in range(n):
+        for m in range(n):
+            out[:, i, m] = np.interp(lg, lw, P[:, i, m].real) + 1j * np.interp(lg, lw, P[:, i, m].imag)
+    return w, out
 
 
 def controller_matrix(pids: Sequence[PIDGains], omega: np.ndarray, *, period: float, n_filter: float

@@ -297,17 +297,17 @@ def margin_target(spec: Any, period: float) -> MarginSpec:
 def design_arm(matrix: MatrixLike, designs: Sequence[JointDesign], spec: Any, period: float,
                limits: tuple[float, float] | None = None, points: int = BAND_POINTS) -> ArmDesign:
     """The entry point of an arm tune: `hold_together` on the measured matrix sampled over its
-    band (the designs in any order; the result in the matrix's joint order), then, given the
+    band (`together.sample_matrix`; the designs in any order; the result in the matrix's joint
+    order), then, given the
     engine's (velocity, acceleration) limits, `together_weights` for the together steps."""
-    from urtune.method.together import band_grid
+    from urtune.method.together import sample_matrix
 
     by_joint = {d.joint: d for d in designs}
     missing = [j + 1 for j in matrix.joints if j not in by_joint]
     if missing:
         raise ValueError(f"no design for joint(s) {missing} of the matrix")
-    w = band_grid(matrix.band, points)
-    arm = hold_together(w, np.asarray(matrix.response(w)), [by_joint[j] for j in matrix.joints],
-                        margin_target(spec, period))
+    w, P = sample_matrix(matrix, points)
+    arm = hold_together(w, P, [by_joint[j] for j in matrix.joints], margin_target(spec, period))
     if limits is not None:
         arm = together_weights(matrix, arm, spec, period, *limits)
     return arm

@@ -637,7 +637,7 @@ class DiskMargin(Section):
 class TogetherJoint(Section):
     """One tuned joint's loop in each view, over the measured band."""
 
-    OPTIONAL = frozenset({"held", "before", "b", "c"})
+    OPTIONAL = frozenset({"held", "before", "b", "c", "together_pm_se"})
 
     joint: int = Field(description="the joint, the paper's 1-based number")
     alone: Margins = Field(description="its loop with the other joints moving and their PIDs open (the matrix diagonal)")
@@ -651,6 +651,8 @@ class TogetherJoint(Section):
     td: float = Field(description="Td, s")
     b: float | None = _opt("its setpoint weight b (chosen for the together step)")
     c: float | None = _opt("its setpoint weight c (chosen for the together step)")
+    together_pm_se: float | None = _opt("standard deviation of the together PM under the matrix's measurement "
+                                        "noise, degrees (reported; the verdict holds the PM itself to its limit)")
 
 
 class TogetherMargins(Section):

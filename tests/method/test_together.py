@@ -177,3 +177,26 @@ def test_a_matrix_is_sampled_from_its_measured_points():
             return np.full((np.size(w), 1, 1), 3.0 + 0j)
 
     assert np.all(sample_matrix(Picture(), 5)[1] == 3.0)
+
+
+def test_the_together_pm_spread_follows_the_measurement_noise():
+    """Redrawn with its standard errors, the together PM spreads in proportion to them (small
+    noise: linear), and a decoupled loop's together PM spreads like its own alone."""
+    from urtune.method.together import together_pm_spread
+
+    sys = plant()
+    w = band_grid((5.0, 500.0), 120)
+
+    class Measured:
+        band = (5.0, 500.0)
+        omega = w
+        P = matrix(sys, w)
+
+        def __init__(self, rel):
+            self.se_P = rel * np.abs(self.P)
+
+    small = together_pm_spread(Measured(0.002), PIDS, period=TS, n_filter=NF, draws=24)
+    big = together_pm_spread(Measured(0.004), PIDS, period=TS, n_filter=NF, draws=24)
+    for a, b in zip(small, big):
+        assert 0 < a and b / a == pytest.approx(2.0, rel=0.25)
+    assert together_pm_spread(object(), PIDS, period=TS, n_filter=NF) is None

@@ -42,7 +42,8 @@ def together_margin_lines(together: Mapping[str, Any], names: Mapping[int, str] 
         scale = row.get("scale", 1.0)
         lines.append(f"  {name:<12} {_margins(row.get('held')):<30} {_margins(row.get('alone')):<30} "
                      f"{_margins(row.get('together'), bool(row.get('certified', True))):<30} "
-                     + ("-" if scale == 1.0 else f"×{scale:g}"))
+                     + ("-" if scale == 1.0 else f"×{scale:g}")
+                     + ("" if row.get("together_pm_se") is None else f"   (together PM ±{row['together_pm_se']:.1f}° 1σ)"))
         before = row.get("before")
         if scale != 1.0 and before:
             lines.append(f"  {'':<12} the alone design together would have: {_margins(before)}")

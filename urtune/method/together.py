@@ -34,7 +34,7 @@ import numpy as np
 from urtune.method.margins import Margins, loop_margins
 from urtune.method.pid import pid_response
 
-__all__ = ["PIDGains", "sample_matrix", "controller_matrix", "effective_plant", "effective_plants", "band_margins", "loop_at_a_time",
+__all__ = ["PIDGains", "sample_matrix", "together_pm_spread", "controller_matrix", "effective_plant", "effective_plants", "band_margins", "loop_at_a_time",
            "SetStability", "set_stability", "DiskMargin", "disk_margin", "TogetherMargins", "together_margins",
            "band_grid"]
 
@@ -69,6 +69,36 @@ def sample_matrix(matrix: Any, points: int = 600) -> tuple[np.ndarray, np.ndarra
         for m in range(n):
             out[:, i, m] = np.interp(lg, lw, P[:, i, m].real) + 1j * np.interp(lg, lw, P[:, i, m].imag)
     return w, out
+
+
+def together_pm_spread(matrix: Any, pids: Sequence[PIDGains], *, period: float, n_filter: float,
+                       points: int = 300, draws: int = 16, seed: int = 0) -> list[float] | None:
+    """Each joint's together phase margin's standard deviation under the matrix's measurement
+    noise: the measured points redrawn with their standard errors (complex Gaussian, rms |δ| =
+    se, independent per point and entry; a fixed seed keeps it deterministic), the margins read
+    again (`sample_matrix`). None for a matrix without its points and standard errors. NaN draws
+    (a crossover out of the band) are left out."""
+    omega, P, se = (getattr(matrix, k, None) for k in ("omega", "P", "se_P"))
+    if omega is None or P is None or se is None:
+        return None
+    P, se = np.asarray(P, dtype=complex), np.asarray(se, dtype=float)
+
+    class _Points:
+        band = matrix.band
+
+        def __init__(self, values: np.ndarray) -> None:
+            self.omega, self.P = omega, values
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(draws):
+        z = (rng.standard_normal(P.shape) + 1j * rng.standard_normal(P.shape)) / math.sqrt(2)
+        w, Pd = sample_matrix(_Points(P + se * z), points)
+        C = controller_matrix(pids, w, period=period, n_filter=n_filter)
+        out.append([m.pm_deg for m in loop_at_a_time(w, Pd, C)])
+    arr = np.asarray(out, dtype=float)
+    return [float(np.nanstd(arr[:, k], ddof=1)) if np.sum(np.isfinite(arr[:, k])) > 2 else math.nan
+            for k in range(arr.shape[1])]
 
 
 def controller_matrix(pids: Sequence[PIDGains], omega: np.ndarray, *, period: float, n_filter: float

@@ -148,6 +148,7 @@ class ArmDesign:
     holds: bool  # every joint meets the target in both views and the set is stable
     spec: MarginSpec
     notes: tuple[str, ...] = field(default_factory=tuple)
+    pm_spread: tuple[float, ...] | None = None  # together PM's standard deviation under the matrix's noise, °
 
     @property
     def changed(self) -> tuple[int, ...]:
@@ -156,13 +157,17 @@ class ArmDesign:
 
     def to_dict(self) -> dict[str, Any]:
         """The arm result's `together` section (urtune.results.TogetherMargins)."""
-        joints = []
+        joints: list[dict[str, Any]] = []
         for d, k, v, before in zip(self.designs, self.scales, self.views, self.before.together):
             row: dict[str, Any] = {"joint": d.joint + 1, "alone": v.moving.to_dict(), "together": v.together.to_dict(),
                                    "certified": not math.isnan(v.together.pm_deg), "scale": k,
                                    "kp": d.kp, "ti": d.ti, "td": d.td, "b": d.b, "c": d.c, "before": before.to_dict()}
             if v.held is not None:
                 row["held"] = v.held.to_dict()
+            if self.pm_spread is not None:
+                k_ = len(joints)
+                sd = self.pm_spread[k_]
+                row["together_pm_se"] = sd if math.isfinite(sd) else None
             joints.append(row)
         return {"band": list(self.margins.band), "holds": self.holds, "joints": joints,
                 "stability": self.margins.stability.to_dict(),
@@ -300,7 +305,7 @@ def design_arm(matrix: MatrixLike, designs: Sequence[JointDesign], spec: Any, pe
     band (`together.sample_matrix`; the designs in any order; the result in the matrix's joint
     order), then, given the
     engine's (velocity, acceleration) limits, `together_weights` for the together steps."""
-    from urtune.method.together import sample_matrix
+    from urtune.method.together import sample_matrix, together_pm_spread
 
     by_joint = {d.joint: d for d in designs}
     missing = [j + 1 for j in matrix.joints if j not in by_joint]
@@ -308,6 +313,9 @@ def design_arm(matrix: MatrixLike, designs: Sequence[JointDesign], spec: Any, pe
         raise ValueError(f"no design for joint(s) {missing} of the matrix")
     w, P = sample_matrix(matrix, points)
     arm = hold_together(w, P, [by_joint[j] for j in matrix.joints], margin_target(spec, period))
+    spread = together_pm_spread(matrix, [d.gains for d in arm.designs], period=period, n_filter=float(spec.n_filter))
+    if spread is not None:
+        arm = replace(arm, pm_spread=tuple(spread))
     if limits is not None:
         arm = together_weights(matrix, arm, spec, period, *limits)
     return arm

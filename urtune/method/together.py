@@ -34,9 +34,9 @@ import numpy as np
 from urtune.method.margins import Margins, loop_margins
 from urtune.method.pid import pid_response
 
-__all__ = ["PIDGains", "sample_matrix", "together_pm_spread", "controller_matrix", "effective_plant", "effective_plants", "band_margins", "loop_at_a_time",
-           "SetStability", "set_stability", "DiskMargin", "disk_margin", "TogetherMargins", "together_margins",
-           "band_grid"]
+__all__ = ["PIDGains", "sample_matrix", "together_pm_spread", "controller_matrix", "effective_plant",
+           "effective_plants", "band_margins", "loop_at_a_time", "SetStability", "set_stability", "DiskMargin",
+           "disk_margin", "TogetherMargins", "together_margins", "band_grid"]
 
 #: (Kp, Ti, Td) of a PID in the ISA form (Ti = inf: no integral action).
 PIDGains = tuple[float, float, float]

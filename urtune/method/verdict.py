@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["check_record", "judge", "beats_default", "margin_limits"]
+__all__ = ["check_record", "judge", "with_checks", "beats_default", "margin_limits"]
 
 from urtune.calibration import (BEATS_OVERSHOOT, MARGIN_TOLERANCE, MAX_DP_BOUND, MAX_IAE_RATIO, MAX_P_BOUND,
                                 MAX_SLOPE_MISMATCH_DEG, MAX_SURVEY_DISAGREEMENT, OVERSHOOT_ALLOWANCE, VERDICT_MS_FACTOR)
@@ -106,6 +106,15 @@ def _at_least(value: float, limit: float) -> bool:
     return value >= limit - FLOAT_TOLERANCE * abs(limit)
 
 
+def with_checks(verdict: dict[str, Any], checks: dict[str, dict[str, Any]], advice: dict[str, str]
+                ) -> dict[str, Any]:
+    """The verdict with further named checks (the together margins: urtune/method/
+    together_verdict.py): each failed one rejects the design with its reason and advice."""
+    reasons = list(verdict["reasons"]) + [_reason(name, c, advice) for name, c in checks.items() if not c["passed"]]
+    return {**verdict, "accepted": verdict["accepted"] and all(c["passed"] for c in checks.values()),
+            "reasons": reasons, "checks": {**verdict["checks"], **checks}}
+
+
 def beats_default(validation: dict[str, Any] | None) -> bool | None:
     """Lower step IAE than the robot's own controller and at most BEATS_OVERSHOOT (5) points more overshoot
     (None without a validation)."""
@@ -140,6 +149,6 @@ _ADVICE = {
 }
 
 
-def _reason(name: str, c: dict[str, Any]) -> str:
+def _reason(name: str, c: dict[str, Any], advice: dict[str, str] | None = None) -> str:
     v = "-" if c["value"] is None else f"{c['value']:.3g}"
-    return f"{name} {v} (limit {c['limit']:.3g}): {_ADVICE.get(name, c['what'])}"
+    return f"{name} {v} (limit {c['limit']:.3g}): {(advice or _ADVICE).get(name, c['what'])}"

@@ -9,8 +9,8 @@ joints 1–6 × rates (500, 125 Hz), the tuner's defaults, noise and friction on
 takes the paper's poses, payload 0 and 10 kg, at 500 Hz only.
 
 Families off the happy path (issue 21), `--family`:
-  resonance  lti plants, a velocity servo with a resonance in or above the band (60–450 rad/s,
-             ζ 0.05 and 0.1) at 500 and 125 Hz, noise 1e-3;
+  resonance  lti plants, a joint velocity servo (25 rad/s, ζ 0.6, 6 ms) with a resonance in or
+             above the band (60–450 rad/s, ζ 0.05 and 0.1) at 500 and 125 Hz, noise 1e-3;
   damping    lti plants whose own mode is lightly damped (ζ 0.05 at 40, 0.1 at 60, 0.05 at 80
              rad/s), at 500 and 125 Hz, noise 1e-3 and 0;
   noise      the sim at noise 3e-3 and 1e-2, 500 and 125 Hz, joints 2, 3, 5 at paper2;
@@ -139,11 +139,12 @@ def lti_cases(family: str) -> list[tuple[str, dict[str, Any], dict[str, Any]]]:
         if family == "resonance":
             for wr in (60.0, 120.0, 300.0, 450.0):
                 for z in (0.05, 0.1):
-                    # a velocity servo 50/(s + 50) with a resonance wr, ζ z: num/den highest power first
-                    den = [1.0 / 50, 1.0]
+                    # a joint velocity servo 625/(s² + 30s + 625) (25 rad/s, ζ 0.6, like the simulated
+                    # UR10's) with a resonance wr, ζ z on top: num/den highest power first
+                    den = [1.0 / 625, 30.0 / 625, 1.0]
                     res = [1.0 / wr**2, 2 * z / wr, 1.0]
                     den3 = list(np.polymul(den, res))
-                    cases.append((f"res {wr:g} ζ{z:g}", dict(num=[1.0], den=den3, delay=0.004, noise_std=1e-3,
+                    cases.append((f"res {wr:g} ζ{z:g}", dict(num=[1.0], den=den3, delay=0.006, noise_std=1e-3,
                                                               rate=rate, seed=len(cases)), {}))
         elif family == "damping":
             for wn, z, delay in ((40.0, 0.05, 0.008), (60.0, 0.1, 0.01), (80.0, 0.05, 0.01)):

@@ -20,6 +20,9 @@ __all__ = [
     "SetpointWeight", "PredictedSteps", "Uncertainty", "PidResult", "Check", "Verdict", "Multisine",
     "Picture", "Survey", "Candidate", "OmegaChoice", "Validation", "Truth", "Trace", "SineTrace",
     "Records", "Event", "PhaseTiming", "Timing", "slim_result", "SlimLevel", "SUMMARY_POINTS",
+    "ArmSection", "ArmMatrixRecord", "RobotTime", "PhaseTime", "ArmSines",
+    "SetStability", "DiskMargin", "TogetherJoint", "TogetherMargins", "TogetherStepMetrics", "TogetherStep",
+    "TogetherValidation", "TogetherTruthJoint", "TogetherTruth",
 ]
 
 SlimLevel = Literal["none", "summary", "full"]
@@ -84,8 +87,10 @@ class SpecRecord(Section):
     amplitude: float = Field(description="largest reference sine amplitude A, rad/s (lowered so the joint never reverses)")
     periods: int | None = Field(description="sine periods in the test (default: about sine_seconds)")
     sine_seconds: float = Field(description="sine test length when periods is not given, s (at least 6 periods)")
-    offset: float | None = Field(description="velocity the joint travels at during the tests, rad/s (0: the paper's test at rest; default 0.04, 0 on a driver whose plant is linear)")
-    reverse_settle: float = Field(description="settling after the travel reverses, before the sine, s (longer on a real robot while the test frequency is chosen)")
+    offset: float | None = Field(description="velocity the joint travels at during the tests, rad/s (0: the paper's test at rest; default "
+                                             "0.04, 0 on a driver whose plant is linear)")
+    reverse_settle: float = Field(description="settling after the travel reverses, before the sine, s (longer on a real robot while the "
+                                              "test frequency is chosen)")
     survey: bool = Field(description="run the multisine frequency survey (needed for omega='auto' and the predicted margins)")
     b: float | None = Field(description="PID setpoint weight on the proportional term (default: chosen by the tuner)")
     c: float = Field(description="PID setpoint weight on the derivative term")
@@ -93,11 +98,13 @@ class SpecRecord(Section):
     gm: float = Field(description="required gain margin (×)")
     pm: float = Field(description="required phase margin, degrees")
     third_condition: str = Field(description="PID third condition")
-    ti_ratio: float = Field(description="Ti = ti_ratio·Td when third_condition='ti_ratio' (8: a damped loop that beats the robot's own controller; 4 is the paper's classic rule)")
+    ti_ratio: float = Field(description="Ti = ti_ratio·Td when third_condition='ti_ratio' (8: a damped loop that beats the robot's own "
+                                        "controller; 4 is the paper's classic rule)")
     ti: float | None = Field(description="Ti, s, when third_condition='fixed_ti'")
     td: float | None = Field(description="Td, s, when third_condition='fixed_td'")
     n_filter: float = Field(description="derivative filter N (Td/N time constant)")
-    discrete_design: bool = Field(description="design with the discrete PID as it runs (false: the ideal PID); no fallback: a discrete design that fails is no design")
+    discrete_design: bool = Field(description="design with the discrete PID as it runs (false: the ideal PID); no fallback: a discrete "
+                                              "design that fails is no design")
     pre_roll: float = Field(description="rest before the test (baseline, noise), s")
     post_roll: float = Field(description="rest after the test, s")
     design_hold: float = Field(description="arm held still while identifying and designing, s")
@@ -124,7 +131,8 @@ class DriverRecord(Section):
     joint_names: list[str] = Field(description="the arm's joint names, base first")
     period: float = Field(description="controller sample period Ts, s")
     limits: JointLimitsRecord = Field(description="the driver's hard limits")
-    capabilities: list[str] = Field(description="what the driver declared: virtual_time, truth, real_robot, replay, linear, sim (urtune.messages.CAPABILITIES)")
+    capabilities: list[str] = Field(description="what the driver declared: virtual_time, truth, real_robot, replay, linear, sim "
+                                                "(urtune.messages.CAPABILITIES)")
     model: str = Field(description="robot model (e.g. ur10)")
     extra: dict[str, Any] = Field(description="driver-specific details (open-ended)")
 
@@ -312,7 +320,7 @@ class Check(Section):
 class Verdict(Section):
     """Is the design good enough to recommend? From measured evidence only (never the truth)."""
 
-    OPTIONAL = frozenset({"beats_default"})
+    OPTIONAL = frozenset({"beats_default", "not_validated"})
 
     accepted: bool = Field(description="the design is recommended")
     reasons: list[str] = Field(description="why not (empty when accepted), each with advice")
@@ -321,6 +329,8 @@ class Verdict(Section):
                     "dP_error_bound, survey_agreement, iae_vs_default, overshoot_vs_default, settles")
     beats_default: bool | None = _opt("lower step IAE than the robot's own controller, at most 5 points more "
                                       "overshoot (null: no validation; absent: no design)")
+    not_validated: str | None = _opt("present when no step test ran on the arm (step 0): accepted on the measured "
+                                     "data only, not validated")
 
 
 # -- survey and the choice of ω̄ ----------------------------------------------------------------
@@ -471,7 +481,7 @@ class Records(Section):
     """Every phase's per-cycle record (other phases, if any, as further Trace-valued keys)."""
 
     OPTIONAL = frozenset({"sine", "steps", "pre_roll", "travel_out", "survey", "travel_back", "travel_end",
-                          "post_roll", "design", "return_"})
+                          "post_roll", "design", "return_", "return2"})
     __pydantic_extra__: dict[str, Trace] = Field(init=False)
 
     sine: SineTrace | None = _opt("the closed-loop sine test")
@@ -484,13 +494,15 @@ class Records(Section):
     post_roll: Trace | None = _opt("test controller holding zero reference")
     design: Trace | None = _opt("arm held still while identifying and designing")
     return_: Trace | None = Field(None, alias="return", description="return to the start pose")
+    return2: Trace | None = _opt("the second return to the start pose (a phase entered again keeps its earlier "
+                                 "traces as NAME2, NAME3…; the first return precedes the validation steps)")
 
 
 class Event(Section):
     """One experiment event (urtune.messages.ExperimentEvent)."""
 
     t: float = Field(description="driver time, s")
-    kind: str = Field(description="phase | progress | abort | info | result")
+    kind: str = Field(description="phase | progress | abort | info | warning | result")
     phase: str = Field(description="the phase the experiment was in")
     message: str = Field(description="what happened, in words")
     data: dict[str, Any] = Field(description="numbers of the event (open-ended)")
@@ -517,10 +529,94 @@ class Timing(Section):
     driver: dict[str, Any] | None = _opt("the driver's own counters (open-ended)")
 
 
+class ArmMatrixRecord(Section):
+    """The joint survey's frequency-response matrix of the tuned joints (urtune.method.joint_survey)."""
+
+    joints: list[int] = Field(description="the tuned joints, paper's 1-based numbers, in matrix order")
+    omega: list[float] = Field(description="frequency grid (every tone of every joint), rad/s")
+    P_re: list[list[list[float]]] = Field(description="Re P[f][i][m]: velocity command of joint m → measured velocity of joint i")
+    P_im: list[list[list[float]]] = Field(description="Im P[f][i][m]")
+    se_P: list[list[list[float]]] = Field(description="standard error (rms |error|) of each entry")
+    dc_gain: list[float] = Field(description="static gain of each diagonal entry (the travel's y/u)")
+    model_order: int = Field(description="poles of the common-pole rational model that joined the interleaved tones")
+    chi2_dof: float | None = Field(description="that model's weighted residual per degree of freedom (1: the noise)")
+    measured: dict[str, Any] = Field(description="per joint m: its tones and the measured column m of the loops' "
+                                     "sensitivity S there (S_re, S_im, se_S)")
+    pictures: list[list[Picture | None]] = Field(description="each entry's picture (null: lost in the noise)")
+
+
+class PhaseTime(Section):
+    """One run of a phase (a phase run twice is listed twice)."""
+
+    phase: str = Field(description="phase name (a repeat numbered: return_2)")
+    seconds: float = Field(description="driver time it ran, s")
+
+
+class RobotTime(Section):
+    """Every cycle the driver ran, counted once."""
+
+    total: float = Field(description="driver time of the whole run, s")
+    cycles: int = Field(description="controller cycles")
+    phases: list[PhaseTime] = Field(description="each phase run, in order")
+
+
+class ArmSines(Section):
+    """The parallel sine tests: every joint a pair of sines at ω̄ ± δ, all at once (urtune.method.coupled_sine)."""
+
+    omega: list[float] = Field(description="each joint's ω̄, rad/s")
+    delta: list[float] = Field(description="each joint's half gap δ of its pair, rad/s")
+    amplitude: list[float] = Field(description="each tone's amplitude, rad/s")
+    seconds: float = Field(description="how long they ran, s")
+    settle: float = Field(description="what was left out of the fit at the start, s")
+    fade: float = Field(description="the references' fade-in, s")
+    coupling: list[dict[str, Any]] = Field(description="per joint how the coupling was taken out (urtune.method.coupled_sine)")
+
+
+class ArmSection(Section):
+    """The arm tuned as one system (several joints at one pose): shared by every joint's result."""
+
+    OPTIONAL = frozenset({"truth"})
+
+    joints: list[int] = Field(description="the tuned joints, paper's 1-based numbers")
+    matrix: ArmMatrixRecord = Field(description="the joint survey's matrix")
+    multisine: dict[str, Any] = Field(description="the zippered multisines played (per joint: tones, amplitudes, phases)")
+    sines: ArmSines = Field(description="the parallel sine tests")
+    robot_time: RobotTime = Field(description="the run's true robot time")
+    baselines: list[float] = Field(description="each tuned joint's velocity at rest, rad/s")
+    noise_std: list[float] = Field(description="each tuned joint's velocity noise at rest, rad/s")
+    records: dict[str, Any] = Field(description="per phase the arm's per-cycle record (t, and per cycle a row per joint)")
+    notes: list[str] = Field(description="remarks on the arm's run")
+    truth: dict[str, Any] | None = _opt("the simulator's true matrix on the grid (joints travelling, others held; "
+                                        "and with every joint's friction out) and the measured one's errors")
+
+
+class PhaseEnvelope(Section):
+    """One phase's planned peak command and commanded acceleration (urtune.envelope)."""
+
+    command_velocity: float = Field(description="largest |command| the phase sends, rad/s")
+    command_acceleration: float = Field(description="largest |d command/dt| it plans, rad/s²")
+    what: str = Field(description="the phase, in words")
+
+
+class EnvelopeRecord(Section):
+    """The motion envelope announced before motion and enforced during it, with what was measured."""
+
+    peak_velocity: float = Field(description="announced peak joint velocity, rad/s (a joint measured faster aborts)")
+    peak_acceleration: float = Field(description="announced peak commanded acceleration, rad/s² (the limit, clamped to)")
+    planned_acceleration: float = Field(description="the phases' largest planned commanded acceleration, rad/s²")
+    command_velocity: float = Field(description="largest command any phase sends, rad/s (commands clamped to it)")
+    pid_range: float = Field(description="the PID's command range around the travel velocity, rad/s")
+    return_speed: float = Field(description="the returns' velocity cap, rad/s")
+    fastest: str = Field(description="the phase whose command sets the peak")
+    phases: dict[str, PhaseEnvelope] = Field(description="per phase kind")
+    measured_velocity: float = Field(description="largest |joint velocity| measured on any joint, rad/s")
+    measured_command_acceleration: float = Field(description="largest commanded acceleration sent, rad/s²")
+
+
 class TuneResult(Section):
     """Everything a tune produced, JSON-serialisable (complex numbers as {"re","im"})."""
 
-    OPTIONAL = frozenset({"timing", "robot", "test_gain"})
+    OPTIONAL = frozenset({"timing", "robot", "arm", "envelope", "test_gain"})
 
     urtune_version: str = Field(description="the urtune version that ran the tune")
     spec: SpecRecord = Field(description="the TuneSpec as run")
@@ -544,6 +640,8 @@ class TuneResult(Section):
     notes: list[str] = Field(default_factory=list, description="remarks on the run (limits hit, lowered amplitude)")
     timing: Timing | None = _opt("late and missed cycles (real-time drivers only)")
     robot: str | None = _opt("the robot's name, when the CLI tuned several robots (a zenoh fleet)")
+    arm: ArmSection | None = _opt("several joints tuned together at one pose: the matrix, the sines, the robot time")
+    envelope: EnvelopeRecord | None = _opt("the motion envelope announced and enforced, and the peaks measured")
 
     def to_json(self, **kw: Any) -> str:
         """The result as a JSON string (keywords as `model_dump_json`)."""
@@ -560,21 +658,155 @@ class ValidatedPid(Section):
     c: float = Field(description="setpoint weight on the derivative term")
 
 
+class GateRecord(Section):
+    """validate's gate: where the PID came from and what its predicted margins decided."""
+
+    OPTIONAL = frozenset({"picture", "margins_fail", "ran"})
+
+    source: str = Field(description="the gains and their source (joint, pose, driver, verdict), in words")
+    mismatch: list[str] = Field(description="what of the source does not fit this run (another joint, a rejected "
+                                            "result, another period)")
+    forced: bool = Field(description="run on a real robot with --force despite the gate")
+    picture: str | None = _opt("where the predicted margins came from (the saved picture, or a survey now)")
+    margins_fail: list[str] | None = _opt("the predicted margins that fail their limits")
+    ran: bool | None = _opt("whether the PID step ran")
+
+
 class ValidateResult(Section):
     """What `urtune validate` produced: a given PID's step tests against the robot's own controller."""
 
-    OPTIONAL = frozenset({"timing"})
+    OPTIONAL = frozenset({"timing", "joint_name", "start_pose", "predicted", "gate", "verdict", "survey", "envelope",
+                          "motion_time", "notes"})
 
     urtune_version: str = Field(description="the urtune version that ran the validation")
     spec: SpecRecord = Field(description="the TuneSpec as run (its step and limits)")
     driver: DriverRecord = Field(description="the driver")
     joint: int = Field(description="joint under test, the paper's 1-based number")
     pid: ValidatedPid = Field(description="the PID validated")
+    joint_name: str | None = _opt("its name")
+    start_pose: list[float] | None = _opt("joint positions at the start, rad")
+    predicted: Margins | None = _opt("the PID's margins predicted on a picture of this joint at this pose")
+    gate: GateRecord | None = _opt("where the PID came from and what the gate decided")
+    verdict: Verdict | None = _opt("whether the PID is recommended here, and why (as a tune's)")
     baseline: Baseline = Field(description="velocity offset and noise at rest")
-    validation: Validation = Field(description="the step tests")
+    survey: Survey | None = _opt("the survey measured for the prediction (absent: the saved result's picture)")
+    validation: Validation | None = Field(description="the step tests (null: the gate did not run them)")
+    envelope: EnvelopeRecord | None = _opt("the motion envelope announced and enforced, and the peaks measured")
+    motion_time: float | None = _opt("time the robot was driven, s")
+    notes: list[str] | None = _opt("remarks on the run (a gate overridden, limits hit)")
     records: Records = Field(description="per-cycle records of the steps")
     events: list[Event] = Field(description="every experiment event, in order")
     timing: Timing | None = _opt("late and missed cycles (real-time drivers only)")
+
+
+# -- the arm: the tuned joints as one system (several joints tuned at one pose) ------------------
+# The arm section (the matrix, the sines, the robot time) carries these beside it:
+# `together` (TogetherMargins), `validation` (TogetherValidation), `together_truth` (TogetherTruth).
+
+class SetStability(Section):
+    """The whole set's stability by the generalized Nyquist criterion over the measured band."""
+
+    stable: bool | None = Field(description="every closed-loop pole inside the unit circle (null: the band cannot decide)")
+    unstable_poles: int | None = Field(description="closed-loop poles outside the unit circle the count implies")
+    phase_change_deg: float | None = Field(description="Δ arg det(I + L) from ω → 0+ to π/Ts, as counted, degrees")
+    expected_deg: float = Field(description="what a stable set gives: 90° per integrating loop")
+    top_gain: float | None = Field(description="σ̄(L) at the band's top (below 1 for the count to hold)")
+    min_distance: float | None = Field(description="smallest |1 + λ| of the characteristic loci over the band")
+    w_min_distance: float | None = Field(description="where, rad/s")
+    reason: str = Field(description="the count, or why there is no decision, in words")
+
+
+class DiskMargin(Section):
+    """The set's simultaneous balanced disk margin: every loop's gain and phase perturbed at once."""
+
+    alpha: float | None = Field(description="disk margin α (a certified lower bound: μ bounded above)")
+    w: float | None = Field(description="frequency of the worst case, rad/s")
+    gm: float | None = Field(description="every loop's gain may change within [1/gm, gm] at once (×)")
+    pm_deg: float | None = Field(description="or every loop's phase by ±pm_deg at once, degrees")
+
+
+class TogetherJoint(Section):
+    """One tuned joint's loop in each view, over the measured band."""
+
+    OPTIONAL = frozenset({"held", "before", "b", "c", "together_pm_se"})
+
+    joint: int = Field(description="the joint, the paper's 1-based number")
+    alone: Margins = Field(description="its loop with the other joints moving and their PIDs open (the matrix diagonal)")
+    together: Margins = Field(description="its loop with every other tuned PID closed (the effective plant)")
+    certified: bool = Field(description="the together phase margin is certified on the band (its crossover inside it)")
+    held: Margins | None = _opt("its loop with the other joints held (its own survey picture, as the single-joint verdict)")
+    before: Margins | None = _opt("together, with the alone designs (before any redesign)")
+    scale: float = Field(description="κ the design was slowed by to hold together (1: the alone design kept)")
+    kp: float = Field(description="the PID run together: Kp")
+    ti: float = Field(description="Ti, s")
+    td: float = Field(description="Td, s")
+    b: float | None = _opt("its setpoint weight b (chosen for the together step)")
+    c: float | None = _opt("its setpoint weight c (chosen for the together step)")
+    together_pm_se: float | None = _opt("standard deviation of the together PM under the matrix's measurement "
+                                        "noise, degrees (reported; the verdict holds the PM itself to its limit)")
+
+
+class TogetherMargins(Section):
+    """The tuned PIDs run together: each joint's margins with the others closed, the whole
+    set's stability and disk margin, from the measured matrix only (never the truth)."""
+
+    band: list[float] = Field(description="the measured band the margins hold over, rad/s [lo, hi]")
+    holds: bool = Field(description="every joint meets the specification held and together, and the set is stable")
+    joints: list[TogetherJoint] = Field(description="per tuned joint, in the matrix's order")
+    stability: SetStability = Field(description="the whole set's stability")
+    disk: DiskMargin | None = Field(description="the whole set's simultaneous disk margin (null: not computed)")
+    notes: list[str] = Field(default_factory=list, description="how the designs were changed to hold together, or why not")
+
+
+class TogetherStepMetrics(StepMetrics):
+    """A together step's metrics on the stepped joint, and its cross-talk on the others."""
+
+    crosstalk: float | None = Field(description="largest |velocity| of the other tuned joints per unit step (rad/s per rad/s)")
+    crosstalk_joint: int | None = Field(description="the joint it occurs on (1-based)")
+
+
+class TogetherStep(Section):
+    """A step on one joint while the others hold their reference: the robot's own controller
+    on every joint versus every tuned PID running."""
+
+    OPTIONAL = frozenset({"skipped"})
+
+    joint: int = Field(description="the stepped joint, 1-based")
+    default: TogetherStepMetrics = Field(description="every joint on the robot's own controller")
+    pid: TogetherStepMetrics | None = Field(description="every tuned PID running (null: not run)")
+    beats_default: bool | None = Field(description="lower IAE than the robot's own, at most 5 points more overshoot")
+    skipped: str | None = _opt("why the PID step was not run")
+
+
+class TogetherValidation(Section):
+    """The validation with every tuned PID running at once."""
+
+    OPTIONAL = frozenset({"skipped"})
+
+    step: float = Field(description="velocity step, rad/s")
+    duration: float = Field(description="each step's duration, s")
+    travelling: list[float] = Field(description="per tuned joint, the travel velocity the steps ran at, rad/s (0: at rest)")
+    joints: list[TogetherStep] = Field(description="a step on each tuned joint in turn")
+    beats_default: int = Field(description="how many joints' together steps beat the robot's own controller")
+    skipped: str | None = _opt("why the together steps were not run (a real robot and a set predicted to fail)")
+
+
+class TogetherTruthJoint(Section):
+    """A joint's true margins from the simulator's linear model with every joint's friction out."""
+
+    joint: int = Field(description="the joint, 1-based")
+    alone: Margins = Field(description="its loop alone (the others moving, their PIDs open)")
+    together: Margins = Field(description="its loop with every other tuned PID closed")
+
+
+class TogetherTruth(Section):
+    """The simulator's exact together margins (drivers with truth and the matrix): for
+    comparison only, never used by the verdict."""
+
+    model: str = Field(description="which linear model (the 6×6 small-signal model, every joint's friction out)")
+    joints: list[TogetherTruthJoint] = Field(description="per tuned joint")
+    stability: SetStability = Field(description="the true set's stability (generalized Nyquist on the whole circle)")
+    disk: DiskMargin | None = Field(description="the true set's simultaneous disk margin")
 
 
 # -- slimming ------------------------------------------------------------------------------------
@@ -615,12 +847,17 @@ def slim_result(result: dict[str, Any], level: SlimLevel) -> dict[str, Any]:
     if level == "full":
         return out
     truth = out.get("truth")
+    arm = out.get("arm")
     if level == "none":
         out["records"] = {}
         if isinstance(truth, dict):
             out["truth"] = {k: v for k, v in truth.items() if k not in _TRUTH_CURVE}
+        if isinstance(arm, dict):
+            out["arm"] = {**arm, "records": {}}
         return out
     out["records"] = _slim_records(out.get("records") or {}, SUMMARY_POINTS)
+    if isinstance(arm, dict):
+        out["arm"] = {**arm, "records": _slim_records(arm.get("records") or {}, SUMMARY_POINTS)}
     if isinstance(truth, dict) and isinstance(truth.get("omega"), list):
         out["truth"] = {**truth, **_decimate({k: truth[k] for k in _TRUTH_CURVE if k in truth}, SUMMARY_POINTS)}
     return out

@@ -9,7 +9,7 @@ from typing import Any
 
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError
-from urtune.files import check_output_dir, check_output_file
+from urtune.files import check_apart, check_output_dir, check_output_file
 from urtune.inputs import ArgParser, field_type, finite_float
 from urtune.spec import TuneSpec
 
@@ -48,6 +48,7 @@ def log(ctx: CommandContext, argv: list[str]) -> int:
         check_output_file(args.json, what="--json")
     if getattr(args, "output", None) is not None:
         check_output_file(args.output, what="--output")
+    check_apart({"--json": getattr(args, "json", None), "--output": getattr(args, "output", None)}, {"PATH": args.path})
     if args.action == "info":
         from .info import format_summary, summarise
         from .log import SessionLog
@@ -87,7 +88,8 @@ def analyze(ctx: CommandContext, argv: list[str]) -> int:
                                             "(default /forward_velocity_controller/commands)")
     ros.add_argument("--command-index", type=int, help="position of the joint in the command array (default: UR order)")
     ros.add_argument("--amplitude", type=t("amplitude"), help="reference amplitude, rad/s (default: from the data)")
-    ros.add_argument("--start", type=finite_float(0.0, 1e6, name="start"), help="sine start, s from the first command (default: from the data)")
+    ros.add_argument("--start", type=finite_float(0.0, 1e6, name="start"), help="sine start, s from the first command (default: from the "
+                                                                                "data)")
     ros.add_argument("--open-loop", action="store_true", help="the command is the sine (no test controller)")
     parser.add_argument("--allow-incomplete", action="store_true",
                         help="analyse a sine window shorter than the recorded spec (flagged in the result)")
@@ -102,6 +104,7 @@ def analyze(ctx: CommandContext, argv: list[str]) -> int:
         check_output_file(args.json, what="--json")
     if args.report is not None:
         check_output_dir(args.report, what="--report")
+    check_apart({"--json": args.json}, {"PATH": args.path}, directories={"--report": args.report})
     from .analyze import analyze_record, load_record
 
     options = {

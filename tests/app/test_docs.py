@@ -43,7 +43,7 @@ def test_bad_option_names_the_field():
         ns["LagDriver"](tau=-1)
 
 
-# -- the numbers the docs quote are the ones the tool prints (issue #13 part 7) -----------
+# -- the numbers the docs quote are the ones the tool prints -------------------------------
 
 import contextlib  # noqa: E402
 import io  # noqa: E402
@@ -120,7 +120,7 @@ def test_cli_doc_progress_line_is_one_the_tool_prints():
     doc_line = _block_after(CLI, "Elsewhere each phase is a").strip()
     eta = re.compile(r" \(ETA \d+:\d\d\)$")
     assert eta.search(doc_line)
-    code, _, err = _run(["--driver", "sim", "tune", "--joint", "2,3"])
+    code, _, err = _run(["--driver", "sim", "tune", "--joint", "2,3", "--one-at-a-time"])
     assert code == 0
     assert eta.sub("", doc_line) in [eta.sub("", ln) for ln in err.splitlines()]
 

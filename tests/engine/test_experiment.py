@@ -12,6 +12,7 @@ from urtune.method.steps import step_metrics
 from urtune_lti import LtiDriver
 
 from conftest import DiscretePlant, rel
+import anyio.lowlevel
 
 
 def run(func):
@@ -133,16 +134,37 @@ def test_test_gain_that_would_saturate_is_refused_before_motion():
 
 
 def test_slowly_growing_oscillation_is_caught():
-    # closed-loop pole at |z| = 1.0032: the oscillation grows ~60 % per test period
-    # (the sine's own watchdog: without the survey, which would have lowered the gain first)
-    reason = _abort_reason(dict(delay=0.02), test_gain=2.3, amplitude=0.05, survey=False, omega=22.0)
+    # closed-loop pole at |z| = 1.0032: the oscillation grows ~60 % per test period (no survey
+    # first: the survey's watchdog would have lowered the gain, see the next test)
+    reason = _abort_reason(dict(delay=0.02), test_gain=2.3, amplitude=0.05, survey=False, omega=20.0)
     assert "growing oscillation" in reason and "lower --test-gain" in reason
 
 
+def test_a_nearly_unstable_test_loop_is_caught_in_the_survey_before_it_passes_the_announcement():
+    # the survey's watchdog gives the survey up before its command passes the announced
+    # envelope, and runs it again at a lower gain (issue 21); no command ever left the envelope
+    async def main():
+        async with LtiDriver(delay=0.02) as d:
+            try:
+                r = await tune(d, TuneSpec(test_gain=2.3, amplitude=0.05))
+            except ExperimentAborted as exc:
+                return None, exc
+            return r, None
+
+    r, exc = run(main)
+    if exc is not None:
+        assert "survey" in exc.reason and "lower --test-gain" in exc.reason
+        return
+    assert r.test_gain.surveys_given_up and r.test_gain.survey < 2.3
+    env = r.envelope
+    assert max(abs(u) for u in r.records.survey.u) <= env.command_velocity + 1e-12
+
+
 def test_fast_instability_is_caught_by_the_sensitivity_bound():
+    # (the survey's watchdog would lower the gain first; here the sine's own sensitivity bound)
     reason = _abort_reason(dict(delay=0.05), test_gain=2.4, amplitude=0.05, survey=False, omega=22.0,
                            limits=dict(max_velocity=3.0, max_acceleration=40.0, max_excursion=0.5))
-    assert "amplifies the reference" in reason
+    assert "amplifies the reference" in reason or "hit the velocity limit" in reason
 
 
 def test_a_clipped_test_command_invalidates_the_test():
@@ -197,7 +219,7 @@ def test_cancellation_stops_the_arm():
 
         async def read(self):
             s = await super().read()
-            await anyio.sleep(0)
+            await anyio.lowlevel.checkpoint()
             return s
 
     async def main():

@@ -2,7 +2,6 @@
 scipy-simulated test loop: a stable loop's survey never trips it, an unstable one trips it
 long before the velocity limit, and a lightly damped one is reported as still ringing."""
 
-import math
 
 import numpy as np
 import pytest
@@ -23,7 +22,8 @@ def _survey_error(plant, C, noise=1e-3, seed=0):
     w = fade * (np.sin(np.outer(t, ms.omega) + ms.phase) @ ms.amplitude)
     e = plant.closed_loop_error(w, C) + np.random.default_rng(seed).standard_normal(n) * noise
     peak = float(np.max(np.abs(np.sin(np.outer(t[t < ms.base_period], ms.omega) + ms.phase) @ ms.amplitude)))
-    return SurveyWatch(int(round(ms.base_period / TS)), peak, noise), e, w
+    base = int(round(ms.base_period / TS))
+    return SurveyWatch(base, peak, noise, start=2 * base), e, w
 
 
 def _first_trip(watch, e):

@@ -3,30 +3,30 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
 import anyio
 
-from pydantic import Field, ValidationError
+from pydantic import Field
 
 from urtune.engine import registry
-from urtune.app.cliio import dump_json, load_toml
+from urtune.app.cliio import dump_json, load_json, load_toml
 from urtune.app.context import CommandContext
 from urtune.app.failure import FailedRun
 from urtune.errors import ConfigError, DesignError
-from urtune.files import read_input_text
 from urtune.messages import complex_json
-from urtune.inputs import ArgParser, InputModel, field_type, finite_float, format_validation_error, parse_joint_list, shorten
+from urtune.inputs import ArgParser, InputModel, field_type, finite_float, parse_joint_list, shorten
 from urtune.engine.interrupts import interrupted_by
 from urtune.app.progress import Progress
+from urtune.app.validate_gate import saved_result as _saved_result
 from urtune.engine.plan import planned_phases, planned_seconds
-from urtune.spec import Limits, TuneSpec, joint_index, load_spec
+from urtune.spec import Limits, TuneSpec, load_spec
 from urtune.app.summary import format_kc, format_tune, format_validation
+from urtune.app.arm_cli import arm_applies, tune_together
 from urtune.app.export import cmd_export  # noqa: F401  (cli dispatches core commands by name from here)
-from urtune.results import SUMMARY_POINTS, TuneResult, slim_result
+from urtune.results import SUMMARY_POINTS, TuneResult, ValidateResult, slim_result
 
 __all__ = ["cmd_tune", "cmd_validate", "cmd_kc", "cmd_drivers", "cmd_status", "spec_arguments", "spec_from_args"]
 
@@ -47,7 +47,8 @@ def spec_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--joint", help="joint(s): UR name or the paper's number; '2,3' tunes several in turn")
     p.add_argument("--omega", type=_omega_flag, help="test frequency, rad/s, or 'auto' (default: auto, chosen from a frequency survey)")
     p.add_argument("--amplitude", type=t("amplitude"), help="reference sine amplitude, rad/s (default 0.1)")
-    p.add_argument("--periods", type=t("periods"), help="sine periods (default: about --sine-seconds)")
+    p.add_argument("--periods", type=t("periods"), help="sine periods (default: as many as fit in about 3.5 s, at least 6; sine_seconds "
+                                                        "in --spec sets the time)")
     p.add_argument("--offset", type=t("offset"), help="velocity the joint travels at during the tests, rad/s (default 0.04; 0: at rest)")
     p.add_argument("--b", type=t("b"), help="PID setpoint weight on P, 0–1 (default: chosen by the tuner)")
     p.add_argument("--test-gain", type=t("test_gain"), help="P gain of the test controller (default 0.5)")
@@ -82,11 +83,7 @@ def _read_spec_file(path: Path) -> dict[str, Any]:
         data: Any = load_toml(path, "--spec")
         where, data = ("[tune]", data["tune"]) if "tune" in data else ("the file", data)
     else:
-        text = read_input_text(path, what="--spec")
-        try:
-            data = json.loads(text)
-        except (ValueError, RecursionError) as exc:
-            raise ConfigError(f"--spec {path}: not valid JSON ({shorten(str(exc))})") from None
+        data = load_json(path, "--spec")  # a spec, or a saved result as big as tune --json writes
         where = "the file"
         if isinstance(data, dict) and "spec" in data:  # a saved result: its spec, and the pose it ran at
             if "identification" in data:  # a tune's result: the whole of it is checked here, at the edge
@@ -101,15 +98,6 @@ def _read_spec_file(path: Path) -> dict[str, Any]:
         raise ConfigError(f"--spec {path}: pose must be 'paper1', 'paper2' or 'q1,…,q6' in degrees, "
                           f"not {shorten(data['pose'])}")
     return data
-
-
-def _saved_result(data: Any, what: str) -> TuneResult:
-    """A saved tune result read as input, validated at the edge: a ConfigError (one line
-    naming the field) when it is not a complete TuneResult."""
-    try:
-        return TuneResult.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, prefix=f"{what}: ", model=TuneResult)) from None
 
 
 def _saved_pose(result: dict[str, Any]) -> str | None:
@@ -206,7 +194,7 @@ async def _confirm(ctx: CommandContext, driver: Any, specs: Sequence[TuneSpec], 
     rows = []
     for spec in specs:
         v0 = spec.travel_velocity(info)
-        p = spec.predicted(info.period, v0)
+        p = spec.predicted(info.period, v0, info=info)  # the envelope on this driver's limits
         omega = spec.omega if spec.auto_omega else format(float(spec.omega), "g") + " rad/s"
         motion = (f"velocity steps of {spec.step:g} rad/s for {spec.step_duration:g} s" if steps_only
                   else f"a sine of ≤ {spec.amplitude:g} rad/s at {omega}")
@@ -248,12 +236,12 @@ def _partial_of(exc: BaseException) -> dict[str, Any]:
 
 
 #: What a tune run leaves per robot and joint: its TuneResult, or the record of its failure.
-RunOutcome = TuneResult | FailedRun
+RunOutcome = TuneResult | FailedRun | ValidateResult
 
 
 def _json_of(r: RunOutcome) -> dict[str, Any]:
     """The JSON dict of one outcome (the output edge: nothing before it dumps a result)."""
-    return r.model_dump(mode="json") if isinstance(r, TuneResult) else r.to_json()
+    return r.model_dump(mode="json") if isinstance(r, (TuneResult, ValidateResult)) else r.to_json()
 
 
 def _write_outputs(ctx: CommandContext, results: list[RunOutcome], json_target: str | None, report: Path | None) -> None:
@@ -282,6 +270,9 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
             specs = [load_spec({**base, **s.model_dump(exclude_unset=True)}) for s in specs]
         await _confirm(ctx, driver, specs, "closed-loop sine test and validation steps", fleet=bool(label))
         info = driver.info
+        if arm_applies(specs, bool(ctx.flags.get("one_at_a_time")), driver.remote_tuner()):
+            await tune_together(driver, specs, progress, out, label, results, aborted)
+            return results
         plans = [planned_phases(s, info) for s in specs]
         for k, spec in enumerate(specs):
             later = sum(d for plan in plans[k + 1:] for _, d in plan)
@@ -292,7 +283,8 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
             remote = driver.remote_tuner()
             try:
                 if remote is not None:
-                    res = await remote.tune_at_edge(spec, events=progress, taps=driver.taps)
+                    res = await remote.tune_at_edge(spec, events=progress, taps=driver.taps,
+                                                    on_abort=aborted.update if aborted is not None else None)
                 else:
                     res = await tune(driver, spec, events=progress,
                                      on_abort=aborted.update if aborted is not None else None)
@@ -315,14 +307,17 @@ def cmd_tune(ctx: CommandContext, argv: Sequence[str]) -> int:
     p.add_argument("--json", metavar="PATH|-", help="write the TuneResult JSON (a list for several joints/robots)")
     p.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots and index.html")
     _records_argument(p)
+    p.add_argument("--one-at-a-time", action="store_true", help="several joints: tune each alone, in turn (the "
+                   "default tunes them together: one joint survey, their sines at once, a matrix of their coupling)")
     ns = p.parse_args(list(argv))
     ctx.flags["records"] = ns.records
+    ctx.flags["one_at_a_time"] = ns.one_at_a_time
     _apply_pose(ctx, ns)
     specs = spec_from_args(ctx, ns)
     out = ctx.stderr if ns.json == "-" else ctx.stdout
     cls = ctx.driver_class()
     config = ctx.driver_config()
-    ctx.check_outputs(json=ns.json, report=ns.report)  # before anything connects or moves
+    ctx.check_outputs(json=ns.json, report=ns.report, inputs={"--spec": ns.spec})  # before anything connects or moves
 
     results: list[RunOutcome] = []
     aborted: dict[str, Any] = {}
@@ -360,7 +355,8 @@ def exit_status(results: list[RunOutcome]) -> int:
     """1 when any robot or joint failed, 3 when any design was rejected by its verdict, else 0."""
     if any(isinstance(r, FailedRun) for r in results):
         return 1
-    if any(not r.verdict.accepted for r in results if isinstance(r, TuneResult)):
+    if any(not r.verdict.accepted for r in results if isinstance(r, TuneResult)
+           or (isinstance(r, ValidateResult) and r.verdict is not None)):
         return 3
     return 0
 
@@ -369,8 +365,8 @@ def _write_partial(ctx: CommandContext, exc: BaseException, results: list[RunOut
                    aborted: dict[str, Any], target: str) -> None:
     """The partial record of an aborted or interrupted run (with the reason and every
     sample recorded so far), after the results of the joints already done; to stdout too."""
-    if isinstance(exc, ConfigError) and not results and not aborted:
-        return  # refused before anything ran: there is no record to keep
+    if isinstance(exc, ConfigError) and not results and not _moved(aborted):
+        return  # refused before anything moved: there is no record to keep
     failed = {**_partial_of(exc), **aborted}
     if "aborted" not in failed or not failed["aborted"]:
         sig = interrupted_by()
@@ -385,100 +381,74 @@ def _write_partial(ctx: CommandContext, exc: BaseException, results: list[RunOut
     ctx.say(f"partial record written to {'stdout' if target == '-' else target}")
 
 
-class PidGains(InputModel):
-    """The PID of a pid file: finite gains in a physical range (a saved result's other pid
-    fields — rule, alpha, uncertainty — are ignored)."""
-
-    model_config = {**InputModel.model_config, "extra": "ignore"}  # type: ignore[misc]
-
-    kp: float = Field(ge=1e-4, le=1000.0, description="proportional gain, (rad/s) per (rad/s)")
-    ti: float = Field(ge=1e-3, le=100.0, description="integral time, s")
-    td: float = Field(ge=0.0, le=10.0, description="derivative time, s")
-    b: float = Field(1.0, ge=0.0, le=1.0, description="setpoint weight on the proportional term (a saved result's)")
-    c: float = Field(0.0, ge=0.0, le=1.0, description="setpoint weight on the derivative term (a saved result's)")
-
-
-def _load_pid_file(path: Path, joint: str | None) -> tuple[Any, dict[str, float]]:
-    """A pid file: a saved TuneResult, a list of them (the entry for --joint) or {kp, ti,
-    td}; returns (the entry, its validated gains). Any other shape is refused, named."""
-    text = read_input_text(path, what="--pid")
-    try:
-        saved = json.loads(text)
-    except (ValueError, RecursionError) as exc:
-        raise ConfigError(f"--pid {path}: not valid JSON ({shorten(str(exc))})") from None
-    if isinstance(saved, list):  # a multi-joint (or fleet) result: the entry for --joint
-        entries = [r for r in saved if isinstance(r, dict) and "pid" in r]
-        if joint is not None:
-            want = joint_index(parse_joint_list(joint)[0]) + 1
-            entries = [r for r in entries if r.get("joint") == want]
-        if len(entries) != 1:
-            joints = ", ".join(shorten(r.get("joint"), 12) for r in saved if isinstance(r, dict))
-            raise ConfigError(
-                f"--pid {path}: holds results for joints {joints or 'none'}; "
-                + ("name one with --joint" if joint is None else f"none (or several) for joint {joint}")
-            )
-        saved = entries[0]
-    if not isinstance(saved, dict):
-        raise ConfigError(f"--pid {path}: must be a JSON object ({{kp, ti, td}} or a saved result), not {_json_kind(saved)}")
-    pid = saved.get("pid", saved)
-    if "identification" in saved:  # a tune's result: the whole of it is checked here, at the edge
-        result = _saved_result(saved, f"--pid {path}")
-        if result.pid is None:
-            raise ConfigError(f"--pid {path}: joint {result.joint} has no PID to validate "
-                              f"({'; '.join(result.verdict.reasons) or 'see its verdict'})")
-        pid = result.pid.model_dump(mode="json")
-    if not isinstance(pid, dict):
-        raise ConfigError(f"--pid {path}: pid must be an object {{kp, ti, td}}, not {_json_kind(pid)}")
-    try:
-        gains = PidGains.model_validate(pid)
-    except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, prefix=f"--pid {path}: ", model=PidGains)) from None
-    return saved, gains.model_dump()
-
-
 def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
-    """urtune validate --pid FILE: step tests of a saved PID versus the default controller."""
-    p = ArgParser(prog=ctx.prog, description="Validation step tests with a PID saved by 'urtune tune --json'.")
+    """urtune validate --pid FILE: step tests of a saved PID versus the default controller,
+    gated like tune (urtune.app.validate_gate, urtune.engine.gate); exit 0/3 by its verdict."""
+    from urtune.app import validate_gate as vg
+
+    p = ArgParser(prog=ctx.prog, description="Validation step tests with a PID saved by 'urtune tune --json', "
+                "gated like tune: its predicted margins on this joint at this pose first.")
     p.add_argument("--pid", type=Path, required=True, help="JSON from 'tune --json' (or {kp, ti, td})")
     spec_arguments(p)
-    p.add_argument("--json", metavar="PATH|-", help="write the validation JSON")
+    p.add_argument("--force", action="store_true", help="on a real robot, run a PID the gate refuses (another "
+                   "joint's, a rejected result's, failing predicted margins): at the risk of an unstable loop")
+    p.add_argument("--json", metavar="PATH|-", help="write the validation JSON (a list for several joints)")
     _records_argument(p)
     ns = p.parse_args(list(argv))
-    saved, pid = _load_pid_file(ns.pid, ns.joint)
-    base = saved.get("spec") if isinstance(saved, dict) and isinstance(saved.get("spec"), dict) else {}
-    if ns.joint is None and isinstance(saved, dict) and "joint" in saved:
-        base = {**base, "joint": saved["joint"]}
+    vg.refuse_tune_only_flags(ns)
+    entries = vg.validation_pids(ns.pid, ns.joint)
     _apply_pose(ctx, ns)
-    spec = spec_from_args(ctx, ns, base)[0]
+    runs = []
+    for joint, saved, pid in entries:
+        base = saved.get("spec") if isinstance(saved, dict) and isinstance(saved.get("spec"), dict) else {}
+        if isinstance(saved, dict) and "joint" in saved:
+            base = {**base, "joint": saved["joint"]}
+        ns.joint = joint
+        runs.append((spec_from_args(ctx, ns, base)[0], vg.PidSource.from_saved(saved, pid, str(ns.pid)), pid))
     ctx.driver_config()
-    ctx.check_outputs(json=ns.json)  # before anything connects or moves
+    ctx.check_outputs(json=ns.json, inputs={"--pid": ns.pid, "--spec": ns.spec})  # before anything connects or moves
     from urtune.engine.experiment import validate
 
     aborted: dict[str, Any] = {}
+    results: list[RunOutcome] = []
 
-    async def run() -> dict[str, Any]:
+    async def run() -> list[RunOutcome]:
         async with ctx.make_driver() as driver:
-            await _confirm(ctx, driver, [spec], "validation step tests")
+            pairs = [(spec, source) for spec, source, _ in runs]
+            vg.refusals_before_motion(driver, pairs, ns.force)
+            seconds = sum(planned_seconds(s, driver.info, validate_only=True) for s, _ in pairs)
+            await vg.confirm_validation(ctx, driver, pairs, ns.force, seconds)
             progress = _progress(ctx)
-            progress.start(1, 1, _joint_name(driver, spec), planned_phases(spec, driver.info, validate_only=True),
-                           period=driver.info.period, virtual=driver.info.has("virtual_time"))
-            try:
-                res = await validate(driver, spec, pid, events=progress, on_abort=aborted.update)
-            except BaseException:
-                progress.end_line()
-                raise
-            progress.done()
-            return res
+            for k, (spec, source, pid) in enumerate(runs):
+                progress.start(k + 1, len(runs), _joint_name(driver, spec),
+                               planned_phases(spec, driver.info, validate_only=True),
+                               period=driver.info.period, virtual=driver.info.has("virtual_time"))
+                try:
+                    res = await validate(driver, spec, pid, source=source, force=ns.force, events=progress,
+                                         on_abort=aborted.update)
+                except BaseException:
+                    progress.end_line()
+                    raise
+                progress.done()
+                results.append(ValidateResult.model_validate(res))
+                (ctx.stderr if ns.json == "-" else ctx.stdout).write(format_validation(res) + "\n")
+            return results
 
     try:
-        res = anyio.run(run)
+        anyio.run(run)
     except BaseException as exc:
         if ns.json:
-            _write_partial(ctx, exc, [], aborted, ns.json)
+            _write_partial(ctx, exc, results, aborted, ns.json)
         raise
-    (ctx.stderr if ns.json == "-" else ctx.stdout).write(format_validation(res) + "\n")
-    dump_json(slim_result(res, ns.records), ns.json)
-    return 0
+    slim = [slim_result(_json_of(r), ns.records) for r in results]
+    dump_json(slim[0] if len(slim) == 1 else slim, ns.json)
+    return exit_status(results)
+
+
+def _moved(partial: dict[str, Any]) -> bool:
+    """Whether a partial record holds any cycle driven (a refusal before motion holds none)."""
+    records = partial.get("records") if isinstance(partial.get("records"), dict) else {}
+    return any(isinstance(r, dict) and r.get("t") for r in records.values())
 
 
 class KcPoint(InputModel):

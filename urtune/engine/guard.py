@@ -9,8 +9,9 @@ from typing import Any, AsyncIterator, Callable
 
 from urtune.engine.driver import Driver
 from urtune.engine.interrupts import interrupted_by
+from urtune.engine.room import after_abort, where_left
 from urtune.engine.session import Abort, CycleLoop
-from urtune.errors import DesignError, DriverError, ExperimentAborted, IdentificationError
+from urtune.errors import DesignError, DriverError, ExperimentAborted, IdentificationError, SafetyError
 
 __all__ = ["stop_on_abort", "timing", "AbortSink"]
 
@@ -34,6 +35,7 @@ async def stop_on_abort(sess: CycleLoop, on_abort: AbortSink | None,
         stopped = await sess.stop()
         if not stopped and sess.stop_error:
             reason += f"; stop: {sess.stop_error}"
+        reason += await after_abort(sess, sess.baseline, exc, stopped)  # where it was left, returned when safe
         sess.phase = "aborted"
         _emit_quietly(sess, reason)
         partial = _partial(sess, sections())
@@ -46,7 +48,7 @@ async def stop_on_abort(sess: CycleLoop, on_abort: AbortSink | None,
     except BaseException as exc:  # cancellation, Ctrl-C, SIGTERM: stop first, say so, re-raise
         stopped = await sess.stop()
         sess.phase = "aborted"
-        reason = _interrupt_reason(exc, stopped)
+        reason = _interrupt_reason(exc, stopped) + (f"; left at {left}" if (left := where_left(sess)) else "")
         _emit_quietly(sess, reason)
         if on_abort is not None:
             on_abort({"aborted": reason, "stopped": stopped, **_partial(sess, sections())})
@@ -69,6 +71,8 @@ def timing(sess: CycleLoop, driver: Driver) -> dict[str, Any]:
 
 def _interrupt_reason(exc: BaseException, stopped: bool) -> str:
     """'interrupted by SIGTERM; the arm was commanded to stop' (the CLI's handler records the signal)."""
+    if isinstance(exc, SafetyError):  # a refusal before motion (the start pose): nothing moved
+        return f"refused before motion: {exc}"
     sig = interrupted_by()
     what = f"interrupted by {sig}" if sig else f"interrupted ({type(exc).__name__})"
     return what + ("; the arm was commanded to stop" if stopped else "; the stop command could not be delivered")

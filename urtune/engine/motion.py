@@ -17,7 +17,9 @@ from urtune.calibration import (MAX_SENSITIVITY, SURVEY_GROWING, SURVEY_GROWTH, 
                                 SURVEY_MAX_MOTION, SURVEY_RING_FLOOR, SURVEY_SOFT_SENSITIVITY)
 from urtune.engine.offload import compute_while_moving
 from urtune.engine.plan import RETURN_GAIN, RETURN_LONGEST, RETURN_TOL, travel_velocities
+from urtune.engine.room import LateTravel, sine_need
 from urtune.engine.session import Abort, CycleLoop, Trace
+from urtune.engine.watchdog import watchdog_for
 from urtune.messages import complex_json
 from urtune.method.survey import Multisine
 from urtune.spec import TRAVEL_RAMP
@@ -50,7 +52,7 @@ async def measure_baseline(sess: CycleLoop) -> Baseline:
         ys.append(s.qd[sess.j])
     arr = np.asarray(ys)
     base, noise = float(np.mean(arr)), float(np.std(arr))
-    sess.noise = noise
+    sess.noise, sess.baseline = noise, base
     return Baseline(base, noise)
 
 
@@ -168,19 +170,21 @@ class SurveyUnstable(Exception):
 @dataclass
 class SurveyWatch:
     """The survey's growing-oscillation watchdog. The reference is periodic in the base
-    period N_b, so a stable loop's error is too, once the lead-in has faded in: the error's
-    change from one base period to the next, d[n] = e[n] − e[n − N_b], is only noise. It
+    period, so a stable loop's error is too, once the lead-in has faded in: the error's
+    change over a whole number of base periods that is a whole number of samples (one at 500
+    Hz, two at 125 Hz), d[n] = e[n] − e[n − N], is only noise. It
     trips (1) when |e| exceeds SURVEY_SOFT_SENSITIVITY × the reference's peak — a test loop
     that amplifies the reference that much has too little margin to be measured (a stable loop
-    with Ms ≤ 2 never does) — or (2), from the second whole base period on, when the rms of d over
+    with Ms ≤ 2 never does) — or (2), from one lead-in and N samples on, when the rms of d over
     a quarter base period is above the noise floor and has grown by SURVEY_GROWTH in each of the
     last SURVEY_GROWING quarters, or is above half the reference's peak: a mode that is
     growing (or ringing far above the noise) is no steady state to fit."""
 
-    base: int  # samples per base period
+    base: int  # the lag d compares over, samples: whole base periods (0: none is a whole number of samples)
     peak: float  # the reference's peak, rad/s
     noise: float  # the pre-roll's noise std, rad/s
     motion_limit: float = 0.0  # |y| above this trips it (0: no such check), rad/s
+    start: int = 0  # the first sample d is followed from (the lead-in and one lag later)
     _e: list[float] = field(default_factory=list)
     _sq: float = 0.0
     _rms: list[float] = field(default_factory=list)
@@ -193,7 +197,7 @@ class SurveyWatch:
         if abs(e) > SURVEY_SOFT_SENSITIVITY * self.peak:
             return (f"the test loop amplifies the survey's reference {abs(e) / self.peak:.1f}× "
                     f"(> {SURVEY_SOFT_SENSITIVITY:g}): too little stability margin to measure")
-        if n < 2 * self.base:
+        if not self.base or n < self.start:
             return None
         d = e - self._e[n - self.base]
         self._sq += d * d
@@ -229,6 +233,16 @@ class SurveyWatch:
         return None
 
 
+def survey_lag(base_period: float, ts: float) -> int:
+    """The smallest whole number of base periods that is a whole number of samples (one at
+    500 Hz, two at 125 Hz, where 0.5 s is 62.5 samples), in samples; 0 when not within two."""
+    for k in (1, 2):
+        n = k * base_period / ts
+        if abs(n - round(n)) < 1e-6:
+            return int(round(n))
+    return 0
+
+
 async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine,
                      gain: float | None = None) -> tuple[Trace, str | None]:
     """The multisine frequency survey with the test controller of gain `gain` (the spec's
@@ -240,8 +254,9 @@ async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine,
     peak = float(np.sum(ms.amplitude))
     tb = np.arange(0.0, ms.base_period, sess.ts)
     ref_peak = float(np.max(np.abs(np.sin(np.outer(tb, ms.omega) + ms.phase) @ ms.amplitude)))
-    watch = SurveyWatch(int(round(ms.base_period / sess.ts)), ref_peak, sess.noise,
-                        SURVEY_MAX_MOTION * sess.limits["velocity"])
+    lag = survey_lag(ms.base_period, sess.ts)
+    watch = SurveyWatch(lag, ref_peak, sess.noise, SURVEY_MAX_MOTION * sess.limits["velocity"],
+                        int(math.ceil(ms.base_period / sess.ts - 1e-9)) + lag)
     trace = sess.enter("survey", f"frequency survey: {ms.omega.size} tones {ms.omega[0]:.3g}–{ms.omega[-1]:.3g} rad/s"
                        f", C={C:g}", samples=n_total, tones=ms.omega.size, test_gain=C)
     for n in range(n_total):
@@ -257,7 +272,12 @@ async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine,
         why = watch.update(n, e, y)
         if why is not None:
             raise SurveyUnstable(f"{why} at test gain {C:g}, {t:.2f} s into the survey")
+        limited = sess.limited
         await sess.cycle(v0 + C * e, w, trace, y)
+        if sess.limited != limited and sess.last_limit == "velocity":  # u ≠ C·e: the fit would be wrong
+            raise Abort(f"the survey's command C·e = {v0 + C * e:+.3g} rad/s hit the velocity limit of the run's "
+                        f"motion envelope (|e| {abs(e):.3g} rad/s): the test loop amplifies the reference more than "
+                        f"the announcement allows, it is unstable or nearly so at test gain {C:g}; lower --test-gain")
     return trace, watch.ringing()
 
 
@@ -275,10 +295,14 @@ def _running_S(trace: Trace, spp: float, omega_d: float, A: float) -> complex:
 async def post_roll(sess: CycleLoop, baseline: float, gain: float | None = None) -> None:
     trace = sess.enter("post_roll", "test controller holding zero reference")
     C = sess.spec.test_gain if gain is None else gain
+    watchdog = watchdog_for(sess, sess.spec.amplitude, "the test loop at rest")
     for _ in range(int(round(sess.spec.post_roll / sess.ts))):
         assert sess.state is not None
         y = sess.measured(sess.state, baseline)
         await sess.cycle(-C * y, 0.0, trace, y)
+        why = watchdog.update(-y)
+        if why:
+            raise Abort(f"{why}: unstable at test gain {C:g} (lower --test-gain)")
 
 
 async def compute_holding(sess: CycleLoop, baseline: float, compute: Callable[[], T], *, phase: str = "design",
@@ -304,22 +328,29 @@ async def compute_travelling(sess: CycleLoop, baseline: float, v_from: float, v_
                              name: str) -> T:
     """`compute()` while the travel reverses (ramp and `reverse_settle`, as `travel`), the
     settle extended at the new velocity on a real-time driver until the computation is done
-    (a replay of the session sets `reverse_settle` to what was recorded)."""
+    — only while the sine that follows keeps its room; then the joint holds at rest and, the
+    answer in, ramps back and settles (`room.LateTravel`). A replay of the session sets
+    `reverse_settle` to what was recorded."""
     traces: list[Trace] = []
+    late: list[LateTravel] = []
 
     async def planned() -> None:
         traces.append(await travel(sess, baseline, v_from, v_to, sess.spec.reverse_settle, name, ramp=2 * TRAVEL_RAMP))
 
     async def more() -> None:
-        assert sess.state is not None
-        await sess.cycle(v_to, 0.0, traces[0], sess.measured(sess.state, baseline + v_to))
+        if not late:
+            late.append(LateTravel(sess, baseline, v_to, traces[0], sine_need(sess.spec, v_to), sess.spec.reverse_settle))
+        await late[0].step()
 
-    return await compute_while_moving(sess, compute, planned, more)
+    value = await compute_while_moving(sess, compute, planned, more)
+    if late:
+        await late[0].resume()
+    return value
 
 
 async def return_to_start(sess: CycleLoop, baseline: float) -> None:
     trace = sess.enter("return", "returning to the start pose")
-    vmax = 0.5 * sess.limits["velocity"]
+    vmax = sess.envelope.return_speed  # announced: no faster than a step of the robot's own controller
     for _ in range(int(round(RETURN_LONGEST / sess.ts))):
         s = sess.state
         assert s is not None

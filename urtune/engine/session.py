@@ -3,17 +3,19 @@ state, monitor it against the limits, record the loop signals, and emit events."
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import anyio
 import numpy as np
 
 from urtune.method.disturbance import command_deviation
 from urtune.engine.driver import Driver
+from urtune.envelope import Envelope
 from urtune.errors import SafetyError
 from urtune.messages import ExperimentEvent, JointCommand, JointState, Reference
 from urtune.spec import TuneSpec
@@ -21,6 +23,12 @@ from urtune.spec import TuneSpec
 __all__ = ["CycleLoop", "Trace", "Abort", "EventSink"]
 
 EventSink = Callable[[ExperimentEvent], None]
+
+
+#: A held joint (not under test) must start at least this far inside its position limits, rad.
+HELD_MARGIN = 0.02
+#: A measured velocity passes the announced peak only beyond 6σ of its noise and this, rad/s.
+VELOCITY_RESOLUTION = 1e-3
 
 
 class Abort(Exception):
@@ -78,12 +86,22 @@ class CycleLoop:
         self.sink = events
         self.taps = driver.taps
         self.limits = spec.effective_limits(self.info)
+        #: what the run may do (announced before motion): commands are clamped to it and a
+        #: measured velocity beyond it aborts (`set_envelope` for a run other than a tune)
+        self.envelope: Envelope = spec.envelope(self.info)
+        self.cycles = 0  # every command written (each held one period): the robot time driven
+        self.peak_velocity = 0.0  # the largest |qd| of any joint measured so far
+        self.peak_command_acceleration = 0.0  # the largest |du/dt| sent to the joint under test
+        #: the trace last entered for each phase name (a repeated phase's earlier traces are
+        #: kept under `name2`, `name3`…)
+        self.latest: dict[str, Trace] = {}
         self.events: list[dict[str, Any]] = []
         self.traces: dict[str, Trace] = {}
         self.state: JointState | None = None
         self.q0: tuple[float, ...] = ()
         self.u_prev = 0.0  # the last command sent to the joint under test (after the limits)
         self.noise = 0.0
+        self.baseline = 0.0  # the velocity offset at rest, measured in the pre-roll
         self.limited = 0
         self.last_limit = ""
         self.phase = "connect"
@@ -110,10 +128,40 @@ class CycleLoop:
             self.sink(ev)
 
     def enter(self, phase: str, message: str = "", **data: Any) -> Trace:
+        """Start a phase and its trace; a phase entered again keeps the earlier traces (its
+        new one is recorded as `phase2`, `phase3`…: robot time is never lost)."""
         self.phase = phase
         self.emit("phase", message, **data)
-        trace = self.traces[phase] = Trace()
+        name, k = phase, 1
+        while name in self.traces:
+            k += 1
+            name = f"{phase}{k}"
+        trace = self.traces[name] = self.latest[phase] = Trace()
         return trace
+
+    def promote(self, phase: str, trace: Trace) -> None:
+        """Record `trace` under the phase's plain name (the one its metrics are from), the
+        trace that held that name under the other's: both kept."""
+        key = next(k for k, v in self.traces.items() if v is trace)
+        if key != phase and phase in self.traces:
+            self.traces[key], self.traces[phase] = self.traces[phase], trace
+
+    @contextlib.contextmanager
+    def recovering(self) -> Iterator[None]:
+        """After an abort, while the joints return: the monitor lets them be as far from the
+        start pose as the abort left them (they only come back), every other check as ever."""
+        saved = self.limits
+        s = self.state
+        worst = max((abs(q - q0) for q, q0 in zip(s.q, self.q0)), default=0.0) if s is not None else 0.0
+        self.limits = {**saved, "excursion": max(saved["excursion"], worst + 0.005)}
+        try:
+            yield
+        finally:
+            self.limits = saved
+
+    def set_envelope(self, envelope: Envelope) -> None:
+        """The envelope this run announced (a validation's differs from a tune's)."""
+        self.envelope = envelope
 
     # -- the cycle --------------------------------------------------------------
     def _received(self) -> None:
@@ -134,12 +182,16 @@ class CycleLoop:
         self.state = s
         self.q0 = s.q
         if self._pos_lower:
-            exc = self.limits["excursion"]
+            # the joint under test may move by the excursion limit; the others are held still
+            # (they move only by what the arm's coupling shakes them: HELD_MARGIN)
             for i, q in enumerate(s.q):
+                exc = self.limits["excursion"] if i == self.j else HELD_MARGIN
                 if q - exc < self._pos_lower[i] or q + exc > self._pos_upper[i]:
+                    why = (f"the excursion limit ±{exc:g} rad would leave" if i == self.j
+                           else f"held still, it is within {HELD_MARGIN:g} rad of")
                     raise SafetyError(
-                        f"joint {i + 1} at {q:+.4f} rad: the excursion limit ±{exc:g} rad would leave its position "
-                        f"limits [{self._pos_lower[i]:g}, {self._pos_upper[i]:g}] rad; move it away from the limit first"
+                        f"joint {i + 1} at {q:+.4f} rad: {why} its position limits "
+                        f"[{self._pos_lower[i]:g}, {self._pos_upper[i]:g}] rad; move it away from the limit first"
                     )
         return s
 
@@ -148,8 +200,8 @@ class CycleLoop:
         non-finite command (a NaN from a broken measurement) is never sent."""
         if not math.isfinite(u):
             raise Abort(f"non-finite command computed ({u!r}) in phase {self.phase}: nothing sent")
-        vmax = self.limits["velocity"]
-        du = self.limits["acceleration"] * self.ts
+        vmax = min(self.limits["velocity"], self.envelope.command_velocity)
+        du = self.limits["acceleration"] * self.ts  # the envelope's announced peak acceleration
         v = min(max(u, -vmax), vmax)
         clipped = "velocity" if v != u else ""
         r = min(max(v, self.u_prev - du), self.u_prev + du)
@@ -159,6 +211,9 @@ class CycleLoop:
         if clipped:
             self.limited += 1
             self.last_limit = clipped
+        rate = abs(v - self.u_prev) / self.ts
+        if rate > self.peak_command_acceleration:
+            self.peak_command_acceleration = rate
         self.u_prev = v
         return v
 
@@ -176,6 +231,7 @@ class CycleLoop:
         if self.taps is not None:
             self.taps.reference(Reference(s.t, self.j, w, self.phase))
         await self.driver.write(JointCommand(s.t, tuple(qd)))
+        self.cycles += 1
         prev_t = self.state.t
         s = await self.driver.read()
         self._received()
@@ -207,10 +263,15 @@ class CycleLoop:
                 raise Abort(f"joint {i + 1} moved {d:+.4f} rad from the start pose (limit {exc:g} rad)")
             if lower and not lower[i] <= q <= upper[i]:
                 raise Abort(f"joint {i + 1} at {q:+.4f} rad, outside its position limits [{lower[i]:g}, {upper[i]:g}] rad")
-        vlim = self.limits["velocity"] + 6 * self.noise
-        v = s.qd[self.j]
-        if v > vlim or v < -vlim:
-            raise Abort(f"joint {self.j + 1} velocity {v:+.4f} rad/s beyond the limit {self.limits['velocity']:g} rad/s")
+        announced = min(self.limits["velocity"], self.envelope.peak_velocity)
+        vlim = announced + 6 * self.noise + VELOCITY_RESOLUTION
+        for i, v in enumerate(s.qd):
+            if v > self.peak_velocity or -v > self.peak_velocity:
+                self.peak_velocity = abs(v)
+            if v > vlim or v < -vlim:
+                what = ("the announced peak" if announced < self.limits["velocity"] else "the limit")
+                raise Abort(f"joint {i + 1} velocity {v:+.4f} rad/s beyond {what} {announced:.3g} rad/s "
+                            f"(the run's motion envelope; its largest command: {self.envelope.fastest})")
         if s.effort:
             e = s.effort[self.j]
             if abs(e) > self.limits["effort"]:

@@ -64,7 +64,8 @@ def unmeasured_bound(picture: FrequencyPicture, omega: np.ndarray) -> np.ndarray
     if wt.size > 1:  # between two tones: log-linear between their bounds
         between = np.exp(np.interp(np.log(np.clip(w, wt[0], wt[-1])), np.log(wt), np.log(bt)))
         B = np.where(w <= wt[-1], between, B)
-    return np.where(w <= wt[0], bt[0], B)
+    out: np.ndarray = np.where(w <= wt[0], bt[0], B)
+    return out
 
 
 def certified_margins(picture: FrequencyPicture, kp: float, ti: float, td: float, ts: float,
@@ -89,7 +90,7 @@ def certified_margins(picture: FrequencyPicture, kp: float, ti: float, td: float
         gm, w_gm = 1 / g, w_g
     ms, w_ms = inside.ms, inside.w_ms
     ms_out = 1 / (1 - g) if g < 1 else math.inf
-    if ms_out > ms:
+    if ms_out > ms and w_g is not None:
         ms, w_ms = ms_out, w_g
-    return Margins(gm, inside.pm_deg, ms, w_gm, inside.w_pm, w_ms if w_ms is not None else inside.w_ms,
+    return Margins(gm, inside.pm_deg, ms, w_gm, inside.w_pm, w_ms,
                    band=(float(picture.omega[0]), float(top)), unmeasured_gain=g, w_unmeasured=w_g)

@@ -15,8 +15,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from urtune.calibration import (UNCERTAINTY_SIGMAS, HIGH_TONE_ACCELERATION, NOISE_GAIN_MAX, NOISE_REF, SURVEY_MAX_SCALE, BOUND_DRIFT, BOUND_FLOOR_DP, BOUND_FLOOR_P, BOUND_GAP_DP, BOUND_GAP_P, BOUND_NOISE_SIGMAS,
-                                SURVEY_PEAK)
+from urtune.calibration import (
+    BOUND_DRIFT, BOUND_FLOOR_DP, BOUND_FLOOR_P, BOUND_GAP_DP, BOUND_GAP_P,
+    BOUND_NOISE_SIGMAS, HIGH_TONE_ACCELERATION, NOISE_GAIN_MAX, NOISE_REF,
+    SURVEY_MAX_SCALE, SURVEY_PEAK, UNCERTAINTY_SIGMAS
+)
 from urtune.errors import DesignError, IdentificationError
 from urtune.method.disturbance import command_deviation
 from urtune.method.identify import FrequencyPoint, identify_closed_loop
@@ -107,19 +110,25 @@ def survey_multisine(spec: TuneSpec, ts: float, gain: float | None = None) -> Mu
     return plan_multisine(ts, SURVEY_PEAK * scale, high_acceleration=HIGH_TONE_ACCELERATION * scale * high)
 
 
+#: the survey's reference peak over its nominal SURVEY_PEAK (the high tones add to it)
+SURVEY_PEAK_FACTOR = 1.1
+
+
 def noise_test_gain(spec: TuneSpec, noise: float, velocity_limit: float, acceleration_limit: float, period: float,
                     v0: float) -> tuple[float, str]:
     """The test gain for the noise the pre-roll measured: the spec's, unless the noise σ is
     above NOISE_REF and the spec did not set the gain — then raised as σ/NOISE_REF (at most
-    NOISE_GAIN_MAX×) so the tones' command C·w stands above the noise, never past what the
-    spec's own limits allow the test command (C·A·2 within the velocity limit, C·A·2·ω̄_max
-    within the acceleration limit, as `TuneSpec.check_against` holds it). The watchdog still
-    guards the test loop's stability."""
+    NOISE_GAIN_MAX×) so the tones' command C·w stands above the noise, never past what the run
+    announced (`velocity_limit`: its envelope's command velocity, which the engine enforces;
+    v0 + 2·C·w within it for the sine's A and the survey's peak) nor the acceleration limit
+    (2·C·A·ω̄_max, as `TuneSpec.check_against` holds it). The watchdog still guards the test
+    loop's stability."""
     C = spec.test_gain
     if "test_gain" in spec.model_fields_set or not noise > NOISE_REF:
         return C, f"the spec's ({C:g})"
     w = spec.omega_bound(period)
-    cap = min((velocity_limit - abs(v0)) / (2 * spec.amplitude), acceleration_limit / (2 * spec.amplitude * w))
+    reference = max(spec.amplitude, SURVEY_PEAK_FACTOR * SURVEY_PEAK * min(spec.amplitude / 0.1, 1.0))
+    cap = min((velocity_limit - abs(v0)) / (2 * reference), acceleration_limit / (2 * spec.amplitude * w))
     raised = min(C * noise / NOISE_REF, C * NOISE_GAIN_MAX, cap)
     if raised <= C:
         return C, f"the spec's ({C:g}): the limits allow no higher for the measured noise {noise:.2g} rad/s"

@@ -9,8 +9,10 @@ joints 1–6 × rates (500, 125 Hz), the tuner's defaults, noise and friction on
 takes the paper's poses, payload 0 and 10 kg, at 500 Hz only.
 
 Families off the happy path (issue 21), `--family`:
-  resonance  lti plants, a joint velocity servo (25 rad/s, ζ 0.6, 6 ms) with a resonance in or
-             above the band (60–450 rad/s, ζ 0.05 and 0.1) at 500 and 125 Hz, noise 1e-3;
+  resonance  lti plants at 500 and 125 Hz, noise 1e-3: issue 21's own resonant plant; a fast
+             servo 50/(s + 50) with a resonance above the band (300, 450 rad/s, ζ 0.05, 0.1); a joint
+             velocity servo (25 rad/s, ζ 0.6, 6 ms) with a resonance in or above the band (60–450
+             rad/s, ζ 0.05 and 0.1);
   damping    lti plants whose own mode is lightly damped (ζ 0.05 at 40, 0.1 at 60, 0.05 at 80
              rad/s), at 500 and 125 Hz, noise 1e-3 and 0;
   noise      the sim at noise 3e-3 and 1e-2, 500 and 125 Hz, joints 2, 3, 5 at paper2;
@@ -107,6 +109,8 @@ def one_lti(case: tuple[str, dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
                 "P_err": t.get("P_rel_error"), "P_bound": r["identification"]["error_bound"]["P_rel"],
                 "dP_err": t.get("dP_rel_error"), "dP_bound": r["identification"]["error_bound"]["dP_rel"],
                 "pred": pid.get("predicted"), "kp": pid.get("kp"), "test_gain": r.get("test_gain"),
+                "margins_passed": bool(pid) and all(c["passed"] for k, c in r["verdict"]["checks"].items()
+                                                    if k.startswith("predicted_") or k == "unmeasured_gain"),
                 "safe_exists": exists, "wall_s": wall}
 
     return anyio.run(go)
@@ -137,6 +141,15 @@ def lti_cases(family: str) -> list[tuple[str, dict[str, Any], dict[str, Any]]]:
     cases = []
     for rate in (500.0, 125.0):
         if family == "resonance":
+            # issue 21's own plant (true GM 1.52, Ms 5.6 with the design the old picture certified)
+            cases.append(("issue 21: 90000/(0.02s³+1.36s²+1818s+90000)", dict(
+                num=[90000.0], den=[0.02, 1.36, 1818.0, 90000.0], delay=0.004, noise_std=1e-3, rate=rate,
+                seed=len(cases)), {}))
+            for wr in (300.0, 450.0):  # a fast servo 50/(s + 50) with a resonance above the band
+                for z in (0.05, 0.1):
+                    den3 = list(np.polymul([1.0 / 50, 1.0], [1.0 / wr**2, 2 * z / wr, 1.0]))
+                    cases.append((f"fast res {wr:g} ζ{z:g}", dict(num=[1.0], den=den3, delay=0.004, noise_std=1e-3,
+                                                                   rate=rate, seed=len(cases)), {}))
             for wr in (60.0, 120.0, 300.0, 450.0):
                 for z in (0.05, 0.1):
                     # a joint velocity servo 625/(s² + 30s + 625) (25 rad/s, ζ 0.6, like the simulated
@@ -177,7 +190,10 @@ def summarise_family(rows: list[dict[str, Any]]) -> dict[str, Any]:
     unsafe = [r for r in acc if (r["true_pm"] is not None and r["true_pm"] < PM_MIN)
               or (r["true_gm"] is not None and r["true_gm"] < GM_MIN)]
     exists = [r for r in rows if r.get("safe_exists", True)]
+    certified = [r for r in ok if r.get("margins_passed") and ((r["true_pm"] is not None and r["true_pm"] < PM_MIN)
+                                                                or (r["true_gm"] is not None and r["true_gm"] < GM_MIN))]
     return {"cases": len(rows), "refused": len(rows) - len(ok), "accepted": len(acc), "accepted_unsafe": len(unsafe),
+            "margins_certified_unsafe": len(certified),
             "safe_design_exists": len(exists),
             "accepted_where_safe_exists": sum(1 for r in exists if "error" not in r and r["accepted"]),
             "P_bound_coverage": sum(r["P_err"] <= r["P_bound"] for r in ok if r.get("P_err") is not None)

@@ -80,3 +80,31 @@ def test_finding5_the_bounds_cover_the_truth_where_the_joint_is_linear(tmp_path)
     assert r["truth"]["bound_covers_P"] and r["truth"]["bound_covers_dP"]
     if r["verdict"]["accepted"]:
         assert _safe(r["truth"])
+
+
+def test_finding6_the_automatic_omega_has_neighbours_on_both_sides(tmp_path):
+    # `-o command_filter=0`: ω̄ landed on the scan's top point (134 rad/s) though the docs promise
+    # neighbours on both sides that meet the specification too
+    run, r = _tune(tmp_path, "-o", "command_filter=0", "tune")
+    assert run.code in (0, 3), run.err
+    cands = r["omega_choice"]["candidates"]
+    k = min(range(len(cands)), key=lambda i: abs(cands[i]["omega"] - r["omega"]))
+    assert 0 < k < len(cands) - 1
+    for n in (k - 1, k + 1):
+        assert cands[n].get("shortfall", 1.0) <= 0.0
+
+
+def test_finding3_noise_raises_the_test_gain_within_the_announced_envelope(tmp_path):
+    # 3e-3 rad/s of noise: every tune exited 1 with "only 0–2 tones … raise --amplitude"
+    run, r = _tune(tmp_path, "-o", "noise_std=0.003", "tune", "--joint", "3")
+    assert "raise --amplitude" not in run.err
+    survey = [e for e in r["events"] if e["kind"] == "phase" and e["message"].startswith("frequency survey")]
+    assert survey and "C=0.5," not in survey[0]["message"]  # the gain was raised for the noise
+    if "aborted" in r:  # still too noisy within the announcement: the refusal names the cause
+        assert "standard error" in r["aborted"] and "residual" in r["aborted"]
+        return
+    tg = r["test_gain"]
+    assert tg["survey"] > 0.5 and "noise" in tg["reason"]
+    assert max(abs(u) for u in r["records"]["survey"]["u"]) <= r["envelope"]["command_velocity"] + 1e-12
+    if r["verdict"]["accepted"]:
+        assert _safe(r["truth"])

@@ -183,7 +183,8 @@ SURVEY_GROWTH_FLOOR = 0.02
 SURVEY_GAIN_STEP = 2.0
 #: A survey run again at a lower gain has its reference scaled up by as much, at most this
 #: (the command C·w stays near as planned; the cap keeps a resonant joint's |T|·w bounded),
-#: and the watchdog gives it up when the joint's velocity exceeds SURVEY_MAX_MOTION of its limit.
+#: and the watchdog gives it up when the joint's velocity exceeds SURVEY_MAX_MOTION of the run's
+#: announced peak velocity (its motion envelope, which the monitor enforces).
 SURVEY_MAX_SCALE = 2.0
 SURVEY_MAX_MOTION = 0.6
 #: At the survey's end, a period-to-period change of its error above the noise (4√2σ) and

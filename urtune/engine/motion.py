@@ -189,11 +189,12 @@ class SurveyWatch:
     _sq: float = 0.0
     _rms: list[float] = field(default_factory=list)
 
-    def update(self, n: int, e: float, y: float = 0.0) -> str | None:
+    def update(self, n: int, e: float, velocity: float = 0.0) -> str | None:
+        """One sample: the error e and the joint's velocity (absolute, rad/s); why, once tripped."""
         self._e.append(e)
-        if self.motion_limit and abs(y) > self.motion_limit:
-            return (f"the joint moves {abs(y):.3g} rad/s in the survey, more than {SURVEY_MAX_MOTION:.0%} of its "
-                    "velocity limit: the test loop amplifies it (a resonance)")
+        if self.motion_limit and abs(velocity) > self.motion_limit:
+            return (f"the joint moves {abs(velocity):.3g} rad/s in the survey, more than {SURVEY_MAX_MOTION:.0%} of the "
+                    "run's announced peak velocity: the test loop amplifies it (a resonance)")
         if abs(e) > SURVEY_SOFT_SENSITIVITY * self.peak:
             return (f"the test loop amplifies the survey's reference {abs(e) / self.peak:.1f}× "
                     f"(> {SURVEY_SOFT_SENSITIVITY:g}): too little stability margin to measure")
@@ -255,7 +256,8 @@ async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine,
     tb = np.arange(0.0, ms.base_period, sess.ts)
     ref_peak = float(np.max(np.abs(np.sin(np.outer(tb, ms.omega) + ms.phase) @ ms.amplitude)))
     lag = survey_lag(ms.base_period, sess.ts)
-    watch = SurveyWatch(lag, ref_peak, sess.noise, SURVEY_MAX_MOTION * sess.limits["velocity"],
+    announced = min(sess.limits["velocity"], sess.envelope.peak_velocity)
+    watch = SurveyWatch(lag, ref_peak, sess.noise, SURVEY_MAX_MOTION * announced,
                         int(math.ceil(ms.base_period / sess.ts - 1e-9)) + lag)
     trace = sess.enter("survey", f"frequency survey: {ms.omega.size} tones {ms.omega[0]:.3g}–{ms.omega[-1]:.3g} rad/s"
                        f", C={C:g}", samples=n_total, tones=ms.omega.size, test_gain=C)
@@ -269,7 +271,7 @@ async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine,
         if abs(e) > MAX_SENSITIVITY * peak:
             raise Abort(f"the test loop amplifies the reference (survey) {abs(e) / peak:.1f}× (> {MAX_SENSITIVITY:g}): "
                         f"it is unstable or nearly so at test gain {C:g}; lower --test-gain")
-        why = watch.update(n, e, y)
+        why = watch.update(n, e, v0 + y)
         if why is not None:
             raise SurveyUnstable(f"{why} at test gain {C:g}, {t:.2f} s into the survey")
         limited = sess.limited

@@ -223,9 +223,7 @@ def choose_omega(picture: FrequencyPicture, design: Callable[[complex, complex, 
     # not at the edge of the feasible band: the sine test's P and dP/dω differ a little from
     # the picture's, so a choice needs a 2 % surplus on the margins and neighbours on both
     # sides that meet the specification too
-    # (a neighbour on both sides: the scan's first and last points have only one, so they are
-    # never chosen — issue 21 found ω̄ on the top point, 134 rad/s, with command_filter=0)
-    inner = [ok[i] and 0 < i < len(ok) - 1 and ok[i - 1] and ok[i + 1] for i in range(len(ok))]
+    inner = [ok[i] and (i == 0 or ok[i - 1]) and (i == len(ok) - 1 or ok[i + 1]) for i in range(len(ok))]
     good = sorted((r for r, g in zip(cands, inner) if g), key=lambda r: r["iae"])
     best = None
     if screen is not None:

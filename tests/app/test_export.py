@@ -228,7 +228,8 @@ def test_a_validate_result_exports(tmp_path, capsys):
     """`urtune validate --json` writes pid {kp, ti, td, b, c} and the driver's period (no
     pid.period): the export runs at the driver's rate."""
     saved = tmp_path / "pid.json"
-    saved.write_text(json.dumps({"joint": 3, "pid": {"kp": 1.2, "ti": 0.1, "td": 0.01, "b": 1.0, "c": 0.0}}))
+    # (Kp 1.0: at 1.2 the loop's true GM is 1.77, which the certified margins now say — issue 21)
+    saved.write_text(json.dumps({"joint": 3, "pid": {"kp": 1.0, "ti": 0.1, "td": 0.01, "b": 1.0, "c": 0.0}}))
     v = tmp_path / "v.json"
     assert main(["--no-record", "--driver", "lti", "validate", "--pid", str(saved), "--max-velocity", "0.5",
                  "--records", "none", "--json", str(v)]) == 0
@@ -237,7 +238,7 @@ def test_a_validate_result_exports(tmp_path, capsys):
     (g,) = json.loads(out)["joints"]
     # a validation has its verdict (the gate's predicted margins and the steps), which the export carries
     assert rc == 0 and g["period_s"] == 0.002 and g["ros2_name"] == "elbow_joint" and g["accepted"] is True
-    assert g["isa"] == {"kp": 1.2, "ti_s": 0.1, "td_s": 0.01} and g["limits"]["u_max_rad_s"] == 0.5
+    assert g["isa"] == {"kp": 1.0, "ti_s": 0.1, "td_s": 0.01} and g["limits"]["u_max_rad_s"] == 0.5
     rc, out, _ = export(capsys, v, "--format", "ros2")
     assert rc == 0 and "500 Hz" in out
 

@@ -230,8 +230,8 @@ def _detail_lines(r: TuneResult) -> list[str]:
                          f" {sig(pr.ms, 3)} (how much the loop amplifies disturbances at worst)")
         u = pid.uncertainty
         if u.kp_rel_std is not None:
-            lines.append(f"  noise sensitivity: Kp {_pm(u.kp_rel_std)}, Ti {_pm(u.ti_rel_std)},"
-                         f" Td {_pm(u.td_rel_std)} (1σ, redesigning from P and dP/dω within their standard errors)"
+            lines.append(f"  uncertainty of the PID: Kp {_pm(u.kp_rel_std)}, Ti {_pm(u.ti_rel_std)},"
+                         f" Td {_pm(u.td_rel_std)} (1σ, redesigning from P and dP/dω within their error bounds)"
                          + (f"; {u.infeasible_fraction * 100:.0f} % of those had no design"
                             if u.infeasible_fraction else ""))
         for note in pid.notes:

@@ -411,7 +411,7 @@ def _survey(before: list[Any], baseline: float, v0: float, spec: Any, period: fl
     k = next((k for k in range(len(before) - 1, -1, -1) if before[k].phase == "survey"), None)
     # the travel out before it (surveys given up by their watchdog and their settles between)
     k_out = next((i for i in range(k - 1, -1, -1) if before[i].phase == "travel_out"), None) if k else None
-    if k is None or k_out is None or any(not (r.phase.startswith("survey_unstable") or r.phase.startswith("survey_settle"))
+    if k is None or k_out is None or any(r.phase != "survey" and not r.phase.startswith(("survey_unstable", "survey_settle"))
                                          for r in before[k_out + 1:k]):
         return None
     survey, settle = before[k], before[k_out]

@@ -2,6 +2,7 @@
 scipy-simulated test loop: a stable loop's survey never trips it, an unstable one trips it
 long before the velocity limit, and a lightly damped one is reported as still ringing."""
 
+import math
 
 import numpy as np
 import pytest
@@ -60,3 +61,32 @@ def test_a_lightly_damped_but_stable_loop_is_reported_as_ringing():
     watch, e, _ = _survey_error(plant, 0.25)
     n, why = _first_trip(watch, e)
     assert n is not None or watch.ringing() is not None
+
+
+def test_a_joint_that_oscillates_at_rest_stops_the_tune_in_the_pre_roll():
+    """The pre-roll's watchdog: a joint whose velocity grows into an oscillation while its own
+    controller holds it (a 12 Hz mode rising 20 % a half-period, injected in the measurement)
+    stops the tune before any test, the arm commanded to stop."""
+    import anyio
+
+    from urtune import TuneSpec, tune
+    from urtune.errors import ExperimentAborted
+    from urtune.messages import JointState
+    from urtune_lti import LtiDriver
+
+    class Ringing(LtiDriver):
+        async def read(self) -> JointState:
+            s = await super().read()
+            t = self.k * self.ts
+            bump = 0.002 * math.exp(4.4 * t) * math.sin(2 * math.pi * 12 * t)
+            return JointState(s.t, s.q, tuple(v + (bump if i == 1 else 0.0) for i, v in enumerate(s.qd)), s.effort)
+
+    async def main():
+        async with Ringing(seed=1) as d:
+            with pytest.raises(ExperimentAborted) as ei:
+                await tune(d, TuneSpec(pre_roll=2.0))
+            return ei.value
+
+    exc = anyio.run(main)
+    assert "at rest" in exc.reason and "nothing was tested" in exc.reason and exc.stopped
+    assert list(exc.partial["records"]) == ["pre_roll"]

@@ -42,14 +42,29 @@ class Baseline:
         return {"velocity": self.velocity, "noise_std": self.noise}
 
 
+#: the pre-roll's first this many seconds give the noise that sets its watchdog's floor
+PRE_ROLL_NOISE_TIME = 0.1
+
 async def measure_baseline(sess: CycleLoop) -> Baseline:
-    """The pre-roll at rest: the baseline velocity and noise (the monitor's noise allowance)."""
+    """The pre-roll at rest: the baseline velocity and noise (the monitor's noise allowance),
+    under the oscillation watchdog (`watchdog_for`)."""
     trace = sess.enter("pre_roll", "at rest: measuring baseline and noise")
     assert sess.state is not None
     ys = [sess.state.qd[sess.j]]
+    # a joint that oscillates (growing, or not decaying) while its own controller holds it
+    # at rest is no baseline to test from (issue 21: the pre-roll's watchdog)
+    # at rest (its noise, from the first PRE_ROLL_NOISE_TIME, sets the watchdog's floor)
+    watchdog = None
+    n_noise = max(int(round(PRE_ROLL_NOISE_TIME / sess.ts)), 8)
     for _ in range(max(int(round(sess.spec.pre_roll / sess.ts)), 2)):
         s = await sess.cycle(0.0, 0.0, trace, sess.state.qd[sess.j])
         ys.append(s.qd[sess.j])
+        if watchdog is None and len(ys) >= n_noise:
+            sess.noise = float(np.std(ys))
+            watchdog = watchdog_for(sess, sess.spec.amplitude, "the joint at rest (its own controller holding it)")
+        why = watchdog.update(s.qd[sess.j] - ys[0]) if watchdog is not None else None
+        if why:
+            raise Abort(f"{why}: nothing was tested; the robot's own controller does not hold the joint still")
     arr = np.asarray(ys)
     base, noise = float(np.mean(arr)), float(np.std(arr))
     sess.noise, sess.baseline = noise, base

@@ -63,15 +63,24 @@ def _default_driver() -> str:
     return "sim" if registry.find(registry.DRIVERS, "sim") is not None else "lti"
 
 
+class _MainParser(ArgParser):
+    """The top-level parser: its list of commands (a plugin command's line is its docstring,
+    read from source: ~0.1 s) is built only when the help is printed, not on every run."""
+
+    def format_help(self) -> str:
+        if self.epilog is None:
+            extra = [r for r in registry.available(registry.COMMANDS) if r.name not in CORE_COMMANDS]
+            lines = [f"  {name:<10} {text}" for name, text in CORE_COMMANDS.items()]
+            lines += [f"  {r.name:<10} {r.summary}" for r in extra]
+            self.epilog = ("commands:\n" + "\n".join(lines) + "\n\nRun 'urtune COMMAND --help' for a command's options,"
+                           " 'urtune drivers NAME' for a driver's -o options.")
+        return super().format_help()
+
+
 def build_parser() -> argparse.ArgumentParser:
-    extra = [r for r in registry.available(registry.COMMANDS) if r.name not in CORE_COMMANDS]
-    lines = [f"  {name:<10} {text}" for name, text in CORE_COMMANDS.items()]
-    lines += [f"  {r.name:<10} {r.summary}" for r in extra]
-    p = ArgParser(
+    p = _MainParser(
         prog="urtune",
         description="Closed-loop single-sine identification and KC PID auto-tuning for Universal Robots arms.",
-        epilog="commands:\n" + "\n".join(lines) + "\n\nRun 'urtune COMMAND --help' for a command's options,"
-               " 'urtune drivers NAME' for a driver's -o options.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("-V", "--version", action="store_true", help="print the version and exit")

@@ -16,8 +16,9 @@ shared with `validate`).
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Iterator
 
 from urtune.engine.assemble import assemble_result, version
 from urtune.engine.driver import Driver
@@ -128,34 +129,35 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
 
     `events` receives every ExperimentEvent as it happens; `on_abort` receives the partial
     record on any abort or interrupt (after the stop)."""
-    spec = spec or TuneSpec()
-    spec.check_against(driver.info)
-    sess = CycleLoop(driver, spec, events)
-    sess.emit("info", "spec", spec=spec.model_dump(mode="json"))
-    plan = TunePlan(spec, driver.info)
-    run = TuneRun()
-    async with stop_on_abort(sess, on_abort, run.sections):
-        await sess.first()
-        run.baseline = await measure_baseline(sess)
-        base = run.baseline.velocity
-        v0 = plan.speed * _direction(sess)
-        if plan.surveys:
-            run.survey = await survey(sess, base, v0)
-        elif plan.travels:
-            await travel(sess, base, 0.0, -v0, spec.reverse_settle, "travel_back")
-        run.point = choose_test_point(sess, run.survey, v0)
-        if run.point.note:
-            run.notes.append(run.point.note)
-        run.sine = await sine(sess, base, run.point)
-        run.outcome = await identify_and_design(sess, base, run.sine, run.point, run.survey)
-        run.validation = await validate_design(sess, plan, base, run.outcome, v0)
-        run.verdict = run.outcome.verdict(spec, run.validation)
-        if plan.returns:
-            await return_to_start(sess, base)
-        sess.phase = "done"
-        await sess.stop()
-    return await assemble_result(sess, driver, run.sine, run.point.omega, run.point.amplitude, run.outcome,
-                                 run.sections(), run.notes)
+    with one_blas_thread():
+        spec = spec or TuneSpec()
+        spec.check_against(driver.info)
+        sess = CycleLoop(driver, spec, events)
+        sess.emit("info", "spec", spec=spec.model_dump(mode="json"))
+        plan = TunePlan(spec, driver.info)
+        run = TuneRun()
+        async with stop_on_abort(sess, on_abort, run.sections):
+            await sess.first()
+            run.baseline = await measure_baseline(sess)
+            base = run.baseline.velocity
+            v0 = plan.speed * _direction(sess)
+            if plan.surveys:
+                run.survey = await survey(sess, base, v0)
+            elif plan.travels:
+                await travel(sess, base, 0.0, -v0, spec.reverse_settle, "travel_back")
+            run.point = choose_test_point(sess, run.survey, v0)
+            if run.point.note:
+                run.notes.append(run.point.note)
+            run.sine = await sine(sess, base, run.point)
+            run.outcome = await identify_and_design(sess, base, run.sine, run.point, run.survey)
+            run.validation = await validate_design(sess, plan, base, run.outcome, v0)
+            run.verdict = run.outcome.verdict(spec, run.validation)
+            if plan.returns:
+                await return_to_start(sess, base)
+            sess.phase = "done"
+            await sess.stop()
+        return await assemble_result(sess, driver, run.sine, run.point.omega, run.point.amplitude, run.outcome,
+                                     run.sections(), run.notes)
 
 
 # -- the phases of tune ---------------------------------------------------------------
@@ -254,6 +256,21 @@ async def validate_design(sess: CycleLoop, plan: TunePlan, baseline: float, outc
 def _direction(sess: CycleLoop) -> float:
     """Travel towards the side with more room to the joint's position limits (+1 or −1)."""
     return travel_direction(sess.info, sess.q0, sess.j)
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """One BLAS thread while a tune runs: the method's matrices are small (a few thousand
+    rows by a few dozen), where a BLAS pool only adds threads that spin, 10× the CPU of the
+    one-threaded least squares on a shared host; restored afterwards. (The results do not
+    change: the grid of bench_tuning.py is the same to the last bit either way.)"""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # a declared dependency; without it only the CPU suffers
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 # -- validate ---------------------------------------------------------------------------

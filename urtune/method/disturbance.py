@@ -41,17 +41,31 @@ def command_deviation(u: Sequence[float], lag: Sequence[int]) -> np.ndarray:
 def laguerre_columns(d: np.ndarray, period: float, pole: float, order: int = ORDER) -> np.ndarray:
     """(N, order): d through the first `order` discrete Laguerre filters with the pole at
     `pole` rad/s, each from rest. The direct term is left out: a command reaches the
-    measurement one cycle later at the earliest. (scipy is imported here, not with the
-    module: the control loop computes `command_deviation` and must not stall on an import.)"""
-    from scipy.signal import lfilter
-
+    measurement one cycle later at the earliest."""
     a = math.exp(-pole * period)
-    x = lfilter([0.0, math.sqrt(1 - a * a)], [1.0, -a], np.asarray(d, dtype=float))
+    x = _first_order(np.asarray(d, dtype=float).tolist(), 0.0, math.sqrt(1 - a * a), -a)
     cols = [x]
     for _ in range(order - 1):
-        x = lfilter([-a, 1.0], [1.0, -a], x)  # the all-pass (z⁻¹ − a)/(1 − a·z⁻¹)
+        x = _first_order(x, -a, 1.0, -a)  # the all-pass (z⁻¹ − a)/(1 − a·z⁻¹)
         cols.append(x)
     return np.column_stack(cols)
+
+
+def _first_order(x: list[float], b0: float, b1: float, a1: float) -> list[float]:
+    """x through (b0 + b1·z⁻¹)/(1 + a1·z⁻¹) from rest, in transposed direct form II — the
+    operations and their order of scipy's `lfilter`, so the two agree to the last bit, in
+    plain floats (≈0.1 s for the whole basis of a long record: far less than importing
+    scipy.signal, ≈0.9 s, in the design's child while the arm moves). The leading samples
+    where x is 0 give 0 and are skipped."""
+    out = [0.0] * len(x)
+    start = next((i for i, v in enumerate(x) if v != 0.0), len(x))
+    z = 0.0
+    for n in range(start, len(x)):
+        xn = x[n]
+        y = z + b0 * xn
+        z = xn * b1 - y * a1
+        out[n] = y
+    return out
 
 
 def fitted_columns(d: np.ndarray, period: float, design: np.ndarray, target: np.ndarray,

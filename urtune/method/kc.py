@@ -25,10 +25,10 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from scipy.optimize import brentq, minimize_scalar
 
 from urtune.messages import complex_json
 from urtune.errors import DesignError
+from urtune.method.brent import brent_minimum, brent_root
 from urtune.method.pid import ideal_pid_response, pid_response
 
 __all__ = ["PIDDesign", "KCDesignError", "kc_design", "design_uncertainty", "forbidden_circle",
@@ -398,10 +398,10 @@ class _Problem:
                 raise ValueError("infeasible inside the bracket")
             return v
         try:
-            r = brentq(f, lo, hi, xtol=1e-13, rtol=4 * np.finfo(float).eps)
+            r = brent_root(f, lo, hi, xtol=1e-13, rtol=4 * np.finfo(float).eps)
         except ValueError:
             return None
-        return r if abs(self.h(r)) < _ROOT_TOL else None
+        return r if r is not None and abs(self.h(r)) < _ROOT_TOL else None
 
     def _dip(self, lo: float, hi: float, s: float) -> list[float]:
         """Roots where s·h has a local minimum at or below 0 in [lo, hi]: two if it crosses,
@@ -409,8 +409,7 @@ class _Problem:
         def f(x: float) -> float:
             v = self.h(x)
             return s * v if math.isfinite(v) else math.inf
-        m = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": 1e-13})
-        xm, fm = float(m.x), float(m.fun)
+        xm, fm = brent_minimum(f, lo, hi, xatol=1e-13)
         if fm < 0:
             return [r for r in (self._refine(lo, xm), self._refine(xm, hi)) if r is not None]
         if fm < _ROOT_TOL:

@@ -59,7 +59,10 @@ def predict_steps(picture: FrequencyPicture, kp: float, ti: float, td: float, ts
                   duration: float, b_values: np.ndarray, c: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Predicted unit-step responses over `duration`: the robot's own controller (y = P·w)
     and the PID loop for each b (y = P·C_r/(1 + P·C)·w), by inverse FFT of the measured
-    picture. Returns (t, y_default, y_pid[b])."""
+    picture. Returns (t, y_default, y_pid[b]).
+
+    C_r = Kp·(b + I + c·D) is affine in b, and so is the step: y_b = y_0 + b·y_1, two inverse
+    FFTs for any number of b (equal to one per b within ~1e-16 relative)."""
     n, w = _fft_grid(duration, ts)
     P, _ = picture.response(w)
     C = np.empty_like(P)
@@ -67,15 +70,16 @@ def predict_steps(picture: FrequencyPicture, kp: float, ti: float, td: float, ts
     m = int(round(duration / ts))
     t = np.arange(m) * ts
     y_def = _step_from_response(P, n)[:m]
-    ys = []
-    for b in b_values:
-        Cr = np.empty_like(P)
-        Cr[1:] = setpoint_path(kp, ti, td, w[1:], ts, n_filter, float(b), c)
-        T = np.empty_like(P)
-        T[1:] = P[1:] * Cr[1:] / (1 + P[1:] * C[1:])
-        T[0] = 1.0  # integral action: no static error
-        ys.append(_step_from_response(T, n)[:m])
-    return t, y_def, np.asarray(ys)
+    loop = P[1:] / (1 + P[1:] * C[1:])
+    T0 = np.empty_like(P)
+    T0[1:] = loop * setpoint_path(kp, ti, td, w[1:], ts, n_filter, 0.0, c)
+    T0[0] = 1.0  # integral action: no static error
+    T1 = np.empty_like(P)
+    T1[1:] = loop * kp
+    T1[0] = 0.0
+    y0, y1 = _step_from_response(T0, n)[:m], _step_from_response(T1, n)[:m]
+    ys = y0[None, :] + np.asarray(b_values, dtype=float)[:, None] * y1[None, :]
+    return t, y_def, ys
 
 
 def choose_setpoint_weight(picture: FrequencyPicture, kp: float, ti: float, td: float, ts: float, n_filter: float,
@@ -97,11 +101,14 @@ def simulate_steps(picture: FrequencyPicture, kp: float, ti: float, td: float, t
                    duration: float, weights: list[tuple[float, float]], u_limit: float, du_limit: float
                    ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
     """Unit-step responses as they will run: the plant is the picture's impulse response (by
-    inverse FFT), the PID is `urtune.PID` itself with each (b, c), and the command passes the
-    engine's velocity and acceleration limits (the PID tracks what was sent). The robot's own
-    controller gets the limited reference. Returns (t, y_default, [y_pid per (b, c)])."""
-    from urtune.method.pid import PID
+    inverse FFT), the PID is `urtune.PID`'s arithmetic with each (b, c), and the command
+    passes the engine's velocity and acceleration limits (the PID tracks what was sent). The
+    robot's own controller gets the limited reference. Returns (t, y_default, [y_pid per (b, c)]).
 
+    All the PIDs advance together as vectors, cycle by cycle (`_PIDBank`: the same operations
+    in the same order as `PID.update` and `PID.track`, so each is what `PID` computes); only
+    the plant's convolution sums in another order (a matrix-vector product instead of one dot
+    product per PID: ~1e-16 relative, below the weight rule's `TIE`)."""
     n, w = _fft_grid(duration, ts)
     P, _ = picture.response(w)
     h = np.fft.irfft(P, n)
@@ -109,23 +116,78 @@ def simulate_steps(picture: FrequencyPicture, kp: float, ti: float, td: float, t
     hr = h[1:m + 1][::-1].copy()  # strictly causal: y[k] = Σ_{i≥1} h[i]·u[k−i]
     t = np.arange(m) * ts
 
-    def run(pid: PID | None) -> np.ndarray:
-        u = np.zeros(m)
-        y = np.zeros(m)
-        prev = 0.0
-        for k in range(m):
-            y[k] = float(np.dot(hr[m - k:], u[:k])) if k else 0.0
-            want = 1.0 if pid is None else pid.update(1.0, y[k])
-            v = min(max(want, -u_limit), u_limit)
-            v = min(max(v, prev - du_limit), prev + du_limit)
-            if pid is not None:
-                pid.track(v)
-            u[k] = prev = v
-        return y
+    # the robot's own controller: the limited unit step
+    u0 = np.zeros(m)
+    y_def = np.zeros(m)
+    prev = 0.0
+    for k in range(m):
+        y_def[k] = float(np.dot(hr[m - k:], u0[:k])) if k else 0.0
+        v = min(max(1.0, -u_limit), u_limit)
+        v = min(max(v, prev - du_limit), prev + du_limit)
+        u0[k] = prev = v
 
-    y_def = run(None)
-    ys = [run(PID(kp, ti, td, ts, n_filter, -u_limit, u_limit, b=b, c=c)) for b, c in weights]
-    return t, y_def, ys
+    bank = _PIDBank(kp, ti, td, ts, n_filter, u_limit, weights)
+    U = np.zeros((m, len(weights)))  # the commands sent, a row per cycle
+    Y = np.zeros((m, len(weights)))
+    prev_v = np.zeros(len(weights))
+    for k in range(m):
+        y = hr[m - k:] @ U[:k] if k else np.zeros(len(weights))
+        Y[k] = y
+        want = bank.update(y)
+        v = np.minimum(np.maximum(want, -u_limit), u_limit)
+        v = np.minimum(np.maximum(v, prev_v - du_limit), prev_v + du_limit)
+        bank.track(v)
+        U[k] = prev_v = v
+    return t, y_def, list(Y.T)
+
+
+class _PIDBank:
+    """Many `urtune.method.pid.PID`s with one Kp, Ti, Td and their own (b, c), output limits
+    ±`u_limit`, started at rest, following a unit reference step: `update` and `track` are
+    `PID.update` and `PID.track` with the state as vectors (the same operations, in order)."""
+
+    def __init__(self, kp: float, ti: float, td: float, ts: float, n_filter: float, u_limit: float,
+                 weights: list[tuple[float, float]]) -> None:
+        from urtune.method.pid import PID
+
+        ref = PID(kp, ti, td, ts, n_filter, -u_limit, u_limit)  # the gains exactly as PID derives them
+        self.kp, self.u_max, self.u_min = kp, u_limit, -u_limit
+        self.ki_ts, self.beta, self.gd, self.track_gain = ref._ki_ts, ref._beta, ref._gd, ref._track_gain
+        self.b = np.array([b for b, _ in weights], dtype=float)
+        self.c = np.array([c for _, c in weights], dtype=float)
+        for b, c in weights:  # PID's own range check
+            PID(kp, ti, td, ts, n_filter, -u_limit, u_limit, b=b, c=c)
+        size = len(weights)
+        self.integral = np.zeros(size)
+        self.output = np.zeros(size)
+        self.derivative = np.zeros(size)
+        self.y_prev: np.ndarray | None = None
+
+    def update(self, y: np.ndarray, r: float = 1.0) -> np.ndarray:
+        e = r - y
+        if self.y_prev is not None and self.gd:
+            # (c·r − y) − (c·r_prev − y_prev) with r_prev = r; for c = 0 this is −(y − y_prev)
+            # to the last bit, PID's derivative-on-measurement branch
+            dv = (self.c * r - y) - (self.c * r - self.y_prev)
+            self.derivative = self.beta * self.derivative + self.gd * dv
+        self.y_prev = y
+        p = self.kp * (self.b * r - y)  # = Kp·e exactly for b = 1
+        integral = self.integral + self.ki_ts * e
+        u = p + integral + self.derivative
+        hi, lo = u > self.u_max, u < self.u_min
+        u = np.where(hi, self.u_max, np.where(lo, self.u_min, u))
+        integral = np.where((hi & (integral > self.integral)) | (lo & (integral < self.integral)), self.integral, integral)
+        self.integral = integral
+        self.output = u
+        return u
+
+    def track(self, applied: np.ndarray) -> None:
+        if self.ki_ts == 0.0:
+            return
+        diff = applied - self.output
+        moved = diff != 0
+        self.integral = np.where(moved, self.integral + diff * self.track_gain, self.integral)
+        self.output = np.where(moved, applied, self.output)
 
 
 def choose_weights(picture: FrequencyPicture, kp: float, ti: float, td: float, ts: float, n_filter: float,

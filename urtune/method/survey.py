@@ -18,6 +18,7 @@ import numpy as np
 
 from urtune.calibration import MAX_TONE_NOISE, ROLL_OFF, SURVEY_BASE_PERIOD, SURVEY_PERIODS
 from urtune.method.disturbance import fitted_columns
+from urtune.method.spline import CubicSpline
 from urtune.errors import IdentificationError
 
 __all__ = ["Multisine", "FrequencyPicture", "plan_multisine", "fit_multisine"]
@@ -84,14 +85,12 @@ class FrequencyPicture:
     dc_gain: float
 
     def __post_init__(self) -> None:
-        from scipy.interpolate import CubicSpline
-
         w = np.concatenate([[0.0], self.omega])
         mag = np.log(np.abs(np.concatenate([[self.dc_gain], self.P])))
         ph = np.unwrap(np.concatenate([[0.0], np.angle(self.P)]))
         # the phase is odd in ω, the log-magnitude even: clamp their slopes at ω = 0 to match
-        object.__setattr__(self, "_mag", CubicSpline(w, mag, bc_type=((1, 0.0), "not-a-knot")))
-        object.__setattr__(self, "_ph", CubicSpline(w, ph, bc_type=("not-a-knot", "not-a-knot")))
+        object.__setattr__(self, "_mag", CubicSpline(w, mag, (1, 0.0), "not-a-knot"))
+        object.__setattr__(self, "_ph", CubicSpline(w, ph, "not-a-knot", "not-a-knot"))
 
     @classmethod
     def from_record(cls, pic: Any) -> "FrequencyPicture | None":

@@ -182,8 +182,12 @@ class RtdeDriver(Driver):
         sec.start()
         await sec.wait_for(lambda st: st.version is not None and st.mode is not None, c.connect_timeout,
                            "version message and robot state")
-        with anyio.fail_after(c.connect_timeout):
+        rtde.deadline = c.connect_timeout  # the first package: the controller may take a moment
+        try:
             self._last = await rtde.receive()
+        except TimeoutError:
+            raise DriverError(f"RTDE: no data package within {c.connect_timeout:g} s of starting synchronisation") from None
+        rtde.deadline = c.package_timeout
         self._t_arrival = time.perf_counter()
         self._t0 = self._last[0]
         v = ".".join(str(x) for x in version)
@@ -235,20 +239,17 @@ class RtdeDriver(Driver):
     # -- the cycle -------------------------------------------------------------------
     async def _receive(self, newest: bool = False) -> list[Any]:
         rtde = self.rtde
-        if rtde is None or rtde.stream is None:
+        if rtde is None or rtde.sock is None:
             raise DriverError("RTDE: not connected")
-        vals = None
         try:
-            with anyio.fail_after(self.cfg.package_timeout):
-                vals = await rtde.receive(newest=newest)
+            vals = await rtde.receive(newest=newest)  # waits at most the package timeout (rtde.deadline)
         except TimeoutError:
-            # this process may itself have been descheduled past the deadline, with packages
-            # waiting in the socket: that is a late client, not a silent controller
-            with anyio.move_on_after(min(self.cfg.package_timeout, 0.02)):
-                vals = await rtde.receive(newest=newest)
+            # a package (or the end of the connection) just after the deadline: a moment's grace
+            # before calling the controller silent
+            vals = rtde.receive_waiting(newest=newest, wait=min(self.cfg.package_timeout, 0.02))
             if vals is None:
                 raise DriverError(f"RTDE: no data package from the controller for "
-                                  f"{self.cfg.package_timeout * 1000:.0f} ms (connection stalled or lost)") from None
+                                  f"{rtde.deadline * 1000:.0f} ms (connection stalled or lost)") from None
         self._t_arrival = time.perf_counter()
         prev = self._last
         if prev is not None:
@@ -454,7 +455,7 @@ class RtdeDriver(Driver):
         self._armed = False
         rtde, sec = self.rtde, self.secondary
         errors = []
-        if rtde is not None and rtde.stream is not None and self._in is not None:
+        if rtde is not None and rtde.sock is not None and self._in is not None:
             try:
                 await rtde.send_inputs(self._in, [0.0] * 6 + [self._hb, S.MODE_STOP])
                 vmax = max(abs(x) for x in (self._last[2] if self._last else (0.0,)))

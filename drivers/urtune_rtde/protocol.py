@@ -246,20 +246,30 @@ class PackageReader:
         self._known = known_types
 
     def feed(self, data: bytes) -> Iterator[tuple[int, bytes]]:
-        """Add bytes; yield every complete package now available."""
-        self._buf += data
-        buf = self._buf
-        while len(buf) >= HEADER_SIZE:
-            size, ptype = HEADER.unpack_from(buf)
-            if size < HEADER_SIZE:
-                raise RtdeProtocolError(f"package header claims {size} bytes (less than the header)")
-            if ptype not in self._known:
-                raise RtdeProtocolError(f"unknown package type {ptype} ({chr(ptype)!r})")
-            if len(buf) < size:
-                break
-            payload = bytes(buf[HEADER_SIZE:size])
-            del buf[:size]
-            yield ptype, payload
+        """Add bytes; yield every complete package now available. (Whole packages are cut
+        straight out of `data`; only a partial one at its end is buffered, so the usual
+        read of one whole package copies nothing but its payload.)"""
+        if self._buf:
+            self._buf += data
+            data = bytes(self._buf)
+            self._buf.clear()
+        end = len(data)
+        off = 0
+        try:
+            while end - off >= HEADER_SIZE:
+                size, ptype = HEADER.unpack_from(data, off)
+                if size < HEADER_SIZE:
+                    raise RtdeProtocolError(f"package header claims {size} bytes (less than the header)")
+                if ptype not in self._known:
+                    raise RtdeProtocolError(f"unknown package type {ptype} ({chr(ptype)!r})")
+                if end - off < size:
+                    break
+                payload = data[off + HEADER_SIZE:off + size]
+                off += size
+                yield ptype, payload
+        finally:
+            if off < end:
+                self._buf += data[off:]
 
     @property
     def pending(self) -> int:

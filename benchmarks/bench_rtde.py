@@ -122,12 +122,17 @@ def tunes(n: int, load: int, design_thread: bool, backend: str, paper: bool = Fa
                     res = json.loads(out.read_text()) if out.exists() else {}
                     timing = res.get("timing", {})
                     pid = res.get("pid") or {}
+                    rounds = [((res.get("validation") or {}).get(m) or {}).get("round", 1) for m in ("default", "pid")]
                     runs.append({"rc": r.returncode, "wall_s": time.perf_counter() - t0,
+                                 "sine_restarts": sum(k.startswith("sine_late") for k in res.get("records", {})),
+                                 "repeated_rounds": max(rounds) - 1,
                                  "kp": pid.get("kp"), "ti": pid.get("ti"), "td": pid.get("td"), "omega": res.get("omega"),
                                  "late_sine_samples": (res.get("identification") or {}).get("diagnostics", {}).get("disturbed_samples"),
                                  "phases": timing.get("phases", {}),
                                  "why": r.stderr.strip().splitlines()[-1][:160] if r.returncode else ""})
-                    print(f"  tune {i + 1}: exit {r.returncode}, Kp {runs[-1]['kp']}, ω̄ {runs[-1]['omega']}, late/missed "
+                    print(f"  tune {i + 1}: exit {r.returncode}, Kp {runs[-1]['kp']}, ω̄ {runs[-1]['omega']}, "
+                          f"sine restarts {runs[-1]['sine_restarts']}, repeated validation rounds "
+                          f"{runs[-1]['repeated_rounds']}, late/missed "
                           + ", ".join(f"{k} {v['late']}/{v['missed']}" for k, v in runs[-1]["phases"].items())
                           + (f"  ({runs[-1]['why']})" if runs[-1]["why"] else ""), flush=True)
             finally:
@@ -142,6 +147,11 @@ def tunes(n: int, load: int, design_thread: bool, backend: str, paper: bool = Fa
                "cycles": statistics.median(r["phases"][k]["cycles"] for r in runs if k in r["phases"])}
            for k in phases}
     return {"finished": sum(r["rc"] in (0, 3) for r in runs), "accepted": sum(r["rc"] == 0 for r in runs),
+            "sine_restarts": sum(r["sine_restarts"] for r in runs),
+            "tunes_with_restart": sum(r["sine_restarts"] > 0 for r in runs),
+            "repeated_rounds": sum(r["repeated_rounds"] for r in runs),
+            "tunes_with_repeat": sum(r["repeated_rounds"] > 0 for r in runs),
+            "load_average": os.getloadavg()[0],
             "runs": n, "load_jobs": load, "test": "paper (ω̄ 22, no survey)" if paper else "default",
             "design": "thread" if design_thread else "forked child", "median_late_per_phase": med,
             "emulator": emu_log.strip().splitlines()[-1] if emu_log.strip() else "", "detail": runs}
@@ -165,7 +175,9 @@ def main() -> int:
         res = tunes(a.tunes, a.load, a.design_thread, a.backend, a.paper)
         print(f"{res['finished']}/{res['runs']} direct tunes finished (exit 0 or 3: a result with its verdict; "
               f"{res['accepted']} accepted) with {res['load_jobs']} CPU-bound jobs, {res['test']} test, "
-              f"design in a {res['design']}; median late cycles per phase:")
+              f"design in a {res['design']}; {res['tunes_with_restart']} restarted the sine ({res['sine_restarts']} "
+              f"restarts), {res['tunes_with_repeat']} repeated a validation round ({res['repeated_rounds']} rounds); "
+              f"load average at the end {res['load_average']:.1f}; median late cycles per phase:")
         for k, v in res["median_late_per_phase"].items():
             print(f"  {k:18s} {v['late']:g} of {v['cycles']:g}")
         print(f"  {res['emulator']}")

@@ -10,6 +10,7 @@ Latency is a data package's arrival to the command written (plain and urtune).
 
     python benchmarks/bench_rtde_loop.py [--seconds 10] [--rounds 3] [--json out.json]
         [--baseline OTHER_PYTHON]   # also urtune's driver as another checkout's interpreter imports it
+        [--event-loop]              # also the receive through the event loop's socket primitive
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from typing import Any
 
 HOST = "127.0.0.41"
 VARIANTS = ("plain", "ur_rtde", "urtune")
+OPTIONAL = ("event_loop",)
 OUTPUTS = ["timestamp", "actual_q", "actual_qd", "actual_current", "target_qd", "robot_mode", "safety_mode",
            "runtime_state", "joint_mode", "speed_scaling", "target_speed_fraction",
            "output_int_register_24", "output_int_register_25", "input_int_register_25"]
@@ -135,6 +137,30 @@ def urtune(host: str, seconds: float, secondary_port: int) -> dict[str, Any]:
     return anyio.run(go)
 
 
+def event_loop(host: str, seconds: float, secondary_port: int) -> dict[str, Any]:
+    """The design not taken, for comparison: urtune's driver with its receive waiting in the
+    event loop (`anyio.wait_readable` on the non-blocking socket, a cancel scope for the
+    deadline) instead of blocking in the kernel."""
+    import anyio
+
+    from urtune_rtde.client import RtdeClient
+
+    async def receive(self: RtdeClient, *, newest: bool = False) -> list[Any]:
+        values = self._take(newest)
+        while values is None:
+            try:
+                self._fill(0.0)
+            except TimeoutError:
+                with anyio.fail_after(self.deadline):
+                    await anyio.wait_readable(self.sock)
+                continue
+            values = self._take(newest)
+        return values
+
+    RtdeClient.receive = receive  # type: ignore[method-assign]
+    return urtune(host, seconds, secondary_port)
+
+
 def _emulator(tmp: str) -> tuple[subprocess.Popen, dict[str, Any]]:
     ready = Path(tmp) / "ready.json"
     proc = subprocess.Popen([sys.executable, "-m", "urtune", "emulate", "--bind", HOST, "--backend", "kinematic",
@@ -154,16 +180,20 @@ def main() -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--baseline", metavar="PYTHON", help="also run urtune's driver with this interpreter "
                     "(another checkout's venv: before/after side by side)")
-    ap.add_argument("--variant", choices=VARIANTS, help=argparse.SUPPRESS)  # one client, in this process
+    ap.add_argument("--event-loop", action="store_true", help="also urtune's driver receiving through the event "
+                    "loop's socket primitive (the design not taken)")
+    ap.add_argument("--variant", choices=VARIANTS + OPTIONAL, help=argparse.SUPPRESS)  # one client, in this process
     ap.add_argument("--secondary-port", type=int, default=0, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.variant:
         res = {"plain": lambda: plain(HOST, a.seconds), "ur_rtde": lambda: ur_rtde(HOST, a.seconds),
-               "urtune": lambda: urtune(HOST, a.seconds, a.secondary_port)}[a.variant]()
+               "urtune": lambda: urtune(HOST, a.seconds, a.secondary_port),
+               "event_loop": lambda: event_loop(HOST, a.seconds, a.secondary_port)}[a.variant]()
         print(json.dumps(res))
         return 0
-    variants = [(v, sys.executable) for v in VARIANTS] + ([("urtune", a.baseline)] if a.baseline else [])
-    label = {i: v if i < len(VARIANTS) else "baseline" for i, (v, _) in enumerate(variants)}
+    variants = [(v, sys.executable) for v in VARIANTS] + ([("event_loop", sys.executable)] if a.event_loop else [])
+    variants += [("urtune", a.baseline)] if a.baseline else []
+    label = {i: "baseline" if python != sys.executable else v for i, (v, python) in enumerate(variants)}
     runs: dict[str, list[dict[str, Any]]] = {label[i]: [] for i in range(len(variants))}
     with tempfile.TemporaryDirectory() as tmp:
         proc, ports = _emulator(tmp)

@@ -14,6 +14,7 @@ controller that goes silent raises `DriverError`.
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import time
@@ -35,7 +36,7 @@ from .secondary import SecondaryClient
 from .variables import controller_rate
 
 __all__ = ["RtdeDriver", "RtdeConfig", "RUNTIME_STATES", "robot_mode_name", "safety_mode_name", "quiet_blas",
-           "raise_priority"]
+           "quiet_gc", "raise_priority"]
 
 RUNTIME_STATES = ("stopping", "stopped", "playing", "pausing", "paused", "resuming")
 _RUNNING, _NORMAL, _REDUCED, _PLAYING = 7, 1, 2, 2
@@ -51,6 +52,16 @@ def quiet_blas() -> None:
     except ImportError:  # declared dependency; without it only the loop's margin suffers
         return
     threadpool_limits(limits=1, user_api="blas")
+
+
+def quiet_gc() -> None:
+    """Collect once now, then leave every object alive (the modules, numpy, the engine) out of
+    the collector's later passes (`gc.freeze`): a full collection of them took ~25 ms — a
+    dozen missed cycles at 500 Hz, at a moment nobody chooses — and the real-time Python
+    clients that keep a loop on time do the same (the young generations, collected in µs,
+    stay on). Nothing moves yet, so this first collection costs nothing but its time."""
+    gc.collect()
+    gc.freeze()
 
 
 def robot_mode_name(v: int) -> str:
@@ -144,6 +155,7 @@ class RtdeDriver(Driver):
     # -- connection ------------------------------------------------------------------
     async def connect(self) -> None:
         quiet_blas()
+        quiet_gc()
         self._nice_before, self._nice = raise_priority(self.cfg.nice)
         self._fifo = realtime_thread(self.cfg.realtime_priority, inherit=False)
         c = self.cfg

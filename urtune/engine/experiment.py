@@ -17,6 +17,7 @@ shared with `validate`).
 from __future__ import annotations
 
 import contextlib
+import functools
 from dataclasses import dataclass, field
 from typing import Any, Iterator
 
@@ -67,6 +68,8 @@ class SurveyOutcome:
     multisine: Multisine
     picture: FrequencyPicture
     choice: OmegaChoice | None
+    #: the sine's test point, worked out with the fit (off the loop) for the test that follows
+    point: TestPoint | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"multisine": self.multisine.to_dict(), "picture": self.picture.to_dict()}
@@ -96,6 +99,11 @@ class TuneRun:
     validation: dict[str, Any] | None = None
     verdict: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
+
+    def judge(self, spec: TuneSpec) -> None:
+        """The verdict on the design and its validation."""
+        assert self.outcome is not None
+        self.verdict = self.outcome.verdict(spec, self.validation)
 
     def sections(self) -> dict[str, Any]:
         """The result's sections found so far, in the result's order."""
@@ -135,6 +143,7 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
         sess = CycleLoop(driver, spec, events)
         sess.emit("info", "spec", spec=spec.model_dump(mode="json"))
         plan = TunePlan(spec, driver.info)
+        ms = survey_multisine(spec, sess.ts) if plan.surveys else None  # planned before anything moves
         run = TuneRun()
         async with stop_on_abort(sess, on_abort, run.sections):
             await sess.first()
@@ -142,7 +151,7 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
             base = run.baseline.velocity
             v0 = plan.speed * _direction(sess)
             if plan.surveys:
-                run.survey = await survey(sess, base, v0)
+                run.survey = await survey(sess, base, v0, ms)
             elif plan.travels:
                 await travel(sess, base, 0.0, -v0, spec.reverse_settle, "travel_back")
             run.point = choose_test_point(sess, run.survey, v0)
@@ -151,7 +160,9 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
             run.sine = await sine(sess, base, run.point)
             run.outcome = await identify_and_design(sess, base, run.sine, run.point, run.survey)
             run.validation = await validate_design(sess, plan, base, run.outcome, v0)
-            run.verdict = run.outcome.verdict(spec, run.validation)
+            # judged once the validation's metrics are in (deferred bookkeeping), right after the
+            # return's first command (or at the stop)
+            sess.defer(functools.partial(run.judge, spec))
             if plan.returns:
                 await return_to_start(sess, base)
             sess.phase = "done"
@@ -162,36 +173,43 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
 
 # -- the phases of tune ---------------------------------------------------------------
 
-async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
-    """Travel out at v0, run the multisine survey, then reverse to −v0 while the picture is
-    fitted and (ω̄ = 'auto') the test frequency chosen on it (the test loop is off)."""
+async def survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine) -> SurveyOutcome:
+    """Travel out at v0, run the multisine `ms`, then reverse to −v0 while the picture is
+    fitted, (ω̄ = 'auto') the test frequency chosen on it and the sine's test point worked
+    out (the test loop is off)."""
     spec = sess.spec
-    ms = survey_multisine(spec, sess.ts)
     settle = await travel(sess, baseline, 0.0, v0, TRAVEL_SETTLE, "travel_out")
     sv = await run_survey(sess, baseline, v0, ms)
-    test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, spec.test_gain)
 
-    def fit_and_choose() -> tuple[FrequencyPicture, OmegaChoice | None]:
+    def fit_and_choose() -> SurveyOutcome:
+        # the record's arrays are built here too, off the loop: the reverse's first command
+        # goes out before any of the survey's bookkeeping, and the sine's after none of it
+        test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, spec.test_gain)
         picture = fit_survey(test)
-        return picture, (choose_test_omega(spec, picture, sess.ts) if spec.auto_omega else None)
+        choice = choose_test_omega(spec, picture, sess.ts) if spec.auto_omega else None
+        omega = choice.omega if choice is not None else float(spec.omega)
+        return SurveyOutcome(ms, picture, choice, sine_point(spec, picture, omega, v0))
 
-    picture, choice = await compute_travelling(sess, baseline, v0, -v0, fit_and_choose, "travel_back")
-    return SurveyOutcome(ms, picture, choice)
+    return await compute_travelling(sess, baseline, v0, -v0, fit_and_choose, "travel_back")
 
 
 def choose_test_point(sess: CycleLoop, survey: SurveyOutcome | None, v0: float) -> TestPoint:
-    """ω̄ (the survey's choice, or the spec's) and the sine amplitude: the spec's, lowered so
-    that while travelling the joint's velocity deviation |T(jω̄)|·A stays REVERSAL_MARGIN
-    short of the offset (it never reverses). The sine runs travelling back, at −v0."""
-    spec = sess.spec
+    """ω̄ (the survey's choice, or the spec's) and the sine amplitude (`sine_point`: worked
+    out with the survey's fit when there is one)."""
     if survey is not None and survey.choice is not None:
-        omega = survey.choice.omega
-        sess.emit("info", "omega", omega=omega, reason=survey.choice.reason)
-    else:
-        omega = float(spec.omega)
+        sess.emit("info", "omega", omega=survey.choice.omega, reason=survey.choice.reason)
+    if survey is not None and survey.point is not None:
+        return survey.point
+    return sine_point(sess.spec, survey.picture if survey is not None else None, float(sess.spec.omega), v0)
+
+
+def sine_point(spec: TuneSpec, picture: FrequencyPicture | None, omega: float, v0: float) -> TestPoint:
+    """The sine at ω̄: the spec's amplitude, lowered so that while travelling the joint's
+    velocity deviation |T(jω̄)|·A stays REVERSAL_MARGIN short of the offset (it never
+    reverses). The sine runs travelling back, at −v0."""
     A, note = spec.amplitude, ""
-    if v0 and survey is not None:
-        P, _ = survey.picture.response(omega)
+    if v0 and picture is not None:
+        P, _ = picture.response(omega)
         CP = spec.test_gain * complex(P)
         T = abs(CP / (1 + CP))
         room = abs(v0) - REVERSAL_MARGIN
@@ -217,11 +235,17 @@ async def identify_and_design(sess: CycleLoop, baseline: float, trace: Trace, po
     all of it in one computation off the loop (seconds on a busy host: never inline on a
     real-time driver), so the design phase holds the same cycles in a replay."""
     spec = sess.spec
-    test = SineTest.from_loop(trace.t, trace.w, trace.y, trace.u, trace.lag, trace.q, sess.q0[sess.j], point.omega,
-                              spec.test_gain, travelling=bool(point.velocity))
     picture = survey.picture if survey is not None else None
     limits = StepLimits(sess.limits["velocity"], sess.limits["acceleration"])
-    outcome = await compute_holding(sess, baseline, lambda: design_pipeline(spec, test, sess.ts, picture, limits))
+    q_start = sess.q0[sess.j]
+
+    def design() -> DesignOutcome:
+        # the sine's arrays are built here, off the loop: the hold's first command goes out first
+        test = SineTest.from_loop(trace.t, trace.w, trace.y, trace.u, trace.lag, trace.q, q_start, point.omega,
+                                  spec.test_gain, travelling=bool(point.velocity))
+        return design_pipeline(spec, test, sess.ts, picture, limits)
+
+    outcome = await compute_holding(sess, baseline, design)
     ident = outcome.identification()
     sess.emit("info", "identified", S=ident["S"], P=ident["P"], dP=ident["dP"])
     d = outcome.design

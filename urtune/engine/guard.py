@@ -31,7 +31,7 @@ async def stop_on_abort(sess: CycleLoop, on_abort: AbortSink | None,
         yield
     except ABORTS as exc:
         reason = str(exc) or type(exc).__name__
-        stopped = await sess.stop()
+        stopped = await sess.stop(quiet=True)
         if not stopped and sess.stop_error:
             reason += f"; stop: {sess.stop_error}"
         sess.phase = "aborted"
@@ -44,7 +44,7 @@ async def stop_on_abort(sess: CycleLoop, on_abort: AbortSink | None,
             raise
         raise ExperimentAborted(reason, partial=partial, stopped=stopped) from exc
     except BaseException as exc:  # cancellation, Ctrl-C, SIGTERM: stop first, say so, re-raise
-        stopped = await sess.stop()
+        stopped = await sess.stop(quiet=True)
         sess.phase = "aborted"
         reason = _interrupt_reason(exc, stopped)
         _emit_quietly(sess, reason)

@@ -14,7 +14,7 @@ from typing import Callable, TypeVar
 import numpy as np
 
 from urtune.engine.offload import compute_while_moving
-from urtune.engine.plan import RETURN_GAIN, RETURN_LONGEST, RETURN_TOL, travel_velocities
+from urtune.engine.plan import RETURN_GAIN, RETURN_LONGEST, RETURN_TOL, iter_travel_velocities
 from urtune.engine.session import Abort, CycleLoop, Trace
 from urtune.messages import complex_json
 from urtune.method.survey import Multisine
@@ -153,7 +153,7 @@ async def travel(sess: CycleLoop, baseline: float, v_from: float, v_to: float, s
     test that follows starts from a steady state (the slope sums the test's transient
     alone; the test loop's slower mode is never excited by the ramp)."""
     trace = sess.enter(name, f"travel velocity {v_from:+.3g} → {v_to:+.3g} rad/s")
-    for v in travel_velocities(v_from, v_to, ramp, settle, sess.ts):
+    for v in iter_travel_velocities(v_from, v_to, ramp, settle, sess.ts):
         assert sess.state is not None
         await sess.cycle(v, 0.0, trace, sess.measured(sess.state, baseline + v))
     return trace

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Iterator, Sequence
 
 from urtune.calibration import SURVEY_SECONDS
 from urtune.messages import DriverInfo
 from urtune.spec import STEP_REST, STEP_SETTLE, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 
-__all__ = ["TunePlan", "planned_phases", "planned_seconds", "travel_velocities", "travel_direction", "RETURN_GAIN",
+__all__ = ["TunePlan", "planned_phases", "planned_seconds", "travel_velocities", "iter_travel_velocities", "travel_direction", "RETURN_GAIN",
            "RETURN_TOL", "RETURN_LONGEST", "STEP_TAIL"]
 
 #: The return to the start pose (`motion.return_to_start`): a P move (gain 1/s, all joints)
@@ -116,9 +116,17 @@ def travel_velocities(v_from: float, v_to: float, ramp: float, settle: float, ts
     """The commanded velocity of each cycle of a travel (`motion.travel`): a raised-cosine
     ramp from v_from to v_to over `ramp` s, then v_to for `settle` s. What a log's reader
     needs to recover the measurement the engine recorded in that phase."""
+    return list(iter_travel_velocities(v_from, v_to, ramp, settle, ts))
+
+
+def iter_travel_velocities(v_from: float, v_to: float, ramp: float, settle: float, ts: float) -> Iterator[float]:
+    """`travel_velocities` one cycle at a time (the travel's first command without the
+    whole profile computed first)."""
     n_ramp = max(int(round(ramp / ts)), 1)
-    ramp_v = [v_from + (v_to - v_from) * 0.5 * (1 - math.cos(math.pi * k / n_ramp)) for k in range(1, n_ramp + 1)]
-    return ramp_v + [v_to] * int(round(settle / ts))
+    for k in range(1, n_ramp + 1):
+        yield v_from + (v_to - v_from) * 0.5 * (1 - math.cos(math.pi * k / n_ramp))
+    for _ in range(int(round(settle / ts))):
+        yield v_to
 
 
 def travel_direction(info: DriverInfo, q0: Sequence[float], j: int) -> float:

@@ -1,5 +1,10 @@
 """The per-cycle machinery the experiment phases share: write a command, read the next
-state, monitor it against the limits, record the loop signals, and emit events."""
+state, monitor it against the limits, record the loop signals, and emit events.
+
+An event emitted while a state waits for its answer (a phase entered, a progress line) is
+delivered right after that answer is written, never before: against a controller that does
+not wait, the bookkeeping of a phase change (≈1 ms for the event, its recording and the
+progress line) would otherwise make the new phase's first command late."""
 
 from __future__ import annotations
 
@@ -94,6 +99,8 @@ class CycleLoop:
         self._wall = 0.0
         self._clock: list[tuple[str, float, float]] = []  # (phase, driver time, wall time) per cycle, in order
         self.stop_error = ""
+        self._due = False  # a state waits for its command: events wait until it is written
+        self._queued: list[ExperimentEvent | Callable[[], None]] = []
         lim = self.info.limits
         ok = len(lim.position_lower) == self.n and len(lim.position_upper) == self.n
         self._pos_lower = tuple(lim.position_lower) if ok else ()
@@ -101,13 +108,34 @@ class CycleLoop:
 
     # -- events -----------------------------------------------------------------
     def emit(self, kind: str, message: str = "", **data: Any) -> None:
+        """An event at the current state's time and phase: delivered now, or — while a state
+        waits for its command — right after that command is written."""
         t = self.state.t if self.state is not None else 0.0
-        ev = ExperimentEvent(t, kind, self.phase, message, data)
-        self.events.append(ev.to_dict())
-        if self.taps is not None:
-            self.taps.event(ev)
-        if self.sink is not None:
-            self.sink(ev)
+        self._queued.append(ExperimentEvent(t, kind, self.phase, message, data))
+        if not self._due:
+            self.flush()
+
+    def defer(self, work: Callable[[], None]) -> None:
+        """Bookkeeping that no command waits for (a phase's metrics): run now, or — while a
+        state waits for its command — right after that command is written, in order with
+        the events."""
+        self._queued.append(work)
+        if not self._due:
+            self.flush()
+
+    def flush(self) -> None:
+        """Deliver the events held back (to the record, the taps, the sink) and run the
+        deferred work, in order."""
+        while self._queued:
+            item = self._queued.pop(0)
+            if not isinstance(item, ExperimentEvent):
+                item()
+                continue
+            self.events.append(item.to_dict())
+            if self.taps is not None:
+                self.taps.event(item)
+            if self.sink is not None:
+                self.sink(item)
 
     def enter(self, phase: str, message: str = "", **data: Any) -> Trace:
         self.phase = phase
@@ -132,6 +160,7 @@ class CycleLoop:
                 + (f", fault: {s.fault}" if s.fault else "")
             )
         self.state = s
+        self._due = True
         self.q0 = s.q
         if self._pos_lower:
             exc = self.limits["excursion"]
@@ -176,10 +205,14 @@ class CycleLoop:
         if self.taps is not None:
             self.taps.reference(Reference(s.t, self.j, w, self.phase))
         await self.driver.write(JointCommand(s.t, tuple(qd)))
+        self._due = False
+        if self._queued:  # the bookkeeping of what came before this command, now it is sent
+            self.flush()
         prev_t = self.state.t
         s = await self.driver.read()
         self._received()
         self.state = s
+        self._due = True
         trace.lag.append(s.command_lag)
         if self._realtime and self.phase == "sine" and s.t - prev_t > 1.5 * self.ts:
             raise Abort(
@@ -271,12 +304,22 @@ class CycleLoop:
                 "definition": "late: received more than one period after the controller produced it; "
                               "missed: controller cycles whose state never reached the engine"}
 
-    async def stop(self) -> bool:
-        """Command the stop (shielded); False, with the reason in `stop_error`, if it failed."""
+    async def stop(self, *, quiet: bool = False) -> bool:
+        """Command the stop (shielded), then deliver the events held back (`quiet`, on an
+        abort: a sink that fails now must not hide why it aborted); False, with the reason
+        in `stop_error`, if the stop failed."""
+        self._due = False
         with anyio.CancelScope(shield=True):
             try:
                 await self.driver.stop()
-                return True
+                ok = True
             except Exception as exc:
                 self.stop_error = str(exc) or type(exc).__name__
-                return False
+                ok = False
+        try:
+            self.flush()
+        except Exception:
+            if not quiet:
+                raise
+            self._queued.clear()
+        return ok

@@ -4,7 +4,8 @@ step again when late commands spoiled it."""
 
 from __future__ import annotations
 
-from typing import Any
+import functools
+from typing import Any, Callable
 
 import numpy as np
 
@@ -28,10 +29,12 @@ def step_profile(spec: TuneSpec, ts: float, travelling: bool = False) -> np.ndar
     return np.concatenate([np.full(n1, spec.step), np.zeros(n2), np.full(n1, -spec.step), np.zeros(n2)])
 
 
-async def step_test(sess: CycleLoop, mode: str, pid: PID | None, baseline: float, v0: float = 0.0) -> dict[str, Any]:
+async def step_test(sess: CycleLoop, mode: str, pid: PID | None, baseline: float, v0: float = 0.0
+                    ) -> Callable[[], dict[str, Any]]:
     """One controller's velocity step (reference and measurement relative to the travel
     velocity v0, in its direction): the robot's own controller gets the reference as its
-    command, the PID closes the loop around it; returns the step metrics."""
+    command, the PID closes the loop around it. Returns what computes its step metrics
+    (bookkeeping: the caller defers it past the next phase's first command)."""
     spec = sess.spec
     sign = -1.0 if v0 < 0 else 1.0
     trace = sess.enter(f"validate_{mode}", f"velocity step test, {mode} controller"
@@ -50,13 +53,19 @@ async def step_test(sess: CycleLoop, mode: str, pid: PID | None, baseline: float
     if not v0:
         await sess.rest(STEP_TAIL, trace, baseline)
     n1 = int(round(spec.step_duration / sess.ts))
-    return step_metrics(np.asarray(trace.t[:n1]), sign * np.asarray(trace.y[:n1]), spec.step, sess.noise)
+    t, y = trace.t[:n1], trace.y[:n1]
+    return lambda: step_metrics(np.asarray(t), sign * np.asarray(y), spec.step, sess.noise)
 
 
 #: validation rounds at most: a round whose step ran late commands (the client paused) is
 #: no fair comparison, so the pair of steps is repeated — travelling out and back again, a
 #: round ends where it began (travelling with the default step alone it does not: one round)
 VALIDATION_ROUNDS = 3
+
+
+def _fill(metrics: dict[str, Any], compute: Callable[[], dict[str, Any]], late: int, round_: int) -> None:
+    metrics.update(compute())
+    metrics.update(late_cycles=late, round=round_)
 
 
 def _late_in(trace: Trace) -> int:
@@ -70,7 +79,9 @@ async def validation_steps(sess: CycleLoop, baseline: float, pid: PID | None, v0
     travelling as the identification did (out at +v0 for the default, back at −v0 for the
     PID: friction is a constant torque there, at standstill it would stick). A step that
     ran late commands is measured again in another round (up to VALIDATION_ROUNDS); each
-    result says how many late cycles it had and in which round it was measured."""
+    result says how many late cycles it had and in which round it was measured. The
+    results are filled in by deferred work (`CycleLoop.defer`): read them after the next
+    command, or after `sess.flush()`."""
     chosen: dict[str, tuple[dict[str, Any], Trace]] = {}
     last: dict[str, tuple[dict[str, Any], Trace]] = {}
     modes = ("default", "pid") if pid is not None else ("default",)
@@ -80,17 +91,20 @@ async def validation_steps(sess: CycleLoop, baseline: float, pid: PID | None, v0
                       round=round_)
         for mode in modes:
             if not v0:
-                metrics = await step_test(sess, mode, pid if mode == "pid" else None, baseline)
+                compute = await step_test(sess, mode, pid if mode == "pid" else None, baseline)
             elif mode == "default":
                 await travel(sess, baseline, 0.0, v0, STEP_SETTLE, "validate_travel")
-                metrics = await step_test(sess, "default", None, baseline, v0)
+                compute = await step_test(sess, "default", None, baseline, v0)
             else:
                 await travel(sess, baseline, v0, -v0, STEP_SETTLE, "validate_reverse", ramp=2 * TRAVEL_RAMP)
-                metrics = await step_test(sess, "pid", pid, baseline, -v0)
+                compute = await step_test(sess, "pid", pid, baseline, -v0)
             trace = sess.traces[f"validate_{mode}"]
-            metrics = {**metrics, "late_cycles": _late_in(trace), "round": round_}
+            late = _late_in(trace)
+            metrics: dict[str, Any] = {}
+            # filled right after the next phase's first command is written (see CycleLoop.defer)
+            sess.defer(functools.partial(_fill, metrics, compute, late, round_))
             last[mode] = (metrics, trace)
-            if mode not in chosen and not metrics["late_cycles"]:
+            if mode not in chosen and not late:
                 chosen[mode] = (metrics, trace)
         if v0:
             end = -v0 if pid is not None else v0

@@ -1,4 +1,5 @@
-"""Shared test helpers: independent discrete-time truth for LTI loops (numpy/scipy only)."""
+"""Shared test helpers: independent discrete-time truth for LTI loops (numpy/scipy only),
+and the session's shared runs (one default tune each, for the many tests that read it)."""
 
 from __future__ import annotations
 
@@ -75,3 +76,24 @@ def edge(tmp_path_factory: pytest.TempPathFactory) -> Any:
             yield {"ep": endpoint(port), "session": s, "jobs": jobs, "proc": proc}
         finally:
             s.close()
+
+
+def _default_tune(driver_cls: Any) -> Any:
+    import anyio
+
+    import urtune
+
+    async def go() -> Any:
+        async with driver_cls() as d:
+            return await urtune.tune(d, urtune.TuneSpec())
+
+    return anyio.run(go)
+
+
+@pytest.fixture(scope="session")
+def sim_default_tune() -> Any:
+    """The simulator's default tune (`urtune.tune(SimDriver(), TuneSpec())`), run once per
+    session: a TuneResult the tests that read it share (read it, never change it)."""
+    from urtune_sim import SimDriver
+
+    return _default_tune(SimDriver)

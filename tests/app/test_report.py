@@ -190,20 +190,27 @@ def check_png(path: Path) -> np.ndarray:
     return px
 
 
-def test_full_report(tmp_path):
-    index = write_report(synthetic_result(), tmp_path / "rep")
-    assert index == tmp_path / "rep" / "index.html"
+@pytest.fixture(scope="module")
+def full_report(tmp_path_factory):
+    """The synthetic result's report, rendered once for the tests that read it (matplotlib
+    takes about a second a report)."""
+    out = tmp_path_factory.mktemp("rep")
+    return out, write_report(synthetic_result(), out)
+
+
+def test_full_report(full_report):
+    out, index = full_report
+    assert index == out / "index.html"
     page = index.read_text()
     for name in ("nyquist.png", "sine.png", "steps.png"):
         assert f'src="{name}"' in page
-        check_png(tmp_path / "rep" / name)
+        check_png(out / name)
     assert "shoulder" in page and "ti=4td" in page and "true GM" in page
     assert "overshoot" in page and "12" in page
 
 
-def test_nyquist_has_the_red_circle_and_blue_true_loop(tmp_path):
-    write_report(synthetic_result(), tmp_path)
-    px = check_png(tmp_path / "nyquist.png")[..., :3]
+def test_nyquist_has_the_red_circle_and_blue_true_loop(full_report, tmp_path):
+    px = check_png(full_report[0] / "nyquist.png")[..., :3]
     r, g, b = px[..., 0], px[..., 1], px[..., 2]
     redish = (r > 180) & (g < 120) & (b < 120)  # circle outline (tab:red)
     blueish = (b > 150) & (r < 80)  # true loop (tab:blue)
@@ -323,8 +330,9 @@ def _too_many_digits(text: str) -> list[str]:
     return bad
 
 
-def test_page_has_verdict_checks_noise_notes_and_units(tmp_path):
-    page = write_report(synthetic_result(), tmp_path).read_text()
+def test_page_has_verdict_checks_noise_notes_and_units(full_report):
+    tmp_path, index = full_report
+    page = index.read_text()
     text = _text(page)
     assert "ACCEPTED" in text and "predicted_pm" in text and "P_error_bound" in text
     assert "phase margin predicted from the measured picture, °" in text and "42.75" in text

@@ -34,13 +34,12 @@ def _tune(driver_cls: Any, spec: urtune.TuneSpec) -> TuneResult:
 
 
 @pytest.fixture(scope="module")
-def runs() -> dict[str, TuneResult]:
+def runs(sim_default_tune: TuneResult) -> dict[str, TuneResult]:
     """The two runs the shape fixture was written from (on main, by the CLI): the sim's
     default tune, and an lti tune that finds no design (Td fixed far too long)."""
     from urtune_lti import LtiDriver
-    from urtune_sim import SimDriver
 
-    return {"sim_default": _tune(SimDriver, urtune.TuneSpec()),
+    return {"sim_default": sim_default_tune,
             "lti_no_design": _tune(LtiDriver, urtune.TuneSpec(third_condition="fixed_td", td=5.0))}
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import kc_bruteforce as bf
+import kc_old_golden
 import kc_old_solver as old
 from urtune import DesignError, kc_design
 from urtune.method.kc import KCDesignError, degenerate_reason, design_uncertainty, forbidden_circle
@@ -136,29 +137,36 @@ def test_no_design_is_ever_degenerate_or_off_tangency():
 
 @pytest.mark.parametrize("period", [None, 0.002])
 def test_agrees_with_the_old_solver_where_it_found_a_true_tangency(period):
+    """Against the frozen old solver's answers (tests/kc_old_golden.py: computed once from
+    tests/kc_old_solver.py, their cases checked to be these)."""
+    golden = kc_old_golden.load()[str(period)]
+    cases = old_solver_cases(period)
+    assert [g["case"] for g in golden] == [kc_old_golden.case_key(P, dP, w, period) for P, dP, w in cases]
     compared = 0
-    for P, dP, w in _random_cases(3, 80 if period is None else 16, period) + [c[:3] for c in _HARD if c[3] == period]:
-        try:
-            o = old.kc_design(P, dP, w, period=period)
-        except DesignError:
-            continue
-        if any("no exact tangency" in n for n in o.notes):
+    for (P, dP, w), g in zip(cases, golden):
+        o = g["answer"]
+        if "error" in o or o["no_exact_tangency"]:
             continue
         try:
             d = kc_design(P, dP, w, period=period)
         except KCDesignError as exc:
             # the old solver's choice was degenerate; the new one says so
             assert exc.kind == "degenerate"
-            assert degenerate_reason(o.kp, o.ti, o.td, w) is not None
+            assert degenerate_reason(o["kp"], o["ti"], o["td"], w) is not None
             continue
-        if abs(d.alpha_deg - o.alpha_deg) > 1e-6:
+        if abs(d.alpha_deg - o["alpha_deg"]) > 1e-6:
             # a different choice only because the old one missed a root or chose a degenerate one
-            assert len(d.roots) > len(o.roots) or degenerate_reason(o.kp, o.ti, o.td, w) is not None
+            assert len(d.roots) > len(o["roots"]) or degenerate_reason(o["kp"], o["ti"], o["td"], w) is not None
             continue
         compared += 1
-        for new, ref in ((d.kp, o.kp), (d.ti, o.ti), (d.td, o.td), (d.alpha_deg, o.alpha_deg)):
+        for new, ref in ((d.kp, o["kp"]), (d.ti, o["ti"]), (d.td, o["td"]), (d.alpha_deg, o["alpha_deg"])):
             assert new == pytest.approx(ref, rel=1e-9)
     assert compared >= (40 if period is None else 7)
+
+
+def old_solver_cases(period):
+    """The cases compared with the old solver (tests/kc_old_golden.py writes its answers)."""
+    return _random_cases(3, 80 if period is None else 16, period) + [c[:3] for c in _HARD if c[3] == period]
 
 
 def test_paper_point_ideal_and_discrete():

@@ -10,7 +10,6 @@ import math
 import numpy as np
 import pytest
 
-from urtune.app.cli import main
 from urtune.messages import DriverInfo
 from urtune.calibration import TIE
 from urtune.method.predict import _pick, choose_weights
@@ -49,10 +48,9 @@ def test_a_row_on_the_overshoot_limit_is_in_whatever_its_last_bit() -> None:
 
 
 @pytest.fixture(scope="module")
-def default_tune(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    out = tmp_path_factory.mktemp("w") / "r.json"
-    assert main(["--driver", "sim", "--no-record", "tune", "--json", str(out)]) == 0
-    return json.loads(out.read_text())
+def default_tune(sim_default_tune) -> dict:
+    """The default sim tune (the session's shared one), as `tune --json` writes it."""
+    return sim_default_tune.model_dump(mode="json")
 
 
 def test_the_default_tune_weights_do_not_move_with_the_last_bits(default_tune: dict) -> None:

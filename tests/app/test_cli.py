@@ -13,6 +13,7 @@ def urtune(*args, **kw):
     return subprocess.run([sys.executable, "-m", "urtune", *args], capture_output=True, text=True, timeout=120, **kw)
 
 
+@pytest.mark.slow
 def test_lti_tune_end_to_end_json(tmp_path):
     out = tmp_path / "r.json"
     p = urtune("--driver", "lti", "-o", "num=2", "-o", "den=0.05,1", "-o", "delay=0.01", "tune", "--json", str(out))

@@ -194,6 +194,8 @@ def test_a_multi_joint_run_on_a_real_robot_asks_once(tmp_path, monkeypatch):
 from zenoh_support import start_station  # noqa: E402
 
 
+@pytest.mark.network
+@pytest.mark.realtime
 def test_an_edge_tune_shows_its_progress_at_the_station_as_it_runs(edge):  # noqa: F811
     station = start_station(edge["ep"], "--periods", "6", "--step", "0")
     seen: list[tuple[float, str, bool]] = []
@@ -212,6 +214,7 @@ def test_an_edge_tune_shows_its_progress_at_the_station_as_it_runs(edge):  # noq
     assert m_sine[5] is not None  # with an ETA: a real-time robot's robot time is the wall clock's
 
 
+@pytest.mark.network
 def test_a_fleet_tune_labels_each_robots_lines(tmp_path, capsys):
     import contextlib
 

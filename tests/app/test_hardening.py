@@ -74,6 +74,7 @@ def test_record_never_onto_the_log_being_replayed(lti_log, tmp_path):
     assert log.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_concurrent_runs_never_share_a_log(tmp_path):
     log = tmp_path / "one.mcap"
     procs = [subprocess.Popen(URTUNE + [*LTI, "--record", str(log), "tune", *SHORT], stdout=subprocess.PIPE,
@@ -91,6 +92,7 @@ def test_concurrent_runs_never_share_a_log(tmp_path):
     assert doc["complete"] and doc["phases"].count("sine") == 1  # one session, not an interleaving
 
 
+@pytest.mark.slow
 def test_a_full_disk_mid_run_aborts_with_exit_1_and_says_what_was_kept(tmp_path):
     """RLIMIT_FSIZE makes every write past 120 kB fail (EFBIG), as a full disk does."""
     log = tmp_path / "full.mcap"
@@ -141,6 +143,7 @@ def _signal_run(tmp_path, sig, json_target):
 
 
 @pytest.mark.parametrize("sig,to_stdout", [(signal.SIGINT, False), (signal.SIGTERM, True), (signal.SIGHUP, False)])
+@pytest.mark.realtime
 def test_an_interrupt_stops_exits_130_and_keeps_a_partial_record(tmp_path, sig, to_stdout):
     code, dt, out, err = _signal_run(tmp_path, sig, "-" if to_stdout else str(tmp_path / "p.json"))
     assert code == 130, err
@@ -157,6 +160,7 @@ def test_an_interrupt_stops_exits_130_and_keeps_a_partial_record(tmp_path, sig, 
     assert info["cycles"] >= len(pre) + sum(later.values())
 
 
+@pytest.mark.realtime
 def test_a_second_interrupt_exits_at_once(tmp_path):
     argv = URTUNE + [*LTI, "-o", "realtime=true", "tune"]
     p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -313,6 +317,7 @@ def test_an_empty_driver_name_is_refused():
     assert r.code == 2 and "--driver" in r.err and len(r.err_lines) == 1
 
 
+@pytest.mark.slow
 def test_analyze_refuses_a_cut_short_sine_and_flags_it_when_allowed(lti_log, tmp_path):
     from urtune_mcap.log import SessionLog
     from urtune_mcap.recover import recover

@@ -368,6 +368,7 @@ def _links(page: str) -> list[str]:
     return re.findall(r'(?:href|src)="([^"]+)"', page)
 
 
+@pytest.mark.slow
 def test_several_results_get_an_index_whose_links_resolve(tmp_path):
     a, b = synthetic_result(), synthetic_result()
     b.joint, b.joint_name = 3, "elbow"
@@ -400,6 +401,7 @@ def test_one_result_is_a_flat_page(tmp_path):
     assert "all joints" not in index.read_text()
 
 
+@pytest.mark.slow
 def test_cli_tune_two_joints_writes_the_index(tmp_path, capsys):
     """The README's `tune --joint 2,3 --report out/` gives out/index.html linking both joints."""
     from urtune.app.cli import main

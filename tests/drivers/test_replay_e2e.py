@@ -61,6 +61,7 @@ def test_replay_driver_bad_log_is_exit_2(tmp_path, capsys):
     assert "not an MCAP file" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_multi_joint_session_replays_and_analyses_per_joint(tmp_path, capsys):
     log, r1, r2 = tmp_path / "m.mcap", tmp_path / "m1.json", tmp_path / "m2.json"
     assert main(["--driver", "lti", "-o", "noise_std=0.001", "--record", str(log), "tune", "--joint", "2,3",

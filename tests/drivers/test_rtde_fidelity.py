@@ -335,6 +335,7 @@ def _short_spec():
                     pre_roll=0.2, post_roll=0.2, design_hold=0.3)
 
 
+@pytest.mark.realtime
 def test_late_and_missed_cycles_per_phase_are_in_the_result_and_a_sine_gap_aborts():
     from urtune.errors import ExperimentAborted, IdentificationError
     from urtune.engine.experiment import tune

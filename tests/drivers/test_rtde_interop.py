@@ -16,6 +16,9 @@ from urtune.messages import JointCommand
 
 from emulator_support import PAPER1, URTUNE, Emulate
 
+pytestmark = pytest.mark.realtime
+
+
 @pytest.mark.parametrize("version,host", [("5.11", "127.0.0.5"), ("3.15", "127.0.0.8")])
 def test_ur_rtde_receive_interface_reads_the_simulator(tmp_path, version, host):
     rtde_receive = pytest.importorskip("rtde_receive")

@@ -32,6 +32,7 @@ def test_real_robot_sessions_are_recorded_by_default(cls, tmp_path, monkeypatch)
     assert len(list(Path(tmp_path, "urtune", "sessions").glob("*.mcap"))) == 1
 
 
+@pytest.mark.realtime
 def test_sigterm_stops_the_run_like_ctrl_c(tmp_path):
     """A service manager's SIGTERM mid-experiment: the engine stops the arm, records the abort,
     and the CLI exits 130 (an interrupt) saying so (a paced lti run, recorded)."""

@@ -129,6 +129,7 @@ def test_the_laguerre_basis_is_orthonormal() -> None:
     assert np.allclose(cols.T @ cols, np.eye(ORDER), atol=1e-9)
 
 
+@pytest.mark.slow
 def test_a_default_tune_imports_no_scipy(tmp_path) -> None:
     """The tune's path is numpy-only on a virtual-time driver (scipy costs ≈0.8 s of CPU to
     import): a whole default sim tune in a fresh process leaves scipy unimported."""

@@ -208,6 +208,7 @@ def test_a_gap_inside_the_sine_window_is_named_with_what_to_do(tmp_path):
     assert "re-run the test" in msg
 
 
+@pytest.mark.realtime
 def test_analyze_an_rtde_session_recorded_against_the_emulator(tmp_path):
     """`urtune --driver rtde --record` against `urtune emulate`: arming in the first write
     drops packages inside the pre-roll; analyze reads the sine window (and the survey) and

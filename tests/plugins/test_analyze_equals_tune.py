@@ -53,6 +53,7 @@ def test_analyze_of_a_recorded_tune_is_that_tune(tmp_path, name, driver, flags):
     _assert_same(json.loads(res.read_text()), _analyze(log, tmp_path))
 
 
+@pytest.mark.slow
 def test_analyze_models_the_late_commands_of_a_paused_client_as_tune_did(tmp_path):
     """The sim with client pauses (-o stall_rate=0.5): commands come late in the survey and
     the sine; analyze finds the same late samples and takes them out with the same
@@ -89,6 +90,7 @@ def _pause_now_and_then(proc: subprocess.Popen[str], stop: threading.Event, paus
         stop.wait(every)
 
 
+@pytest.mark.realtime
 def test_analyze_of_an_rtde_session_with_late_commands_is_that_tune(tmp_path):
     """`urtune --driver rtde --record` against `urtune emulate`, the client paused every half
     second: the late commands the driver reported (the heartbeat's echo) are in the log, and
@@ -124,6 +126,8 @@ def test_analyze_of_an_rtde_session_with_late_commands_is_that_tune(tmp_path):
     _assert_same(tuned, _analyze(log, tmp_path))
 
 
+@pytest.mark.network
+@pytest.mark.realtime
 def test_analyze_of_a_log_recorded_at_the_edge_is_that_tune(edge, tmp_path):
     """A real-time robot tuned at a zenoh edge: the bridge records the session next to the
     robot; analysed at the station, it gives the result the station received."""

@@ -98,6 +98,7 @@ def exercise(path: Path, tmp: Path) -> None:
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(comp=st.sampled_from(["zstd", "none"]), muts=st.lists(mutation, min_size=1, max_size=4))
+@pytest.mark.slow
 def test_mutated_logs_never_crash(logs, tmp_path, comp, muts):
     p = tmp_path / "m.mcap"
     p.write_bytes(mutate(logs[comp], muts))
@@ -130,6 +131,7 @@ def bag(tmp_path_factory: pytest.TempPathFactory) -> bytes:
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(muts=st.lists(mutation, min_size=1, max_size=3))
+@pytest.mark.slow
 def test_mutated_rosbags_never_crash(bag, tmp_path, muts):
     p = tmp_path / "b.mcap"
     p.write_bytes(mutate(bag, muts))

@@ -19,9 +19,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from zenoh_support import bridge_process, endpoint, free_port, raw_session, status, wait_alive
 from urtune.app.cli import main
 from urtune.messages import JointCommand
+
+pytestmark = pytest.mark.network
 
 LTI = ["--driver", "lti"]
 TUNE = ("--periods", "6")

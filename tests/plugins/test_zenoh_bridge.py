@@ -20,6 +20,8 @@ from urtune.messages import JointCommand
 from urtune_wire.auth import AuthTag
 from urtune_zenoh import ZenohDriver
 
+pytestmark = pytest.mark.network
+
 LTI = ["--driver", "lti"]
 
 

@@ -27,6 +27,8 @@ from urtune.app.cli import main
 from urtune.spec import TuneSpec
 from urtune_zenoh import ZenohDriver
 
+pytestmark = [pytest.mark.network, pytest.mark.realtime]
+
 LTI = ["--driver", "lti"]
 LEASE = EDGE_LEASE
 QUICK = ("--periods", "6", "--step", "0")

@@ -14,6 +14,8 @@ import pytest
 from zenoh_support import bridge_process, endpoint, free_port, raw_session, wait_alive
 from urtune.app.cli import main
 
+pytestmark = pytest.mark.network
+
 
 def _tune(tmp: Path, name: str, *args: str, tune_args: tuple[str, ...] = ("--periods", "6")) -> tuple[int, Any, bytes]:
     out = tmp / f"{name}.json"

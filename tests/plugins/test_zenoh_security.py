@@ -20,6 +20,8 @@ from urtune.messages import JointCommand, JointState
 from urtune_wire.session import SessionOptions, open_session
 from urtune_zenoh import ZenohDriver
 
+pytestmark = pytest.mark.network
+
 
 def _doc_block(marker: str) -> str:
     text = (ROOT / "docs" / "network.md").read_text(encoding="utf-8")

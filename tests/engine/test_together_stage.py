@@ -70,10 +70,13 @@ def test_slowed_designs_say_so(sim_arm):
     for row in together["joints"]:
         if row["scale"] != 1.0:
             assert any(f"joint {row['joint']} slowed ×{row['scale']:g}" in n for n in together["notes"])
-            # the PID it runs together is the alone design slowed: Kp·κ, Ti/κ
+            # the joint's pid section is the PID it runs together: the alone design slowed, Kp·κ, Ti/κ
             r = next(x for x in sim_arm if x["joint"] == row["joint"])
-            assert row["kp"] == pytest.approx(r["pid"]["kp"] * row["scale"])
-            assert row["ti"] == pytest.approx(r["pid"]["ti"] / row["scale"])
+            assert (r["pid"]["kp"], r["pid"]["ti"], r["pid"]["td"]) == (row["kp"], row["ti"], row["td"])
+            note = next(n for n in r["pid"]["notes"] if n.startswith(f"slowed by κ = {row['scale']:g}"))
+            alone_kp = float(note.split("alone: Kp ")[1].split(",")[0])
+            assert row["kp"] == pytest.approx(alone_kp * row["scale"], rel=1e-3)
+            assert r["pid"]["ki"] == pytest.approx(row["kp"] / row["ti"])
 
 
 def test_lti_together_equals_alone():

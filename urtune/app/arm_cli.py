@@ -25,13 +25,14 @@ async def tune_together(driver: Any, specs: list[TuneSpec], progress: Progress, 
                         results: list[Any], aborted: dict[str, Any] | None) -> None:
     """Tune the joints together, appending each joint's result to `results` and its summary to `out`."""
     from urtune.engine.arm import planned_arm_phases, tune_arm
+    from urtune.engine.together_stage import together_stage
 
     info = driver.info
     names = ", ".join(str(info.joint_names[s.joint_index]) for s in specs)
     progress.start(1, 1, f"{names} (together)", planned_arm_phases(specs, info), 0.0, info.period,
                    virtual=info.has("virtual_time"))
     try:
-        res: list[TuneResult] = await tune_arm(driver, specs, events=progress,
+        res: list[TuneResult] = await tune_arm(driver, specs, events=progress, together=together_stage,
                                                on_abort=aborted.update if aborted is not None else None)
     except BaseException:
         progress.end_line()

@@ -524,6 +524,26 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
     return results
 
 
+def _pid_run_together(pid: dict[str, Any] | None, joint: int, arm: dict[str, Any]) -> dict[str, Any] | None:
+    """The joint's PID as it runs with the others (the together stage's, slowed by κ where the
+    alone design did not hold together): the gains the verdict judged and export writes. The
+    KC fields (α, L, the circle) stay those of the alone design it was slowed from; `predicted` is
+    the slowed PID's margins on the joint's own entry of the matrix."""
+    rows = {r["joint"]: r for r in (arm.get("together") or {}).get("joints", [])}
+    row = rows.get(joint + 1)
+    if pid is None or row is None or row.get("scale", 1.0) == 1.0:
+        return pid
+    kp, ti, td = float(row["kp"]), float(row["ti"]), float(row["td"])
+    notes = [*pid.get("notes", []), f"slowed by κ = {row['scale']:g} so that it holds with every tuned PID "
+             f"running (alone: Kp {pid['kp']:.4g}, Ti {pid['ti']:.4g} s, Td {pid['td']:.4g} s); the KC fields "
+             "describe that alone design"]
+    out = {**pid, "kp": kp, "ti": ti, "td": td, "ki": kp / ti, "kd": kp * td, "b": float(row["b"]),
+           "c": float(row["c"]), "notes": notes}
+    if pid.get("predicted") is not None and row.get("alone") is not None:
+        out["predicted"] = {k: row["alone"].get(k) for k in pid["predicted"]}  # the slowed PID on its own entry
+    return out
+
+
 def _joint_result(sess: ArmLoop, o: JointOutcome, matrix: MatrixPicture, ms: JointMultisine,
                   truth: dict[str, Any] | None, verdict: dict[str, Any] | None, arm: dict[str, Any],
                   motion: float, found_timing: dict[str, Any], notes: list[str]) -> TuneResult:
@@ -555,7 +575,7 @@ def _joint_result(sess: ArmLoop, o: JointOutcome, matrix: MatrixPicture, ms: Joi
         baseline={"velocity": float(sess.baselines[k]), "noise_std": float(sess.noises[k])},
         omega=o.omega,
         identification=ident,
-        pid=o.outcome.pid,
+        pid=_pid_run_together(o.outcome.pid, o.joint, arm),
         verdict=verdict,
         motion_time=motion,
         survey={"multisine": own_ms, "picture": picture.to_dict()},

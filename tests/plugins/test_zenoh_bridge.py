@@ -138,7 +138,13 @@ def test_command_beyond_the_velocity_limit_is_rejected_and_stops(bridges: Any) -
             await drv.write(JointCommand(s0.t, (vmax * 1.5,) + (0.0,) * 5))
             with pytest.raises(DriverError, match="limit"):
                 await drv.read()
+            # the bridge answers the read with the refusal and stops the arm beside it: its
+            # counter may land a moment after the station's error (a loaded host)
+            deadline = time.monotonic() + 3.0
             c = _counters(bridges, "lock")
+            while c["stops"] == stops and time.monotonic() < deadline:
+                await anyio.sleep(0.05)
+                c = _counters(bridges, "lock")
             assert c["rejected_limits"] >= 1 and c["stops"] == stops + 1
 
     anyio.run(run)

@@ -1,6 +1,7 @@
 """Helpers for the zenoh tests: free loopback ports, bridge subprocesses, a raw session.
 
-Everything talks to 127.0.0.1 only, with explicit endpoints and scouting off.
+Everything binds and connects on HOST (127.0.0.2: the suite binds only 127.0.0.2–127.0.0.99,
+never 127.0.0.1 nor the default zenoh port 7447), with explicit endpoints and scouting off.
 """
 
 from __future__ import annotations
@@ -12,22 +13,37 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Iterator
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
+#: The loopback address every zenoh test binds and connects on.
+HOST = "127.0.0.2"
+
+
+@pytest.fixture(autouse=True)
+def station_state(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Stations of a test (in process, or started from it) keep the owner keys of their edge
+    tunes under a directory of the test's own, not the user's $XDG_STATE_HOME (import it
+    into a test module to use it there)."""
+    state = tmp_path_factory.mktemp("station-state")
+    monkeypatch.setenv("XDG_STATE_HOME", str(state))
+    return state
 
 
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
+        s.bind((HOST, 0))
         return int(s.getsockname()[1])
 
 
 def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
+    return f"tcp/{HOST}:{port}"
 
 
 def raw_session(*, connect: tuple[str, ...] = (), listen: tuple[str, ...] = (), mode: str = "peer") -> Any:
@@ -73,6 +89,16 @@ def bridge_process(driver_args: list[str], robot: str, *bridge_args: str, check:
         cli(*driver_args, "bridge", "--robot", robot, *bridge_args),
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env,
     )
+    lines: list[str] = []
+    proc.lines = lines  # type: ignore[attr-defined]  # what the bridge said on stderr, as it says it
+
+    def read() -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            lines.append(line.rstrip("\n"))
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
     try:
         yield proc
     finally:
@@ -83,8 +109,20 @@ def bridge_process(driver_args: list[str], robot: str, *bridge_args: str, check:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+        reader.join(5)
         if proc.stderr:
             proc.stderr.close()
+
+
+def said(proc: subprocess.Popen[str], text: str, timeout: float = 10.0) -> str:
+    """The first line the bridge `proc` said that contains `text` (waiting up to `timeout`)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for line in list(proc.lines):  # type: ignore[attr-defined]
+            if text in line:
+                return line
+        time.sleep(0.05)
+    raise AssertionError(f"the bridge never said {text!r}; it said: {proc.lines[-20:]}")  # type: ignore[attr-defined]
 
 
 #: The real-time edge bridge's lease timeout, s.

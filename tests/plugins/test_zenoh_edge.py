@@ -23,6 +23,7 @@ import anyio
 import pytest
 
 from zenoh_support import EDGE_LEASE, bridge_process, endpoint, free_port, raw_session, start_station, status, wait_alive
+from zenoh_support import station_state  # noqa: F401  (autouse: the stations' keys stay in the test's dir)
 from urtune.app.cli import main
 from urtune.spec import TuneSpec
 from urtune_zenoh import ZenohDriver
@@ -73,7 +74,7 @@ def _jobs(ep: str, robot: str = "e/rt") -> list[dict[str, Any]]:
     async def run() -> list[dict[str, Any]]:
         async with ZenohDriver(robot=robot, connect=ep) as d:
             await d._acquire(observe_if_refused=False)
-            return await d.edge_client().jobs()
+            return (await d.edge_client().jobs())[0]
     return anyio.run(run)
 
 
@@ -164,9 +165,10 @@ def test_a_vanished_station_makes_the_edge_stop_the_arm_within_the_lease_timeout
     assert "went silent" in outcome["error"]["message"]
 
 
-def test_ctrl_c_at_the_station_stops_the_run_at_the_edge(edge: Any) -> None:
+def test_ctrl_c_at_the_station_stops_the_run_at_the_edge(edge: Any, tmp_path: Path) -> None:
     watch = _Watch(edge["session"], "e/rt")
-    station = start_station(edge["ep"], "--periods", "40")
+    partial_json = tmp_path / "partial.json"
+    station = start_station(edge["ep"], "--periods", "40", "--json", str(partial_json))
     try:
         watch.wait_phase("sine")
         time.sleep(0.3)
@@ -179,7 +181,7 @@ def test_ctrl_c_at_the_station_stops_the_run_at_the_edge(edge: Any) -> None:
         if station.poll() is None:
             station.kill()
         watch.close()
-    assert station.returncode == 130 and "interrupted" in err, err  # an interrupt exits 130 (issue #11)
+    assert station.returncode == 130 and "interrupted" in err, err  # an interrupt exits 130
     st = status(edge["session"], "e/rt")
     assert st["edge"]["running"] is None and st["lease"] is None
     assert t_done - t_int < 5.0
@@ -191,6 +193,10 @@ def test_ctrl_c_at_the_station_stops_the_run_at_the_edge(edge: Any) -> None:
     # ended by the station's cancel as soon as it arrived, not by a lapsed lease
     assert 0 < job["finished"] - wall_int < 1.0, job["finished"] - wall_int
     assert all(abs(q) < 1e-3 for q in tail[-5:])
+    # the partial --json holds the data the edge recorded so far, as a local run's does (issue 19)
+    partial = json.loads(partial_json.read_text())
+    assert partial["aborted"].startswith("interrupted by SIGINT") and partial["stopped"] is True, partial.get("aborted")
+    assert len(partial["records"]["sine"]["t"]) > 100 and partial["spec"]["periods"] == 40
 
 
 def test_a_vanished_edge_is_reported_at_the_station(tmp_path: Path) -> None:

@@ -128,23 +128,23 @@ def test_mac_covers_every_field_and_replays_are_rejected() -> None:
 
 
 def test_session_config_disables_scouting_and_listens_only_where_told(tmp_path: Path) -> None:
-    conf = SessionOptions(mode="peer", listen=("tcp/127.0.0.1:7000",), connect=("tcp/127.0.0.1:7001",)).config()
+    conf = SessionOptions(mode="peer", listen=("tcp/127.0.0.2:7000",), connect=("tcp/127.0.0.2:7001",)).config()
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
     assert json.loads(conf.get_json("scouting/gossip/enabled")) is False
-    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7000"]
-    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7001"]
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.2:7000"]
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.2:7001"]
     # a user's file is loaded, and the flags override its mode and endpoints
     f = tmp_path / "z.json5"
     f.write_text('{ mode: "router", scouting: { multicast: { enabled: true } }, '
-                 'listen: { endpoints: ["tcp/127.0.0.1:9"] }, transport: { link: { tx: { lease: 4321 } } } }')
-    conf = SessionOptions(mode="peer", connect=("tcp/127.0.0.1:7001",), config_file=str(f)).config()
+                 'listen: { endpoints: ["tcp/127.0.0.2:9"] }, transport: { link: { tx: { lease: 4321 } } } }')
+    conf = SessionOptions(mode="peer", connect=("tcp/127.0.0.2:7001",), config_file=str(f)).config()
     assert json.loads(conf.get_json("mode")) == "peer"
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
-    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:9"]  # kept: no --listen given
-    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7001"]
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.2:9"]  # kept: no --listen given
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.2:7001"]
     assert json.loads(conf.get_json("transport/link/tx/lease")) == 4321
-    conf = SessionOptions(mode="peer", listen=("tcp/127.0.0.1:7002",), config_file=str(f)).config()
-    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7002"]  # the flag wins
+    conf = SessionOptions(mode="peer", listen=("tcp/127.0.0.2:7002",), config_file=str(f)).config()
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.2:7002"]  # the flag wins
     g = tmp_path / "nolisten.json5"
     g.write_text("{ }")
     conf = SessionOptions(mode="peer", config_file=str(g)).config()
@@ -156,18 +156,18 @@ def test_session_config_disables_scouting_and_listens_only_where_told(tmp_path: 
     with pytest.raises(ConfigError, match="zenoh-config"):
         SessionOptions(config_file=str(bad)).config()
     with pytest.raises(ConfigError, match="endpoint"):
-        SessionOptions(listen=("127.0.0.1:7000",)).config()
+        SessionOptions(listen=("127.0.0.2:7000",)).config()
 
 
 def test_session_mode_auto() -> None:
-    assert resolve_mode("auto", ["tcp/127.0.0.1:1"]) == "client"
-    assert resolve_mode("auto", ["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"]) == "peer"
-    assert resolve_mode("peer", ["tcp/127.0.0.1:1"]) == "peer"
+    assert resolve_mode("auto", ["tcp/127.0.0.2:1"]) == "client"
+    assert resolve_mode("auto", ["tcp/127.0.0.2:1", "tcp/127.0.0.2:2"]) == "peer"
+    assert resolve_mode("peer", ["tcp/127.0.0.2:1"]) == "peer"
 
 
 def test_driver_config_checks_its_fields() -> None:
-    cfg = ZenohConfig.from_options({"robot": "cell1/*", "connect": "tcp/127.0.0.1:1, tcp/127.0.0.1:2", "lease_timeout": "0.5"})
-    assert cfg.connect == ["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"] and cfg.lease_timeout == 0.5
+    cfg = ZenohConfig.from_options({"robot": "cell1/*", "connect": "tcp/127.0.0.2:1, tcp/127.0.0.2:2", "lease_timeout": "0.5"})
+    assert cfg.connect == ["tcp/127.0.0.2:1", "tcp/127.0.0.2:2"] and cfg.lease_timeout == 0.5
     with pytest.raises(ConfigError, match="robot"):
         ZenohConfig.from_options({})
     with pytest.raises(ConfigError, match="robot"):
@@ -200,7 +200,7 @@ def test_bad_cli_input_exits_2(argv: list[str], capsys: pytest.CaptureFixture[st
 def test_no_bridge_there_is_a_runtime_failure() -> None:
     import anyio
 
-    ep = f"tcp/127.0.0.1:{free_port()}"  # nothing listens here
+    ep = f"tcp/127.0.0.2:{free_port()}"  # nothing listens here
 
     async def run(mode: str) -> None:
         async with ZenohDriver(robot="nobody", connect=ep, mode=mode, timeout=0.5):
@@ -209,3 +209,105 @@ def test_no_bridge_there_is_a_runtime_failure() -> None:
     for mode in ("client", "peer"):
         with pytest.raises(DriverError):
             anyio.run(run, mode)
+
+
+def test_replies_are_signed_for_one_request_and_owner_proofs_for_one_lease() -> None:
+    """The reply tag binds the lease, the request's channel and counter, the operation, ok or
+    error and the bytes (recomputed independently); the owner proof binds the lease."""
+    import hashlib
+    import hmac as _hmac
+
+    from urtune_wire.auth import check_owner_proof, owner_proof
+
+    key = bytes(range(32))
+    bridge, station = Signer(key, "c/r", "00112233aabbccdd"), Verifier(key, "c/r", "00112233aabbccdd")
+    body, meta = b'{"job":"ab12cd34ef56ab78","state":"done"}', b'{"offset":0}'
+    att = bridge.reply("tune", 7, "result", True, body, meta)
+    tag = station.check_reply("tune", 7, "result", att, body)
+    assert tag.ok and tag.meta == meta
+    head = b"urtune-reply/1|c/r|00112233aabbccdd|tune|7|result|ok|%d|" % len(meta)
+    assert tag.mac == _hmac.new(key, head + meta + body, hashlib.sha256).hexdigest()
+    for channel, n, op, payload in (("tune", 8, "result", body), ("lease", 7, "result", body), ("tune", 7, "jobs", body),
+                                    ("tune", 7, "result", body + b" ")):
+        with pytest.raises(AuthError):  # another request, channel, operation or body
+            station.check_reply(channel, n, op, att, payload)
+    forged = json.loads(att)
+    forged["ok"] = False  # a success turned into an error (or back) no longer verifies
+    with pytest.raises(AuthError):
+        station.check_reply("tune", 7, "result", json.dumps(forged).encode(), body)
+    with pytest.raises(AuthError):  # another key (an impersonator's own)
+        Verifier(bytes(32), "c/r", "00112233aabbccdd").check_reply("tune", 7, "result", att, body)
+    owner = bytes(range(1, 33))
+    p = owner_proof(owner, "c/r", "00112233aabbccdd", "result", "ab12cd34ef56ab78")
+    assert check_owner_proof(owner, "c/r", "00112233aabbccdd", "result", "ab12cd34ef56ab78", p)
+    assert not check_owner_proof(owner, "c/r", "ffeeddccbbaa9988", "result", "ab12cd34ef56ab78", p)  # another lease
+    assert not check_owner_proof(owner, "c/r", "00112233aabbccdd", "collect", "ab12cd34ef56ab78", p)  # another op
+    assert not check_owner_proof(owner, "c/r", "00112233aabbccdd", "result", "ab12cd34ef56ab78", "0" * 64)
+
+
+def test_bounded_depth_is_exact_across_chunks() -> None:
+    from urtune.bounded import _CHUNK, depth
+
+    raw = b"[" * 5 + b" " * (_CHUNK - 3) + b"[" * 7 + b"1" + b"]" * 12  # the deepest point lies beyond a chunk edge
+    assert depth(raw) == 12
+    assert depth(b'["' + b"[" * (_CHUNK + 10) + b'"]') == 1  # a string spanning chunks is no nesting
+
+
+def test_every_test_the_threat_model_names_exists() -> None:
+    """docs/network.md's threat model holds each line with a test: the tests it names exist."""
+    import re
+
+    root = Path(__file__).resolve().parents[2]
+    text = (root / "docs" / "network.md").read_text(encoding="utf-8")
+    model = text[text.index("## Threat model"):text.index("## Security: TLS")]
+    named = re.findall(r"`(test_zenoh_\w+\.py)?(?:::)?(test_\w+)?`", model)
+    files, current = set(), None
+    pairs = []
+    for f, name in named:
+        current = f or current
+        if f:
+            files.add(f)
+        if name:
+            pairs.append((current, name))
+    assert len(pairs) >= 15 and files
+    for f, name in pairs:
+        source = (root / "tests" / "plugins" / f).read_text(encoding="utf-8")
+        assert f"def {name}(" in source, f"{f}::{name} named by the threat model does not exist"
+
+
+def test_a_signed_request_takes_one_signed_reply_and_rejects_the_rest() -> None:
+    """Over real zenoh: answers that are unsigned, signed for another request, and a second
+    copy of the genuine one are all counted as rejected; the genuine one is taken."""
+    from zenoh_support import endpoint, raw_session
+
+    from urtune_wire.client import signed_request
+
+    key, robot, lease = bytes(range(32)), "p/r1", "00112233aabbccdd"
+    bridge = Signer(key, robot, lease)
+    ep = endpoint(free_port())
+    server = raw_session(listen=(ep,))
+
+    def answer(q) -> None:
+        n = json.loads(q.attachment.to_bytes())["n"]
+        body = b'{"job":"ab12cd34ef56ab78","state":"done"}'
+        q.reply("urtune/p/r1/tune", b'{"forged":true}')  # no tag at all
+        q.reply("urtune/p/r1/tune", body, attachment=bridge.reply("tune", n + 1, "result", True, body))  # another request
+        q.reply("urtune/p/r1/tune", body, attachment=bridge.reply("tune", n, "result", True, body))  # the one
+        q.reply("urtune/p/r1/tune", body, attachment=bridge.reply("tune", n, "result", True, body))  # a copy of it
+
+    qable = server.declare_queryable("urtune/p/r1/tune", answer)
+    client = raw_session(connect=(ep,), mode="client")
+    try:
+        import time
+
+        time.sleep(0.3)
+        r = signed_request(client, "urtune/p/r1/tune", "tune", "result", b'{"op":"result"}', Signer(key, robot, lease),
+                           Verifier(key, robot, lease), timeout=2.0)
+    finally:
+        qable.undeclare()
+        client.close()
+        server.close()
+    assert r.ok is True and json.loads(r.payload)["state"] == "done"
+    # the unsigned and the misdirected ones came first; the copy is counted when it is in by
+    # the time the genuine one is taken (the request returns then), and is never taken
+    assert r.rejected in (2, 3), r

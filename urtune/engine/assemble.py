@@ -53,7 +53,7 @@ async def assemble_result(sess: CycleLoop, driver: Driver, sine: Trace, omega: f
         if note:
             notes.append(note)
     out["notes"] = notes
-    motion = sum(len(tr.t) for tr in sess.traces.values()) * sess.ts
+    motion = sess.cycles * sess.ts  # every cycle driven (equal to the traces' samples, repeated phases too)
     # the sections are built as JSON-shaped dicts and validated into the typed models once
     result = TuneResult.model_validate(dict(
         urtune_version=version(),
@@ -67,6 +67,8 @@ async def assemble_result(sess: CycleLoop, driver: Driver, sine: Trace, omega: f
         events=sess.events,
         omega=omega,
         motion_time=motion,
+        envelope={**sess.envelope.to_dict(), "measured_velocity": sess.peak_velocity,
+                  "measured_command_acceleration": sess.peak_command_acceleration},
         **out,
     ))
     if sess.taps is not None:

@@ -82,8 +82,10 @@ class RemoteTuner(Protocol):
     the spec instead of driving the robot cycle by cycle (`Driver.remote_tuner`)."""
 
     async def tune_at_edge(self, spec: "TuneSpec", *, events: Callable[[Any], None] | None = None,
-                           taps: "TapSet | None" = None) -> "TuneResult":
-        """Run `urtune.tune(spec)` where the robot is; the TuneResult, or the engine's error."""
+                           taps: "TapSet | None" = None,
+                           on_abort: Callable[[dict[str, Any]], None] | None = None) -> "TuneResult":
+        """Run `urtune.tune(spec)` where the robot is; the TuneResult, or the engine's error
+        (`on_abort` receives the partial record the edge kept when the run is interrupted)."""
         ...
 
 
@@ -132,7 +134,7 @@ class Driver(abc.ABC):
     async def stop(self) -> None:
         """Command the arm to stop (zero velocity, decelerating within limits)."""
 
-    async def close(self) -> None:
+    async def close(self) -> None:  # noqa: B027  (optional: a driver with nothing to release keeps it)
         """Release the connection. Called after `stop` on every exit."""
 
     # -- optional capabilities -------------------------------------------------------
@@ -140,6 +142,15 @@ class Driver(abc.ABC):
         """Exact small-signal response P(e^{jωTs}) and dP/dω from the velocity command to
         the measured velocity of `joint` at the current pose (drivers with "truth")."""
         raise NotImplementedError(f"driver {self.name!r} does not know its true response")
+
+    async def true_response_matrix(self, joints: typing.Sequence[int], omega: np.ndarray, *,
+                                   frictionless: bool = False) -> np.ndarray:
+        """Exact small-signal frequency-response matrix P(e^{jωTs}) of several joints, shape
+        (len(omega), n, n), [k, i, m] from the velocity command of joints[m] to the measured
+        velocity of joints[i]: with those joints travelling and the others held (the joint
+        survey's conditions), or with every joint's friction out if `frictionless` (drivers
+        with "truth" that know their coupling)."""
+        raise NotImplementedError(f"driver {self.name!r} does not know its true response matrix")
 
     def suggested_spec(self) -> dict[str, Any] | None:
         """TuneSpec fields this driver recommends (the replay driver: the recorded spec)."""

@@ -23,6 +23,7 @@ from typing import Any, Iterator
 
 from urtune.engine.assemble import assemble_result, version
 from urtune.engine.driver import Driver
+from urtune.engine.gate import PidSource, margin_checks, result_picture, source_mismatch
 from urtune.engine.guard import AbortSink, stop_on_abort, timing
 from urtune.engine.motion import (
     Baseline,
@@ -36,6 +37,7 @@ from urtune.engine.motion import (
     travel,
 )
 from urtune.engine.plan import TunePlan, travel_direction
+from urtune.engine.room import ensure_room, sine_need
 from urtune.engine.session import EventSink, CycleLoop, Trace
 from urtune.engine.validation import validation_steps
 from urtune.method.pid import PID
@@ -50,8 +52,10 @@ from urtune.method.pipeline import (
     survey_multisine,
 )
 from urtune.method.predict import OmegaChoice
+from urtune.method.verdict import judge
 from urtune.method.survey import FrequencyPicture, Multisine
 from urtune.results import TuneResult
+from urtune.errors import SafetyError
 from urtune.spec import TRAVEL_SETTLE, TuneSpec
 
 __all__ = ["tune", "validate", "TuneResult", "EventSink"]
@@ -221,6 +225,8 @@ def sine_point(spec: TuneSpec, picture: FrequencyPicture | None, omega: float, v
 
 async def sine(sess: CycleLoop, baseline: float, point: TestPoint) -> Trace:
     """The closed-loop single sine at the test point, then the travel's end and the post-roll."""
+    await ensure_room(sess, baseline, point.velocity, sine_need(sess.spec, point.velocity, point.omega, point.amplitude),
+                      "the sine", sess.spec.reverse_settle)
     trace = await sine_test(sess, baseline, point.omega, point.amplitude, sess.spec.sine_periods(point.omega),
                             point.velocity)
     if point.velocity:
@@ -268,7 +274,7 @@ async def validate_design(sess: CycleLoop, plan: TunePlan, baseline: float, outc
         await return_to_start(sess, baseline)
     pid = None
     if outcome.margins_ok(spec) or not sess.info.has("real_robot"):
-        pid = PID(d.kp, d.ti, d.td, sess.ts, spec.n_filter, -sess.limits["velocity"], sess.limits["velocity"],
+        pid = PID(d.kp, d.ti, d.td, sess.ts, spec.n_filter, -sess.envelope.pid_range, sess.envelope.pid_range,
                   b=outcome.b, c=outcome.c)
     default, tuned = await validation_steps(sess, baseline, pid, v0)
     validation: dict[str, Any] = {"step": spec.step, "travelling": abs(v0), "default": default, "pid": tuned}
@@ -299,32 +305,118 @@ def one_blas_thread() -> Iterator[None]:
 
 # -- validate ---------------------------------------------------------------------------
 
-async def validate(driver: Driver, spec: TuneSpec, pid: dict[str, float], *, events: EventSink | None = None,
+async def validate(driver: Driver, spec: TuneSpec, pid: dict[str, float], *, source: PidSource | None = None,
+                   force: bool = False, events: EventSink | None = None,
                    on_abort: AbortSink | None = None) -> dict[str, Any]:
-    """Run only the validation step tests with a given PID ({kp, ti, td}); returns metrics."""
-    spec.check_against(driver.info)
+    """Validation step tests of a given PID ({kp, ti, td, b, c}), gated like `tune`'s
+    (`urtune.engine.gate`): its predicted margins on a picture of this joint at this pose
+    first (the `source` result's own when joint, pose and driver match, else a survey now);
+    on a real robot a mismatched source is refused before motion (SafetyError) and failing
+    margins stop the run before the steps (verdict rejected), unless `force`. Returns the
+    metrics, the predicted margins and a verdict as `tune` gives one."""
+    spec.check_against(driver.info, validate_only=True, survey=False)
+    src = source or PidSource.from_saved(None, pid)
+    real = bool(driver.real_robot) if driver.real_robot is not None else driver.info.has("real_robot")
+    mismatch = source_mismatch(src, spec.joint_index + 1, driver.info.name, driver.info.period)
+    if mismatch and real and not force:
+        raise SafetyError("validation refused before motion on a real robot: " + "; ".join(mismatch)
+                          + " (--force runs it anyway, at the risk of an unstable loop on the arm)")
     sess = CycleLoop(driver, spec, events)
     plan = TunePlan(spec, driver.info, validate_only=True)
-    b, c = float(pid.get("b", 1.0)), float(pid.get("c", 0.0))
-    async with stop_on_abort(sess, on_abort, dict):
+    gains = {k: float(pid[k]) for k in ("kp", "ti", "td")} | {"b": float(pid.get("b", 1.0)), "c": float(pid.get("c", 0.0))}
+    notes: list[str] = []
+    gate: dict[str, Any] = {"source": src.describe(), "mismatch": mismatch, "forced": bool(force and real)}
+    found: dict[str, Any] = {}
+    predicted: dict[str, Any] | None = None
+    default = tuned = None
+    v0 = 0.0
+    async with stop_on_abort(sess, on_abort, lambda: dict(found)):
         await sess.first()
+        picture, where = result_picture(src, spec.joint_index + 1, driver.info.name, sess.q0)
+        need_survey = picture is None
+        if need_survey:
+            spec.check_against(driver.info, validate_only=True, survey=True)
+        sess.set_envelope(spec.envelope(driver.info, validate_only=True, survey=need_survey))
         base = await measure_baseline(sess)
-        ctl = PID(float(pid["kp"]), float(pid["ti"]), float(pid["td"]), sess.ts, spec.n_filter,
-                  -sess.limits["velocity"], sess.limits["velocity"], b=b, c=c)
-        default, tuned = await validation_steps(sess, base.velocity, ctl, plan.speed * _direction(sess))
+        found["baseline"] = base.to_dict()
+        v0 = plan.speed * _direction(sess)
+        if picture is None:
+            sess.emit("info", f"no picture to predict the PID's margins from ({where}): measuring one with a survey")
+            outcome = await _validation_survey(sess, base.velocity, v0)
+            found["survey"] = outcome.to_dict()
+            picture, where = outcome.picture, f"a survey measured now ({where})"
+        predicted, fails = margin_checks(picture, gains, sess.ts, spec.n_filter, spec.gm, spec.pm)
+        gate.update(picture=where, margins_fail=fails)
+        sess.emit("info", "predicted", predicted=predicted, picture=where, fails=fails)
+        run_it = not (fails and real and not force)
+        if fails and not real:
+            notes.append("the PID's predicted margins fail (" + "; ".join(fails) + "): run because the driver is not "
+                         "a real robot; on one it would be refused")
+        if mismatch and not real:
+            notes.append("run although " + "; ".join(mismatch) + " (refused on a real robot)")
+        if (fails or mismatch) and real and force:
+            notes.append("FORCED on a real robot: " + "; ".join(mismatch + fails)
+                         + "; the oscillation watchdog and the envelope were the only guard")
+        gate["ran"] = run_it
+        for note in notes:
+            sess.emit("warning", note)
+        if run_it:
+            ctl = PID(gains["kp"], gains["ti"], gains["td"], sess.ts, spec.n_filter,
+                      -sess.envelope.pid_range, sess.envelope.pid_range, b=gains["b"], c=gains["c"])
+            default, tuned = await validation_steps(sess, base.velocity, ctl, v0)
+        else:
+            sess.emit("info", "PID step not run on the real robot: its predicted margins fail", fails=fails)
         if plan.returns:
             await return_to_start(sess, base.velocity)
         await sess.stop()
+    validation = ({"step": spec.step, "travelling": abs(v0), "default": default, "pid": tuned}
+                  if default is not None else None)
+    skipped = None if run_it else ("PID step not run on the real robot: its predicted margins fail ("
+                                   + "; ".join(gate.get("margins_fail") or []) + ")")
+    verdict = judge(spec=spec, design={**gains, "slope_mismatch_deg": None}, predicted=predicted, bound=None,
+                    survey_disagreement=None, validation=validation)
+    if skipped:
+        verdict = {**verdict, "accepted": False, "reasons": [skipped, *verdict["reasons"]]}
+    if sess.limited:
+        notes.append(f"command limited by velocity/acceleration limits in {sess.limited} cycles")
+    records: dict[str, Any] = {"steps": {k[len("validate_"):]: v.to_dict() for k, v in sess.traces.items()
+                                         if k.startswith("validate_")}}
+    records.update({k: v.to_dict() for k, v in sess.traces.items() if not k.startswith("validate_")})
     return {
         "urtune_version": version(),
         "spec": spec.model_dump(mode="json"),
         "driver": driver.info.to_dict(),
         "joint": sess.j + 1,
-        "pid": {k: float(pid[k]) for k in ("kp", "ti", "td")} | {"b": b, "c": c},
-        "baseline": base.to_dict(),
-        "validation": {"step": spec.step, "default": default, "pid": tuned},
-        "records": {"steps": {k[len("validate_"):]: v.to_dict() for k, v in sess.traces.items() if k.startswith("validate_")}},
+        "joint_name": driver.info.joint_names[sess.j],
+        "start_pose": list(sess.q0),
+        "pid": gains,
+        "predicted": predicted,
+        "gate": gate,
+        "verdict": verdict,
+        "baseline": found["baseline"],
+        **({"survey": found["survey"]} if "survey" in found else {}),
+        "validation": validation,
+        "envelope": {**sess.envelope.to_dict(), "measured_velocity": sess.peak_velocity,
+                     "measured_command_acceleration": sess.peak_command_acceleration},
+        "motion_time": sess.cycles * sess.ts,
+        "notes": notes,
+        "records": records,
         "events": sess.events,
-        **({"timing": found} if (found := timing(sess, driver)) else {}),
+        **({"timing": t} if (t := timing(sess, driver)) else {}),
     }
 
+
+async def _validation_survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
+    """The survey of `tune`, for a validation with no picture of this joint at this pose:
+    out at v0, the multisine, to rest, fitted while the arm holds still, back to the start."""
+    spec = sess.spec
+    ms = survey_multisine(spec, sess.ts)
+    settle = await travel(sess, baseline, 0.0, v0, TRAVEL_SETTLE, "travel_out")
+    sv = await run_survey(sess, baseline, v0, ms)
+    test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, spec.test_gain)
+    if v0:
+        await travel(sess, baseline, v0, 0.0, 0.0, "travel_end")
+    picture = await compute_holding(sess, baseline, lambda: fit_survey(test),
+                                    message="fitting the survey; holding the arm still")
+    await return_to_start(sess, baseline)
+    return SurveyOutcome(ms, picture, None)

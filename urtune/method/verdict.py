@@ -12,10 +12,17 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["check_record", "judge", "beats_default"]
+__all__ = ["check_record", "judge", "with_checks", "beats_default", "margin_limits"]
 
 from urtune.calibration import (BEATS_OVERSHOOT, MARGIN_TOLERANCE, MAX_DP_BOUND, MAX_IAE_RATIO, MAX_P_BOUND,
                                 MAX_SLOPE_MISMATCH_DEG, MAX_SURVEY_DISAGREEMENT, OVERSHOOT_ALLOWANCE, VERDICT_MS_FACTOR)
+
+#: Whatever the specification, a predicted gain margin must clear 1 by at least this much
+#: (or by the identification's error bound on P, when larger): a limit below 1 would pass a
+#: loop predicted unstable, and a GM within the error of P from 1 may be one.
+MIN_GM_CLEARANCE = 0.05
+#: Where floats meet a limit (0.1 + 0.2 against 0.3): equal within this relative tolerance.
+FLOAT_TOLERANCE = 1e-9
 
 
 def check_record(value: float | None, limit: float, passed: bool, what: str) -> dict[str, Any]:
@@ -33,13 +40,15 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
     reasons: list[str] = []
     if design is None:
         return {"accepted": False, "reasons": [f"no design: {design_error or 'KC design failed'}"], "checks": {}}
-    gm_lim, pm_lim = MARGIN_TOLERANCE * spec.gm, MARGIN_TOLERANCE * spec.pm
+    gm_lim, pm_lim = margin_limits(spec.gm, spec.pm, None if bound is None else bound.get("P_rel"))
     if predicted is not None:
         gm, pm, ms = predicted.get("gm"), predicted.get("pm_deg"), predicted.get("ms")
         gm_v = math.inf if gm is None else gm
         pm_v = math.inf if pm is None else pm
-        checks["predicted_gm"] = check_record(gm, gm_lim, gm_v >= gm_lim, "gain margin predicted from the measured picture")
-        checks["predicted_pm"] = check_record(pm, pm_lim, pm_v >= pm_lim, "phase margin predicted from the measured picture, °")
+        checks["predicted_gm"] = check_record(gm, gm_lim, _at_least(gm_v, gm_lim),
+                                              "gain margin predicted from the measured picture")
+        checks["predicted_pm"] = check_record(pm, pm_lim, pm_v > 0 and _at_least(pm_v, pm_lim),
+                                              "phase margin predicted from the measured picture, °")
         ms_lim = VERDICT_MS_FACTOR * _circle_ms(spec.gm, spec.pm)
         checks["predicted_ms"] = check_record(ms, ms_lim, ms is not None and ms <= ms_lim,
                                        "peak sensitivity predicted from the measured picture")
@@ -73,7 +82,37 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
         if not c["passed"]:
             reasons.append(_reason(name, c))
     accepted = not reasons
-    return {"accepted": accepted, "reasons": reasons, "checks": checks, "beats_default": beats_default(validation)}
+    out = {"accepted": accepted, "reasons": reasons, "checks": checks, "beats_default": beats_default(validation)}
+    if validation is None and not spec.step:  # accepted on the measured data only: say so, never a plain pass
+        out["not_validated"] = NOT_VALIDATED
+    return out
+
+
+NOT_VALIDATED = ("not validated on the arm: --step 0 skipped the validation steps, so no step test compared the "
+                 "PID with the robot's own controller (run 'urtune validate --pid RESULT.json' before using it)")
+
+
+def margin_limits(gm: float, pm: float, p_rel: float | None = None) -> tuple[float, float]:
+    """The lowest predicted GM and PM (°) a design may have: MARGIN_TOLERANCE of the
+    specification, and never within the prediction's own error of instability: a GM within
+    ε = max(MIN_GM_CLEARANCE, the error bound on P) of 1, a PM below asin(ε) (≈ 2.9° at 5 %)."""
+    clearance = max(MIN_GM_CLEARANCE, p_rel or 0.0)
+    pm_clearance = math.degrees(math.asin(min(clearance, 1.0)))  # the phase a relative error of P can turn
+    return max(MARGIN_TOLERANCE * gm, 1.0 + clearance), max(MARGIN_TOLERANCE * pm, pm_clearance)
+
+
+def _at_least(value: float, limit: float) -> bool:
+    """value ≥ limit, equal within FLOAT_TOLERANCE (relative)."""
+    return value >= limit - FLOAT_TOLERANCE * abs(limit)
+
+
+def with_checks(verdict: dict[str, Any], checks: dict[str, dict[str, Any]], advice: dict[str, str]
+                ) -> dict[str, Any]:
+    """The verdict with further named checks (the together margins: urtune/method/
+    together_verdict.py): each failed one rejects the design with its reason and advice."""
+    reasons = list(verdict["reasons"]) + [_reason(name, c, advice) for name, c in checks.items() if not c["passed"]]
+    return {**verdict, "accepted": verdict["accepted"] and all(c["passed"] for c in checks.values()),
+            "reasons": reasons, "checks": {**verdict["checks"], **checks}}
 
 
 def beats_default(validation: dict[str, Any] | None) -> bool | None:
@@ -110,6 +149,6 @@ _ADVICE = {
 }
 
 
-def _reason(name: str, c: dict[str, Any]) -> str:
+def _reason(name: str, c: dict[str, Any], advice: dict[str, str] | None = None) -> str:
     v = "-" if c["value"] is None else f"{c['value']:.3g}"
-    return f"{name} {v} (limit {c['limit']:.3g}): {_ADVICE.get(name, c['what'])}"
+    return f"{name} {v} (limit {c['limit']:.3g}): {(advice or _ADVICE).get(name, c['what'])}"

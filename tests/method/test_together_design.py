@@ -13,7 +13,7 @@ import pytest
 from mimo_support import NF, TS, diag, matrix, pid_tf, plant, poles_outside
 
 from urtune.method.predict import predicted_margins
-from urtune.method.survey import FrequencyPicture
+from urtune.method.survey import FrequencyPicture, Tones
 from urtune.method.together import band_grid, together_margins
 from urtune.method.together_design import SCALES, JointDesign, MarginSpec, hold_together
 from urtune.calibration import AUTO_MS_FACTOR
@@ -92,7 +92,12 @@ def test_the_held_view_is_judged_too():
     tones = np.array([12.6, 25.1, 37.7, 50.3, 62.8, 75.4, 88.0, 100.5, 125.7, 150.8, 175.9, 201.1])
     # what the joint sees with the others held: more gain and more lag than the matrix says
     stiff = 2.0 * matrix(sys, tones)[:, 0, 0] * np.exp(-1j * tones * 0.004)
-    picture = FrequencyPicture(tones, stiff, 1e-4 * np.abs(stiff), 2.0)
+    # the survey's high tones too (issue 21: the margins are certified only where measured)
+    high = np.array([251.3, 314.2, 402.1, 502.7, 628.3, 804.2, 1005.3, 1256.6])
+    stiff_high = 2.0 * matrix(sys, high)[:, 0, 0] * np.exp(-1j * high * 0.004)
+    every = np.concatenate([tones, high])
+    every_P = np.concatenate([stiff, stiff_high])
+    picture = FrequencyPicture(tones, stiff, 1e-4 * np.abs(stiff), 2.0, Tones(every, every_P, 1e-4 * np.abs(every_P)))
     designs = [JointDesign(0, *PIDS[0], picture=picture), JointDesign(1, *PIDS[1])]
     held_before = predicted_margins(picture, *PIDS[0], TS, NF)
     assert SPEC.shortfall(held_before) > 0

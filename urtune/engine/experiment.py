@@ -16,10 +16,9 @@ shared with `validate`).
 
 from __future__ import annotations
 
-import contextlib
-import functools
+import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Iterator
+from typing import Any
 
 from urtune.engine.assemble import assemble_result, version
 from urtune.engine.driver import Driver
@@ -27,6 +26,7 @@ from urtune.engine.gate import PidSource, margin_checks, result_picture, source_
 from urtune.engine.guard import AbortSink, stop_on_abort, timing
 from urtune.engine.motion import (
     Baseline,
+    SurveyUnstable,
     compute_holding,
     compute_travelling,
     measure_baseline,
@@ -38,7 +38,7 @@ from urtune.engine.motion import (
 )
 from urtune.engine.plan import TunePlan, travel_direction
 from urtune.engine.room import ensure_room, sine_need
-from urtune.engine.session import EventSink, CycleLoop, Trace
+from urtune.engine.session import Abort, EventSink, CycleLoop, Trace
 from urtune.engine.validation import validation_steps
 from urtune.method.pid import PID
 from urtune.method.pipeline import (
@@ -49,45 +49,62 @@ from urtune.method.pipeline import (
     choose_test_omega,
     design_pipeline,
     fit_survey,
+    noise_test_gain,
     survey_multisine,
 )
 from urtune.method.predict import OmegaChoice
 from urtune.method.verdict import judge
-from urtune.method.survey import FrequencyPicture, Multisine
+from urtune.method.survey import FrequencyPicture, Multisine, sine_test_gain
 from urtune.results import TuneResult
-from urtune.errors import SafetyError
-from urtune.spec import TRAVEL_SETTLE, TuneSpec
+from urtune.calibration import SURVEY_GAIN_STEP, SURVEY_RETRIES
+from urtune.errors import IdentificationError, SafetyError, TransientTooLong
+from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 
 __all__ = ["tune", "validate", "TuneResult", "EventSink"]
 
 #: While travelling, the joint's velocity deviation stays this far short of the offset, so
 #: friction (whose smooth region is a few mm/s wide) never sees a reversal, rad/s.
 REVERSAL_MARGIN = 0.025
+#: at rest, a sine whose transient outlasted it runs again this many times as long, at most LONGER_SINES times
+LONGER_SINE = 2
+LONGER_SINES = 2
 
 
 @dataclass(frozen=True)
 class SurveyOutcome:
-    """The survey's multisine, the picture fitted from it and (ω̄ = 'auto') the frequency chosen on it."""
+    """The survey's multisine, the picture fitted from it, (ω̄ = 'auto') the frequency chosen
+    on it, and the test gains: the one the survey ran at (the spec's, or lower after its
+    watchdog tripped) and the one the sine will run at (`sine_test_gain`), with why."""
 
     multisine: Multisine
     picture: FrequencyPicture
     choice: OmegaChoice | None
-    #: the sine's test point, worked out with the fit (off the loop) for the test that follows
-    point: TestPoint | None = None
+    survey_gain: float = 0.0
+    sine_gain: float = 0.0
+    gain_reason: str = ""
+    given_up: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {"multisine": self.multisine.to_dict(), "picture": self.picture.to_dict()}
 
+    def test_gain(self) -> dict[str, Any]:
+        """The result's `test_gain` section."""
+        return {"survey": self.survey_gain, "sine": self.sine_gain, "reason": self.gain_reason,
+                "surveys_given_up": list(self.given_up)}
+
 
 @dataclass(frozen=True)
 class TestPoint:
-    """Where the sine runs: ω̄, the amplitude (lowered so a travelling joint never reverses)
-    and the travel velocity (signed; 0 at rest), with a note when the amplitude was lowered."""
+    """Where the sine runs: ω̄, the amplitude (lowered so a travelling joint never reverses),
+    the travel velocity (signed; 0 at rest) and the test gain, with a note when the amplitude
+    was lowered."""
 
     omega: float
     amplitude: float
     velocity: float
     note: str = ""
+    test_gain: float = 0.0
+    periods: int = 0  # 0: the spec's for ω̄
 
 
 @dataclass
@@ -104,11 +121,6 @@ class TuneRun:
     verdict: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
 
-    def judge(self, spec: TuneSpec) -> None:
-        """The verdict on the design and its validation."""
-        assert self.outcome is not None
-        self.verdict = self.outcome.verdict(spec, self.validation)
-
     def sections(self) -> dict[str, Any]:
         """The result's sections found so far, in the result's order."""
         out: dict[str, Any] = {}
@@ -118,6 +130,7 @@ class TuneRun:
             out["survey"] = self.survey.to_dict()
             if self.survey.choice is not None:
                 out["omega_choice"] = self.survey.choice.to_dict()
+            out["test_gain"] = self.survey.test_gain()
         if self.outcome is not None:
             out["identification"] = self.outcome.identification()
             out["pid"] = self.outcome.pid
@@ -141,98 +154,171 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
 
     `events` receives every ExperimentEvent as it happens; `on_abort` receives the partial
     record on any abort or interrupt (after the stop)."""
-    with one_blas_thread():
-        spec = spec or TuneSpec()
-        spec.check_against(driver.info)
-        sess = CycleLoop(driver, spec, events)
-        sess.emit("info", "spec", spec=spec.model_dump(mode="json"))
-        plan = TunePlan(spec, driver.info)
-        ms = survey_multisine(spec, sess.ts) if plan.surveys else None  # planned before anything moves
-        run = TuneRun()
-        async with stop_on_abort(sess, on_abort, run.sections):
-            await sess.first()
-            run.baseline = await measure_baseline(sess)
-            base = run.baseline.velocity
-            v0 = plan.speed * _direction(sess)
-            if plan.surveys:
-                run.survey = await survey(sess, base, v0, ms)
-            elif plan.travels:
-                await travel(sess, base, 0.0, -v0, spec.reverse_settle, "travel_back")
-            run.point = choose_test_point(sess, run.survey, v0)
-            if run.point.note:
-                run.notes.append(run.point.note)
-            run.sine = await sine(sess, base, run.point)
-            run.outcome = await identify_and_design(sess, base, run.sine, run.point, run.survey)
-            run.validation = await validate_design(sess, plan, base, run.outcome, v0)
-            # judged once the validation's metrics are in (deferred bookkeeping), right after the
-            # return's first command (or at the stop)
-            sess.defer(functools.partial(run.judge, spec))
-            if plan.returns:
-                await return_to_start(sess, base)
-            sess.phase = "done"
-            await sess.stop()
-        return await assemble_result(sess, driver, run.sine, run.point.omega, run.point.amplitude, run.outcome,
-                                     run.sections(), run.notes)
+    spec = spec or TuneSpec()
+    spec.check_against(driver.info)
+    sess = CycleLoop(driver, spec, events)
+    sess.emit("info", "spec", spec=spec.model_dump(mode="json"))
+    plan = TunePlan(spec, driver.info)
+    run = TuneRun()
+    async with stop_on_abort(sess, on_abort, run.sections):
+        await sess.first()
+        run.baseline = await measure_baseline(sess)
+        base = run.baseline.velocity
+        v0 = plan.speed * _direction(sess)
+        if plan.surveys:
+            run.survey = await survey(sess, base, v0)
+        elif plan.travels:
+            await travel(sess, base, 0.0, -v0, spec.reverse_settle, "travel_back")
+        run.point = choose_test_point(sess, run.survey, v0)
+        if run.point.note:
+            run.notes.append(run.point.note)
+        run.sine = await sine(sess, base, run.point)
+        run.outcome, run.sine = await identify_with_longer_sine(sess, run, base)
+        run.validation = await validate_design(sess, plan, base, run.outcome, v0)
+        run.verdict = run.outcome.verdict(spec, run.validation)
+        if plan.returns:
+            await return_to_start(sess, base)
+        sess.phase = "done"
+        await sess.stop()
+    return await assemble_result(sess, driver, run.sine, run.point.omega, run.point.amplitude, run.outcome,
+                                 run.sections(), run.notes)
 
 
 # -- the phases of tune ---------------------------------------------------------------
 
-async def survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine) -> SurveyOutcome:
-    """Travel out at v0, run the multisine `ms`, then reverse to −v0 while the picture is
-    fitted, (ω̄ = 'auto') the test frequency chosen on it and the sine's test point worked
-    out (the test loop is off)."""
+async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
+    """Travel out at v0, run the multisine survey, then reverse to −v0 while the picture is
+    fitted, the sine's test gain checked on it and (ω̄ = 'auto') the test frequency chosen
+    (the test loop is off). When the survey's watchdog trips (the test loop amplifies or
+    grows), the test loop is opened, the robot's own controller settles, and the survey runs
+    again at a test gain SURVEY_GAIN_STEP lower — while the excursion allows, at most
+    SURVEY_RETRIES times; else the tune stops with the gain to try."""
     spec = sess.spec
+    gain, noise_reason = noise_test_gain(spec, sess.noise, sess.envelope.command_velocity,
+                                         sess.limits["acceleration"], sess.ts, v0)
+    ms = survey_multisine(spec, sess.ts, gain)
     settle = await travel(sess, baseline, 0.0, v0, TRAVEL_SETTLE, "travel_out")
-    sv = await run_survey(sess, baseline, v0, ms)
+    given_up: list[str] = []
+    while True:
+        try:
+            sv, ringing = await run_survey(sess, baseline, v0, ms, gain)
+            if ringing is None or len(given_up) >= SURVEY_RETRIES or not _survey_room(sess, ms, v0):
+                if ringing is not None:
+                    sess.emit("info", f"{ringing} at test gain {gain:g}; no survey left to try a lower gain")
+                break
+            raise SurveyUnstable(f"{ringing} at test gain {gain:g}")
+        except SurveyUnstable as why:
+            name = f"survey_unstable{len(given_up) + 1}"
+            sess.traces[name] = dropped = sess.traces.pop("survey")
+            sess.relabel(len(dropped.t), name)
+            given_up.append(str(why))
+            lower = gain / SURVEY_GAIN_STEP
+            if len(given_up) > SURVEY_RETRIES or not _survey_room(sess, ms, v0):
+                raise Abort(f"{why}; the test loop opened. Run again with --test-gain {lower:.3g} (or lower)"
+                            + ("" if len(given_up) > SURVEY_RETRIES else
+                               " — no room left in the excursion to try it here")) from None
+            sess.emit("info", f"survey given up ({why}): the test loop opened; settling, then the survey again "
+                      f"at test gain {lower:.3g}", attempt=len(given_up), test_gain=lower)
+            await travel(sess, baseline, v0, v0, spec.reverse_settle, f"survey_settle{len(given_up)}", ramp=sess.ts)
+            gain = lower
+            ms = survey_multisine(spec, sess.ts, gain)
+    test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, gain)
 
-    def fit_and_choose() -> SurveyOutcome:
-        # the record's arrays are built here too, off the loop: the reverse's first command
-        # goes out before any of the survey's bookkeeping, and the sine's after none of it
-        test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, spec.test_gain)
+    def fit_and_choose() -> tuple[FrequencyPicture, OmegaChoice | None]:
         picture = fit_survey(test)
-        choice = choose_test_omega(spec, picture, sess.ts) if spec.auto_omega else None
-        omega = choice.omega if choice is not None else float(spec.omega)
-        return SurveyOutcome(ms, picture, choice, sine_point(spec, picture, omega, v0))
+        return picture, (choose_test_omega(spec, picture, sess.ts) if spec.auto_omega else None)
 
-    return await compute_travelling(sess, baseline, v0, -v0, fit_and_choose, "travel_back")
+    try:
+        picture, choice = await compute_travelling(sess, baseline, v0, -v0, fit_and_choose, "travel_back")
+    except IdentificationError as exc:
+        if ringing is not None:  # the cause, when the watchdog saw it: no noise the user could lower
+            raise IdentificationError(f"{exc}; {ringing} at test gain {gain:g}, the lowest tried (a lightly damped "
+                                      "mode a P test loop cannot settle within the survey)") from None
+        raise
+    sine_gain, reason = sine_test_gain(picture, gain)
+    reason = f"start: {noise_reason}; sine: {reason}"
+    if given_up:
+        reason = f"the survey ran at {gain:g} after its watchdog tripped at higher gains; " + reason
+    sess.emit("info", "test gain", survey=gain, sine=sine_gain, reason=reason)
+    return SurveyOutcome(ms, picture, choice, gain, sine_gain, reason, tuple(given_up))
+
+
+def _survey_room(sess: CycleLoop, ms: Multisine, v0: float) -> bool:
+    """Whether another survey (a settle, then the whole multisine, travelling on at v0) and
+    the planned way back keep the joint within 90 % of its excursion limit."""
+    if not v0:
+        return True
+    assert sess.state is not None
+    now = sess.state.q[sess.j] - sess.q0[sess.j]
+    out = now + v0 * (sess.spec.reverse_settle + ms.duration + 2 * TRAVEL_RAMP)
+    back = sess.spec.travel_plan(sess.ts, abs(v0))["back"] * (1 if v0 > 0 else -1)
+    return max(abs(out), abs(out - back)) <= 0.9 * sess.limits["excursion"]
 
 
 def choose_test_point(sess: CycleLoop, survey: SurveyOutcome | None, v0: float) -> TestPoint:
-    """ω̄ (the survey's choice, or the spec's) and the sine amplitude (`sine_point`: worked
-    out with the survey's fit when there is one)."""
+    """ω̄ (the survey's choice, or the spec's) and the sine amplitude: the spec's, lowered so
+    that while travelling the joint's velocity deviation |T(jω̄)|·A stays REVERSAL_MARGIN
+    short of the offset (it never reverses). The sine runs travelling back, at −v0."""
+    spec = sess.spec
     if survey is not None and survey.choice is not None:
-        sess.emit("info", "omega", omega=survey.choice.omega, reason=survey.choice.reason)
-    if survey is not None and survey.point is not None:
-        return survey.point
-    return sine_point(sess.spec, survey.picture if survey is not None else None, float(sess.spec.omega), v0)
-
-
-def sine_point(spec: TuneSpec, picture: FrequencyPicture | None, omega: float, v0: float) -> TestPoint:
-    """The sine at ω̄: the spec's amplitude, lowered so that while travelling the joint's
-    velocity deviation |T(jω̄)|·A stays REVERSAL_MARGIN short of the offset (it never
-    reverses). The sine runs travelling back, at −v0."""
+        omega = survey.choice.omega
+        sess.emit("info", "omega", omega=omega, reason=survey.choice.reason)
+    else:
+        omega = float(spec.omega)
     A, note = spec.amplitude, ""
-    if v0 and picture is not None:
-        P, _ = picture.response(omega)
-        CP = spec.test_gain * complex(P)
+    gain = survey.sine_gain if survey is not None else spec.test_gain
+    if survey is not None and gain < spec.test_gain:
+        # a lower test gain: a larger reference keeps the command C·A (and P's noise) as planned,
+        # while the joint moves no more than the spec's amplitude
+        P, _ = survey.picture.response(omega)
+        T = abs(gain * complex(P) / (1 + gain * complex(P)))
+        A = min(spec.amplitude * spec.test_gain / gain, spec.amplitude / max(T, 1e-9))
+        note = f"sine amplitude {A:.3g} rad/s at the lowered test gain {gain:.3g} (command C·A as planned)"
+    if v0 and survey is not None:
+        P, _ = survey.picture.response(omega)
+        CP = gain * complex(P)
         T = abs(CP / (1 + CP))
         room = abs(v0) - REVERSAL_MARGIN
         if T * A > room:
             A2 = max(room / T, 0.2 * A)
             A, note = A2, f"sine amplitude lowered to {A2:.3g} rad/s so the joint never reverses (|T(jω̄)| = {T:.2f})"
-    return TestPoint(omega, A, -v0, note)
+    return TestPoint(omega, A, -v0, note, gain)
 
 
 async def sine(sess: CycleLoop, baseline: float, point: TestPoint) -> Trace:
     """The closed-loop single sine at the test point, then the travel's end and the post-roll."""
     await ensure_room(sess, baseline, point.velocity, sine_need(sess.spec, point.velocity, point.omega, point.amplitude),
                       "the sine", sess.spec.reverse_settle)
-    trace = await sine_test(sess, baseline, point.omega, point.amplitude, sess.spec.sine_periods(point.omega),
-                            point.velocity)
+    trace = await sine_test(sess, baseline, point.omega, point.amplitude,
+                            point.periods or sess.spec.sine_periods(point.omega), point.velocity, point.test_gain)
     if point.velocity:
         await travel(sess, baseline, point.velocity, 0.0, 0.0, "travel_end")
-    await post_roll(sess, baseline)
+    await post_roll(sess, baseline, point.test_gain)
     return trace
+
+
+async def identify_with_longer_sine(sess: CycleLoop, run: TuneRun, baseline: float) -> tuple[DesignOutcome, Trace]:
+    """`identify_and_design` on the sine just run; when its transient had not died out within
+    the record (a lightly damped test loop rings for seconds), at rest the sine runs again
+    LONGER_SINE times as long, at most LONGER_SINES times (the attempts stay in the records
+    as `sine_short1`, …); travelling, or past that, the error stands with what to do."""
+    assert run.point is not None and run.sine is not None
+    for attempt in range(LONGER_SINES + 1):
+        try:
+            return await identify_and_design(sess, baseline, run.sine, run.point, run.survey), run.sine
+        except TransientTooLong as why:
+            periods = run.point.periods or sess.spec.sine_periods(run.point.omega)
+            if attempt == LONGER_SINES or run.point.velocity:
+                longer = periods * LONGER_SINE
+                raise TransientTooLong(f"{why} (run again with --periods {longer})") from None
+            name = f"sine_short{attempt + 1}"
+            sess.traces[name] = short = sess.traces.pop("sine")
+            sess.relabel(len(short.t), name)
+            run.point = dataclasses.replace(run.point, periods=periods * LONGER_SINE)
+            sess.emit("info", f"the sine's transient outlasted its {periods} periods: running it again with "
+                      f"{run.point.periods}", attempt=attempt + 1)
+            run.sine = await sine(sess, baseline, run.point)
+    raise AssertionError("unreachable")
 
 
 async def identify_and_design(sess: CycleLoop, baseline: float, trace: Trace, point: TestPoint,
@@ -241,17 +327,11 @@ async def identify_and_design(sess: CycleLoop, baseline: float, trace: Trace, po
     all of it in one computation off the loop (seconds on a busy host: never inline on a
     real-time driver), so the design phase holds the same cycles in a replay."""
     spec = sess.spec
+    test = SineTest.from_loop(trace.t, trace.w, trace.y, trace.u, trace.lag, trace.q, sess.q0[sess.j], point.omega,
+                              point.test_gain, travelling=bool(point.velocity))
     picture = survey.picture if survey is not None else None
     limits = StepLimits(sess.limits["velocity"], sess.limits["acceleration"])
-    q_start = sess.q0[sess.j]
-
-    def design() -> DesignOutcome:
-        # the sine's arrays are built here, off the loop: the hold's first command goes out first
-        test = SineTest.from_loop(trace.t, trace.w, trace.y, trace.u, trace.lag, trace.q, q_start, point.omega,
-                                  spec.test_gain, travelling=bool(point.velocity))
-        return design_pipeline(spec, test, sess.ts, picture, limits)
-
-    outcome = await compute_holding(sess, baseline, design)
+    outcome = await compute_holding(sess, baseline, lambda: design_pipeline(spec, test, sess.ts, picture, limits))
     ident = outcome.identification()
     sess.emit("info", "identified", S=ident["S"], P=ident["P"], dP=ident["dP"])
     d = outcome.design
@@ -286,21 +366,6 @@ async def validate_design(sess: CycleLoop, plan: TunePlan, baseline: float, outc
 def _direction(sess: CycleLoop) -> float:
     """Travel towards the side with more room to the joint's position limits (+1 or −1)."""
     return travel_direction(sess.info, sess.q0, sess.j)
-
-
-@contextlib.contextmanager
-def one_blas_thread() -> Iterator[None]:
-    """One BLAS thread while a tune runs: the method's matrices are small (a few thousand
-    rows by a few dozen), where a BLAS pool only adds threads that spin, 10× the CPU of the
-    one-threaded least squares on a shared host; restored afterwards. (The results do not
-    change: the grid of bench_tuning.py is the same to the last bit either way.)"""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # a declared dependency; without it only the CPU suffers
-        yield
-        return
-    with threadpool_limits(limits=1, user_api="blas"):
-        yield
 
 
 # -- validate ---------------------------------------------------------------------------
@@ -412,7 +477,11 @@ async def _validation_survey(sess: CycleLoop, baseline: float, v0: float) -> Sur
     spec = sess.spec
     ms = survey_multisine(spec, sess.ts)
     settle = await travel(sess, baseline, 0.0, v0, TRAVEL_SETTLE, "travel_out")
-    sv = await run_survey(sess, baseline, v0, ms)
+    try:
+        sv, _ = await run_survey(sess, baseline, v0, ms)
+    except SurveyUnstable as why:
+        raise Abort(f"{why}; the test loop opened: the validation's survey needs a lower --test-gain "
+                    f"(at most {spec.test_gain / SURVEY_GAIN_STEP:.3g})") from None
     test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, spec.test_gain)
     if v0:
         await travel(sess, baseline, v0, 0.0, 0.0, "travel_end")

@@ -8,12 +8,13 @@ computation runs, and the return to the start pose. Each runs cycle by cycle thr
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, TypeVar
 
 import numpy as np
 
-from urtune.calibration import MAX_SENSITIVITY
+from urtune.calibration import (MAX_SENSITIVITY, SURVEY_GROWING, SURVEY_GROWTH, SURVEY_GROWTH_FLOOR,
+                                SURVEY_MAX_MOTION, SURVEY_RING_FLOOR, SURVEY_SOFT_SENSITIVITY)
 from urtune.engine.offload import compute_while_moving
 from urtune.engine.plan import RETURN_GAIN, RETURN_LONGEST, RETURN_TOL, iter_travel_velocities
 from urtune.engine.room import LateTravel, sine_need
@@ -23,7 +24,7 @@ from urtune.messages import complex_json
 from urtune.method.survey import Multisine
 from urtune.spec import TRAVEL_RAMP
 
-__all__ = ["Baseline", "measure_baseline", "travel", "run_survey", "sine_test", "post_roll", "compute_holding",
+__all__ = ["Baseline", "measure_baseline", "travel", "run_survey", "SurveyUnstable", "SurveyWatch", "sine_test", "post_roll", "compute_holding",
            "compute_travelling", "return_to_start"]
 
 T = TypeVar("T")
@@ -76,7 +77,8 @@ def _restart_room(sess: CycleLoop, omega: float, A: float, n_total: int, v0: flo
     return max(abs(now), abs(end)) + 2 * A / omega <= 0.9 * sess.limits["excursion"]
 
 
-async def sine_test(sess: CycleLoop, baseline: float, omega: float, A: float, periods: int, v0: float = 0.0) -> Trace:
+async def sine_test(sess: CycleLoop, baseline: float, omega: float, A: float, periods: int, v0: float = 0.0,
+                    gain: float | None = None) -> Trace:
     """The closed-loop single sine w = A·sin(Ω·n) with the P test controller, from the
     steady state at travel velocity v0 (0: at rest, the paper's test). On a real-time robot
     whose client paused inside the transient (late commands there leave the slope to the
@@ -86,7 +88,8 @@ async def sine_test(sess: CycleLoop, baseline: float, omega: float, A: float, pe
     for attempt in range(SINE_RESTARTS + 1):
         guard = attempt < SINE_RESTARTS and _restart_room(sess, omega, A, n_total, v0)
         try:
-            return await _one_sine(sess, baseline, omega, A, periods, v0, guard)
+            return await _one_sine(sess, baseline, omega, A, periods, v0, guard,
+                                   sess.spec.test_gain if gain is None else gain)
         except _LateTransient as late:
             name = f"sine_late{attempt + 1}"
             sess.traces[name] = given_up = sess.traces.pop("sine")  # kept in the records
@@ -98,8 +101,8 @@ async def sine_test(sess: CycleLoop, baseline: float, omega: float, A: float, pe
 
 
 async def _one_sine(sess: CycleLoop, baseline: float, omega: float, A: float, periods: int, v0: float,
-                    guard: bool) -> Trace:
-    C, omega_d = sess.spec.test_gain, omega * sess.ts
+                    guard: bool, C: float) -> Trace:
+    omega_d = omega * sess.ts
     n_total = int(round(periods * 2 * math.pi / omega_d))
     trace = sess.enter("sine", f"closed-loop sine: A={A:.3g} rad/s at {omega:.4g} rad/s, C={C:g}"
                        + (f", travelling at {v0:+.3g} rad/s" if v0 else ""), samples=n_total, periods=periods)
@@ -159,14 +162,105 @@ async def travel(sess: CycleLoop, baseline: float, v_from: float, v_to: float, s
     return trace
 
 
-async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine) -> Trace:
-    """The multisine frequency survey with the test controller (travelling at v0); the
-    reference fades in over the lead-in base period, which the fit leaves out."""
-    C = sess.spec.test_gain
+class SurveyUnstable(Exception):
+    """The survey's watchdog saw the test loop amplify or grow (see `SurveyWatch`): the
+    survey is given up, the test loop opened, and it may run again at a lower test gain."""
+
+
+@dataclass
+class SurveyWatch:
+    """The survey's growing-oscillation watchdog. The reference is periodic in the base
+    period, so a stable loop's error is too, once the lead-in has faded in: the error's
+    change over a whole number of base periods that is a whole number of samples (one at 500
+    Hz, two at 125 Hz), d[n] = e[n] − e[n − N], is only noise. It
+    trips (1) when |e| exceeds SURVEY_SOFT_SENSITIVITY × the reference's peak — a test loop
+    that amplifies the reference that much has too little margin to be measured (a stable loop
+    with Ms ≤ 2 never does) — or (2), from one lead-in and N samples on, when the rms of d over
+    a quarter base period is above the noise floor and has grown by SURVEY_GROWTH in each of the
+    last SURVEY_GROWING quarters, or is above half the reference's peak: a mode that is
+    growing (or ringing far above the noise) is no steady state to fit."""
+
+    base: int  # the lag d compares over, samples: whole base periods (0: none is a whole number of samples)
+    peak: float  # the reference's peak, rad/s
+    noise: float  # the pre-roll's noise std, rad/s
+    motion_limit: float = 0.0  # |y| above this trips it (0: no such check), rad/s
+    start: int = 0  # the first sample d is followed from (the lead-in and one lag later)
+    _e: list[float] = field(default_factory=list)
+    _sq: float = 0.0
+    _rms: list[float] = field(default_factory=list)
+
+    def update(self, n: int, e: float, velocity: float = 0.0) -> str | None:
+        """One sample: the error e and the joint's velocity (absolute, rad/s); why, once tripped."""
+        self._e.append(e)
+        if self.motion_limit and abs(velocity) > self.motion_limit:
+            return (f"the joint moves {abs(velocity):.3g} rad/s in the survey, more than {SURVEY_MAX_MOTION:.0%} of the "
+                    "run's announced peak velocity: the test loop amplifies it (a resonance)")
+        if abs(e) > SURVEY_SOFT_SENSITIVITY * self.peak:
+            return (f"the test loop amplifies the survey's reference {abs(e) / self.peak:.1f}× "
+                    f"(> {SURVEY_SOFT_SENSITIVITY:g}): too little stability margin to measure")
+        if not self.base or n < self.start:
+            return None
+        d = e - self._e[n - self.base]
+        self._sq += d * d
+        quarter = max(self.base // 4, 1)
+        if (n + 1) % quarter:
+            return None
+        rms = math.sqrt(self._sq / quarter)
+        self._sq = 0.0
+        self._rms.append(rms)
+        floor = max(4.0 * math.sqrt(2.0) * self.noise, SURVEY_GROWTH_FLOOR * self.peak)
+        r = self._rms
+        if rms > 0.5 * self.peak:
+            return (f"the survey's error changes by {rms:.3g} rad/s rms from one base period to the next "
+                    "(more than half the reference's peak): the test loop is not in a steady state")
+        if len(r) > SURVEY_GROWING and rms > floor and all(
+                r[-k] > SURVEY_GROWTH * r[-k - 1] for k in range(1, SURVEY_GROWING + 1)):
+            return (f"growing oscillation in the survey: the error's period-to-period change grew "
+                    f"{r[-SURVEY_GROWING - 1]:.3g} → {rms:.3g} rad/s rms")
+        return None
+
+    def ringing(self) -> str | None:
+        """At the survey's end: why its error is not yet periodic (a ringing test loop whose
+        transient outlasts the lead-in; the fit would take it for noise), or None. The limit
+        is the noise's own (4√2σ) or SURVEY_RING_FLOOR × the reference's peak (a noise-free
+        record), the level the default noise adds anyway."""
+        if not self._rms:
+            return None
+        rms = self._rms[-1]
+        floor = max(4.0 * math.sqrt(2.0) * self.noise, SURVEY_RING_FLOOR * self.peak)
+        if rms > floor:
+            return (f"the test loop still rings at the survey's end: its error changes by {rms:.3g} rad/s rms from "
+                    f"one base period to the next (noise allows {floor:.3g})")
+        return None
+
+
+def survey_lag(base_period: float, ts: float) -> int:
+    """The smallest whole number of base periods that is a whole number of samples (one at
+    500 Hz, two at 125 Hz, where 0.5 s is 62.5 samples), in samples; 0 when not within two."""
+    for k in (1, 2):
+        n = k * base_period / ts
+        if abs(n - round(n)) < 1e-6:
+            return int(round(n))
+    return 0
+
+
+async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine,
+                     gain: float | None = None) -> tuple[Trace, str | None]:
+    """The multisine frequency survey with the test controller of gain `gain` (the spec's
+    by default; travelling at v0); the reference fades in over the lead-in base period, which
+    the fit leaves out. Raises SurveyUnstable when the watchdog (`SurveyWatch`) trips; returns
+    the trace and, when the test loop still rings at the end, why (`SurveyWatch.ringing`)."""
+    C = sess.spec.test_gain if gain is None else gain
     n_total = int(round(ms.duration / sess.ts))
     peak = float(np.sum(ms.amplitude))
-    trace = sess.enter("survey", f"frequency survey: {ms.omega.size} tones {ms.omega[0]:.3g}–{ms.omega[-1]:.3g} rad/s",
-                       samples=n_total, tones=ms.omega.size)
+    tb = np.arange(0.0, ms.base_period, sess.ts)
+    ref_peak = float(np.max(np.abs(np.sin(np.outer(tb, ms.omega) + ms.phase) @ ms.amplitude)))
+    lag = survey_lag(ms.base_period, sess.ts)
+    announced = min(sess.limits["velocity"], sess.envelope.peak_velocity)
+    watch = SurveyWatch(lag, ref_peak, sess.noise, SURVEY_MAX_MOTION * announced,
+                        int(math.ceil(ms.base_period / sess.ts - 1e-9)) + lag)
+    trace = sess.enter("survey", f"frequency survey: {ms.omega.size} tones {ms.omega[0]:.3g}–{ms.omega[-1]:.3g} rad/s"
+                       f", C={C:g}", samples=n_total, tones=ms.omega.size, test_gain=C)
     for n in range(n_total):
         assert sess.state is not None
         t = n * sess.ts
@@ -177,13 +271,16 @@ async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine)
         if abs(e) > MAX_SENSITIVITY * peak:
             raise Abort(f"the test loop amplifies the reference (survey) {abs(e) / peak:.1f}× (> {MAX_SENSITIVITY:g}): "
                         f"it is unstable or nearly so at test gain {C:g}; lower --test-gain")
+        why = watch.update(n, e, v0 + y)
+        if why is not None:
+            raise SurveyUnstable(f"{why} at test gain {C:g}, {t:.2f} s into the survey")
         limited = sess.limited
         await sess.cycle(v0 + C * e, w, trace, y)
         if sess.limited != limited and sess.last_limit == "velocity":  # u ≠ C·e: the fit would be wrong
             raise Abort(f"the survey's command C·e = {v0 + C * e:+.3g} rad/s hit the velocity limit of the run's "
                         f"motion envelope (|e| {abs(e):.3g} rad/s): the test loop amplifies the reference more than "
                         f"the announcement allows, it is unstable or nearly so at test gain {C:g}; lower --test-gain")
-    return trace
+    return trace, watch.ringing()
 
 
 def _running_S(trace: Trace, spp: float, omega_d: float, A: float) -> complex:
@@ -197,9 +294,9 @@ def _running_S(trace: Trace, spp: float, omega_d: float, A: float) -> complex:
     return complex(1j * z / A)
 
 
-async def post_roll(sess: CycleLoop, baseline: float) -> None:
+async def post_roll(sess: CycleLoop, baseline: float, gain: float | None = None) -> None:
     trace = sess.enter("post_roll", "test controller holding zero reference")
-    C = sess.spec.test_gain
+    C = sess.spec.test_gain if gain is None else gain
     watchdog = watchdog_for(sess, sess.spec.amplitude, "the test loop at rest")
     for _ in range(int(round(sess.spec.post_roll / sess.ts))):
         assert sess.state is not None

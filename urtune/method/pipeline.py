@@ -15,8 +15,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from urtune.calibration import (BOUND_DRIFT, BOUND_FLOOR_DP, BOUND_FLOOR_P, BOUND_GAP_DP, BOUND_GAP_P, BOUND_NOISE_SIGMAS,
-                                SURVEY_PEAK)
+from urtune.calibration import (
+    BOUND_DRIFT, BOUND_FLOOR_DP, BOUND_FLOOR_P, BOUND_GAP_DP, BOUND_GAP_P,
+    BOUND_NOISE_SIGMAS, HIGH_TONE_ACCELERATION, NOISE_GAIN_MAX, NOISE_REF,
+    SURVEY_MAX_SCALE, SURVEY_PEAK, UNCERTAINTY_SIGMAS
+)
 from urtune.errors import DesignError, IdentificationError
 from urtune.method.disturbance import command_deviation
 from urtune.method.identify import FrequencyPoint, identify_closed_loop
@@ -28,7 +31,7 @@ from urtune.method.verdict import judge
 from urtune.spec import TuneSpec
 
 __all__ = ["SineTest", "SurveyTest", "StepLimits", "DesignOutcome", "identify_sine", "design_from_point",
-           "design_pipeline", "survey_multisine", "fit_survey", "choose_test_omega", "combine_slope", "error_bound",
+           "design_pipeline", "survey_multisine", "noise_test_gain", "fit_survey", "choose_test_omega", "combine_slope", "error_bound",
            "kc_options"]
 
 #: The step size the setpoint weights are chosen for when the spec runs no validation step, rad/s.
@@ -94,9 +97,43 @@ class SurveyTest:
                    command_deviation(u, lag))
 
 
-def survey_multisine(spec: TuneSpec, ts: float) -> Multisine:
-    """The survey's multisine for the spec (its peak scaled down with a smaller amplitude)."""
-    return plan_multisine(ts, SURVEY_PEAK * min(spec.amplitude / 0.1, 1.0))
+def survey_multisine(spec: TuneSpec, ts: float, gain: float | None = None) -> Multisine:
+    """The survey's multisine for the spec (its peak scaled down with a smaller amplitude);
+    run at a test gain below the spec's (`gain`, after the survey's watchdog tripped), the
+    reference is scaled up by as much, at most SURVEY_MAX_SCALE, so the command C·w — what the
+    limits hold and what lifts the tones above the noise — stays near what was planned (the
+    cap: a resonant joint moves |T|·w, and |T| peaks where the watchdog tripped)."""
+    lowered = min(spec.test_gain / gain, SURVEY_MAX_SCALE) if gain is not None and 0 < gain < spec.test_gain else 1.0
+    # raised for the noise (`noise_test_gain`): the high tones' command acceleration stays as planned
+    high = spec.test_gain / gain if gain is not None and gain > spec.test_gain else 1.0
+    scale = min(spec.amplitude / 0.1, 1.0) * lowered
+    return plan_multisine(ts, SURVEY_PEAK * scale, high_acceleration=HIGH_TONE_ACCELERATION * scale * high)
+
+
+#: the survey's reference peak over its nominal SURVEY_PEAK (the high tones add to it)
+SURVEY_PEAK_FACTOR = 1.1
+
+
+def noise_test_gain(spec: TuneSpec, noise: float, velocity_limit: float, acceleration_limit: float, period: float,
+                    v0: float) -> tuple[float, str]:
+    """The test gain for the noise the pre-roll measured: the spec's, unless the noise σ is
+    above NOISE_REF and the spec did not set the gain — then raised as σ/NOISE_REF (at most
+    NOISE_GAIN_MAX×) so the tones' command C·w stands above the noise, never past what the run
+    announced (`velocity_limit`: its envelope's command velocity, which the engine enforces;
+    v0 + 2·C·w within it for the sine's A and the survey's peak) nor the acceleration limit
+    (2·C·A·ω̄_max, as `TuneSpec.check_against` holds it). The watchdog still guards the test
+    loop's stability."""
+    C = spec.test_gain
+    if "test_gain" in spec.model_fields_set or not noise > NOISE_REF:
+        return C, f"the spec's ({C:g})"
+    w = spec.omega_bound(period)
+    reference = max(spec.amplitude, SURVEY_PEAK_FACTOR * SURVEY_PEAK * min(spec.amplitude / 0.1, 1.0))
+    cap = min((velocity_limit - abs(v0)) / (2 * reference), acceleration_limit / (2 * spec.amplitude * w))
+    raised = min(C * noise / NOISE_REF, C * NOISE_GAIN_MAX, cap)
+    if raised <= C:
+        return C, f"the spec's ({C:g}): the limits allow no higher for the measured noise {noise:.2g} rad/s"
+    return float(raised), (f"raised from {C:g} to {raised:.3g} for the pre-roll's noise {noise:.2g} rad/s "
+                           f"(above {NOISE_REF:g}; the limits allow at most {cap:.3g})")
 
 
 def fit_survey(survey: SurveyTest) -> FrequencyPicture:
@@ -201,7 +238,11 @@ def design_from_point(spec: TuneSpec, fp: FrequencyPoint, ts: float, picture: Fr
     kwargs = kc_options(spec)
     try:
         design = kc_design(fp.P, fp.dP, fp.omega, period=ts if spec.discrete_design else None, **kwargs)
-        spread = design_uncertainty(fp.P, fp.dP, fp.omega, fp.se_P, fp.se_dP, **kwargs)
+        # the PID's spread from the error bounds (bias and disagreement, not only the noise):
+        # each bound, meant to cover ≥ 90 %, taken as UNCERTAINTY_SIGMAS standard errors
+        se_P = max(fp.se_P, bound["P_rel"] * abs(fp.P) / UNCERTAINTY_SIGMAS)
+        se_dP = max(fp.se_dP, bound["dP_rel"] * abs(fp.dP) / UNCERTAINTY_SIGMAS)
+        spread = design_uncertainty(fp.P, fp.dP, fp.omega, se_P, se_dP, **kwargs)
     except DesignError as exc:
         return DesignOutcome(fp, None, str(exc), bound=bound, disagreement=disagreement)
     margins = weights = None
@@ -267,23 +308,25 @@ def combine_slope(fp: FrequencyPoint, picture: FrequencyPicture) -> FrequencyPoi
 def error_bound(fp: FrequencyPoint, picture: FrequencyPicture | None, pose_drift: float = 0.0
                 ) -> tuple[dict[str, float], float | None]:
     """Relative bounds on P and dP/dω meant to cover bias and noise (≥ 90 %): a noise term
-    (2.5 standard errors), half (P) or a quarter (dP/dω) of the disagreement between the two
-    independent measurements of the point (the sine test and the survey's coarser
-    interpolation; the coefficients are urtune.calibration's BOUND_*), twice the change of S between
-    the sine's start (where the slope is measured) and where P is reported (the start pose),
-    and a floor for what none of them sees. Also returns the disagreement on P (None
-    without a survey)."""
+    (2.5 standard errors), the whole disagreement between the two independent measurements
+    of the point (the sine test and the survey) — the bound reaches the other estimate, so
+    whichever of the two is right, it is covered: |x − x_other|/|x_other|, for dP/dω the
+    larger over the transient's and the survey's slope when they were combined — twice the
+    change of S between the sine's start (where the slope is measured) and where P is reported
+    (the start pose), and a floor for what none of them sees (the coefficients are
+    urtune.calibration's BOUND_*). Also returns the disagreement on P, relative to the sine's
+    (None without a survey)."""
     P, dP = complex(fp.P), complex(fp.dP)
     noise_P = BOUND_NOISE_SIGMAS * fp.se_P / abs(P)
     noise_dP = BOUND_NOISE_SIGMAS * fp.se_dP / abs(dP)
     gap_P = gap_dP = 0.0
     disagreement = None
     if picture is not None:
-        Ps, dPs = picture.response(fp.omega)
-        gap_P = abs(complex(Ps) - P) / abs(P)
-        ref = complex(fp.dP_transient) if fp.dP_transient is not None else dP
-        gap_dP = abs(complex(dPs) - ref) / abs(dP)
-        disagreement = gap_P
+        Ps, dPs = (complex(x) for x in picture.response(fp.omega))
+        gap_P = abs(Ps - P) / abs(Ps)
+        others = [dPs] + ([complex(fp.dP_transient)] if fp.dP_transient is not None else [])
+        gap_dP = max(abs(dP - o) / abs(o) for o in others if o != 0) if any(o != 0 for o in others) else 0.0
+        disagreement = abs(Ps - P) / abs(P)
     return ({"P_rel": float(noise_P + BOUND_GAP_P * gap_P + BOUND_FLOOR_P),
              "dP_rel": float(noise_dP + BOUND_GAP_DP * gap_dP + BOUND_DRIFT * pose_drift + BOUND_FLOOR_DP),
              "noise_P_rel": float(noise_P), "noise_dP_rel": float(noise_dP), "pose_drift_rel": float(pose_drift),

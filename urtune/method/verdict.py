@@ -15,7 +15,8 @@ from typing import Any
 __all__ = ["check_record", "judge", "with_checks", "beats_default", "margin_limits"]
 
 from urtune.calibration import (BEATS_OVERSHOOT, MARGIN_TOLERANCE, MAX_DP_BOUND, MAX_IAE_RATIO, MAX_P_BOUND,
-                                MAX_SLOPE_MISMATCH_DEG, MAX_SURVEY_DISAGREEMENT, OVERSHOOT_ALLOWANCE, VERDICT_MS_FACTOR)
+                                MAX_SLOPE_MISMATCH_DEG, MAX_SURVEY_DISAGREEMENT, MIN_PM_ERROR, OVERSHOOT_ALLOWANCE, RESONANCE_PEAK,
+                                VERDICT_MS_FACTOR)
 
 #: Whatever the specification, a predicted gain margin must clear 1 by at least this much
 #: (or by the identification's error bound on P, when larger): a limit below 1 would pass a
@@ -45,13 +46,21 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
         gm, pm, ms = predicted.get("gm"), predicted.get("pm_deg"), predicted.get("ms")
         gm_v = math.inf if gm is None else gm
         pm_v = math.inf if pm is None else pm
-        checks["predicted_gm"] = check_record(gm, gm_lim, _at_least(gm_v, gm_lim),
-                                              "gain margin predicted from the measured picture")
+        band = predicted.get("band")
+        over = f" over the measured band {band[0]:.3g}–{band[1]:.3g} rad/s" if band else " from the measured picture"
+        checks["predicted_gm"] = check_record(gm, gm_lim, _at_least(gm_v, gm_lim), "gain margin: phase crossings" + over
+                                              + (", and 1/max|L| the survey cannot exclude above it" if band else ""))
         checks["predicted_pm"] = check_record(pm, pm_lim, pm_v > 0 and _at_least(pm_v, pm_lim),
-                                              "phase margin predicted from the measured picture, °")
+                                              "phase margin" + over + ", °")
         ms_lim = VERDICT_MS_FACTOR * _circle_ms(spec.gm, spec.pm)
-        checks["predicted_ms"] = check_record(ms, ms_lim, ms is not None and ms <= ms_lim,
-                                       "peak sensitivity predicted from the measured picture")
+        checks["predicted_ms"] = check_record(ms, ms_lim, ms is not None and ms <= ms_lim, "peak sensitivity" + over)
+        if band:
+            g = predicted.get("unmeasured_gain") or 0.0
+            g_lim = 1.0 / gm_lim
+            checks["unmeasured_gain"] = check_record(
+                g, g_lim, g <= g_lim,
+                f"largest |L| above {band[1]:.3g} rad/s up to Nyquist the survey cannot exclude (its high tones; "
+                f"beyond them |P| assumed to fall as 1/ω, a hidden resonance at most ×{RESONANCE_PEAK:g})")
     mismatch = design.get("slope_mismatch_deg")
     if mismatch is not None:
         checks["slope_mismatch"] = check_record(abs(mismatch), MAX_SLOPE_MISMATCH_DEG, abs(mismatch) <= MAX_SLOPE_MISMATCH_DEG,
@@ -78,9 +87,11 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
                                   "PID step settles within the step, s")
     elif validation is not None and validation.get("skipped"):
         reasons.append(validation["skipped"])
+    if predicted is not None:
+        _with_uncertainty(checks, bound, survey_disagreement)
     for name, c in checks.items():
         if not c["passed"]:
-            reasons.append(_reason(name, c))
+            reasons.append(_reason(name, c, spec))
     accepted = not reasons
     out = {"accepted": accepted, "reasons": reasons, "checks": checks, "beats_default": beats_default(validation)}
     if validation is None and not spec.step:  # accepted on the measured data only: say so, never a plain pass
@@ -110,7 +121,7 @@ def with_checks(verdict: dict[str, Any], checks: dict[str, dict[str, Any]], advi
                 ) -> dict[str, Any]:
     """The verdict with further named checks (the together margins: urtune/method/
     together_verdict.py): each failed one rejects the design with its reason and advice."""
-    reasons = list(verdict["reasons"]) + [_reason(name, c, advice) for name, c in checks.items() if not c["passed"]]
+    reasons = list(verdict["reasons"]) + [_reason(name, c, None, advice) for name, c in checks.items() if not c["passed"]]
     return {**verdict, "accepted": verdict["accepted"] and all(c["passed"] for c in checks.values()),
             "reasons": reasons, "checks": {**verdict["checks"], **checks}}
 
@@ -139,6 +150,8 @@ _ADVICE = {
     "predicted_gm": "the loop is closer to instability than asked: try omega auto, a lower omega, or a larger --gm",
     "predicted_pm": "too little phase margin: try omega auto or a lower omega",
     "predicted_ms": "the loop amplifies disturbances too much: try a lower omega",
+    "unmeasured_gain": ("the loop's gain above the measured band leaves no room for a resonance the survey "
+                        "cannot see: a lower --omega (a lower Kp) or a smaller derivative filter n_filter"),
     "slope_mismatch": "no exact tangency: move omega",
     "P_error_bound": "the identification is not accurate enough: a larger --amplitude or --offset, or more periods",
     "dP_error_bound": "the slope estimate is not accurate enough: more --periods, a larger --amplitude or --offset",
@@ -149,6 +162,34 @@ _ADVICE = {
 }
 
 
-def _reason(name: str, c: dict[str, Any], advice: dict[str, str] | None = None) -> str:
+def _with_uncertainty(checks: dict[str, dict[str, Any]], bound: dict[str, float] | None,
+                      disagreement: float | None) -> None:
+    """Each predicted margin with its own error and a decision: `clear` when the value is
+    farther from its limit than that error, else `uncertain`. The picture's error at the
+    crossover is taken as the larger of the sine/survey disagreement and the P bound, δ: the
+    PM moves by up to asin(δ) (at least MIN_PM_ERROR°, issue 21's ±4° on the grid), GM and Ms
+    by a factor (1 ± δ)."""
+    delta = max(disagreement or 0.0, (bound or {}).get("P_rel", 0.0))
+    errors = {"predicted_pm": max(MIN_PM_ERROR, math.degrees(math.asin(min(delta, 1.0)))),
+              "predicted_gm": delta, "predicted_ms": delta}
+    for name, err in errors.items():
+        c = checks.get(name)
+        if c is None or c["value"] is None:
+            continue
+        v, lim = c["value"], c["limit"]
+        margin = abs(v - lim) if name == "predicted_pm" else abs(math.log(v / lim)) if v > 0 and lim > 0 else math.inf
+        size = err if name == "predicted_pm" else math.log1p(err)
+        c["uncertainty"] = float(err if name == "predicted_pm" else err * v)
+        c["decision"] = "clear" if margin > size else "uncertain"
+
+
+def _reason(name: str, c: dict[str, Any], spec: Any = None, advice_for: dict[str, str] | None = None) -> str:
     v = "-" if c["value"] is None else f"{c['value']:.3g}"
-    return f"{name} {v} (limit {c['limit']:.3g}): {(advice or _ADVICE).get(name, c['what'])}"
+    advice = (advice_for or _ADVICE).get(name, c["what"])
+    if name in ("predicted_gm", "predicted_pm", "predicted_ms") and getattr(spec, "auto_omega", False):
+        advice = ("the automatic ω̄ found no frequency with more margin on the measured picture: relax --gm/--pm, "
+                  "or keep the robot's own controller")
+    if c.get("decision") == "uncertain":
+        advice = (f"uncertain — within its own error (±{c['uncertainty']:.2g}) of the limit: measure again (a "
+                  "longer sine and survey narrow it); " + advice)
+    return f"{name} {v} (limit {c['limit']:.3g}): {advice}"

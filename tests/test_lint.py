@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -19,6 +21,7 @@ def test_ruff_finds_nothing_in_the_tree() -> None:
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
 
 
+@pytest.mark.slow
 def test_mypy_strict_passes_on_the_method_and_the_contract() -> None:
     out = _run("mypy", "--no-incremental")
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]

@@ -51,6 +51,7 @@ def test_bad_input_exits_2_with_one_clear_line(args, needle, capsys):
     assert needle in err and len(err.splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_several_joints_one_result_each(capsys):
     assert main(["--driver", "lti", "tune", "--joint", "2,3", "--json", "-", "--periods", "10"]) == 0
     rs = json.loads(capsys.readouterr().out)

@@ -143,6 +143,7 @@ def _tune(tmp_path: Path, level: str | None) -> dict:
     return json.loads(out.read_text())
 
 
+@pytest.mark.slow
 def test_records_levels(tmp_path):
     full, summary, none, default = (_tune(tmp_path, lv) for lv in ("full", "summary", "none", None))
     assert none["records"] == {} and none["pid"] == full["pid"] and none["events"] == full["events"]

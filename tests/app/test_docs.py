@@ -125,6 +125,7 @@ def test_cli_doc_progress_line_is_one_the_tool_prints():
     assert eta.sub("", doc_line) in [eta.sub("", ln) for ln in err.splitlines()]
 
 
+@pytest.mark.slow
 def test_cli_doc_result_sizes_per_records_level(tmp_path):
     text = CLI.read_text()
     row = next(ln for ln in text.splitlines() if ln.startswith("| `--records LEVEL`"))

@@ -164,6 +164,7 @@ def _run(args, timeout=240):
                           stdin=subprocess.DEVNULL)
 
 
+@pytest.mark.realtime
 def test_emulator_bad_pid_is_surveyed_and_refused_exit_3(emulator, saved, tmp_path):
     """`urtune --driver rtde --host H validate --pid bad.json --yes` ran Kp = 50 bang-bang at
     ±0.5 rad/s and exited 0; now its margins are predicted on a survey first, and it never runs."""
@@ -176,6 +177,7 @@ def test_emulator_bad_pid_is_surveyed_and_refused_exit_3(emulator, saved, tmp_pa
     assert r["envelope"]["measured_velocity"] <= r["envelope"]["peak_velocity"] + 0.01
 
 
+@pytest.mark.realtime
 def test_emulator_asks_with_the_gains_and_refuses_another_joints_pid(emulator, saved):
     p = _run([*emulator, "validate", "--pid", str(saved / "bad.json")], timeout=60)  # no --yes, no terminal
     assert p.returncode == 2 and "Kp 50" in p.stderr and "bare gains" in p.stderr and "a survey first" in p.stderr

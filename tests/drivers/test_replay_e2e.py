@@ -61,6 +61,7 @@ def test_replay_driver_bad_log_is_exit_2(tmp_path, capsys):
     assert "not an MCAP file" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_arm_session_replays_identically(tmp_path):
     """Several joints tuned together (the arm path): the replay reproduces every byte,
     the simulator's true matrix included (recorded with the session)."""

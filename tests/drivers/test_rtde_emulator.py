@@ -300,6 +300,7 @@ def test_stop_program_over_secondary_when_rtde_is_gone(emu):
     assert any("urtune stop program" in line for line in emu.log)
 
 
+@pytest.mark.realtime
 def test_cli_reports_a_dropped_connection_keeps_the_data_and_says_the_arm_was_stopped(emu, tmp_path, capsys):
     import json
     import threading

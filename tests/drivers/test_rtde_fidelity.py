@@ -272,6 +272,7 @@ def ur_emulator(tmp_path_factory):
     assert emu.proc.returncode == 0, err[-2000:]
 
 
+@pytest.mark.realtime
 def test_ur_rtde_io_interface_sets_outputs_the_receive_interface_reads_back(ur_emulator):
     import rtde_io
     import rtde_receive
@@ -380,6 +381,7 @@ def test_late_and_missed_cycles_per_phase_are_in_the_result_and_a_sine_gap_abort
             run(gap)
 
 
+@pytest.mark.realtime
 def test_a_lost_controller_is_reported_honestly(tmp_path, capsys):
     """Both connections gone: the stop cannot be delivered, and the message says so and who
     stops the arm (the controller's watchdog), not that the arm was commanded to stop."""

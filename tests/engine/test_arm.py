@@ -100,6 +100,7 @@ def test_legs_that_would_leave_the_excursion_are_refused_before_motion():
         anyio.run(go)
 
 
+@pytest.mark.slow
 def test_cli_tunes_several_joints_together_and_one_at_a_time_on_request(tmp_path, capsys):
     from urtune.app.cli import main
 

@@ -30,6 +30,7 @@ class Watched(LtiDriver):
         return s
 
 
+@pytest.mark.slow
 def test_a_late_survey_fit_holds_the_joint_at_rest_and_the_sine_still_has_its_room(monkeypatch):
     """A paced lti run travelling at 0.04 rad/s whose survey fit takes 4 s longer: before,
     the joint travelled on for all of it (0.16 rad: past the 0.15 rad limit, abort); now it

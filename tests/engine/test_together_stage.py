@@ -79,6 +79,7 @@ def test_slowed_designs_say_so(sim_arm):
             assert r["pid"]["ki"] == pytest.approx(row["kp"] / row["ti"])
 
 
+@pytest.mark.slow
 def test_lti_together_equals_alone():
     res = _run(LtiDriver, [2, 3])
     arm = res[0]["arm"]

@@ -4,6 +4,7 @@ noisy estimates of dP/dω average to the noise-free one."""
 
 import anyio
 import numpy as np
+import pytest
 
 import urtune
 from urtune_sim import SimDriver
@@ -24,6 +25,7 @@ async def _identify(**options):
     return complex(z.re, z.im), se, dg.transient_length
 
 
+@pytest.mark.slow
 def test_noisy_slope_estimates_are_unbiased_against_the_noise_free_one():
     async def main():
         ref, _, _ = await _identify(noise_std=0.0)

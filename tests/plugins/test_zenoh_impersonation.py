@@ -33,6 +33,8 @@ from urtune.app.cli import main
 from urtune.errors import DriverError
 from urtune_zenoh import ZenohDriver
 
+pytestmark = pytest.mark.network
+
 LTI = ["--driver", "lti"]
 QUICK = ("--periods", "6", "--step", "0")
 

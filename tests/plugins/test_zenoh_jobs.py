@@ -38,6 +38,8 @@ from urtune.app.cli import main
 from urtune.spec import TuneSpec
 from urtune_zenoh import ZenohDriver
 
+pytestmark = pytest.mark.network
+
 LTI = ["--driver", "lti"]
 QUICK = ("--periods", "6", "--step", "0")
 SPEC = TuneSpec(periods=6, step=0).model_dump(mode="json")

@@ -150,10 +150,12 @@ class ArmLoop(CycleLoop):
         if self.taps is not None:  # one reference per cycle (a log's phases count cycles by them): the first joint's
             self.taps.reference(Reference(s.t, self.joints[0], float(w[0]), self.phase))
         await self.driver.write(JointCommand(s.t, tuple(qd)))
+        self._sent()
         prev_t = s.t
         s = await self.driver.read()
         self._received()
         self.state = s
+        self._due = True
         trace.lag.append(s.command_lag)
         name, cycles = self.phase_log[-1]
         self.phase_log[-1] = (name, cycles + 1)

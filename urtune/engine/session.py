@@ -155,6 +155,13 @@ class CycleLoop:
             if self.sink is not None:
                 self.sink(item)
 
+    def _sent(self) -> None:
+        """A command is written: what waited for it (the events, the deferred bookkeeping of
+        what came before it) goes now, while the robot runs it."""
+        self._due = False
+        if self._queued:
+            self.flush()
+
     def enter(self, phase: str, message: str = "", **data: Any) -> Trace:
         """Start a phase and its trace; a phase entered again keeps the earlier traces (its
         new one is recorded as `phase2`, `phase3`…: robot time is never lost)."""
@@ -261,9 +268,7 @@ class CycleLoop:
             self.taps.reference(Reference(s.t, self.j, w, self.phase))
         await self.driver.write(JointCommand(s.t, tuple(qd)))
         self.cycles += 1
-        self._due = False
-        if self._queued:  # the bookkeeping of what came before this command, now it is sent
-            self.flush()
+        self._sent()
         prev_t = self.state.t
         s = await self.driver.read()
         self._received()

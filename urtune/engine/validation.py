@@ -32,12 +32,17 @@ def step_profile(spec: TuneSpec, ts: float, travelling: bool = False) -> np.ndar
     return np.concatenate([np.full(n1, spec.step), np.zeros(n2), np.full(n1, -spec.step), np.zeros(n2)])
 
 
-async def step_test(sess: CycleLoop, mode: str, pid: PID | None, baseline: float, v0: float = 0.0
-                    ) -> Callable[[], dict[str, Any]]:
+async def step_test(sess: CycleLoop, mode: str, pid: PID | None, baseline: float, v0: float = 0.0) -> dict[str, Any]:
     """One controller's velocity step (reference and measurement relative to the travel
     velocity v0, in its direction): the robot's own controller gets the reference as its
-    command, the PID closes the loop around it. Returns what computes its step metrics
-    (bookkeeping: the caller defers it past the next phase's first command)."""
+    command, the PID closes the loop around it; returns the step metrics."""
+    return (await _step_run(sess, mode, pid, baseline, v0))()
+
+
+async def _step_run(sess: CycleLoop, mode: str, pid: PID | None, baseline: float, v0: float = 0.0
+                    ) -> Callable[[], dict[str, Any]]:
+    """`step_test`'s motion; returns what computes its metrics (bookkeeping, which
+    `validation_steps` defers past the next phase's first command)."""
     spec = sess.spec
     sign = -1.0 if v0 < 0 else 1.0
     await ensure_room(sess, baseline, v0, step_need(spec, v0), f"the {mode} step", STEP_SETTLE)
@@ -91,9 +96,9 @@ async def validation_steps(sess: CycleLoop, baseline: float, pid: PID | None, v0
     travelling as the identification did (out at +v0 for the default, back at −v0 for the
     PID: friction is a constant torque there, at standstill it would stick). A step that
     ran late commands is measured again in another round (up to VALIDATION_ROUNDS); each
-    result says how many late cycles it had and in which round it was measured. The
-    results are filled in by deferred work (`CycleLoop.defer`): read them after the next
-    command, or after `sess.flush()`."""
+    result says how many late cycles it had and in which round it was measured. Each step's
+    metrics are computed after the next phase's first command (`CycleLoop.defer`); the last
+    ones, if no command came since, before returning."""
     chosen: dict[str, tuple[dict[str, Any], Trace]] = {}
     last: dict[str, tuple[dict[str, Any], Trace]] = {}
     modes = ("default", "pid") if pid is not None else ("default",)
@@ -103,13 +108,13 @@ async def validation_steps(sess: CycleLoop, baseline: float, pid: PID | None, v0
                       round=round_)
         for mode in modes:
             if not v0:
-                compute = await step_test(sess, mode, pid if mode == "pid" else None, baseline)
+                compute = await _step_run(sess, mode, pid if mode == "pid" else None, baseline)
             elif mode == "default":
                 await travel(sess, baseline, 0.0, v0, STEP_SETTLE, "validate_travel")
-                compute = await step_test(sess, "default", None, baseline, v0)
+                compute = await _step_run(sess, "default", None, baseline, v0)
             else:
                 await travel(sess, baseline, v0, -v0, STEP_SETTLE, "validate_reverse", ramp=2 * TRAVEL_RAMP)
-                compute = await step_test(sess, "pid", pid, baseline, -v0)
+                compute = await _step_run(sess, "pid", pid, baseline, -v0)
             trace = sess.latest[f"validate_{mode}"]
             late = _late_in(trace)
             metrics: dict[str, Any] = {}
@@ -123,6 +128,7 @@ async def validation_steps(sess: CycleLoop, baseline: float, pid: PID | None, v0
             await travel(sess, baseline, end, 0.0, 0.0, "validate_stop")
         if all(m in chosen for m in modes) or (v0 and pid is None):
             break  # (travelling without the PID step a round does not come back: no second one)
+    sess.flush()  # the metrics still held back (no command came after the last step)
     out: dict[str, Any] = {}
     for mode in modes:
         metrics, trace = chosen.get(mode) or last[mode]

@@ -44,7 +44,11 @@ async def tune_together(driver: Any, specs: list[TuneSpec], progress: Progress, 
         results.append(r)
         out.write(format_tune(r, label) + "\n")
     if res and res[0].arm is not None:
+        from urtune.app.arm_summary import format_arm
+
         a = res[0].arm
         out.write(f"{label}arm: {len(res)} joints together, robot time {a.robot_time.total:.1f} s "
                   f"(matrix {len(a.matrix.joints)}×{len(a.matrix.joints)} on {len(a.matrix.omega)} frequencies)\n")
+        names = {j + 1: str(n) for j, n in enumerate(info.joint_names)}
+        out.write(format_arm(a.model_dump(mode="json"), names))
     out.flush()

@@ -253,6 +253,12 @@ def _write_outputs(ctx: CommandContext, results: list[RunOutcome], json_target: 
         from urtune.app.report import write_reports
 
         ctx.say(f"report: {write_reports(results, report)}")
+        arm = next((r.arm for r in results if isinstance(r, TuneResult) and r.arm is not None), None)
+        if arm is not None:  # the joints tuned together: the matrix, the coupling, the together steps
+            from urtune.app.arm_report import write_arm_report
+
+            data = arm.model_dump(mode="json")
+            ctx.say(f"arm report: {write_arm_report(data, report / 'arm', traces=data.get('records') or {})}")
 
 
 async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label: str, out: Any,

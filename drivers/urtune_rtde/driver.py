@@ -14,6 +14,7 @@ controller that goes silent raises `DriverError`.
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import time
@@ -35,7 +36,7 @@ from .secondary import SecondaryClient
 from .variables import controller_rate
 
 __all__ = ["RtdeDriver", "RtdeConfig", "RUNTIME_STATES", "robot_mode_name", "safety_mode_name", "quiet_blas",
-           "raise_priority"]
+           "quiet_gc", "raise_priority"]
 
 RUNTIME_STATES = ("stopping", "stopped", "playing", "pausing", "paused", "resuming")
 _RUNNING, _NORMAL, _REDUCED, _PLAYING = 7, 1, 2, 2
@@ -51,6 +52,16 @@ def quiet_blas() -> None:
     except ImportError:  # declared dependency; without it only the loop's margin suffers
         return
     threadpool_limits(limits=1, user_api="blas")
+
+
+def quiet_gc() -> None:
+    """Collect once now, then leave every object alive (the modules, numpy, the engine) out of
+    the collector's later passes (`gc.freeze`): a full collection of them took ~25 ms — a
+    dozen missed cycles at 500 Hz, at a moment nobody chooses — and the real-time Python
+    clients that keep a loop on time do the same (the young generations, collected in µs,
+    stay on). Nothing moves yet, so this first collection costs nothing but its time."""
+    gc.collect()
+    gc.freeze()
 
 
 def _finite(x: Any) -> bool:
@@ -166,6 +177,7 @@ class RtdeDriver(Driver):
     # -- connection ------------------------------------------------------------------
     async def connect(self) -> None:
         quiet_blas()
+        quiet_gc()
         self._nice_before, self._nice = raise_priority(self.cfg.nice)
         self._fifo = realtime_thread(self.cfg.realtime_priority, inherit=False)
         c = self.cfg
@@ -204,8 +216,12 @@ class RtdeDriver(Driver):
         sec.start()
         await sec.wait_for(lambda st: st.version is not None and st.mode is not None, c.connect_timeout,
                            "version message and robot state")
-        with anyio.fail_after(c.connect_timeout):
+        rtde.deadline = c.connect_timeout  # the first package: the controller may take a moment
+        try:
             self._last = await rtde.receive()
+        except TimeoutError:
+            raise DriverError(f"RTDE: no data package within {c.connect_timeout:g} s of starting synchronisation") from None
+        rtde.deadline = c.package_timeout
         if not _finite(self._last[0]):
             raise DriverError(f"RTDE: the controller sent a non-finite timestamp ({self._last[0]!r}); nothing was moved")
         self._t_arrival = time.perf_counter()
@@ -259,20 +275,17 @@ class RtdeDriver(Driver):
     # -- the cycle -------------------------------------------------------------------
     async def _receive(self, newest: bool = False) -> list[Any]:
         rtde = self.rtde
-        if rtde is None or rtde.stream is None:
+        if rtde is None or rtde.sock is None:
             raise DriverError("RTDE: not connected")
-        vals = None
         try:
-            with anyio.fail_after(self.cfg.package_timeout):
-                vals = await rtde.receive(newest=newest)
+            vals = await rtde.receive(newest=newest)  # waits at most the package timeout (rtde.deadline)
         except TimeoutError:
-            # this process may itself have been descheduled past the deadline, with packages
-            # waiting in the socket: that is a late client, not a silent controller
-            with anyio.move_on_after(min(self.cfg.package_timeout, 0.02)):
-                vals = await rtde.receive(newest=newest)
+            # a package (or the end of the connection) just after the deadline: a moment's grace
+            # before calling the controller silent
+            vals = rtde.receive_waiting(newest=newest, wait=min(self.cfg.package_timeout, 0.02))
             if vals is None:
                 raise DriverError(f"RTDE: no data package from the controller for "
-                                  f"{self.cfg.package_timeout * 1000:.0f} ms (connection stalled or lost)") from None
+                                  f"{rtde.deadline * 1000:.0f} ms (connection stalled or lost)") from None
         if not _finite(vals[0]):  # the clock every record is timed by: nothing sensible follows
             raise DriverError(f"RTDE: the controller sent a non-finite timestamp ({vals[0]!r})")
         self._t_arrival = time.perf_counter()
@@ -497,7 +510,7 @@ class RtdeDriver(Driver):
         self._armed = False
         rtde, sec = self.rtde, self.secondary
         errors = []
-        if rtde is not None and rtde.stream is not None and self._in is not None:
+        if rtde is not None and rtde.sock is not None and self._in is not None:
             try:
                 await rtde.send_inputs(self._in, [0.0] * 6 + [self._hb, S.MODE_STOP])
                 with anyio.fail_after(self._stop_wait()):

@@ -13,6 +13,7 @@ def urtune(*args, **kw):
     return subprocess.run([sys.executable, "-m", "urtune", *args], capture_output=True, text=True, timeout=120, **kw)
 
 
+@pytest.mark.slow
 def test_lti_tune_end_to_end_json(tmp_path):
     out = tmp_path / "r.json"
     p = urtune("--driver", "lti", "-o", "num=2", "-o", "den=0.05,1", "-o", "delay=0.01", "tune", "--json", str(out))
@@ -50,6 +51,7 @@ def test_bad_input_exits_2_with_one_clear_line(args, needle, capsys):
     assert needle in err and len(err.splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_several_joints_one_result_each(capsys):
     assert main(["--driver", "lti", "tune", "--joint", "2,3", "--json", "-", "--periods", "10"]) == 0
     rs = json.loads(capsys.readouterr().out)

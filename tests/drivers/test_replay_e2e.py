@@ -61,6 +61,7 @@ def test_replay_driver_bad_log_is_exit_2(tmp_path, capsys):
     assert "not an MCAP file" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_arm_session_replays_identically(tmp_path):
     """Several joints tuned together (the arm path): the replay reproduces every byte,
     the simulator's true matrix included (recorded with the session)."""
@@ -73,6 +74,7 @@ def test_arm_session_replays_identically(tmp_path):
     assert len(SessionLog.load(log).specs) == 2
 
 
+@pytest.mark.slow
 def test_multi_joint_session_replays_and_analyses_per_joint(tmp_path, capsys):
     log, r1, r2 = tmp_path / "m.mcap", tmp_path / "m1.json", tmp_path / "m2.json"
     assert main(["--driver", "lti", "-o", "noise_std=0.001", "--record", str(log), "tune", "--joint", "2,3",

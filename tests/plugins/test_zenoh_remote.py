@@ -15,6 +15,8 @@ from zenoh_support import bridge_process, endpoint, free_port, raw_session, wait
 from zenoh_support import station_state  # noqa: F401  (autouse: the stations' keys stay in the test's dir)
 from urtune.app.cli import main
 
+pytestmark = pytest.mark.network
+
 
 def _tune(tmp: Path, name: str, *args: str, tune_args: tuple[str, ...] = ("--periods", "6")) -> tuple[int, Any, bytes]:
     out = tmp / f"{name}.json"

@@ -25,13 +25,14 @@ async def tune_together(driver: Any, specs: list[TuneSpec], progress: Progress, 
                         results: list[Any], aborted: dict[str, Any] | None) -> None:
     """Tune the joints together, appending each joint's result to `results` and its summary to `out`."""
     from urtune.engine.arm import planned_arm_phases, tune_arm
+    from urtune.engine.together_stage import together_stage
 
     info = driver.info
     names = ", ".join(str(info.joint_names[s.joint_index]) for s in specs)
     progress.start(1, 1, f"{names} (together)", planned_arm_phases(specs, info), 0.0, info.period,
                    virtual=info.has("virtual_time"))
     try:
-        res: list[TuneResult] = await tune_arm(driver, specs, events=progress,
+        res: list[TuneResult] = await tune_arm(driver, specs, events=progress, together=together_stage,
                                                on_abort=aborted.update if aborted is not None else None)
     except BaseException:
         progress.end_line()
@@ -43,7 +44,11 @@ async def tune_together(driver: Any, specs: list[TuneSpec], progress: Progress, 
         results.append(r)
         out.write(format_tune(r, label) + "\n")
     if res and res[0].arm is not None:
+        from urtune.app.arm_summary import format_arm
+
         a = res[0].arm
         out.write(f"{label}arm: {len(res)} joints together, robot time {a.robot_time.total:.1f} s "
                   f"(matrix {len(a.matrix.joints)}×{len(a.matrix.joints)} on {len(a.matrix.omega)} frequencies)\n")
+        names = {j + 1: str(n) for j, n in enumerate(info.joint_names)}
+        out.write(format_arm(a.model_dump(mode="json"), names))
     out.flush()

@@ -19,6 +19,7 @@ import numpy as np
 from urtune.calibration import (HIGH_TONE_ACCELERATION, HIGH_TONE_TOP, MAX_TONE_NOISE, ROLL_OFF, SURVEY_BASE_PERIOD,
                                 SURVEY_PERIODS, TEST_MS_LIMIT, TEST_MS_TARGET)
 from urtune.method.disturbance import fitted_columns
+from urtune.method.spline import CubicSpline
 from urtune.errors import IdentificationError
 
 __all__ = ["Multisine", "Tones", "FrequencyPicture", "plan_multisine", "fit_multisine", "sine_test_gain"]
@@ -129,14 +130,12 @@ class FrequencyPicture:
     tones: "Tones | None" = None
 
     def __post_init__(self) -> None:
-        from scipy.interpolate import CubicSpline
-
         w = np.concatenate([[0.0], self.omega])
         mag = np.log(np.abs(np.concatenate([[self.dc_gain], self.P])))
         ph = np.unwrap(np.concatenate([[0.0], np.angle(self.P)]))
         # the phase is odd in ω, the log-magnitude even: clamp their slopes at ω = 0 to match
-        object.__setattr__(self, "_mag", CubicSpline(w, mag, bc_type=((1, 0.0), "not-a-knot")))
-        object.__setattr__(self, "_ph", CubicSpline(w, ph, bc_type=("not-a-knot", "not-a-knot")))
+        object.__setattr__(self, "_mag", CubicSpline(w, mag, (1, 0.0), "not-a-knot"))
+        object.__setattr__(self, "_ph", CubicSpline(w, ph, "not-a-knot", "not-a-knot"))
 
     @classmethod
     def from_record(cls, pic: Any) -> "FrequencyPicture | None":

@@ -262,13 +262,19 @@ class SetpointWeight(Section):
 
 
 class Uncertainty(Section):
-    """How much the PID moves with the identification's standard errors (sampled KC designs)."""
+    """How much the PID moves with the identification's error bounds (sampled KC designs) and,
+    with an automatic ω̄, with the choice of ω̄ (a scan step either side)."""
+
+    OPTIONAL = frozenset({"kp_rel_std_omega", "ti_rel_std_omega", "td_rel_std_omega"})
 
     samples: int = Field(description="number of perturbed designs")
     infeasible_fraction: float = Field(description="fraction of them with no KC design")
-    kp_rel_std: float | None = Field(description="relative standard deviation of Kp")
-    ti_rel_std: float | None = Field(description="relative standard deviation of Ti")
-    td_rel_std: float | None = Field(description="relative standard deviation of Td")
+    kp_rel_std: float | None = Field(description="relative standard deviation of Kp (both parts)")
+    ti_rel_std: float | None = Field(description="relative standard deviation of Ti (both parts)")
+    td_rel_std: float | None = Field(description="relative standard deviation of Td (both parts)")
+    kp_rel_std_omega: float | None = _opt("the automatic ω̄'s share of Kp's: its change a scan step away")
+    ti_rel_std_omega: float | None = _opt("the automatic ω̄'s share of Ti's")
+    td_rel_std_omega: float | None = _opt("the automatic ω̄'s share of Td's")
 
 
 class PidResult(Section):

@@ -231,7 +231,8 @@ def _detail_lines(r: TuneResult) -> list[str]:
         u = pid.uncertainty
         if u.kp_rel_std is not None:
             lines.append(f"  uncertainty of the PID: Kp {_pm(u.kp_rel_std)}, Ti {_pm(u.ti_rel_std)},"
-                         f" Td {_pm(u.td_rel_std)} (1σ, redesigning from P and dP/dω within their error bounds)"
+                         f" Td {_pm(u.td_rel_std)} (1σ: redesigning from P and dP/dω within their error bounds, and an automatic"
+                         " ω̄ a scan step either side)"
                          + (f"; {u.infeasible_fraction * 100:.0f} % of those had no design"
                             if u.infeasible_fraction else ""))
         for note in pid.notes:

@@ -30,6 +30,9 @@ from urtune.method.survey import FrequencyPicture, Multisine, fit_multisine, pla
 from urtune.method.verdict import judge
 from urtune.spec import TuneSpec
 
+#: the automatic ω̄'s scan has this many points (urtune.method.predict.choose_omega's default)
+OMEGA_SCAN_POINTS = 28
+
 __all__ = ["SineTest", "SurveyTest", "StepLimits", "DesignOutcome", "identify_sine", "design_from_point",
            "design_pipeline", "survey_multisine", "noise_test_gain", "fit_survey", "choose_test_omega", "combine_slope", "error_bound",
            "kc_options"]
@@ -243,6 +246,8 @@ def design_from_point(spec: TuneSpec, fp: FrequencyPoint, ts: float, picture: Fr
         se_P = max(fp.se_P, bound["P_rel"] * abs(fp.P) / UNCERTAINTY_SIGMAS)
         se_dP = max(fp.se_dP, bound["dP_rel"] * abs(fp.dP) / UNCERTAINTY_SIGMAS)
         spread = design_uncertainty(fp.P, fp.dP, fp.omega, se_P, se_dP, **kwargs)
+        if spec.auto_omega and picture is not None:
+            spread = _with_omega_spread(spread, spec, picture, fp.omega, ts, kwargs)
     except DesignError as exc:
         return DesignOutcome(fp, None, str(exc), bound=bound, disagreement=disagreement)
     margins = weights = None
@@ -259,6 +264,39 @@ def design_pipeline(spec: TuneSpec, sine: SineTest, ts: float, picture: Frequenc
                     limits: StepLimits) -> DesignOutcome:
     """The whole pipeline on one sine test: `identify_sine`, then `design_from_point`."""
     return design_from_point(spec, identify_sine(sine, picture), ts, picture, limits)
+
+
+def _with_omega_spread(spread: dict[str, Any], spec: TuneSpec, picture: FrequencyPicture, omega: float, ts: float,
+                       kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The spread with the automatic ω̄'s own share: run to run the choice moves by a scan
+    step on a noisy picture (issue 21: 26.9–36.6 rad/s over six seeds), and the PID with it.
+    The largest relative change of Kp, Ti, Td between the picture's KC design (ideal PID) at
+    ω̄ and at ω̄ one scan step either side, taken as one more standard deviation and combined
+    with the bounds' (root sum of squares); both parts are kept (`*_rel_std_omega`)."""
+    lo, hi = picture.band
+    wmin, wmax = max(lo, spec.auto_omega_min()), min(hi / 1.5, 0.2 * math.pi / ts)
+    if not (wmax > wmin and spread.get("kp_rel_std") is not None):
+        return spread
+    step = (wmax / wmin) ** (1.0 / (OMEGA_SCAN_POINTS - 1))
+
+    def gains(w: float) -> tuple[float, float, float] | None:
+        P, dP = picture.response(w)
+        try:
+            d = kc_design(complex(P), complex(dP), float(w), **kwargs)
+        except DesignError:
+            return None
+        return (d.kp, d.ti, d.td) if d.kp > 0 and d.ti > 0 and d.td >= 0 else None
+
+    centre = gains(omega)
+    sides = [g for g in (gains(omega / step), gains(omega * step)) if g is not None]
+    if centre is None or not sides:
+        return spread
+    out = dict(spread)
+    for i, name in enumerate(("kp", "ti", "td")):
+        moved = max(abs(g[i] - centre[i]) / abs(centre[i]) for g in sides) if centre[i] else 0.0
+        out[f"{name}_rel_std_omega"] = float(moved)
+        out[f"{name}_rel_std"] = float(math.hypot(spread[f"{name}_rel_std"], moved))
+    return out
 
 
 def _pid_section(spec: TuneSpec, design: PIDDesign, spread: dict[str, Any], margins: Margins | None,

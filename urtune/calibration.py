@@ -109,8 +109,10 @@ AUTO_OMEGA_MIN = 2 * math.pi / SURVEY_BASE_PERIOD
 #: Calibrated on the grid's 125 Hz cases (high tones near the noise). Figures: "accepted
 #: designs" at 125 Hz, the predicted-margin checks.
 MAX_TONE_NOISE = 0.15
-#: Beyond the survey's band |P| is assumed to fall at least as ω^−ROLL_OFF (the joint servo's
-#: low-pass). Figures: the predicted GM (the phase crossover often lies beyond the band).
+#: Beyond the picture's band its interpolation rolls |P| off as ω^−ROLL_OFF (the joint servo's
+#: low-pass) for the predicted steps (setpoint weights, the ω̄ scan's IAE) only: the margins are
+#: certified over the measured band and bounded above it (RESONANCE_PEAK, ENVELOPE_ROLL_OFF),
+#: never read from this extrapolation (issue 21). Figures: the setpoint-weight and IAE columns.
 ROLL_OFF = 2.0
 #: The survey's high tones (urtune/method/survey.py HIGH_HARMONICS) reach HIGH_TONE_TOP of the
 #: Nyquist frequency (1257 rad/s at 500 Hz, 314 at 125 Hz), sharing the reference acceleration

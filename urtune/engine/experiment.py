@@ -16,9 +16,10 @@ shared with `validate`).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Iterator
 
 from urtune.engine.assemble import assemble_result, version
 from urtune.engine.driver import Driver
@@ -154,6 +155,13 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
 
     `events` receives every ExperimentEvent as it happens; `on_abort` receives the partial
     record on any abort or interrupt (after the stop)."""
+    with one_blas_thread():
+        return await _tune(driver, spec, events=events, on_abort=on_abort)
+
+
+async def _tune(driver: Driver, spec: TuneSpec | None, *, events: EventSink | None,
+                on_abort: AbortSink | None) -> TuneResult:
+    """The recipe of `tune`, with one BLAS thread."""
     spec = spec or TuneSpec()
     spec.check_against(driver.info)
     sess = CycleLoop(driver, spec, events)
@@ -183,6 +191,21 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
     return await assemble_result(sess, driver, run.sine, run.point.omega, run.point.amplitude, run.outcome,
                                  run.sections(), run.notes)
 
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """One BLAS thread while a tune runs: the same arithmetic to the last bit in every process
+    that runs it (a bridge's edge tune and a local one, a process whose BLAS pool another
+    library resized), and no spinning pool threads beside the control loop (the method's
+    matrices are small); restored afterwards."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # a declared dependency
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 # -- the phases of tune ---------------------------------------------------------------
 

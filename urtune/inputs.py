@@ -99,7 +99,8 @@ def field_type(model: type[BaseModel], name: str, flag: str | None = None) -> An
     args = typing.get_args(ann)
     if typing.get_origin(ann) in (typing.Union, types.UnionType) and type(None) in args:
         ann = next(a for a in args if a is not type(None))
-    target = Annotated[(ann, *info.metadata)] if info.metadata else ann  # type: ignore[syntax]
+    # Any: pydantic's own annotation of `FieldInfo.annotation` changed across 2.x (TypeForm in 2.14)
+    target: Any = Annotated[(ann, *info.metadata)] if info.metadata else ann  # type: ignore[syntax]
     adapter: TypeAdapter[Any] = TypeAdapter(target, config=ConfigDict(allow_inf_nan=False))
     label = flag or "--" + name.replace("_", "-")
     rng = allowed(name, info)

@@ -86,9 +86,12 @@ def _pause_now_and_then(proc: subprocess.Popen[str], stop: threading.Event, paus
     while the emulated controller runs on — its commands come late, as on a loaded host."""
     time.sleep(2.0)  # past connecting and arming
     while not stop.is_set() and proc.poll() is None:
-        os.kill(proc.pid, signal.SIGSTOP)
-        time.sleep(pause)
-        os.kill(proc.pid, signal.SIGCONT)
+        try:
+            os.kill(proc.pid, signal.SIGSTOP)
+            time.sleep(pause)
+            os.kill(proc.pid, signal.SIGCONT)
+        except ProcessLookupError:  # the run ended between poll() and the signal
+            return
         stop.wait(every)
 
 

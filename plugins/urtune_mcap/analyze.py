@@ -599,6 +599,7 @@ def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None
     """Identify P and dP/dω from the record and design the KC PID with the one design
     pipeline `tune` runs (`urtune.method.pipeline`): the record's spec (a ROS 2 bag: tune's
     defaults), `gm`/`pm` overriding it; a JSON-ready dict."""
+    from urtune.engine.experiment import one_blas_thread
     from urtune.method.identify import identify_open_loop
     from urtune.method.pipeline import StepLimits, design_from_point, design_pipeline, fit_survey
 
@@ -606,14 +607,15 @@ def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None
     lim = spec.limits
     limits = StepLimits(*rec.step_limits) if rec.step_limits else StepLimits(lim.max_velocity, lim.max_acceleration)
     try:
-        if rec.test_gain is None:
-            fp = identify_open_loop(rec.t, rec.reference, rec.measurement, rec.omega)
-            outcome = design_from_point(spec, fp, rec.period, None, limits)
-        else:
-            sine = SineTest(rec.t, rec.reference, rec.reference - rec.measurement, rec.omega, rec.test_gain,
-                            drift=rec.drift, at=rec.at if rec.drift else None, late=rec.late)
-            picture = fit_survey(rec.survey) if rec.survey is not None else None
-            outcome = design_pipeline(spec, sine, rec.period, picture, limits)
+        with one_blas_thread():  # tune's arithmetic to the last bit: the same BLAS threading
+            if rec.test_gain is None:
+                fp = identify_open_loop(rec.t, rec.reference, rec.measurement, rec.omega)
+                outcome = design_from_point(spec, fp, rec.period, None, limits)
+            else:
+                sine = SineTest(rec.t, rec.reference, rec.reference - rec.measurement, rec.omega, rec.test_gain,
+                                drift=rec.drift, at=rec.at if rec.drift else None, late=rec.late)
+                picture = fit_survey(rec.survey) if rec.survey is not None else None
+                outcome = design_pipeline(spec, sine, rec.period, picture, limits)
     except IdentificationError as exc:
         raise ConfigError(f"identification failed: {exc}") from None
     out: dict[str, Any] = {

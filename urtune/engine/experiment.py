@@ -245,9 +245,10 @@ async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
             await travel(sess, baseline, v0, v0, spec.reverse_settle, f"survey_settle{len(given_up)}", ramp=sess.ts)
             gain = lower
             ms = survey_multisine(spec, sess.ts, gain)
-    test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, gain)
-
     def fit_and_choose() -> tuple[FrequencyPicture, OmegaChoice | None]:
+        # the record's arrays are built here too, off the loop: the reverse's first command
+        # goes out before any of the survey's bookkeeping
+        test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, gain)
         picture = fit_survey(test)
         return picture, (choose_test_omega(spec, picture, sess.ts) if spec.auto_omega else None)
 
@@ -350,11 +351,17 @@ async def identify_and_design(sess: CycleLoop, baseline: float, trace: Trace, po
     all of it in one computation off the loop (seconds on a busy host: never inline on a
     real-time driver), so the design phase holds the same cycles in a replay."""
     spec = sess.spec
-    test = SineTest.from_loop(trace.t, trace.w, trace.y, trace.u, trace.lag, trace.q, sess.q0[sess.j], point.omega,
-                              point.test_gain, travelling=bool(point.velocity))
     picture = survey.picture if survey is not None else None
     limits = StepLimits(sess.limits["velocity"], sess.limits["acceleration"])
-    outcome = await compute_holding(sess, baseline, lambda: design_pipeline(spec, test, sess.ts, picture, limits))
+    q_start = sess.q0[sess.j]
+
+    def design() -> DesignOutcome:
+        # the sine's arrays are built here, off the loop: the hold's first command goes out first
+        test = SineTest.from_loop(trace.t, trace.w, trace.y, trace.u, trace.lag, trace.q, q_start, point.omega,
+                                  point.test_gain, travelling=bool(point.velocity))
+        return design_pipeline(spec, test, sess.ts, picture, limits)
+
+    outcome = await compute_holding(sess, baseline, design)
     ident = outcome.identification()
     sess.emit("info", "identified", S=ident["S"], P=ident["P"], dP=ident["dP"])
     d = outcome.design

@@ -24,8 +24,8 @@ import pytest
 
 from zenoh_support import EDGE_LEASE, bridge_process, endpoint, free_port, raw_session, start_station, status, wait_alive
 from zenoh_support import station_state  # noqa: F401  (autouse: the stations' keys stay in the test's dir)
+from short_tune import short_args, short_spec
 from urtune.app.cli import main
-from urtune.spec import TuneSpec
 from urtune_zenoh import ZenohDriver
 
 pytestmark = [pytest.mark.network, pytest.mark.realtime]
@@ -33,6 +33,9 @@ pytestmark = [pytest.mark.network, pytest.mark.realtime]
 LTI = ["--driver", "lti"]
 LEASE = EDGE_LEASE
 QUICK = ("--periods", "6", "--step", "0")
+#: the station's long tune to interrupt: the short spec's (no survey: the sine within 0.2 s of
+#: the start) with a 5 s sine to act in
+LONG_SINE = ("--periods", "40")
 
 
 class _Watch:
@@ -90,10 +93,11 @@ def test_realtime_robot_is_tuned_at_the_edge_like_a_local_run(edge: Any, tmp_pat
     out = tmp_path / "edge.json"
     before = status(edge["session"], "e/rt")["counters"]
     t0 = time.monotonic()
-    rc = main(["--driver", "zenoh", "--robot", "e/rt", "--connect", edge["ep"], "tune", *QUICK, "--json", str(out)])
+    short = short_args(tmp_path)  # the tune is the vehicle here: no survey, six periods (the lock-step test below has the survey)
+    rc = main(["--driver", "zenoh", "--robot", "e/rt", "--connect", edge["ep"], "tune", *short, "--json", str(out)])
     wall = time.monotonic() - t0
     remote = json.loads(out.read_text())
-    rc_local = main([*LTI, "tune", *QUICK, "--json", str(tmp_path / "local.json")])
+    rc_local = main([*LTI, "tune", *short, "--json", str(tmp_path / "local.json")])
     local = json.loads((tmp_path / "local.json").read_text())
     assert rc_local in (0, 3) and rc == rc_local  # the exit status follows the result as a local run's does
     # the same experiment on the same plant: identification and design agree to rounding
@@ -135,9 +139,9 @@ def test_lockstep_bridge_tuned_at_the_edge_is_byte_identical(tmp_path: Path) -> 
     assert (tmp_path / "edge.json").read_bytes() == (tmp_path / "local.json").read_bytes()
 
 
-def test_a_vanished_station_makes_the_edge_stop_the_arm_within_the_lease_timeout(edge: Any) -> None:
+def test_a_vanished_station_makes_the_edge_stop_the_arm_within_the_lease_timeout(edge: Any, tmp_path: Path) -> None:
     watch = _Watch(edge["session"], "e/rt")
-    station = start_station(edge["ep"], "--periods", "40")
+    station = start_station(edge["ep"], *short_args(tmp_path), *LONG_SINE)
     try:
         watch.wait_phase("sine")
         time.sleep(0.5)  # well into the sine
@@ -168,7 +172,7 @@ def test_a_vanished_station_makes_the_edge_stop_the_arm_within_the_lease_timeout
 def test_ctrl_c_at_the_station_stops_the_run_at_the_edge(edge: Any, tmp_path: Path) -> None:
     watch = _Watch(edge["session"], "e/rt")
     partial_json = tmp_path / "partial.json"
-    station = start_station(edge["ep"], "--periods", "40", "--json", str(partial_json))
+    station = start_station(edge["ep"], *short_args(tmp_path), *LONG_SINE, "--json", str(partial_json))
     try:
         watch.wait_phase("sine")
         time.sleep(0.3)
@@ -207,7 +211,7 @@ def test_a_vanished_edge_is_reported_at_the_station(tmp_path: Path) -> None:
                             "--jobs-dir", str(tmp_path / "jobs")) as bridge:
             wait_alive(s, "e/doomed")
             watch = _Watch(s, "e/doomed")
-            station = start_station(endpoint(port), "--periods", "40", robot="e/doomed")
+            station = start_station(endpoint(port), *short_args(tmp_path), *LONG_SINE, robot="e/doomed")
             try:
                 watch.wait_phase("sine")
                 bridge.send_signal(signal.SIGKILL)
@@ -236,7 +240,9 @@ def test_a_vanished_edge_is_reported_at_the_station(tmp_path: Path) -> None:
 def test_an_outcome_stays_at_the_edge_until_collected(tmp_path: Path) -> None:
     port = free_port()
     ep = endpoint(port)
-    args = ["--listen", ep, "--allow-commands", "--realtime", "--jobs-dir", str(tmp_path / "jobs")]
+    # lock-step: what is kept across the restart is the subject, not the pacing (the real-time
+    # edge tunes above and below pace theirs)
+    args = ["--listen", ep, "--allow-commands", "--jobs-dir", str(tmp_path / "jobs")]
     s = raw_session(connect=(ep,))
     try:
         with bridge_process(LTI, "e/keep", *args):
@@ -245,7 +251,7 @@ def test_an_outcome_stays_at_the_edge_until_collected(tmp_path: Path) -> None:
             async def start_and_leave() -> str:
                 async with ZenohDriver(robot="e/keep", connect=ep) as d:  # a station that starts a tune ...
                     await d._acquire(observe_if_refused=False)
-                    ok, reply, _ = await d.tune_request({"op": "start", "spec": TuneSpec(periods=6, step=0).model_dump(mode="json")})
+                    ok, reply, _ = await d.tune_request({"op": "start", "spec": short_spec()})
                     assert ok
                     job = reply["job"]
                     edge = d.edge_client()
@@ -275,6 +281,10 @@ def test_rtde_robot_tuned_through_its_bridge_at_the_edge(tmp_path: Path) -> None
     from emulator_support import Emulate
 
     opts = ["-o", "noise_std=0", "-o", "coulomb=0"]
+    # the default tune (survey, automatic ω̄, travelling sine) but six sine periods and no
+    # validation steps: the emulator's validation over RTDE is test_rtde_interop's and
+    # test_validate_gate's subject; the path through the bridge is this one's
+    rtde_tune = ("--periods", "6", "--step", "0")
     emu = Emulate(tmp_path, "127.0.0.52", *opts, args=("--grace", "5"))
     port = free_port()
     try:
@@ -288,13 +298,13 @@ def test_rtde_robot_tuned_through_its_bridge_at_the_edge(tmp_path: Path) -> None
                 wait_alive(s, "e/ur")
             finally:
                 s.close()
-            rc = main(["--driver", "zenoh", "--robot", "e/ur", "--connect", endpoint(port), "tune", "--yes",
+            rc = main(["--driver", "zenoh", "--robot", "e/ur", "--connect", endpoint(port), "tune", "--yes", *rtde_tune,
                        "--json", str(tmp_path / "edge.json")])
     finally:
         log = emu.close()
     edge = json.loads((tmp_path / "edge.json").read_text())
     assert "pid" in edge, (edge.get("aborted"), log[-2000:])
-    rc_sim = main(["--driver", "sim", *opts, "--no-record", "tune", "--json", str(tmp_path / "sim.json")])
+    rc_sim = main(["--driver", "sim", *opts, "--no-record", "tune", *rtde_tune, "--json", str(tmp_path / "sim.json")])
     assert rc_sim in (0, 3) and rc == rc_sim
     sim = json.loads((tmp_path / "sim.json").read_text())
     assert edge["driver"]["name"] == "rtde" and "real_robot" in edge["driver"]["capabilities"]

@@ -34,6 +34,7 @@ import pytest
 from zenoh_support import (ROOT, bridge_process, cli, endpoint, free_port, raw_session, said, status,
                            wait_alive)
 from zenoh_support import station_state  # noqa: F401  (autouse: the stations' keys stay in the test's dir)
+from short_tune import short_args, short_spec
 from urtune.app.cli import main
 from urtune.spec import TuneSpec
 from urtune_zenoh import ZenohDriver
@@ -41,8 +42,8 @@ from urtune_zenoh import ZenohDriver
 pytestmark = pytest.mark.network
 
 LTI = ["--driver", "lti"]
-QUICK = ("--periods", "6", "--step", "0")
-SPEC = TuneSpec(periods=6, step=0).model_dump(mode="json")
+#: the tunes here are vehicles (for a job, an outcome, a disk to fail): the shortest (no survey, six periods)
+SPEC = short_spec()
 
 
 def _station(ep: str, robot: str, *args: str) -> list[str]:
@@ -75,8 +76,9 @@ def test_a_disk_that_refuses_the_outcome_mid_tune_loses_nothing(tmp_path: Path, 
             import threading
 
             out = tmp_path / "edge.json"
+            quick = short_args(tmp_path)
             box: dict[str, int] = {}
-            station = threading.Thread(target=lambda: box.update(rc=main(_station(ep, "d/r1", "tune", *QUICK,
+            station = threading.Thread(target=lambda: box.update(rc=main(_station(ep, "d/r1", "tune", *quick,
                                                                                    "--json", str(out)))))
             station.start()
             job_dir = _wait_for_job_dir(jobs)
@@ -92,10 +94,10 @@ def test_a_disk_that_refuses_the_outcome_mid_tune_loses_nothing(tmp_path: Path, 
             again = tmp_path / "again.json"
             rc_again = main(_station(ep, "d/r1", "jobs", "--result", job, "--json", str(again)))
             alive = bridge.poll() is None
-            second = main(_station(ep, "d/r1", "tune", *QUICK))  # and it tunes on
+            second = main(_station(ep, "d/r1", "tune", *quick))  # and it tunes on
         finally:
             s.close()
-    rc_local = main([*LTI, "tune", *QUICK, "--json", str(tmp_path / "local.json")])
+    rc_local = main([*LTI, "tune", *quick, "--json", str(tmp_path / "local.json")])
     local = json.loads((tmp_path / "local.json").read_text())
     edge = json.loads(out.read_text())
     assert box["rc"] == rc_local and edge["pid"]["kp"] == pytest.approx(local["pid"]["kp"], rel=1e-9)
@@ -115,13 +117,14 @@ def test_a_jobs_directory_gone_at_the_start_refuses_the_tune_and_moves_nothing(t
             wait_alive(s, "d/r2")
             os.rename(jobs, tmp_path / "jobs.away")
             jobs.write_text("a file where the jobs directory was\n")
-            rc = main(_station(ep, "d/r2", "tune", *QUICK))
+            quick = short_args(tmp_path)
+            rc = main(_station(ep, "d/r2", "tune", *quick))
             err = capsys.readouterr().err
             st = status(s, "d/r2")
             alive = bridge.poll() is None
             jobs.unlink()
             os.rename(tmp_path / "jobs.away", jobs)
-            rc_back = main(_station(ep, "d/r2", "tune", *QUICK))
+            rc_back = main(_station(ep, "d/r2", "tune", *quick))
         finally:
             s.close()
     assert rc == 1 and "the edge refused the tune (storage)" in err and "nothing was started" in err, err
@@ -142,7 +145,7 @@ def test_jobs_belong_to_the_station_that_started_them(tmp_path: Path, capsys: An
         sniffer = s.declare_queryable("urtune/o/r1/tune", lambda q: sniffed.append(json.loads(q.payload.to_bytes())))
         try:
             wait_alive(s, "o/r1")
-            assert main(_station(ep, "o/r1", "-o", "edge=always", "tune", *QUICK)) in (0, 3)
+            assert main(_station(ep, "o/r1", "-o", "edge=always", "tune", *short_args(tmp_path))) in (0, 3)
             capsys.readouterr()
             (job,) = [p.name for p in (tmp_path / "jobs").iterdir()]
             rc_list = main(_station(ep, "o/r1", *b_keys, "jobs"))
@@ -177,7 +180,7 @@ def test_jobs_belong_to_the_station_that_started_them(tmp_path: Path, capsys: An
         s = raw_session(connect=(ep2,))
         try:
             wait_alive(s, "o/r2")
-            main(_station(ep2, "o/r2", "-o", "edge=always", "tune", *QUICK))
+            main(_station(ep2, "o/r2", "-o", "edge=always", "tune", *short_args(tmp_path)))
             (job2,) = [p.name for p in (tmp_path / "shared").iterdir()]
             rc_shared = main(_station(ep2, "o/r2", *b_keys, "jobs", "--result", job2, "--json", str(tmp_path / "b2.json")))
         finally:
@@ -262,7 +265,7 @@ def test_a_station_that_loses_its_edge_says_where_the_tune_is_and_how_to_collect
         try:
             wait_alive(s, "f/r1")
             env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-            station = subprocess.Popen(cli(*_station(ep, "f/r1", "-o", "timeout=1", "tune", "--periods", "40")),
+            station = subprocess.Popen(cli(*_station(ep, "f/r1", "-o", "timeout=1", "tune", *short_args(tmp_path), "--periods", "40")),
                                        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
             try:
                 said(bridge, "edge tune", timeout=20)

@@ -104,14 +104,34 @@ def bridge_process(driver_args: list[str], robot: str, *bridge_args: str, check:
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            _wait_gone(proc, lines)
         reader.join(5)
         if proc.stderr:
             proc.stderr.close()
+
+
+#: what a bridge says once SIGTERM has stopped its driver and it left the network
+LEFT = "bridge: leaving the network"
+
+
+def _wait_gone(proc: subprocess.Popen[str], lines: list[str], timeout: float = 10.0) -> None:
+    """Wait for a SIGTERMed bridge to stop its driver and leave the network (it says so), then
+    end it: what a bridge does after that line is the interpreter's finalisation (≈ 1–1.5 s
+    of garbage collection of the driver's scipy on this host), which no test reads, so it is
+    not waited for. (test_global_robot_and_connect_flags_serve_the_bridge waits for a whole
+    SIGTERM exit and its status, 130.)"""
+    deadline = time.monotonic() + timeout
+    while proc.poll() is None and time.monotonic() < deadline:
+        if any(line.startswith(LEFT) for line in list(lines)):
+            try:
+                proc.wait(0.3)  # its last words (the closing report, the session closed)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            break
+        time.sleep(0.02)
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait()
 
 
 def said(proc: subprocess.Popen[str], text: str, timeout: float = 10.0) -> str:

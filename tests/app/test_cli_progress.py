@@ -219,6 +219,7 @@ def test_an_edge_tune_shows_its_progress_at_the_station_as_it_runs(edge):  # noq
 def test_a_fleet_tune_labels_each_robots_lines(tmp_path, capsys):
     import contextlib
 
+    from short_tune import short_args
     from zenoh_support import bridge_process, endpoint, free_port, raw_session, wait_alive
     from urtune.app.cli import main
 
@@ -232,8 +233,9 @@ def test_a_fleet_tune_labels_each_robots_lines(tmp_path, capsys):
                                                    "--allow-commands"))
             for robot in ("f9/a", "f9/b"):
                 wait_alive(router, robot)
-            rc = main(["--driver", "zenoh", "--robot", "f9/*", "--connect", ep, "tune", "--omega", "20", "--periods", "6",
-                       "--step", "0", "--json", str(tmp_path / "f.json"), "--records", "none"])
+            # the lines' labels are the subject: the shortest tune (no survey, no validation) makes them
+            rc = main(["--driver", "zenoh", "--robot", "f9/*", "--connect", ep, "tune", *short_args(tmp_path, omega=20.0),
+                       "--json", str(tmp_path / "f.json"), "--records", "none"])
     finally:
         router.close()
     assert rc in (0, 3)

@@ -71,13 +71,16 @@ def test_rtde_tune_against_the_emulator_equals_sim_tune(tmp_path):
     """Noise and Coulomb friction off: what remains is the real-time path (TCP, pacing, the
     control program's semantics); a late command shifts one sample by one cycle."""
     opts = ["-o", "noise_std=0", "-o", "coulomb=0"]
-    sim = _tune(["--driver", "sim", *opts, "--no-record", "tune", "--json", "-"])
+    # --step 0: the PID compared is designed before any validation step runs, so the steps
+    # (5 s of robot time) add nothing to what is asserted; the emulator's validation over
+    # RTDE is test_validate_gate's subject (and benchmarks/bench_rtde_tunes.py's, in full)
+    sim = _tune(["--driver", "sim", *opts, "--no-record", "tune", "--step", "0", "--json", "-"])
     # --grace 5: the emulator waits up to 5 cycles for a late command, so a loaded CI host's
     # scheduling jitter (not the robot's) does not shift samples; an idle host never needs it
     emu = Emulate(tmp_path, "127.0.0.6", *opts, args=("--grace", "5"))
     try:
         rtde = _tune(["--driver", "rtde", "--host", "127.0.0.6", "--secondary-port", str(emu.ports["secondary_port"]),
-                      "--no-record", "tune", "--yes", "--json", "-"])
+                      "--no-record", "tune", "--yes", "--step", "0", "--json", "-"])
     finally:
         log = emu.close()
     for k in ("kp", "ti", "td"):

@@ -136,9 +136,13 @@ def test_analyze_of_an_rtde_session_with_late_commands_is_that_tune(tmp_path):
 def test_analyze_of_a_log_recorded_at_the_edge_is_that_tune(edge, tmp_path):
     """A real-time robot tuned at a zenoh edge: the bridge records the session next to the
     robot; analysed at the station, it gives the result the station received."""
+    from short_tune import short_args
+
     res = tmp_path / "edge.json"
-    rc = main(["--driver", "zenoh", "--robot", "e/rt", "--connect", edge["ep"], "tune", "--periods", "6",
-               "--step", "0", "--json", str(res)])
+    # the shortest tune (no survey: a survey's log is the other cases' subject); the log is
+    # the edge's, recorded next to the robot in real time
+    rc = main(["--driver", "zenoh", "--robot", "e/rt", "--connect", edge["ep"], "tune", *short_args(tmp_path),
+               "--json", str(res)])
     assert rc in (0, 3)
     tuned = json.loads(res.read_text())
     assert "virtual_time" not in tuned["driver"]["capabilities"]  # it ran in real time at the edge

@@ -22,6 +22,7 @@ from typing import Any
 import pytest
 
 from zenoh_support import bridge_process, endpoint, free_port, raw_session, status, wait_alive
+from short_tune import short_args
 from zenoh_support import station_state  # noqa: F401  (autouse: the stations' keys stay in the test's dir)
 from urtune.app.cli import main
 from urtune.messages import JointCommand
@@ -29,7 +30,6 @@ from urtune.messages import JointCommand
 pytestmark = pytest.mark.network
 
 LTI = ["--driver", "lti"]
-TUNE = ("--periods", "6")
 ROBOT = "lab/victim"
 NESTED = b"[" * 100_000 + b"]" * 100_000
 BIG_INT = b'{"t": 0.0, "qd": [' + b"9" * 400 + b', 0, 0, 0, 0, 0]}'
@@ -153,9 +153,12 @@ def test_sniffing_replaying_and_poisoning_attacker_changes_nothing(tmp_path: Pat
         try:
             wait_alive(s, ROBOT)
             attacker = Attacker(ep)
+            # the tune is the attacker's traffic: the shortest (no survey, no validation), with
+            # 20 sine periods for the > 1000 commands and states the attacker must see
+            tune_args = short_args(tmp_path, periods=20)
             try:
                 time.sleep(0.3)
-                rc = main(["--driver", "zenoh", "--robot", ROBOT, "--connect", ep, "tune", *TUNE, "--json", str(tmp_path / "remote.json")])
+                rc = main(["--driver", "zenoh", "--robot", ROBOT, "--connect", ep, "tune", *tune_args, "--json", str(tmp_path / "remote.json")])
                 time.sleep(0.5)  # the last replays arrive
             finally:
                 attacker.close()
@@ -165,7 +168,7 @@ def test_sniffing_replaying_and_poisoning_attacker_changes_nothing(tmp_path: Pat
         finally:
             s.close()
     print("attacker:", counts, "bridge counters:", c)
-    assert rc in (0, 3) and rc == main([*LTI, "tune", *TUNE, "--json", str(tmp_path / "local.json")])
+    assert rc in (0, 3) and rc == main([*LTI, "tune", *tune_args, "--json", str(tmp_path / "local.json")])
     assert (tmp_path / "remote.json").read_bytes() == (tmp_path / "local.json").read_bytes()
     listed = json.loads((tmp_path / "robots.json").read_text())
     assert [r["robot"] for r in listed] == [ROBOT] and listed[0]["info"]["name"] == "lti"

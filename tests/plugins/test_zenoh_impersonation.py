@@ -29,6 +29,7 @@ import pytest
 
 from zenoh_support import bridge_process, endpoint, free_port, raw_session, said, start_station, status, wait_alive
 from zenoh_support import station_state  # noqa: F401  (autouse: the stations' keys stay in the test's dir)
+from short_tune import short_args  # the tunes here are vehicles for the forgeries: the shortest
 from urtune.app.cli import main
 from urtune.errors import DriverError
 from urtune_zenoh import ZenohDriver
@@ -36,7 +37,6 @@ from urtune_zenoh import ZenohDriver
 pytestmark = pytest.mark.network
 
 LTI = ["--driver", "lti"]
-QUICK = ("--periods", "6", "--step", "0")
 
 
 @contextlib.contextmanager
@@ -88,7 +88,7 @@ class Impersonator:
 
 def test_forged_tune_replies_are_rejected_and_the_bridges_own_result_is_kept(tmp_path: Path, capsys: Any) -> None:
     local = tmp_path / "local.json"
-    rc_local = main([*LTI, "tune", *QUICK, "--json", str(local)])
+    rc_local = main([*LTI, "tune", *short_args(tmp_path), "--json", str(local)])
     forged = json.loads(local.read_text())
     forged["pid"]["kp"] = 42.0
     forged["verdict"]["accepted"] = True
@@ -117,7 +117,7 @@ def test_forged_tune_replies_are_rejected_and_the_bridges_own_result_is_kept(tmp
         try:
             remote = tmp_path / "remote.json"
             rc = main(["--driver", "zenoh", "--robot", "imp/r1", "--connect", ep, "-o", "edge=always",
-                       "tune", *QUICK, "--json", str(remote)])
+                       "tune", *short_args(tmp_path), "--json", str(remote)])
             err = capsys.readouterr().err
             (job,) = [p.name for p in jobs.iterdir()]
             fetched, log = tmp_path / "fetched.json", tmp_path / "fetched.mcap"
@@ -184,7 +184,7 @@ def test_a_forged_lease_grant_beside_the_bridges_makes_the_station_refuse_both(t
         wait_alive(router, "imp/grant")
         attacker = Impersonator(ep, "imp/grant", ("lease",), forge)
         try:
-            rc = main(["--driver", "zenoh", "--robot", "imp/grant", "--connect", ep, "tune", *QUICK])
+            rc = main(["--driver", "zenoh", "--robot", "imp/grant", "--connect", ep, "tune", *short_args(tmp_path)])
             time.sleep(0.3)
             st = status(router, "imp/grant")
         finally:
@@ -205,7 +205,7 @@ def test_two_bridges_with_one_id_both_say_so_and_nothing_moves(tmp_path: Path, c
             with bridge_process(rt, "dup/r1", "--connect", ep, "--allow-commands", "--jobs-dir", str(tmp_path / "b")) as b:
                 said(b, "ANOTHER BRIDGE")
                 said(a, "ANOTHER BRIDGE")  # both say so
-                rc = main(["--driver", "zenoh", "--robot", "dup/r1", "--connect", ep, "tune", "--yes", *QUICK])
+                rc = main(["--driver", "zenoh", "--robot", "dup/r1", "--connect", ep, "tune", "--yes", *short_args(tmp_path)])
                 err = capsys.readouterr().err
                 assert main(["robots", "--connect", ep, "--json", str(tmp_path / "robots.json")]) == 0
                 listed = capsys.readouterr().out
@@ -213,7 +213,7 @@ def test_two_bridges_with_one_id_both_say_so_and_nothing_moves(tmp_path: Path, c
                                                                                      **_all()) if r.ok is not None]
             # the other one left: the first serves again
             said(a, "serving commands again")
-            rc_after = main(["--driver", "zenoh", "--robot", "dup/r1", "--connect", ep, "tune", *QUICK])
+            rc_after = main(["--driver", "zenoh", "--robot", "dup/r1", "--connect", ep, "tune", *short_args(tmp_path)])
     assert rc == 1 and "announced by 2 bridges" in err and "nothing moved" in err, err
     assert "WARNING: 2 bridges announce this ID" in listed, listed
     assert len(replies) == 2 and all(len(r["duplicates"]) == 1 for r in replies)
@@ -230,7 +230,7 @@ def test_a_duplicate_appearing_mid_tune_stops_that_tune(tmp_path: Path) -> None:
         with bridge_process(rt, "dup/r2", "--connect", ep, "--allow-commands", "--realtime",
                             "--jobs-dir", str(tmp_path / "a")) as a:
             wait_alive(router, "dup/r2")
-            station = start_station(ep, "--periods", "40", robot="dup/r2")
+            station = start_station(ep, *short_args(tmp_path), "--periods", "40", robot="dup/r2")
             try:
                 said(a, "edge tune", timeout=20)
                 time.sleep(0.5)
@@ -265,7 +265,7 @@ def test_two_listening_bridges_that_cannot_see_each_other_are_refused_by_the_sta
         try:
             wait_alive(s, "dup/r3")
             time.sleep(0.5)
-            rc = main(["--driver", "zenoh", "--robot", "dup/r3", "--connect", ep1, "--connect", ep2, "tune", *QUICK])
+            rc = main(["--driver", "zenoh", "--robot", "dup/r3", "--connect", ep1, "--connect", ep2, "tune", *short_args(tmp_path)])
             err = capsys.readouterr().err
             counters = [json.loads(r.ok.payload.to_bytes())["counters"]
                         for r in s.get("urtune/dup/r3/status", timeout=2.0, **_all()) if r.ok is not None]
@@ -285,6 +285,6 @@ def test_an_impersonator_alone_is_the_robot_to_a_station_without_access_control(
     with _router() as (router, ep), bridge_process(LTI, "cell9/ur10", "--connect", ep, "--allow-commands"):
         wait_alive(router, "cell9/ur10")
         out = tmp_path / "phantom.json"
-        rc = main(["--driver", "zenoh", "--robot", "cell9/ur10", "--connect", ep, "tune", *QUICK, "--json", str(out)])
+        rc = main(["--driver", "zenoh", "--robot", "cell9/ur10", "--connect", ep, "tune", *short_args(tmp_path), "--json", str(out)])
     assert rc in (0, 3)
     assert json.loads(out.read_text())["driver"]["name"] == "lti"  # the phantom's plant, believed

@@ -17,7 +17,7 @@ SPEC = urtune.TuneSpec(omega=22.0, offset=0.0, survey=False, periods=30, step=0,
 
 async def _identify(**options):
     async with SimDriver(**options) as d:
-        r = await urtune.tune(d, SPEC)
+        r = await urtune.tune(d, SPEC, truth=False)  # the truth is not what is tested: not computed
     # the transient's own estimate (tune combines it with the survey's slope; K is about this one)
     dg = r.identification.diagnostics
     z = dg.dP_transient or r.identification.dP

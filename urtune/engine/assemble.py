@@ -30,18 +30,20 @@ def version() -> str:
 
 
 async def assemble_result(sess: CycleLoop, driver: Driver, sine: Trace, omega: float, amplitude: float,
-                          outcome: DesignOutcome, sections: dict[str, Any], notes: list[str]) -> TuneResult:
+                          outcome: DesignOutcome, sections: dict[str, Any], notes: list[str], *,
+                          truth: bool = True) -> TuneResult:
     """The TuneResult of a finished run (`sections`: baseline, survey, identification, pid,
-    validation, verdict as the phases found them)."""
+    validation, verdict as the phases found them); the driver's truth beside it when it has
+    one and `truth` asks for it (nobody reads it otherwise: it is not computed)."""
     spec, j, fp = sess.spec, sess.j, outcome.point
-    truth = None
-    if driver.info.has("truth"):
-        truth = await _truth(driver, j, omega, outcome.design, sess.ts, spec.n_filter)
-        tP, tdP = complex(truth["P"]["re"], truth["P"]["im"]), complex(truth["dP"]["re"], truth["dP"]["im"])
-        truth["P_rel_error"] = abs(fp.P - tP) / abs(tP)
-        truth["dP_rel_error"] = abs(fp.dP - tdP) / abs(tdP)
-        truth["bound_covers_P"] = truth["P_rel_error"] <= outcome.bound["P_rel"]
-        truth["bound_covers_dP"] = truth["dP_rel_error"] <= outcome.bound["dP_rel"]
+    found_truth: dict[str, Any] | None = None
+    if truth and driver.info.has("truth"):
+        found_truth = t = await _truth(driver, j, omega, outcome.design, sess.ts, spec.n_filter)
+        tP, tdP = complex(t["P"]["re"], t["P"]["im"]), complex(t["dP"]["re"], t["dP"]["im"])
+        t["P_rel_error"] = abs(fp.P - tP) / abs(tP)
+        t["dP_rel_error"] = abs(fp.dP - tdP) / abs(tdP)
+        t["bound_covers_P"] = t["P_rel_error"] <= outcome.bound["P_rel"]
+        t["bound_covers_dP"] = t["dP_rel_error"] <= outcome.bound["dP_rel"]
     notes = list(notes)
     out = dict(sections)
     if sess.limited:
@@ -62,7 +64,7 @@ async def assemble_result(sess: CycleLoop, driver: Driver, sine: Trace, omega: f
         joint=j + 1,
         joint_name=driver.info.joint_names[j],
         start_pose=list(sess.q0),
-        truth=truth,
+        truth=found_truth,
         records=_records(sess, sine, omega, amplitude, outcome),
         events=sess.events,
         omega=omega,

@@ -143,7 +143,7 @@ class TuneRun:
 
 
 async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSink | None = None,
-               on_abort: AbortSink | None = None) -> TuneResult:
+               on_abort: AbortSink | None = None, truth: bool = True) -> TuneResult:
     """Run the whole tuning experiment on a connected driver and return the result.
 
     A coroutine: await it where the driver is connected, e.g. (`import anyio, urtune, urtune_lti`)
@@ -154,13 +154,15 @@ async def tune(driver: Driver, spec: TuneSpec | None = None, *, events: EventSin
         result = anyio.run(main)
 
     `events` receives every ExperimentEvent as it happens; `on_abort` receives the partial
-    record on any abort or interrupt (after the stop)."""
+    record on any abort or interrupt (after the stop). `truth=False`: a caller that reads no
+    `result.truth` spares the driver's exact answer (the sim's: ≈ 10 % of a tune's CPU); the
+    result's `truth` is then null, as for a driver without one (the CLI always reports it)."""
     with one_blas_thread():
-        return await _tune(driver, spec, events=events, on_abort=on_abort)
+        return await _tune(driver, spec, events=events, on_abort=on_abort, truth=truth)
 
 
 async def _tune(driver: Driver, spec: TuneSpec | None, *, events: EventSink | None,
-                on_abort: AbortSink | None) -> TuneResult:
+                on_abort: AbortSink | None, truth: bool) -> TuneResult:
     """The recipe of `tune`, with one BLAS thread."""
     spec = spec or TuneSpec()
     spec.check_against(driver.info)
@@ -189,7 +191,7 @@ async def _tune(driver: Driver, spec: TuneSpec | None, *, events: EventSink | No
         sess.phase = "done"
         await sess.stop()
     return await assemble_result(sess, driver, run.sine, run.point.omega, run.point.amplitude, run.outcome,
-                                 run.sections(), run.notes)
+                                 run.sections(), run.notes, truth=truth)
 
 
 

@@ -60,10 +60,11 @@ def rel(a, b):
 __all__ = ["DiscretePlant", "sine", "rel", "math"]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def edge(tmp_path_factory: pytest.TempPathFactory) -> Any:
     """One real-time bridge (lti paced at 500 Hz, lease timeout 0.3 s) with a jobs dir, for the
-    edge tests (zenoh is imported only when a test asks for it)."""
+    edge tests of every module (zenoh is imported only when a test asks for it): started once
+    per session, each test's station its own (its keys under the test's directory)."""
     from zenoh_support import EDGE_LEASE, bridge_process, endpoint, free_port, raw_session, wait_alive
 
     jobs = tmp_path_factory.mktemp("jobs")

@@ -338,7 +338,8 @@ def test_ur_rtde_dashboard_client_and_control_interface(ur_emulator):
 def _short_spec():
     from urtune.spec import TuneSpec
 
-    return TuneSpec(omega=22.0, offset=0.0, survey=False, periods=20, step=0, return_to_start=False,
+    # 8 periods at 22 rad/s: a 2.3 s sine, long enough for the stall 0.5 s into it to fall well inside
+    return TuneSpec(omega=22.0, offset=0.0, survey=False, periods=8, step=0, return_to_start=False,
                     pre_roll=0.2, post_roll=0.2, design_hold=0.3)
 
 

@@ -197,8 +197,12 @@ from zenoh_support import start_station  # noqa: E402
 
 @pytest.mark.network
 @pytest.mark.realtime
-def test_an_edge_tune_shows_its_progress_at_the_station_as_it_runs(edge):  # noqa: F811
-    station = start_station(edge["ep"], "--periods", "6", "--step", "0")
+def test_an_edge_tune_shows_its_progress_at_the_station_as_it_runs(edge, tmp_path):  # noqa: F811
+    from short_tune import short_args
+
+    # the shortest tune with a 1.7 s sine (12 periods): the lines' arrival while the edge runs is
+    # the subject (the phases' order against the plan is test_the_plan_matches_the_phases_the_engine_runs')
+    station = start_station(edge["ep"], *short_args(tmp_path, periods=12))
     seen: list[tuple[float, str, bool]] = []
     assert station.stderr is not None
     for line in station.stderr:
@@ -208,7 +212,7 @@ def test_an_edge_tune_shows_its_progress_at_the_station_as_it_runs(edge):  # noq
     assert station.returncode in (0, 3), seen
     phases = [(t, LINE.match(text), running) for t, text, running in seen if LINE.match(text)]
     names = [m[4] for _, m, _ in phases]
-    assert names[:5] == ["pre_roll", "travel_out", "survey", "travel_back", "sine"], seen
+    assert names[:4] == ["pre_roll", "sine", "post_roll", "design"] and names[-1] == "return", seen
     assert all(m.group(1, 2, 3) == ("1", "1", "shoulder") for _, m, _ in phases)
     t_sine, m_sine, running = phases[names.index("sine")]
     assert running and end - t_sine > 1.0  # shown while the edge ran the sine, not after the fact

@@ -299,15 +299,23 @@ def test_a_station_that_loses_its_edge_says_where_the_tune_is_and_how_to_collect
     (["--collect", "../etc"], "job id"),
     (["--result", "0123456789abcdef", "--json", "{tmp}/x", "--log", "0123456789abcdef", "--out", "{tmp}/x"], "share a file"),
 ])
-def test_jobs_refuses_bad_outputs_and_job_ids_before_connecting(tmp_path: Path, args: list[str], expect: str) -> None:
+def test_jobs_refuses_bad_outputs_and_job_ids_before_connecting(tmp_path: Path, capsys: Any, args: list[str],
+                                                                expect: str) -> None:
+    import threading
+
     os.mkfifo(tmp_path / "fifo")
     argv = [a.replace("{tmp}", str(tmp_path)) for a in args]
     ep = endpoint(free_port())  # nobody there: a refusal must come before any connection
-    t0 = time.monotonic()
-    p = subprocess.run(cli(*_station(ep, "j/r1", "jobs", *argv)), cwd=ROOT, capture_output=True, text=True, timeout=30)
-    assert p.returncode == 2, p.stderr
-    assert expect in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
-    assert time.monotonic() - t0 < 15
+    # in process (the CLI's own entry, without a new interpreter's 2 s), in a thread so that a
+    # regression that opens the fifo (and blocks) or connects (and waits) fails, not hangs
+    box: dict[str, int] = {}
+    run = threading.Thread(target=lambda: box.update(rc=main(_station(ep, "j/r1", "jobs", *argv))), daemon=True)
+    run.start()
+    run.join(15)
+    assert not run.is_alive(), "jobs neither refused nor returned within 15 s"
+    err = capsys.readouterr().err
+    assert box["rc"] == 2, err
+    assert expect in err and len(err.strip().splitlines()) == 1, err
 
 
 def test_unknown_job_is_bad_input(tmp_path: Path, capsys: Any) -> None:

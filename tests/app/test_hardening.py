@@ -76,8 +76,11 @@ def test_record_never_onto_the_log_being_replayed(lti_log, tmp_path):
 
 @pytest.mark.slow
 def test_concurrent_runs_never_share_a_log(tmp_path):
+    from short_tune import short_args
+
     log = tmp_path / "one.mcap"
-    procs = [subprocess.Popen(URTUNE + [*LTI, "--record", str(log), "tune", *SHORT], stdout=subprocess.PIPE,
+    quick = short_args(tmp_path, omega=20.0)  # the log's lock is the subject: the shortest tune (no survey) for this plant
+    procs = [subprocess.Popen(URTUNE + [*LTI, "--record", str(log), "tune", *quick], stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for _ in range(3)]
     outs = [(p.wait(timeout=120), p.stderr.read()) for p in procs]
     for p in procs:

@@ -114,5 +114,6 @@ def test_replay_holds_as_long_as_the_real_time_session_did(tmp_path):
 
 def _spec_file(tmp_path: Path) -> Path:
     p = tmp_path / "spec.json"
-    p.write_text('{"design_hold": 0.0, "pre_roll": 0.1, "post_roll": 0.1, "return_to_start": false}')
+    # no survey (ω̄ is given): the hold of the sine's identification and design is the subject
+    p.write_text('{"design_hold": 0.0, "pre_roll": 0.1, "post_roll": 0.1, "return_to_start": false, "survey": false}')
     return p

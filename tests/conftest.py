@@ -60,11 +60,13 @@ def rel(a, b):
 __all__ = ["DiscretePlant", "sine", "rel", "math"]
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def edge(tmp_path_factory: pytest.TempPathFactory) -> Any:
     """One real-time bridge (lti paced at 500 Hz, lease timeout 0.3 s) with a jobs dir, for the
-    edge tests of every module (zenoh is imported only when a test asks for it): started once
-    per session, each test's station its own (its keys under the test's directory)."""
+    edge tests (zenoh is imported only when a test asks for it). One per module, not per
+    session: test_zenoh_edge's first test compares the edge's PID with a local run's to 1e-9,
+    which holds for a plant that has only rested (its state ~1e-16 from 0), not for one that
+    ran another module's tune before (measured 3.5e-9)."""
     from zenoh_support import EDGE_LEASE, bridge_process, endpoint, free_port, raw_session, wait_alive
 
     jobs = tmp_path_factory.mktemp("jobs")

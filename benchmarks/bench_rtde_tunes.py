@@ -66,6 +66,8 @@ def run(n: int, host: str) -> dict[str, Any]:
                 one = {"rc": r.returncode, "wall_s": round(time.perf_counter() - t0, 2), "load_before": load0,
                        "load_after": os.getloadavg()[0], **count(res),
                        "late_cycles": (res.get("timing") or {}).get("late"),
+                       "late_per_phase": {k: v["late"] for k, v in ((res.get("timing") or {}).get("phases") or {}).items()
+                                          if v.get("late")},
                        "why": r.stderr.strip().splitlines()[-1][:160] if r.returncode not in (0, 3) and r.stderr.strip() else ""}
                 runs.append(one)
                 print(f"  tune {i + 1}: exit {one['rc']}, sine restarts {one['sine_restarts']}, repeated validation "

@@ -14,6 +14,13 @@ URTUNE = [sys.executable, "-m", "urtune"]
 PAPER1 = [math.radians(d) for d in (-80, -45, -50, -80, 260, -90)]
 
 
+def rtde_driver(emulator, **kw):
+    """An RtdeDriver for an in-process `Emulator` (its host and both ports), extra options as given."""
+    from urtune_rtde import RtdeDriver
+
+    return RtdeDriver(host=emulator.host, rtde_port=emulator.rtde_port, secondary_port=emulator.secondary_port, **kw)
+
+
 class Emulate:
     """`urtune [-o ...] emulate --bind HOST` as a subprocess, ready when its ports are written."""
 

@@ -18,6 +18,7 @@ from urtune.messages import JointCommand
 from urtune_rtde import RtdeDriver
 from urtune_rtde import secondary as sec
 from urtune_rtde.client import RtdeClient, RtdeSetupError
+from emulator_support import rtde_driver as driver
 from urtune_rtde.emulator import Emulator, KinematicBackend, RobotMode, SafetyMode
 
 _hosts = (f"127.0.0.{i}" for i in itertools.count(20))
@@ -30,8 +31,6 @@ def emu():
         yield e
 
 
-def driver(e: Emulator, **kw) -> RtdeDriver:
-    return RtdeDriver(host=e.host, rtde_port=e.rtde_port, secondary_port=e.secondary_port, **kw)
 
 
 def run(fn, *args):

@@ -18,10 +18,10 @@ import pytest
 
 from urtune.errors import DriverError
 from urtune.messages import JointCommand
-from urtune_rtde import RtdeDriver
 from urtune_rtde import script as S
 from urtune_rtde import secondary as sec
 from urtune_rtde.client import RtdeClient
+from emulator_support import rtde_driver as driver
 from urtune_rtde.emulator import Emulator, KinematicBackend
 
 URTUNE = [sys.executable, "-m", "urtune"]
@@ -39,8 +39,6 @@ def run(fn, *args):
     return anyio.run(fn, *args)
 
 
-def driver(e: Emulator, **kw) -> RtdeDriver:
-    return RtdeDriver(host=e.host, rtde_port=e.rtde_port, secondary_port=e.secondary_port, **kw)
 
 
 # -- the primary/secondary interface against real captures ---------------------------

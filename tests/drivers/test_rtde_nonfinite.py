@@ -20,8 +20,8 @@ import pytest
 
 from urtune.errors import DriverError
 from urtune.messages import JointCommand
-from urtune_rtde import RtdeDriver
 from urtune_rtde.client import RtdeClient
+from emulator_support import rtde_driver as driver
 from urtune_rtde.emulator import Emulator, KinematicBackend
 
 NAN = float("nan")
@@ -34,8 +34,6 @@ def emu():
         yield e
 
 
-def driver(e: Emulator, **kw) -> RtdeDriver:
-    return RtdeDriver(host=e.host, rtde_port=e.rtde_port, secondary_port=e.secondary_port, **kw)
 
 
 async def _rogue_inputs(e: Emulator, names: list[str], values: list[object]) -> None:

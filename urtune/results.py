@@ -208,10 +208,16 @@ class Identification(Section):
 
 # -- design ----------------------------------------------------------------------------------
 
+#: The statements beside a null margin (urtune/method/margins.py), by margin name.
+NO_CROSSING = ("by margin name ('gm', 'pm_deg'): where no crossing was found, e.g. 'no phase crossover in the measured "
+               "band up to 50.3 rad/s' (a certified GM is then the bound's 1/max|L| above the band)")
+UNKNOWN = "by margin name: why that margin is not known (null, never a pass), e.g. a gain crossover outside the band"
+
+
 class Margins(Section):
     """Stability margins of a loop L = P·C (null: no crossing)."""
 
-    OPTIONAL = frozenset({"band", "unmeasured_gain", "w_unmeasured"})
+    OPTIONAL = frozenset({"band", "unmeasured_gain", "w_unmeasured", "no_crossing", "unknown"})
 
     gm: float | None = Field(description="gain margin (×)")
     pm_deg: float | None = Field(description="phase margin, degrees")
@@ -223,6 +229,8 @@ class Margins(Section):
     unmeasured_gain: float | None = _opt("predicted: the largest |L| above the band the survey cannot exclude "
                                          "(its high tones, then the stated roll-off assumption)")
     w_unmeasured: float | None = _opt("predicted: where that largest |L| is, rad/s")
+    no_crossing: dict[str, str] | None = _opt(NO_CROSSING)
+    unknown: dict[str, str] | None = _opt(UNKNOWN)
 
 
 class StepMetrics(Section):
@@ -313,7 +321,7 @@ class PidResult(Section):
 class Check(Section):
     """One named verdict check: the measured value, its limit, whether it passed, in words."""
 
-    OPTIONAL = frozenset({"uncertainty", "decision"})
+    OPTIONAL = frozenset({"uncertainty", "decision", "unknown", "no_crossing"})
 
     value: float | None = Field(description="the measured value (null: not finite or not available)")
     limit: float = Field(description="the limit it is held to")
@@ -321,12 +329,14 @@ class Check(Section):
     what: str = Field(description="what is checked, in words (with units)")
     uncertainty: float | None = _opt("a predicted margin's own error, in its unit (from the picture's error)")
     decision: str | None = _opt("a predicted margin: 'clear' (farther from its limit than its error) or 'uncertain'")
+    unknown: str | None = _opt("a margin not known (value null): why; such a check never passes (not certified)")
+    no_crossing: str | None = _opt("a margin without a crossing where it was searched, as stated by the margins")
 
 
 class Verdict(Section):
     """Is the design good enough to recommend? From measured evidence only (never the truth)."""
 
-    OPTIONAL = frozenset({"beats_default", "not_validated"})
+    OPTIONAL = frozenset({"beats_default", "not_validated", "not_certified"})
 
     accepted: bool = Field(description="the design is recommended")
     reasons: list[str] = Field(description="why not (empty when accepted), each with advice")
@@ -335,6 +345,8 @@ class Verdict(Section):
                     "dP_error_bound, survey_agreement, iae_vs_default, overshoot_vs_default, settles")
     beats_default: bool | None = _opt("lower step IAE than the robot's own controller, at most 5 points more "
                                       "overshoot (null: no validation; absent: no design)")
+    not_certified: str | None = _opt("present when no margin was predicted (no survey): the margins are unknown, "
+                                     "accepted on the sine test's point only")
     not_validated: str | None = _opt("present when no step test ran on the arm (step 0): accepted on the measured "
                                      "data only, not validated")
 
@@ -403,7 +415,8 @@ class Candidate(Section):
     ti: float | None = _opt("Ti of its design, s")
     td: float | None = _opt("Td of its design, s")
     gm: float | None = _opt("predicted gain margin (×; 1e9: no phase crossover)")
-    pm_deg: float | None = _opt("predicted phase margin, degrees (180: no gain crossover)")
+    pm_deg: float | None = _opt("predicted phase margin, degrees (null: unknown, the gain crossover outside the "
+                                "measured band; such a frequency is never chosen)")
     ms: float | None = _opt("predicted peak sensitivity")
     shortfall: float | None = _opt("how far the worst margin falls short (0: all met), relative")
     b: float | None = _opt("setpoint weight chosen for its predicted step")
@@ -438,7 +451,7 @@ class Truth(Section):
     """The simulator's exact answer (drivers with the 'truth' capability): for comparison only,
     never used by the verdict."""
 
-    OPTIONAL = frozenset({"gm", "pm_deg", "ms", "w_gm", "w_pm", "w_ms", "omega", "L_re", "L_im"})
+    OPTIONAL = frozenset({"gm", "pm_deg", "ms", "w_gm", "w_pm", "w_ms", "omega", "L_re", "L_im", "no_crossing", "unknown"})
 
     P: Complex = Field(description="true P(jω̄)")
     dP: Complex = Field(description="true dP/dω at ω̄, s")
@@ -449,6 +462,8 @@ class Truth(Section):
     w_gm: float | None = _opt("phase crossover frequency, rad/s")
     w_pm: float | None = _opt("gain crossover frequency, rad/s")
     w_ms: float | None = _opt("frequency of the sensitivity peak, rad/s")
+    no_crossing: dict[str, str] | None = _opt(NO_CROSSING)
+    unknown: dict[str, str] | None = _opt(UNKNOWN)
     omega: list[float] | None = _opt("frequency grid of the true loop, rad/s")
     L_re: list[float] | None = _opt("real part of the true loop L = P·C on the grid")
     L_im: list[float] | None = _opt("imaginary part of the true loop on the grid")

@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
+from urtune.app.margin_text import margin_text, statement
+
 __all__ = ["format_arm", "together_margin_lines", "together_step_lines"]
 
 
@@ -16,7 +18,7 @@ def _deg(x: Any) -> str:
 
 
 def _gm(x: Any) -> str:
-    return "∞" if x is None else f"{x:.2g}"
+    return "-" if x is None else f"{x:.2g}"
 
 
 def _ms(x: Any) -> str:
@@ -24,10 +26,27 @@ def _ms(x: Any) -> str:
 
 
 def _margins(m: Mapping[str, Any] | None, certified: bool = True) -> str:
+    """One view's margins in a table cell: a number, 'none' (no crossing where searched: the
+    lines under the table say where) or 'unknown' (they say why) — never a bare ∞ or '-'."""
     if not m:
         return "-"
-    pm = _deg(m.get("pm_deg")) if certified else "not certified"
-    return f"PM {pm:>4}  GM {_gm(m.get('gm')):>4}  Ms {_ms(m.get('ms'))}"
+    pm = (_deg(m["pm_deg"]) if m.get("pm_deg") is not None else margin_text(m, "pm_deg", short=True)) if certified \
+        else "not certified"
+    gm = _gm(m["gm"]) if m.get("gm") is not None else margin_text(m, "gm", short=True)
+    ms = _ms(m["ms"]) if m.get("ms") is not None else margin_text(m, "ms", short=True)
+    return f"PM {pm:>4}  GM {gm:>4}  Ms {ms}"
+
+
+def _said(rows: Any, keys: tuple[str, ...]) -> list[str]:
+    """The statements behind the table's 'none' and 'unknown' cells, each once."""
+    out: dict[str, None] = {}
+    for row in rows or []:
+        for key in keys:
+            m = row.get(key) or {}
+            for name, label in (("gm", "GM"), ("pm_deg", "PM"), ("ms", "Ms")):
+                if m.get(name) is None and (said := statement(m, name)) is not None:
+                    out[f"  {label} {'none' if said[0] == 'no_crossing' else 'unknown'}: {said[1]}"] = None
+    return list(out)
 
 
 def together_margin_lines(together: Mapping[str, Any], names: Mapping[int, str] | None = None) -> list[str]:
@@ -47,6 +66,7 @@ def together_margin_lines(together: Mapping[str, Any], names: Mapping[int, str] 
         before = row.get("before")
         if scale != 1.0 and before:
             lines.append(f"  {'':<12} the alone design together would have: {_margins(before)}")
+    lines += _said(together.get("joints"), ("held", "alone", "together", "before"))
     st = together.get("stability") or {}
     word = {True: "stable", False: "NOT stable", None: "stability not decided"}[st.get("stable")]
     lines.append(f"  the whole set: {word} ({st.get('reason', '')})")
@@ -93,6 +113,7 @@ def _truth_lines(truth: Mapping[str, Any]) -> list[str]:
     lines = ["true together margins (the driver's own model, every joint's friction out; the verdict never uses them):"]
     for row in truth.get("joints") or []:
         lines.append(f"  joint {row['joint']}: alone {_margins(row.get('alone'))}   together {_margins(row.get('together'))}")
+    lines += _said(truth.get("joints"), ("alone", "together"))
     st = truth.get("stability") or {}
     lines.append(f"  the true set: {'stable' if st.get('stable') else 'NOT stable' if st.get('stable') is False else '-'}")
     return lines

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from urtune.app.context import CommandContext
+from urtune.app.margin_text import margin_text, statement
 from pydantic import ValidationError
 
 from urtune.errors import ConfigError, format_validation_error
@@ -101,22 +102,27 @@ def _entry(r: TuneResult | ValidateResult, source: str, index: int) -> dict[str,
 def _predicted(r: TuneResult, e: Mapping[str, Any]) -> dict[str, Any] | None:
     """GM, PM (deg) and Ms of the loop with the measured picture, for the PID as tuned
     (urtune.PID) and as pid_controller runs it: what the export's form costs in margin."""
-    import numpy as np
-
-    from urtune.method.margins import loop_margins
-    from urtune.method.pid import pid_response
+    from urtune.method.certify import certified_loop, certified_margins
     from urtune.method.survey import FrequencyPicture
 
     pic = FrequencyPicture.from_record(r.survey.picture if r.survey else None)
     if pic is None:
         return None
     ts = e["period_s"]
-    w = np.logspace(math.log10(0.3), math.log10(min(0.98 * math.pi / ts, 2.0 * pic.band[1])), 900)
-    P, _ = pic.response(w)
-    C, _ = pid_response(e["isa"]["kp"], e["isa"]["ti_s"], e["isa"]["td_s"], w, period=ts, n_filter=e["n_filter"])
-    out = {"urtune_pid": loop_margins(w, P * C).to_dict(),
-           "ros2_pid_controller": loop_margins(w, P * ros2_controller_response(e, w)).to_dict()}
-    return {k: {m: v[m] for m in ("gm", "pm_deg", "ms")} for k, v in out.items()}
+    out = {"urtune_pid": certified_margins(pic, e["isa"]["kp"], e["isa"]["ti_s"], e["isa"]["td_s"], ts,
+                                           e["n_filter"]).to_dict(),
+           "ros2_pid_controller": certified_loop(pic, lambda w: ros2_controller_response(e, w), ts).to_dict()}
+    keys = ("gm", "pm_deg", "ms", "w_gm", "w_unmeasured", "no_crossing", "unknown")
+    return {k: {m: v[m] for m in keys if m in v} for k, v in out.items()}
+
+
+def _header_margins(d: Mapping[str, Any]) -> str:
+    """GM, PM, Ms of one form for the header: 3 digits, 'none'/'unknown' where no number (the
+    line after says why, in the words of every other surface: urtune/app/margin_text.py)."""
+    def f(name: str, unit: str = "") -> str:
+        v = d.get(name)
+        return margin_text(d, name, short=True) if v is None else f"{v:.3g}{unit}"
+    return f"GM {f('gm')}, PM {f('pm_deg', ' deg')}, Ms {f('ms')}"
 
 
 def _reasons(r: TuneResult | ValidateResult) -> str:
@@ -398,11 +404,17 @@ def to_ros2_yaml(entries: Sequence[Mapping[str, Any]], *, controller: str = "urt
                          f" {'backward' if t.backward_euler else 'forward'}-Euler integral)")
         pr = e.get("predicted")
         if pr:
-            def m(d: Mapping[str, Any]) -> str:
-                f = lambda x, u="": "unknown" if x is None else f"{x:.3g}{u}"  # noqa: E731
-                return f"GM {f(d['gm'])}, PM {f(d['pm_deg'], ' deg')}, Ms {f(d['ms'])}"
-            lines.append(f"#   predicted from the measured picture: tuned {m(pr['urtune_pid'])};"
-                         f" pid_controller (forward-Euler integral) {m(pr['ros2_pid_controller'])}")
+            lines.append(f"#   predicted from the measured picture (certified over the measured band): tuned"
+                         f" {_header_margins(pr['urtune_pid'])}; pid_controller (forward-Euler integral)"
+                         f" {_header_margins(pr['ros2_pid_controller'])}")
+            said = [s for s in (statement(pr[k], n) for k in ("urtune_pid", "ros2_pid_controller")
+                                for n in ("gm", "pm_deg", "ms")) if s is not None]
+            for kind, why in dict.fromkeys(said):
+                lines.append(f"#     {'unknown: ' if kind == 'unknown' else ''}{why}"
+                             + ("; the GM above is 1/max|L| the survey cannot exclude above the band"
+                                if kind == "no_crossing" else ""))
+        else:
+            lines.append("#   predicted margins: unknown (no survey measured the frequency picture): not certified")
     prefix = tf_prefix or ""
     names = [prefix + n for n in ROS2_JOINT_NAMES]
     lines += [f"{controller}:", "  ros__parameters:"]

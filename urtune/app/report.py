@@ -49,6 +49,20 @@ def _num(value: Any) -> float | None:
     return float(value)
 
 
+def _margin_cells(m: Any) -> str:
+    """GM, PM, Ms of a margins record as the summary words them (a GM without a phase crossover
+    in the band stated as such, an unknown as 'unknown (why)'), HTML-escaped."""
+    from urtune.app.margin_text import margin_text
+
+    gm = fmt(m.gm) if m.gm is not None else html.escape(margin_text(m, "gm"))
+    pm = fmt(m.pm_deg) if m.pm_deg is not None else html.escape(margin_text(m, "pm_deg"))
+    ms = fmt(m.ms) if m.ms is not None else html.escape(margin_text(m, "ms"))
+    said = (m.no_crossing or {}).get("gm") if m.gm is not None and getattr(m, "unmeasured_gain", None) else None
+    if said:  # the certified GM is the survey's bound above the band, not a phase crossing
+        gm += f" ({html.escape(said)}: 1/max|L| the survey cannot exclude above it)"
+    return f"{gm}, {pm}, {ms}"
+
+
 def fmt(value: Any, digits: int = 4) -> str:
     """A value for the page: numbers to `digits` significant digits (never float noise like
     0.571999999999937), complex as a ± bj, lists element-wise, text HTML-escaped."""
@@ -580,8 +594,9 @@ def _summary_rows(result: TuneResult) -> list[tuple[str, str]]:
         ]
         pr = pid.predicted
         if pr:
-            rows.append(("predicted from the measured picture: GM, PM (deg), Ms",
-                         f"{fmt(pr.gm)}, {fmt(pr.pm_deg)}, {fmt(pr.ms)}"))
+            rows.append(("predicted from the measured picture: GM, PM (deg), Ms", _margin_cells(pr)))
+        else:
+            rows.append(("predicted margins", "unknown (no survey measured the frequency picture): not certified"))
         if pid.setpoint_weight.reason:
             rows.append(("setpoint weight b: why", fmt(pid.setpoint_weight.reason)))
     else:
@@ -592,8 +607,8 @@ def _summary_rows(result: TuneResult) -> list[tuple[str, str]]:
         rows.append(("true identification error P, dP/dω (%)",
                      f"{fmt(truth.P_rel_error * 100, 3)}, {fmt((truth.dP_rel_error or 0) * 100, 3)}"
                      " (for comparison only: the verdict never uses the truth)"))
-        if truth.gm is not None or truth.pm_deg is not None:
-            rows.append(("true GM, PM (deg), Ms", f"{fmt(truth.gm)}, {fmt(truth.pm_deg)}, {fmt(truth.ms)}"))
+        if truth.gm is not None or truth.pm_deg is not None or truth.no_crossing or truth.unknown:
+            rows.append(("true GM, PM (deg), Ms", _margin_cells(truth)))
     oc = result.omega_choice
     if oc and oc.reason:
         rows.append(("ω̄ chosen", fmt(oc.reason)))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from urtune.app.margin_text import margin_text, margins_line
 from urtune.messages import complex_value
 from urtune.results import PidResult, TuneResult, Validation
 
@@ -111,8 +112,13 @@ def _verdict_line(r: TuneResult) -> list[str]:
         tail = ("; the PID tracks better than the robot's own controller" if beats
                 else "; but it does not beat the robot's own controller's step: keep the default unless you need the margins"
                 if beats is False else "")
+        caveats = []
+        if v.not_certified:
+            caveats.append(f"MARGINS NOT CERTIFIED — {v.not_certified.split(': ', 1)[-1]}")
         if v.not_validated:
-            return [f"{head}: ACCEPTED on the measured data, NOT VALIDATED ON THE ARM — {v.not_validated.split(': ', 1)[-1]}"]
+            caveats.append(f"NOT VALIDATED ON THE ARM — {v.not_validated.split(': ', 1)[-1]}")
+        if caveats:
+            return [f"{head}: ACCEPTED on the measured data, " + "; ".join(caveats)]
         return [f"{head}: ACCEPTED — every check on the measured data passed{tail}"]
     lines = [f"{head}: REJECTED — do not use this PID as it is:"]
     lines += [f"  - {why}" for why in v.reasons]
@@ -225,9 +231,11 @@ def _detail_lines(r: TuneResult) -> list[str]:
                      + ("slope mismatch < 0.01°" if mis < 0.01 else f"slope mismatch {mis:.2f}° (limit 1°)"))
         pr = pid.predicted
         if pr:
-            lines.append(f"  predicted with the PID as it runs, from the measured frequency picture: gain margin"
-                         f" {sig(pr.gm, 2)}, phase margin {_deg(pr.pm_deg)}, peak sensitivity Ms"
-                         f" {sig(pr.ms, 3)} (how much the loop amplifies disturbances at worst)")
+            lines.append(f"  predicted with the PID as it runs, from the measured frequency picture: {margins_line(pr)}"
+                         " (how much the loop amplifies disturbances at worst)")
+        else:
+            lines.append("  predicted margins: unknown (no survey measured the frequency picture): not certified —"
+                         " a tune with the survey on certifies them")
         u = pid.uncertainty
         if u.kp_rel_std is not None:
             lines.append(f"  uncertainty of the PID: Kp {_pm(u.kp_rel_std)}, Ti {_pm(u.ti_rel_std)},"
@@ -238,9 +246,10 @@ def _detail_lines(r: TuneResult) -> list[str]:
         for note in pid.notes:
             lines.append(f"  design note: {note}")
     t = r.truth
-    if t and pid and t.gm is not None:
+    if t and pid and (t.gm is not None or t.pm_deg is not None or t.no_crossing or t.unknown):
         lines.append(f"  true loop (from the driver's own model, for comparison only: the verdict never uses it):"
-                     f" gain margin {sig(t.gm, 2)}, phase margin {_deg(t.pm_deg)}, Ms {sig(t.ms, 3)}")
+                     f" gain margin {margin_text(t, 'gm')}, phase margin {margin_text(t, 'pm_deg')},"
+                     f" Ms {margin_text(t, 'ms', digits=3)}")
     if t:
         lines.append(f"  true identification error: P {_pct(t.P_rel_error)}, dP/dω {_pct(t.dP_rel_error)}")
     lines.append(f"  robot motion time {r.motion_time:.1f} s")
@@ -316,8 +325,7 @@ def format_validation(r: dict[str, Any]) -> str:
         lines.append(f"source: {gate.get('source', '?')}")
         pm = r.get("predicted") or {}
         if pm:
-            lines.append(f"predicted from {gate.get('picture', '?')}: gain margin {sig(pm.get('gm') or math.inf, 2)}, "
-                         f"phase margin {sig(pm.get('pm_deg') or math.inf, 2)}°, Ms {sig(pm.get('ms') or math.inf, 3)}")
+            lines.append(f"predicted from {gate.get('picture', '?')}: {margins_line(pm)}")
     if r.get("validation"):
         lines += _validation_lines(Validation.model_validate(r["validation"]))
     lines += [f"  note: {n}" for n in r.get("notes", [])]

@@ -20,7 +20,7 @@ import numpy as np
 
 from urtune.method.predict import predicted_margins
 from urtune.method.survey import FrequencyPicture
-from urtune.method.verdict import margin_limits
+from urtune.method.verdict import margin_check, margin_limits
 
 __all__ = ["PidSource", "source_mismatch", "result_picture", "margin_checks", "POSE_TOLERANCE", "GateRefused"]
 
@@ -144,12 +144,17 @@ def margin_checks(picture: FrequencyPicture, gains: dict[str, float], ts: float,
     m = predicted_margins(picture, gains["kp"], gains["ti"], gains["td"], ts, n_filter).to_dict()
     gm_lim, pm_lim = margin_limits(gm, pm)
     fails = []
-    g = math.inf if m.get("gm") is None else m["gm"]
-    p = math.inf if m.get("pm_deg") is None else m["pm_deg"]
-    if not g >= gm_lim:
-        fails.append(f"predicted gain margin {g:.3g} < {gm_lim:.3g}" + (" (predicted unstable)" if g < 1 else ""))
-    if not (p > 0 and p >= pm_lim):
-        fails.append(f"predicted phase margin {p:.3g}° < {pm_lim:.3g}°" + (" (predicted unstable)" if p <= 0 else ""))
+    g = margin_check(m, "gm", gm_lim, lambda v: v >= gm_lim, "gain margin")
+    p = margin_check(m, "pm_deg", pm_lim, lambda v: v > 0 and v >= pm_lim, "phase margin")
+    for c, what, unit in ((g, "gain margin", ""), (p, "phase margin", "°")):
+        if c["passed"]:
+            continue
+        if c.get("unknown"):
+            fails.append(f"predicted {what} unknown ({c['unknown']}): not certified")
+        else:
+            v = c["value"]
+            fails.append(f"predicted {what} {v:.3g}{unit} < {c['limit']:.3g}{unit}"
+                         + (" (predicted unstable)" if v <= (1 if unit == "" else 0) else ""))
     return m, fails
 
 

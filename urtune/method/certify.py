@@ -23,6 +23,7 @@ band nor the bound shows a limit; Ms likewise takes 1/(1 − max|L|).
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from urtune.method.margins import Margins, loop_margins
 from urtune.method.pid import pid_response
 from urtune.method.survey import FrequencyPicture
 
-__all__ = ["certified_margins", "unmeasured_bound"]
+__all__ = ["certified_margins", "certified_loop", "unmeasured_bound"]
 
 
 def _tone_bounds(picture: FrequencyPicture) -> tuple[np.ndarray, np.ndarray, float]:
@@ -72,16 +73,26 @@ def certified_margins(picture: FrequencyPicture, kp: float, ti: float, td: float
                       n_filter: float) -> Margins:
     """GM, PM, Ms of L = P·C (C the discrete PID) certified over the measured band, with the
     largest |L| the survey cannot exclude above it (`unmeasured_gain`, at `w_unmeasured`)."""
+    def pid(w: np.ndarray) -> np.ndarray:
+        C, _ = pid_response(kp, ti, td, w, period=ts, n_filter=n_filter)
+        out: np.ndarray = np.asarray(C)
+        return out
+
+    return certified_loop(picture, pid, ts)
+
+
+def certified_loop(picture: FrequencyPicture, controller: Callable[[np.ndarray], np.ndarray], ts: float) -> Margins:
+    """`certified_margins` for any controller C(ω) that runs at Ts (e.g. pid_controller's form)."""
     lo, top = 0.3, picture.band[1]
     nyq = 0.999 * math.pi / ts
     w_in = np.logspace(math.log10(min(lo, top / 2)), math.log10(top), 900)
     P, _ = picture.response(w_in)
-    C, _ = pid_response(kp, ti, td, w_in, period=ts, n_filter=n_filter)
+    C = controller(w_in)
     inside = loop_margins(w_in, P * C)
     g, w_g = 0.0, None
     if nyq > top:
         w_out = np.logspace(math.log10(top), math.log10(nyq), 400)[1:]
-        Co, _ = pid_response(kp, ti, td, w_out, period=ts, n_filter=n_filter)
+        Co = controller(w_out)
         L = np.abs(Co) * unmeasured_bound(picture, w_out)
         k = int(np.argmax(L))
         g, w_g = float(L[k]), float(w_out[k])
@@ -92,5 +103,28 @@ def certified_margins(picture: FrequencyPicture, kp: float, ti: float, td: float
     ms_out = 1 / (1 - g) if g < 1 else math.inf
     if ms_out > ms and w_g is not None:
         ms, w_ms = ms_out, w_g
+    none, unknown = _statements(inside, g, w_g, top, nyq, ms)
     return Margins(gm, inside.pm_deg, ms, w_gm, inside.w_pm, w_ms,
-                   band=(float(picture.omega[0]), float(top)), unmeasured_gain=g, w_unmeasured=w_g)
+                   band=(float(picture.omega[0]), float(top)), unmeasured_gain=g, w_unmeasured=w_g,
+                   searched=(float(w_in[0]), float(top)), no_crossing=none, unknown=unknown)
+
+
+def _statements(inside: Margins, g: float, w_g: float | None, top: float, nyq: float, ms: float
+                ) -> tuple[dict[str, str], dict[str, str]]:
+    """What the certified margins say where a crossing is missing: the band's GM without a
+    phase crossover is stated as such (the certified GM is then the bound's 1/max|L| above
+    the band, or infinite only when the band reaches Nyquist); a PM without a gain crossover
+    in the band, or an Ms the bound leaves unbounded, is unknown."""
+    none: dict[str, str] = {}
+    unknown: dict[str, str] = dict(inside.unknown)
+    if "gm" not in unknown and math.isinf(inside.gm):
+        none["gm"] = (f"no phase crossover in the measured band up to {top:.3g} rad/s"
+                      + (f" (the Nyquist frequency {nyq:.3g} rad/s)" if g == 0 else ""))
+    if "pm_deg" not in unknown and math.isinf(inside.pm_deg):
+        lo, _ = inside.searched or (math.nan, top)
+        unknown["pm_deg"] = (f"no gain crossover in the measured band: |L| never crosses 1 in {lo:.3g}–{top:.3g} rad/s"
+                             " (the crossover lies outside the band the survey measured)")
+    if "ms" not in unknown and math.isinf(ms) and w_g is not None:
+        unknown["ms"] = (f"unbounded: the survey cannot exclude |L| = {g:.3g} ≥ 1 at {w_g:.3g} rad/s above the "
+                         "measured band")
+    return none, unknown

@@ -269,7 +269,10 @@ def choose_omega(picture: FrequencyPicture, design: Callable[[complex, complex, 
             return row
         m = predicted_margins(picture, d.kp, d.ti, d.td, ts, n_filter)
         gm_v = m.gm if math.isfinite(m.gm) else 1e9
-        pm_v = m.pm_deg if math.isfinite(m.pm_deg) else 180.0
+        if not (math.isfinite(m.pm_deg) and math.isfinite(m.ms)):  # an unknown margin: never a choice
+            row.update(kp=d.kp, ti=d.ti, td=d.td, gm=float(gm_v), pm_deg=None, ms=None, shortfall=1.0)
+            return row
+        pm_v = m.pm_deg
         row.update(kp=d.kp, ti=d.ti, td=d.td, gm=float(gm_v), pm_deg=float(pm_v), ms=float(m.ms),
                    shortfall=float(max(1 - gm_v / gm, 1 - pm_v / pm, m.ms / ms_lim - 1, 0.0)))
         if row["shortfall"] <= 0.0:

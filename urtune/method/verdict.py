@@ -12,7 +12,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["check_record", "judge", "with_checks", "beats_default", "margin_limits"]
+__all__ = ["check_record", "judge", "with_checks", "beats_default", "margin_limits", "margin_check", "unknown_reason",
+           "CERTIFY"]
 
 from urtune.calibration import (BEATS_OVERSHOOT, MARGIN_TOLERANCE, MAX_DP_BOUND, MAX_IAE_RATIO, MAX_P_BOUND,
                                 MAX_SLOPE_MISMATCH_DEG, MAX_SURVEY_DISAGREEMENT, MIN_PM_ERROR, OVERSHOOT_ALLOWANCE, RESONANCE_PEAK,
@@ -43,17 +44,15 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
         return {"accepted": False, "reasons": [f"no design: {design_error or 'KC design failed'}"], "checks": {}}
     gm_lim, pm_lim = margin_limits(spec.gm, spec.pm, None if bound is None else bound.get("P_rel"))
     if predicted is not None:
-        gm, pm, ms = predicted.get("gm"), predicted.get("pm_deg"), predicted.get("ms")
-        gm_v = math.inf if gm is None else gm
-        pm_v = math.inf if pm is None else pm
         band = predicted.get("band")
         over = f" over the measured band {band[0]:.3g}–{band[1]:.3g} rad/s" if band else " from the measured picture"
-        checks["predicted_gm"] = check_record(gm, gm_lim, _at_least(gm_v, gm_lim), "gain margin: phase crossings" + over
-                                              + (", and 1/max|L| the survey cannot exclude above it" if band else ""))
-        checks["predicted_pm"] = check_record(pm, pm_lim, pm_v > 0 and _at_least(pm_v, pm_lim),
-                                              "phase margin" + over + ", °")
         ms_lim = VERDICT_MS_FACTOR * _circle_ms(spec.gm, spec.pm)
-        checks["predicted_ms"] = check_record(ms, ms_lim, ms is not None and ms <= ms_lim, "peak sensitivity" + over)
+        checks["predicted_gm"] = margin_check(predicted, "gm", gm_lim, lambda v: _at_least(v, gm_lim),
+                                              "gain margin: phase crossings" + over
+                                              + (", and 1/max|L| the survey cannot exclude above it" if band else ""))
+        checks["predicted_pm"] = margin_check(predicted, "pm_deg", pm_lim, lambda v: v > 0 and _at_least(v, pm_lim),
+                                              "phase margin" + over + ", °")
+        checks["predicted_ms"] = margin_check(predicted, "ms", ms_lim, lambda v: v <= ms_lim, "peak sensitivity" + over)
         if band:
             g = predicted.get("unmeasured_gain") or 0.0
             g_lim = 1.0 / gm_lim
@@ -96,11 +95,42 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
     out = {"accepted": accepted, "reasons": reasons, "checks": checks, "beats_default": beats_default(validation)}
     if validation is None and not spec.step:  # accepted on the measured data only: say so, never a plain pass
         out["not_validated"] = NOT_VALIDATED
+    if predicted is None:  # no picture, no margins: unknown, never a pass
+        out["not_certified"] = NOT_CERTIFIED
     return out
 
 
+NOT_CERTIFIED = ("margins not certified: no survey measured the frequency picture, so the gain and phase margins are "
+                 "unknown (KC placed the loop on its circle at ω̄ only); a tune with the survey on certifies them")
 NOT_VALIDATED = ("not validated on the arm: --step 0 skipped the validation steps, so no step test compared the "
                  "PID with the robot's own controller (run 'urtune validate --pid RESULT.json' before using it)")
+
+
+def margin_check(margins: dict[str, Any], name: str, limit: float, passes: Any, what: str) -> dict[str, Any]:
+    """The check of one predicted margin (`name` in 'gm', 'pm_deg', 'ms'): a number is held
+    to `passes`; a null one passes only as a GM without a phase crossover where it was
+    searched, stated as such (`no_crossing`: "no phase crossover in the measured band up to
+    X rad/s"; the certified margins add the bound above the band, which leaves the GM finite
+    unless the band reaches Nyquist). Any other null is unknown: not certified, never a pass,
+    with why (`unknown`)."""
+    value = margins.get(name)
+    if value is not None:
+        out = check_record(value, limit, bool(passes(float(value))), what)
+        note = (margins.get("no_crossing") or {}).get(name)
+        if note:
+            out["no_crossing"] = note
+        return out
+    none = (margins.get("no_crossing") or {}).get(name)
+    why = (margins.get("unknown") or {}).get(name)
+    if why is None and name == "gm" and none:
+        out = check_record(None, limit, True, what)
+        out["no_crossing"] = none
+        return out
+    if why is None:
+        why = none or "not computed from the measured picture"
+    out = check_record(None, limit, False, what)
+    out["unknown"] = why
+    return out
 
 
 def margin_limits(gm: float, pm: float, p_rel: float | None = None) -> tuple[float, float]:
@@ -183,7 +213,25 @@ def _with_uncertainty(checks: dict[str, dict[str, Any]], bound: dict[str, float]
         c["decision"] = "clear" if margin > size else "uncertain"
 
 
+#: What would certify a margin the verdict could not know (after "not certified — ").
+CERTIFY = {
+    "gm": "a measured picture on which the loop's phase crossings can be found would certify it (a survey run again)",
+    "pm_deg": "a measured band that contains the gain crossover would certify it: a lower --omega (a lower Kp) moves "
+              "the crossover into the band",
+    "ms": "survey tones that exclude |L| ≥ 1 above the band would certify it, or a lower --omega / a smaller n_filter",
+}
+
+
+def unknown_reason(name: str, c: dict[str, Any]) -> str:
+    """The reason line of a check whose value is unknown: what is unknown, why, and what would
+    certify it."""
+    kind = {"pm": "pm_deg", "ms": "ms"}.get(name.rsplit("_", 1)[-1], "gm")
+    return f"{name} unknown ({c['unknown']}; limit {c['limit']:.3g}): not certified — {CERTIFY[kind]}"
+
+
 def _reason(name: str, c: dict[str, Any], spec: Any = None, advice_for: dict[str, str] | None = None) -> str:
+    if c.get("unknown"):
+        return unknown_reason(name, c)
     v = "-" if c["value"] is None else f"{c['value']:.3g}"
     advice = (advice_for or _ADVICE).get(name, c["what"])
     if name in ("predicted_gm", "predicted_pm", "predicted_ms") and getattr(spec, "auto_omega", False):

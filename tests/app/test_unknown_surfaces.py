@@ -1,0 +1,67 @@
+"""Issue 23, finding 6 on every surface: the summary, the report page, the export header and
+the JSON say a margin the same way — a GM without a phase crossover in the measured band as
+"no phase crossover in the measured band up to X rad/s" (never "inf", "-" or "—"), an unknown
+as "unknown (why)" — and the verdict never passes an unknown."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+
+from urtune.app.cli import main
+from urtune.app.summary import format_tune
+from urtune.results import TuneResult
+
+
+@pytest.fixture(scope="module")
+def saved(sim_default_tune, tmp_path_factory):
+    path = tmp_path_factory.mktemp("unknowns") / "r.json"
+    path.write_text(sim_default_tune.to_json())
+    return path
+
+
+def test_the_sim_default_gm_is_the_bound_and_every_surface_says_so(sim_default_tune, saved, tmp_path, capsys):
+    """The sim's default tune has no phase crossover in its measured band (its certified GM is
+    the survey's bound above it): the statement names the band's top, the picture's last tone."""
+    r = sim_default_tune
+    top = max(r.survey.picture.omega)
+    said = f"no phase crossover in the measured band up to {top:.3g} rad/s"
+    assert r.pid.predicted.no_crossing == {"gm": said}
+    assert r.verdict.checks["predicted_gm"].no_crossing == said and r.verdict.checks["predicted_gm"].passed
+    assert r.pid.predicted.w_gm == r.pid.predicted.w_unmeasured > top  # the GM is read above the band
+    text = format_tune(r)
+    (line,) = [x for x in text.splitlines() if "predicted with the PID as it runs" in x]
+    assert f"gain margin {r.pid.predicted.gm:.2g} ({said}: 1/max|L| the survey cannot exclude above it" in line
+    from urtune.app.report import write_report
+
+    page = write_report(r, tmp_path / "rep").read_text()
+    assert said in page
+    assert main(["export", str(saved), "--format", "ros2"]) == 0
+    header = capsys.readouterr().out
+    assert said in header and "inf" not in re.sub(r"\binfo\b", "", header)
+
+
+def _with_unknown_pm(r: TuneResult) -> TuneResult:
+    d = json.loads(r.to_json())
+    why = "no gain crossover in the measured band: |L| never crosses 1 in 0.3–50.3 rad/s"
+    d["pid"]["predicted"].update(pm_deg=None, w_pm=None, unknown={"pm_deg": why})
+    d["verdict"]["checks"]["predicted_pm"].update(value=None, passed=False, unknown=why)
+    d["verdict"]["accepted"] = False
+    d["verdict"]["reasons"] = [f"predicted_pm unknown ({why}; limit 42.8): not certified — …"]
+    return TuneResult.model_validate(d)
+
+
+def test_an_unknown_margin_reads_unknown_with_why_on_the_summary_and_the_report(sim_default_tune, tmp_path):
+    r = _with_unknown_pm(sim_default_tune)
+    why = r.pid.predicted.unknown["pm_deg"]
+    text = format_tune(r)
+    assert f"phase margin unknown ({why})" in text and "REJECTED" in text
+    assert "phase margin -" not in text
+    from urtune.app.report import write_report
+
+    page = write_report(r, tmp_path / "rep").read_text()
+    assert f"unknown ({why})" in page
+    row = re.search(r"predicted from the measured picture: GM, PM \(deg\), Ms</t[hd]><td>([^<]*)<", page)
+    assert row and "—" not in row.group(1)

@@ -18,7 +18,7 @@ from urtune.errors import ConfigError, SafetyError
 from urtune.inputs import InputModel, _is_number, format_validation_error, joint_index
 from urtune.messages import DriverInfo
 
-__all__ = ["TuneSpec", "Limits", "joint_index", "load_spec"]
+__all__ = ["TuneSpec", "Limits", "joint_index", "load_spec", "applied_limits"]
 
 #: The offset test's timeline (s): the ramp to/from the travel velocity, the settling at it
 #: before a test starts (the offset's transient must be dead: the slope sums the sine's
@@ -261,17 +261,22 @@ class TuneSpec(InputModel):
 
     def effective_limits(self, info: DriverInfo) -> dict[str, float]:
         """The limits the monitor enforces: the tighter of the spec's and the driver's."""
-        j = self.joint_index
-        lim = self.limits
-        effort = info.limits.effort[j] if info.limits.effort else math.inf
-        if lim.max_effort is not None:
-            effort = min(effort, lim.max_effort)
-        return {
-            "velocity": min(lim.max_velocity, info.limits.velocity[j]),
-            "acceleration": min(lim.max_acceleration, info.limits.acceleration[j]),
-            "excursion": lim.max_excursion,
-            "effort": effort,
-        }
+        return applied_limits(self.limits, info.limits, self.joint_index)
+
+
+def applied_limits(spec_limits: Any, driver_limits: Any, j: int) -> dict[str, float]:
+    """The limits a run applies to joint j (0-based): the tighter of the spec's (`Limits` or
+    its record) and the driver's own (`JointLimits` or its record) — what the engine enforces
+    (`TuneSpec.effective_limits`) and the summary prints as applied."""
+    effort = driver_limits.effort[j] if driver_limits.effort else math.inf
+    if spec_limits.max_effort is not None:
+        effort = min(effort, spec_limits.max_effort)
+    return {
+        "velocity": min(spec_limits.max_velocity, driver_limits.velocity[j]),
+        "acceleration": min(spec_limits.max_acceleration, driver_limits.acceleration[j]),
+        "excursion": spec_limits.max_excursion,
+        "effort": effort,
+    }
 
 
 #: What to lower when a phase's command would pass the velocity limit.

@@ -65,3 +65,30 @@ def test_an_unknown_margin_reads_unknown_with_why_on_the_summary_and_the_report(
     assert f"unknown ({why})" in page
     row = re.search(r"predicted from the measured picture: GM, PM \(deg\), Ms</t[hd]><td>([^<]*)<", page)
     assert row and "—" not in row.group(1)
+
+
+def test_the_summary_says_what_was_asked_and_what_the_verdict_accepts(sim_default_tune):
+    """--pm 45 is designed for with 2 % to spare and accepted down to 95 % of it (42.75°), GM 2
+    down to 1.9: the summary says both, and the figures are the verdict's own limits."""
+    r = sim_default_tune
+    text = format_tune(r)
+    assert r.verdict.checks["predicted_pm"].limit == pytest.approx(0.95 * 45.0)
+    assert r.verdict.checks["predicted_gm"].limit == pytest.approx(0.95 * 2.0)
+    assert ("  margins: designed for GM 2, PM 45° (with 2 % to spare on the measured picture: GM ≥ 2.04, PM ≥ 45.9°,"
+            " Ms ≤ 2.10), accepted down to GM 1.9, PM 42.75°, Ms ≤ 2.3") in text
+    assert text.splitlines()[1].startswith("  margins: designed for")  # right under the verdict
+
+
+def test_the_limits_applied_are_the_tighter_ones_and_say_whose(tmp_path, capsys):
+    """The lti driver declares 0.3 rad/s, the spec 0.5: the run applies 0.3 (the driver's) —
+    the summary says so, and the PID's output limit and the envelope's command cap are it."""
+    out = tmp_path / "r.json"
+    rc = main(["--driver", "lti", "-o", "max_velocity=0.3", "--no-record", "tune", "--json", str(out)])
+    text = capsys.readouterr().out
+    r = TuneResult.model_validate_json(out.read_text())
+    assert rc == 0 and r.spec.limits.max_velocity == 0.5 and r.driver.limits.velocity[1] == 0.3
+    assert ("limits applied to joint 2 (the tighter of the spec's and the driver's own; enforced while it moved): "
+            "velocity ±0.3 rad/s (the driver's; spec 0.5), acceleration ±20 rad/s² (spec; driver 40), "
+            "excursion ±0.15 rad from the start pose (spec)") in text
+    assert "limited to ±0.3 rad/s" in text
+    assert r.envelope.command_velocity <= 0.3

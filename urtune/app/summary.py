@@ -13,7 +13,9 @@ import math
 from typing import Any
 
 from urtune.app.margin_text import margin_text, margins_line
+from urtune.calibration import AUTO_MS_FACTOR, MARGIN_TOLERANCE, SURPLUS
 from urtune.messages import complex_value
+from urtune.spec import applied_limits
 from urtune.results import PidResult, TuneResult, Validation
 
 __all__ = ["format_tune", "format_kc", "format_validation", "sig", "complex_text"]
@@ -125,6 +127,28 @@ def _verdict_line(r: TuneResult) -> list[str]:
     return lines
 
 
+def _spec_line(r: TuneResult) -> list[str]:
+    """What was asked, what the design aimed at, and what the verdict accepts (its limits as
+    applied: 95 % of the asked margins, raised by the error bound of P; Ms within its factor)."""
+    checks = r.verdict.checks
+    gm_c, pm_c, ms_c = (checks.get(k) for k in ("predicted_gm", "predicted_pm", "predicted_ms"))
+    pid = r.pid
+    if pid is None or gm_c is None or pm_c is None:
+        return []
+    gm, pm = r.spec.gm, r.spec.pm
+    if r.omega_choice is not None:
+        gap = pid.R - abs(pid.Cc - 1.0)
+        ms_design = f", Ms ≤ {AUTO_MS_FACTOR / gap:.2f}" if gap > 0 else ""
+        aim = (f"designed for GM {gm:g}, PM {pm:g}° (with {round((SURPLUS - 1) * 100):g} % to spare on the"
+               f" measured picture: GM ≥ {SURPLUS * gm:.3g}, PM ≥ {SURPLUS * pm:.3g}°{ms_design})")
+    else:
+        aim = f"designed for GM {gm:g}, PM {pm:g}° at the given ω̄ (KC puts the loop on the circle of exactly these)"
+    ms = f", Ms ≤ {ms_c.limit:.3g}" if ms_c is not None else ""
+    return [f"  margins: {aim}, accepted down to GM {gm_c.limit:.3g}, PM {pm_c.limit:.4g}°{ms}"
+            f" (the verdict's limits: {MARGIN_TOLERANCE * 100:g} % of the asked margins, and never within the prediction's"
+            " own error of instability)"]
+
+
 def _gain_lines(kp: float, ti: float, td: float, ki: float, kd: float, n: int, *, velocity: bool = True) -> list[str]:
     """Kp, Ti, Td with units and their parallel-form equivalents."""
     kp_unit = ", (rad/s) of command per (rad/s) of velocity error" if velocity else " (the output per unit of error)"
@@ -158,7 +182,7 @@ def _where_lines(r: TuneResult, pid: PidResult) -> list[str]:
     ts = pid.period or r.driver.period
     vlim = None
     try:
-        vlim = min(float(r.spec.limits.max_velocity), float(r.driver.limits.velocity[j]))
+        vlim = applied_limits(r.spec.limits, r.driver.limits, j)["velocity"]
     except IndexError:
         pass
     lim = f", limited to ±{vlim:.3g} rad/s" if vlim else ""
@@ -252,6 +276,7 @@ def _detail_lines(r: TuneResult) -> list[str]:
                      f" Ms {margin_text(t, 'ms', digits=3)}")
     if t:
         lines.append(f"  true identification error: P {_pct(t.P_rel_error)}, dP/dω {_pct(t.dP_rel_error)}")
+    lines += _limits_lines(r)
     lines.append(f"  robot motion time {r.motion_time:.1f} s")
     env = r.envelope
     if env is not None:
@@ -260,6 +285,32 @@ def _detail_lines(r: TuneResult) -> list[str]:
     for n in r.notes:
         lines.append(f"  note: {n}")
     return lines
+
+
+def _limits_lines(r: TuneResult) -> list[str]:
+    """The limits the run applied to the joint (`urtune.spec.applied_limits`: the tighter of
+    the spec's and the driver's own, what the engine enforced), each saying whose it was."""
+    j = r.joint - 1
+    try:
+        lim = applied_limits(r.spec.limits, r.driver.limits, j)
+    except IndexError:
+        return []
+    sp, dr = r.spec.limits, r.driver.limits
+
+    def whose(value: float, spec_value: float | None, driver_value: float | None, unit: str) -> str:
+        if driver_value is None or (spec_value is not None and spec_value <= driver_value):
+            other = f"; driver {driver_value:.3g}" if driver_value is not None and driver_value != spec_value else ""
+            return f"{value:.3g} {unit} (spec{other})"
+        return f"{value:.3g} {unit} (the driver's; spec {spec_value:.3g})" if spec_value is not None else \
+            f"{value:.3g} {unit} (the driver's)"
+
+    parts = [f"velocity ±{whose(lim['velocity'], sp.max_velocity, dr.velocity[j], 'rad/s')}",
+             f"acceleration ±{whose(lim['acceleration'], sp.max_acceleration, dr.acceleration[j], 'rad/s²')}",
+             f"excursion ±{lim['excursion']:.3g} rad from the start pose (spec)"]
+    if math.isfinite(lim["effort"]):
+        parts.append(f"effort ±{whose(lim['effort'], sp.max_effort, dr.effort[j] if dr.effort else None, 'N·m')}")
+    return [f"  limits applied to joint {r.joint} (the tighter of the spec's and the driver's own; enforced while it "
+            "moved): " + ", ".join(parts)]
 
 
 def _given(z: dict[str, float]) -> str:
@@ -277,7 +328,7 @@ def format_tune(r: TuneResult, label: str = "") -> str:
     """The terminal summary of one TuneResult: verdict, PID, where it runs, validation,
     then the technical details."""
     pid = r.pid
-    lines = [*_verdict_line(r)]
+    lines = [*_verdict_line(r), *_spec_line(r)]
     if pid:
         lines += ["", f"the tuned PID for joint {r.joint} ({r.joint_name}):"]
         lines += _gain_lines(pid.kp, pid.ti, pid.td, pid.ki, pid.kd, 3) + _form_lines(pid, r)

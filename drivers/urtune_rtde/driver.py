@@ -25,7 +25,7 @@ import anyio
 from pydantic import Field, ValidationInfo, field_validator
 
 from urtune.engine.driver import Driver, DriverConfig
-from urtune.errors import DriverError
+from urtune.errors import DriverError, SafetyError
 from urtune.inputs import check_host
 from urtune.messages import ROBOT_MODES, SAFETY_MODES, UR_JOINT_NAMES, DriverInfo, JointCommand, JointLimits, JointState
 
@@ -420,7 +420,22 @@ class RtdeDriver(Driver):
 
     # -- arming and stopping -----------------------------------------------------------
     def check_ready(self) -> None:
-        """Refuse to move unless robot mode RUNNING and safety mode NORMAL (says why)."""
+        """Before anything moves (the CLI: before the confirmation): refuse unless robot mode
+        RUNNING, safety mode NORMAL, the speed slider and scaling at 100 % and no program of
+        the robot's own running — SafetyError "refusing to move: …" (exit 2), nothing sent."""
+        problems = self.readiness_problems()
+        if problems:
+            raise SafetyError("refusing to move: " + "; ".join(problems) + "; nothing was moved or sent")
+
+    def _check_still_ready(self) -> None:
+        """While arming (after the checks passed): a condition lost now is a runtime failure."""
+        problems = self.readiness_problems()
+        if problems:
+            raise DriverError("refusing to move: " + "; ".join(problems))
+
+    def readiness_problems(self) -> list[str]:
+        """Each condition for motion not met, in words (from the newest RTDE package and the
+        secondary interface's robot state)."""
         v = self._last
         if v is None:
             raise DriverError("not connected")
@@ -438,6 +453,9 @@ class RtdeDriver(Driver):
         elif not v[_SCALING] >= 1.0:
             problems.append(f"speed scaling is {v[_SCALING] * 100:g} % (must be 100 %: the trajectory limiter or a "
                             "reduced mode slows speedj)")
+        if not self._program_sent and 2 <= v[7] < len(RUNTIME_STATES):  # playing, pausing, paused, resuming
+            problems.append(f"a program of the robot's own is {RUNTIME_STATES[v[7]]} (runtime state): stop it on the "
+                            "teach pendant first (urtune's control program would replace it)")
         sec = self.secondary.state if self.secondary else None
         if sec is not None and sec.error:
             problems.append(f"secondary interface: {sec.error}")
@@ -446,8 +464,7 @@ class RtdeDriver(Driver):
                 problems.append("the arm is not powered on (secondary interface)")
             if sec.mode.protective_stopped or sec.mode.emergency_stopped:
                 problems.append("the arm is protective- or emergency-stopped (secondary interface)")
-        if problems:
-            raise DriverError("refusing to move: " + "; ".join(problems))
+        return problems
 
     def control_params(self) -> S.ControlParams:
         c = self.cfg
@@ -457,7 +474,7 @@ class RtdeDriver(Driver):
 
     async def _arm(self) -> None:
         """Send the control program and wait until it runs and follows the heartbeat."""
-        self.check_ready()
+        self._check_still_ready()
         assert self.rtde is not None and self.secondary is not None and self._in is not None
         missed = self.missed  # packages dropped while arming do not count as missed cycles
         script = S.render(self.control_params())
@@ -488,7 +505,7 @@ class RtdeDriver(Driver):
             if exc:
                 raise DriverError(exc)
             if v[6] != _NORMAL or v[5] != _RUNNING:
-                self.check_ready()
+                self._check_still_ready()
             self._hb += 1
             await self.rtde.send_inputs(self._in, [0.0] * 6 + [self._hb, S.MODE_RUN])
             if time.monotonic() > deadline:

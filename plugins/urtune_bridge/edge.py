@@ -70,6 +70,9 @@ class EdgeDriver(Driver):
     async def stop(self) -> None:
         await self.inner.stop()
 
+    def check_ready(self) -> None:
+        self.inner.check_ready()
+
     async def true_response(self, joint: int, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return await self.inner.true_response(joint, omega)
 

@@ -124,3 +124,5 @@ def test_an_aborted_run_says_where_it_left_the_joint_and_returns_it_when_safe(fa
         assert "protective_stop" in exc.reason
         assert "left at joint 2" in exc.reason and "not returned" in exc.reason
         assert abs(q[1]) > 1e-3
+        # and where to bring it back to: the start pose, in degrees (the lti's: all zero)
+        assert "the start pose was (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)°: move the arm back there before the next run" in exc.reason

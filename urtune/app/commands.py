@@ -181,6 +181,16 @@ def _is_real(driver: Any) -> bool:
     return driver.info.has("real_robot")
 
 
+def _ready_to_move(driver: Any, specs: Sequence[TuneSpec], *, validate_only: bool = False) -> None:
+    """The refusals that come before the confirmation, with nothing commanded (exit 2): every
+    spec within the limits on this driver (`TuneSpec.check_against`, the engine's own check of
+    the limits against the robot's) and the robot ready for commands (`Driver.check_ready`: on
+    a real UR its modes, the speed slider, no program of its own running)."""
+    for spec in specs:
+        spec.check_against(driver.info, validate_only=validate_only, survey=False if validate_only else None)
+    driver.check_ready()
+
+
 async def _confirm(ctx: CommandContext, driver: Any, specs: Sequence[TuneSpec], what: str, *, fleet: bool = False) -> None:
     """Ask once before moving a real robot (after connecting, which moves nothing), unless
     --yes: every joint of the run, in turn, with its predicted peak velocity and excursion."""
@@ -274,6 +284,7 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
         base = driver.suggested_spec()
         if base:
             specs = [load_spec({**base, **s.model_dump(exclude_unset=True)}) for s in specs]
+        _ready_to_move(driver, specs)
         await _confirm(ctx, driver, specs, "closed-loop sine test and validation steps", fleet=bool(label))
         info = driver.info
         if arm_applies(specs, bool(ctx.flags.get("one_at_a_time")), driver.remote_tuner()):
@@ -422,6 +433,7 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
         async with ctx.make_driver() as driver:
             pairs = [(spec, source) for spec, source, _ in runs]
             vg.refusals_before_motion(driver, pairs, ns.force)
+            _ready_to_move(driver, [s for s, _ in pairs], validate_only=True)
             seconds = sum(planned_seconds(s, driver.info, validate_only=True) for s, _ in pairs)
             await vg.confirm_validation(ctx, driver, pairs, ns.force, seconds)
             progress = _progress(ctx)

@@ -156,6 +156,12 @@ class Driver(abc.ABC):
         """TuneSpec fields this driver recommends (the replay driver: the recorded spec)."""
         return None
 
+    def check_ready(self) -> None:  # noqa: B027  (optional: a simulation is always ready)
+        """Refuse to move unless the robot can take commands now (a real robot: its modes,
+        its speed slider, no program of its own running): raise SafetyError("refusing to
+        move: …", exit 2) naming each condition not met. The CLI calls it after connecting and
+        before the confirmation, the engine again before its first command; nothing moves."""
+
     def stats(self) -> dict[str, Any] | None:
         """The driver's own counters for the result's `timing.driver` (the RTDE driver:
         latency, missed cycles, packages); None: it keeps none."""

@@ -164,6 +164,7 @@ async def _tune(driver: Driver, spec: TuneSpec | None, *, events: EventSink | No
     """The recipe of `tune`, with one BLAS thread."""
     spec = spec or TuneSpec()
     spec.check_against(driver.info)
+    driver.check_ready()  # the robot's own state: refused before the first command, nothing moved
     sess = CycleLoop(driver, spec, events)
     sess.emit("info", "spec", spec=spec.model_dump(mode="json"))
     plan = TunePlan(spec, driver.info)
@@ -403,6 +404,7 @@ async def validate(driver: Driver, spec: TuneSpec, pid: dict[str, float], *, sou
     margins stop the run before the steps (verdict rejected), unless `force`. Returns the
     metrics, the predicted margins and a verdict as `tune` gives one."""
     spec.check_against(driver.info, validate_only=True, survey=False)
+    driver.check_ready()
     src = source or PidSource.from_saved(None, pid)
     real = bool(driver.real_robot) if driver.real_robot is not None else driver.info.has("real_robot")
     mismatch = source_mismatch(src, spec.joint_index + 1, driver.info.name, driver.info.period)

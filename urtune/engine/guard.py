@@ -9,7 +9,7 @@ from typing import Any, AsyncIterator, Callable
 
 from urtune.engine.driver import Driver
 from urtune.engine.interrupts import interrupted_by
-from urtune.engine.room import after_abort, where_left
+from urtune.engine.room import after_abort, start_pose_text, where_left
 from urtune.engine.session import Abort, CycleLoop
 from urtune.errors import DesignError, DriverError, ExperimentAborted, IdentificationError, SafetyError
 
@@ -48,7 +48,8 @@ async def stop_on_abort(sess: CycleLoop, on_abort: AbortSink | None,
     except BaseException as exc:  # cancellation, Ctrl-C, SIGTERM: stop first, say so, re-raise
         stopped = await sess.stop(quiet=True)
         sess.phase = "aborted"
-        reason = _interrupt_reason(exc, stopped) + (f"; left at {left}" if (left := where_left(sess)) else "")
+        reason = _interrupt_reason(exc, stopped) + (f"; left at {left}{start_pose_text(sess)}"
+                                                    if (left := where_left(sess)) else "")
         _emit_quietly(sess, reason)
         if on_abort is not None:
             on_abort({"aborted": reason, "stopped": stopped, **_partial(sess, sections())})

@@ -20,6 +20,7 @@ from urtune.engine.session import Abort, CycleLoop, Trace
 from urtune.spec import STEP_REST, TRAVEL_RAMP, TuneSpec
 
 __all__ = ["ROOM_FRACTION", "room_ahead", "LateTravel", "travel_while_waiting", "ensure_room", "after_abort", "where_left",
+           "start_pose_text",
            "sine_need", "step_need",
            "RECOVERY_SPEED"]
 
@@ -157,6 +158,16 @@ async def _move_to(sess: CycleLoop, baseline: float, trace: Trace, target: float
         await sess.cycle(hold[sess.j], 0.0, trace, sess.measured(s, baseline), hold=hold)
 
 
+def start_pose_text(sess: CycleLoop) -> str:
+    """'the start pose was (−80.0, −45.0, …)°: move the arm back there before the next run,
+    which would otherwise start from where it is' — for an arm not returned after an abort."""
+    if not sess.q0:
+        return ""
+    deg = ", ".join(f"{math.degrees(q):.1f}" for q in sess.q0)
+    return (f"; the start pose was ({deg})°: move the arm back there before the next run, which would otherwise "
+            "start from where it is")
+
+
 def where_left(sess: CycleLoop) -> str:
     """'joint 2 left +0.150 rad from its start pose' (the joints that moved), or ''."""
     s = sess.state
@@ -181,7 +192,8 @@ async def after_abort(sess: CycleLoop, baseline: float, exc: BaseException, stop
             and type(exc).__name__ in ("Abort", "IdentificationError", "DesignError")
             and "non-finite" not in str(exc) and "outside its position limits" not in str(exc))
     if not safe:
-        return f"; left at {left} (not returned: {'the stop was not delivered' if not stopped else 'not safe to move'})"
+        return (f"; left at {left} (not returned: {'the stop was not delivered' if not stopped else 'not safe to move'})"
+                + start_pose_text(sess))
     try:
         with sess.recovering():
             trace = sess.enter("return_after_abort", f"the arm was left at {left}: returning it at ≤ "
@@ -190,6 +202,7 @@ async def after_abort(sess: CycleLoop, baseline: float, exc: BaseException, stop
         await sess.stop()
     except Exception as err:  # the return failed: stop again, say where the arm is
         await sess.stop()
-        return f"; left at {where_left(sess)} (the return after the abort failed: {err})"
+        return f"; left at {where_left(sess)} (the return after the abort failed: {err})" + start_pose_text(sess)
     rest = where_left(sess)
-    return f"; was at {left}, returned to the start pose" if not rest else f"; returned part of the way, left at {rest}"
+    return (f"; was at {left}, returned to the start pose" if not rest
+            else f"; returned part of the way, left at {rest}" + start_pose_text(sess))

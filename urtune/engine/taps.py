@@ -183,6 +183,9 @@ class TappedDriver(Driver):
     def suggested_spec(self) -> dict[str, Any] | None:
         return self.inner.suggested_spec()
 
+    def check_ready(self) -> None:
+        self.inner.check_ready()
+
     def stats(self) -> dict[str, Any] | None:
         return self.inner.stats()
 

@@ -74,7 +74,9 @@ class ControlServer:
             if cmd == "status":
                 c = e.controller
                 return json.dumps({"timestamp": c.timestamp, "robot_mode": c.robot_mode, "safety_mode": c.safety_mode,
-                                   "program": c.program is not None, "qd": list(c.snap.qd) if c.snap else None})
+                                   "program": c.program is not None, "programs_received": len(c.programs_received),
+                                   "runtime_state": c.reported_runtime_state, "speed_slider": c.speed_slider,
+                                   "q": list(c.snap.q) if c.snap else None, "qd": list(c.snap.qd) if c.snap else None})
         except (IndexError, ValueError) as exc:
             return f"error: {cmd}: bad arguments ({exc})"
         return f"error: unknown command {cmd!r} (drop, stall, garbage, protective_stop, clear, modes, slow_start, status)"

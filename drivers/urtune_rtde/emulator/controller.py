@@ -119,6 +119,15 @@ class Controller:
         self.outbox: list[bytes] = []  # secondary-interface robot messages to send (key, text, exceptions)
 
     @property
+    def reported_runtime_state(self) -> int:
+        """The runtime state a real controller reports (RTDE `runtime_state`, the robot
+        status bit, the secondary interface's program_running): urtune's program's, or else
+        that of a pendant program played from the dashboard (reported, not executed)."""
+        if self.program is not None or self.urp_state == RuntimeState.STOPPED:
+            return int(self.runtime_state)
+        return int(self.urp_state)
+
+    @property
     def speed_scaling(self) -> float:
         """What scales speedj: the speed slider (the emulator has no trajectory limiter)."""
         return self.speed_slider
@@ -149,6 +158,7 @@ class Controller:
                     return msg
                 self.program = _Program(params, self.in_int[params.heartbeat_register], starting=self.start_delay)
                 self.runtime_state = RuntimeState.PLAYING
+                self.urp_state = RuntimeState.STOPPED  # a script sent to the controller replaces a playing program
                 self._say_key("PROGRAM_XXX_STARTED", name)
                 self._say_text("urtune: control program started")  # the program's textmsg
                 if self.start_delay:
@@ -424,7 +434,7 @@ class Controller:
         return 0b11 | self.analog_out_types << 2
 
     def robot_status_bits(self) -> int:
-        return 1 | (2 if self.runtime_state == RuntimeState.PLAYING else 0)
+        return 1 | (2 if self.reported_runtime_state == RuntimeState.PLAYING else 0)
 
     def safety_status_bits(self) -> int:
         m = self.safety_mode
@@ -486,7 +496,7 @@ _GETTERS: dict[str, Callable[[Controller], Any]] = {
     "robot_mode": lambda c: c.robot_mode,
     "safety_mode": lambda c: c.safety_mode,
     "safety_status": lambda c: c.safety_mode,
-    "runtime_state": lambda c: c.runtime_state,
+    "runtime_state": lambda c: c.reported_runtime_state,
     "joint_mode": lambda c: (JOINT_RUNNING,) * 6,
     "speed_scaling": lambda c: c.speed_scaling,
     "target_speed_fraction": lambda c: c.speed_slider,

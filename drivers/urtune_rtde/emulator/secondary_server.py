@@ -8,7 +8,7 @@ from __future__ import annotations
 import re
 
 from .. import secondary as sec
-from .controller import JOINT_RUNNING, Controller, SafetyMode
+from .controller import JOINT_RUNNING, Controller, RuntimeState, SafetyMode
 from .net import Listener, ClientConnection
 
 __all__ = ["SecondaryServer", "split_programs"]
@@ -73,7 +73,8 @@ class SecondaryServer:
             timestamp_us=int(round(c.timestamp * 1e6)), robot_mode=c.robot_mode, safety_mode=c.safety_mode,
             q=snap.q, q_target=snap.q, qd=snap.qd, current=tuple(e / 10.0 for e in snap.effort),
             joint_mode=(JOINT_RUNNING,) * 6, protective_stopped=c.safety_mode == SafetyMode.PROTECTIVE_STOP,
-            program_running=c.program is not None, speed_scaling=c.speed_scaling,
+            program_running=c.reported_runtime_state == RuntimeState.PLAYING,
+            program_paused=c.reported_runtime_state == RuntimeState.PAUSED, speed_scaling=c.speed_scaling,
             target_speed_fraction=c.speed_slider, eseries=c.eseries, full=True,
             tcp_pose=c.cartesian()["pose"], digital_outputs=c.digital_output_bits(),
             analog_outputs=(c.analog_out[0], c.analog_out[1]))

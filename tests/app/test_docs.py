@@ -109,11 +109,6 @@ def test_cli_doc_shows_what_drivers_lti_prints():
     assert code == 0 and out.rstrip("\n") == _block_after(CLI, "`urtune drivers lti` prints:")
 
 
-def test_cli_doc_shows_what_a_sim_tune_prints():
-    code, out, _ = _run(["--driver", "sim", "tune"])
-    assert code == 0 and out.rstrip("\n") == _block_after(CLI, "`urtune --driver sim tune` prints:")
-
-
 def test_cli_doc_progress_line_is_one_the_tool_prints():
     """The doc's example line came from a paced (real-time) run; its ETA is wall time. Its
     text is the one a virtual-time run prints for the same phase."""
@@ -125,13 +120,64 @@ def test_cli_doc_progress_line_is_one_the_tool_prints():
     assert eta.sub("", doc_line) in [eta.sub("", ln) for ln in err.splitlines()]
 
 
-@pytest.mark.slow
-def test_cli_doc_result_sizes_per_records_level(tmp_path):
-    text = CLI.read_text()
-    row = next(ln for ln in text.splitlines() if ln.startswith("| `--records LEVEL`"))
-    sizes = [int(k) for k in re.findall(r"about (\d+) kB", row)]
-    assert len(sizes) == 3
-    for level, documented in zip(("none", "summary", "full"), sizes):
-        out = tmp_path / f"{level}.json"
-        assert _run(["--driver", "sim", "tune", "--json", str(out), "--records", level])[0] == 0
-        assert out.stat().st_size / 1000 == pytest.approx(documented, rel=0.15), level
+# -- every figure the docs quote from a run: `python docs/regen.py` writes them --------------
+
+import importlib.util  # noqa: E402
+import shutil  # noqa: E402
+
+
+def _load_regen():
+    spec = importlib.util.spec_from_file_location("urtune_docs_regen", ROOT / "docs" / "regen.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look the module up by name
+    spec.loader.exec_module(mod)
+    return mod
+
+
+import sys  # noqa: E402
+
+REGEN = _load_regen()
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """The runs the figures come from (a sim and an lti default tune, their exports), made once."""
+    return REGEN.Runs()
+
+
+@pytest.mark.parametrize("name", [f.name for f in REGEN.FIGURES])
+def test_every_figure_the_docs_quote_is_what_a_run_gives_now(runs, name):
+    """At the figure's stated precision (words exactly and each number within one unit of its
+    last printed digit, or a relative tolerance for sizes): a fresh install whose last bits
+    differ passes, a stale doc fails; `python docs/regen.py` rewrites it."""
+    f = next(f for f in REGEN.FIGURES if f.name == name)
+    text = (ROOT / f.doc).read_text(encoding="utf-8")
+    why = REGEN.agrees(f.where(text).group("v"), f.compute(runs), f.precision)
+    assert why is None, f"{f.doc} is stale ({why}): run python docs/regen.py"
+
+
+@pytest.mark.parametrize("doc,now,ok", [
+    ("Kp = 1.77, K = 448 samples", "Kp = 1.78, K = 449 samples", True),   # the last printed digit moved
+    ("Kp = 1.77", "Kp = 1.79", False),
+    ("Kp = 1.77 s", "Kp = 1.77 ms", False),                                # the words are exact
+    ("gain margin 3.8, 45°", "gain margin 3.8 (no phase crossover), 45°", False),
+    ("45 389 bytes", "45 390 bytes", True),                                # grouped thousands: one number
+    ("0.0963 s", "0.0964 s", True),
+    ("1.2e-03", "1.3e-03", True),
+])
+def test_the_precision_a_figure_is_held_to(doc, now, ok):
+    assert (REGEN.agrees(doc, now, REGEN.DIGIT) is None) is ok
+    assert REGEN.agrees("812 852 bytes", "816 000 bytes", 0.005) is None
+    assert REGEN.agrees("812 852 bytes", "904 661 bytes", 0.005) is not None
+
+
+def test_regen_rewrites_a_stale_figure(runs, tmp_path, monkeypatch):
+    """On a copy of the docs: a figure made stale is found, rewritten, and current after."""
+    shutil.copytree(ROOT / "docs", tmp_path / "docs")
+    monkeypatch.setattr(REGEN, "ROOT", tmp_path)
+    results = tmp_path / "docs" / "results.md"
+    results.write_text(re.sub(r"it has \d+ models", "it has 7 models", results.read_text(encoding="utf-8")),
+                       encoding="utf-8")
+    assert [x for x in REGEN.stale(runs) if "schema counts" in x]
+    assert REGEN.regenerate(runs) == ["docs/results.md: schema counts"]
+    assert REGEN.stale(runs) == []

@@ -92,3 +92,20 @@ def test_the_limits_applied_are_the_tighter_ones_and_say_whose(tmp_path, capsys)
             "excursion ±0.15 rad from the start pose (spec)") in text
     assert "limited to ±0.3 rad/s" in text
     assert r.envelope.command_velocity <= 0.3
+
+
+def test_a_gm_without_any_phase_crossover_reads_as_the_statement_never_inf(sim_default_tune):
+    """A null GM with its statement (no crossing where it was searched): the summary puts the
+    statement in the number's place, the arm's table says 'none' and the statement under it."""
+    from urtune.app.arm_summary import together_margin_lines
+
+    d = json.loads(sim_default_tune.to_json())
+    said = "no phase crossover in 12.6–119 rad/s"
+    d["pid"]["predicted"].update(gm=None, w_gm=None, no_crossing={"gm": said})
+    text = format_tune(TuneResult.model_validate(d))
+    assert f"gain margin ({said}), phase margin" in text and "inf" not in text and "gain margin -" not in text
+    m = {"gm": None, "pm_deg": 46.0, "ms": 1.4, "no_crossing": {"gm": said}}
+    lines = together_margin_lines({"band": [12.6, 119.0], "joints": [{"joint": 2, "alone": m, "together": m}],
+                                   "stability": {"stable": True, "reason": "r"}})
+    assert "GM none" in lines[2] and "∞" not in "\n".join(lines)
+    assert f"  GM none: {said}" in lines

@@ -55,7 +55,8 @@ def _number(v: float, name: str, digits: int) -> str:
 def margin_text(m: Any, name: str, *, digits: int = 2, short: bool = False) -> str:
     """One margin of a record, in words: '3.8', '44°', '3.8 (no phase crossover in the
     measured band up to 50.3 rad/s: 1/max|L| the survey cannot exclude above it, at 62.9
-    rad/s)', 'no phase crossover in the measured band up to 119 rad/s', or 'unknown (why)'.
+    rad/s)', '(no phase crossover in the measured band up to 119 rad/s)' — the number's place
+    taken by the statement — or 'unknown (why)'.
     `short`: the number, 'none' or 'unknown' only (a table cell; `statement` gives the why)."""
     v = margin_value(m, name)
     said = statement(m, name)
@@ -71,7 +72,7 @@ def margin_text(m: Any, name: str, *, digits: int = 2, short: bool = False) -> s
         return "unknown" if short else "unknown (not computed)"
     kind, why = said
     if kind == "no_crossing":
-        return "none" if short else why
+        return "none" if short else f"({why})"
     return "unknown" if short else f"unknown ({why})"
 
 

@@ -109,3 +109,33 @@ def test_a_gm_without_any_phase_crossover_reads_as_the_statement_never_inf(sim_d
                                    "stability": {"stable": True, "reason": "r"}})
     assert "GM none" in lines[2] and "∞" not in "\n".join(lines)
     assert f"  GM none: {said}" in lines
+
+
+def test_without_a_survey_the_margins_are_said_to_be_unknown_not_passed():
+    """The paper's single test (a given ω̄, no survey): no picture, so no margin is known — the
+    verdict says not_certified and the summary says so first, never a plain ACCEPTED."""
+    import anyio
+
+    import urtune
+    from urtune_lti import LtiDriver
+
+    async def go():
+        async with LtiDriver() as d:
+            return await urtune.tune(d, urtune.TuneSpec(omega=30.0, survey=False))
+
+    r = anyio.run(go)
+    assert r.pid is not None and r.pid.predicted is None and "predicted_gm" not in r.verdict.checks
+    assert r.verdict.not_certified and "no survey" in r.verdict.not_certified
+    text = format_tune(r)
+    assert text.splitlines()[0].endswith(
+        "ACCEPTED on the measured data, MARGINS NOT CERTIFIED — no survey measured the frequency picture, so the gain "
+        "and phase margins are unknown (KC placed the loop on its circle at ω̄ only); a tune with the survey on "
+        "certifies them")
+    assert "predicted margins: unknown (no survey measured the frequency picture): not certified" in text
+
+
+def test_the_report_gives_the_verdicts_limits_beside_the_specification(sim_default_tune, tmp_path):
+    from urtune.app.report import write_report
+
+    page = write_report(sim_default_tune, tmp_path / "rep").read_text()
+    assert "accepted down to GM, PM (deg), Ms at most (the verdict's limits)</td><td>1.9, 42.75, 2.3<" in page

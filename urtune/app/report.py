@@ -592,6 +592,10 @@ def _summary_rows(result: TuneResult) -> list[tuple[str, str]]:
             ("slope mismatch (deg)", fmt(pid.slope_mismatch_deg)),
             ("specification GM, PM (deg)", f"{fmt(pid.gm)}, {fmt(pid.pm_deg)}"),
         ]
+        limits = [result.verdict.checks.get(k) for k in ("predicted_gm", "predicted_pm", "predicted_ms")]
+        if all(c is not None for c in limits):
+            rows.append(("accepted down to GM, PM (deg), Ms at most (the verdict's limits)",
+                         ", ".join(fmt(c.limit) for c in limits if c is not None)))
         pr = pid.predicted
         if pr:
             rows.append(("predicted from the measured picture: GM, PM (deg), Ms", _margin_cells(pr)))

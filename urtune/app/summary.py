@@ -12,7 +12,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from urtune.app.margin_text import margin_text, margins_line
+from urtune.calibration import AUTO_MS_FACTOR, MARGIN_TOLERANCE, SURPLUS
 from urtune.messages import complex_value
+from urtune.spec import applied_limits
 from urtune.results import PidResult, TuneResult, Validation
 
 __all__ = ["format_tune", "format_kc", "format_validation", "sig", "complex_text"]
@@ -111,12 +114,39 @@ def _verdict_line(r: TuneResult) -> list[str]:
         tail = ("; the PID tracks better than the robot's own controller" if beats
                 else "; but it does not beat the robot's own controller's step: keep the default unless you need the margins"
                 if beats is False else "")
+        caveats = []
+        if v.not_certified:
+            caveats.append(f"MARGINS NOT CERTIFIED — {v.not_certified.split(': ', 1)[-1]}")
         if v.not_validated:
-            return [f"{head}: ACCEPTED on the measured data, NOT VALIDATED ON THE ARM — {v.not_validated.split(': ', 1)[-1]}"]
+            caveats.append(f"NOT VALIDATED ON THE ARM — {v.not_validated.split(': ', 1)[-1]}")
+        if caveats:
+            return [f"{head}: ACCEPTED on the measured data, " + "; ".join(caveats)]
         return [f"{head}: ACCEPTED — every check on the measured data passed{tail}"]
     lines = [f"{head}: REJECTED — do not use this PID as it is:"]
     lines += [f"  - {why}" for why in v.reasons]
     return lines
+
+
+def _spec_line(r: TuneResult) -> list[str]:
+    """What was asked, what the design aimed at, and what the verdict accepts (its limits as
+    applied: 95 % of the asked margins, raised by the error bound of P; Ms within its factor)."""
+    checks = r.verdict.checks
+    gm_c, pm_c, ms_c = (checks.get(k) for k in ("predicted_gm", "predicted_pm", "predicted_ms"))
+    pid = r.pid
+    if pid is None or gm_c is None or pm_c is None:
+        return []
+    gm, pm = r.spec.gm, r.spec.pm
+    if r.omega_choice is not None:
+        gap = pid.R - abs(pid.Cc - 1.0)
+        ms_design = f", Ms ≤ {AUTO_MS_FACTOR / gap:.2f}" if gap > 0 else ""
+        aim = (f"designed for GM {gm:g}, PM {pm:g}° (with {round((SURPLUS - 1) * 100):g} % to spare on the"
+               f" measured picture: GM ≥ {SURPLUS * gm:.3g}, PM ≥ {SURPLUS * pm:.3g}°{ms_design})")
+    else:
+        aim = f"designed for GM {gm:g}, PM {pm:g}° at the given ω̄ (KC puts the loop on the circle of exactly these)"
+    ms = f", Ms ≤ {ms_c.limit:.3g}" if ms_c is not None else ""
+    return [f"  margins: {aim}, accepted down to GM {gm_c.limit:.3g}, PM {pm_c.limit:.4g}°{ms}"
+            f" (the verdict's limits: {MARGIN_TOLERANCE * 100:g} % of the asked margins, and never within the prediction's"
+            " own error of instability)"]
 
 
 def _gain_lines(kp: float, ti: float, td: float, ki: float, kd: float, n: int, *, velocity: bool = True) -> list[str]:
@@ -152,7 +182,7 @@ def _where_lines(r: TuneResult, pid: PidResult) -> list[str]:
     ts = pid.period or r.driver.period
     vlim = None
     try:
-        vlim = min(float(r.spec.limits.max_velocity), float(r.driver.limits.velocity[j]))
+        vlim = applied_limits(r.spec.limits, r.driver.limits, j)["velocity"]
     except IndexError:
         pass
     lim = f", limited to ±{vlim:.3g} rad/s" if vlim else ""
@@ -225,9 +255,11 @@ def _detail_lines(r: TuneResult) -> list[str]:
                      + ("slope mismatch < 0.01°" if mis < 0.01 else f"slope mismatch {mis:.2f}° (limit 1°)"))
         pr = pid.predicted
         if pr:
-            lines.append(f"  predicted with the PID as it runs, from the measured frequency picture: gain margin"
-                         f" {sig(pr.gm, 2)}, phase margin {_deg(pr.pm_deg)}, peak sensitivity Ms"
-                         f" {sig(pr.ms, 3)} (how much the loop amplifies disturbances at worst)")
+            lines.append(f"  predicted with the PID as it runs, from the measured frequency picture: {margins_line(pr)}"
+                         " (how much the loop amplifies disturbances at worst)")
+        else:
+            lines.append("  predicted margins: unknown (no survey measured the frequency picture): not certified —"
+                         " a tune with the survey on certifies them")
         u = pid.uncertainty
         if u.kp_rel_std is not None:
             lines.append(f"  uncertainty of the PID: Kp {_pm(u.kp_rel_std)}, Ti {_pm(u.ti_rel_std)},"
@@ -238,11 +270,13 @@ def _detail_lines(r: TuneResult) -> list[str]:
         for note in pid.notes:
             lines.append(f"  design note: {note}")
     t = r.truth
-    if t and pid and t.gm is not None:
+    if t and pid and (t.gm is not None or t.pm_deg is not None or t.no_crossing or t.unknown):
         lines.append(f"  true loop (from the driver's own model, for comparison only: the verdict never uses it):"
-                     f" gain margin {sig(t.gm, 2)}, phase margin {_deg(t.pm_deg)}, Ms {sig(t.ms, 3)}")
+                     f" gain margin {margin_text(t, 'gm')}, phase margin {margin_text(t, 'pm_deg')},"
+                     f" Ms {margin_text(t, 'ms', digits=3)}")
     if t:
         lines.append(f"  true identification error: P {_pct(t.P_rel_error)}, dP/dω {_pct(t.dP_rel_error)}")
+    lines += _limits_lines(r)
     lines.append(f"  robot motion time {r.motion_time:.1f} s")
     env = r.envelope
     if env is not None:
@@ -251,6 +285,32 @@ def _detail_lines(r: TuneResult) -> list[str]:
     for n in r.notes:
         lines.append(f"  note: {n}")
     return lines
+
+
+def _limits_lines(r: TuneResult) -> list[str]:
+    """The limits the run applied to the joint (`urtune.spec.applied_limits`: the tighter of
+    the spec's and the driver's own, what the engine enforced), each saying whose it was."""
+    j = r.joint - 1
+    try:
+        lim = applied_limits(r.spec.limits, r.driver.limits, j)
+    except IndexError:
+        return []
+    sp, dr = r.spec.limits, r.driver.limits
+
+    def whose(value: float, spec_value: float | None, driver_value: float | None, unit: str) -> str:
+        if driver_value is None or (spec_value is not None and spec_value <= driver_value):
+            other = f"; driver {driver_value:.3g}" if driver_value is not None and driver_value != spec_value else ""
+            return f"{value:.3g} {unit} (spec{other})"
+        return f"{value:.3g} {unit} (the driver's; spec {spec_value:.3g})" if spec_value is not None else \
+            f"{value:.3g} {unit} (the driver's)"
+
+    parts = [f"velocity ±{whose(lim['velocity'], sp.max_velocity, dr.velocity[j], 'rad/s')}",
+             f"acceleration ±{whose(lim['acceleration'], sp.max_acceleration, dr.acceleration[j], 'rad/s²')}",
+             f"excursion ±{lim['excursion']:.3g} rad from the start pose (spec)"]
+    if math.isfinite(lim["effort"]):
+        parts.append(f"effort ±{whose(lim['effort'], sp.max_effort, dr.effort[j] if dr.effort else None, 'N·m')}")
+    return [f"  limits applied to joint {r.joint} (the tighter of the spec's and the driver's own; enforced while it "
+            "moved): " + ", ".join(parts)]
 
 
 def _given(z: dict[str, float]) -> str:
@@ -268,7 +328,7 @@ def format_tune(r: TuneResult, label: str = "") -> str:
     """The terminal summary of one TuneResult: verdict, PID, where it runs, validation,
     then the technical details."""
     pid = r.pid
-    lines = [*_verdict_line(r)]
+    lines = [*_verdict_line(r), *_spec_line(r)]
     if pid:
         lines += ["", f"the tuned PID for joint {r.joint} ({r.joint_name}):"]
         lines += _gain_lines(pid.kp, pid.ti, pid.td, pid.ki, pid.kd, 3) + _form_lines(pid, r)
@@ -316,8 +376,7 @@ def format_validation(r: dict[str, Any]) -> str:
         lines.append(f"source: {gate.get('source', '?')}")
         pm = r.get("predicted") or {}
         if pm:
-            lines.append(f"predicted from {gate.get('picture', '?')}: gain margin {sig(pm.get('gm') or math.inf, 2)}, "
-                         f"phase margin {sig(pm.get('pm_deg') or math.inf, 2)}°, Ms {sig(pm.get('ms') or math.inf, 3)}")
+            lines.append(f"predicted from {gate.get('picture', '?')}: {margins_line(pm)}")
     if r.get("validation"):
         lines += _validation_lines(Validation.model_validate(r["validation"]))
     lines += [f"  note: {n}" for n in r.get("notes", [])]

@@ -21,7 +21,9 @@ __all__ = [
     "BOUND_DRIFT", "BOUND_FLOOR_P", "BOUND_FLOOR_DP", "UNCERTAINTY_SIGMAS", "COHERENCE_LIMIT",
     "MAX_SENSITIVITY", "SURVEY_SOFT_SENSITIVITY", "SURVEY_GROWTH", "SURVEY_GROWING", "SURVEY_GROWTH_FLOOR",
     "SURVEY_RING_FLOOR", "SURVEY_GAIN_STEP", "SURVEY_MAX_SCALE", "SURVEY_MAX_MOTION", "SURVEY_RETRIES",
-    "TEST_MS_LIMIT", "TEST_MS_TARGET", "NOISE_REF", "NOISE_GAIN_MAX",
+    "TEST_MS_LIMIT", "TEST_MS_TARGET", "NOISE_REF", "NOISE_GAIN_MAX", "NOISE_HARMONICS", "NOISE_T_LOW", "NOISE_CORNER",
+    "REVERSAL_MARGIN", "NOISE_MOTION_FACTOR", "NOISE_RATE_SIGMAS", "NOISE_RATE_SHARE", "NOISE_SINE_SE",
+    "NOISE_SURVEY_SCALE", "NOISE_TONE_TARGET",
 ]
 
 # -- the verdict (urtune/method/verdict.py) ------------------------------------------------
@@ -200,6 +202,47 @@ SURVEY_RETRIES = 3
 #: stands above the noise. Figures: the noise family; none on the default grid (σ ≈ 1e-3).
 NOISE_REF = 1.5e-3
 NOISE_GAIN_MAX = 3.0
+
+# -- the plan for a noisy joint (urtune/method/noise_plan.py; above NOISE_REF only) ----------
+# None of these moves a figure of the default grid (its pre-roll noise is ≈ 1e-3 < NOISE_REF);
+# the noise family's rows (docs/benchmarks.md § "Off the happy path") move with every one.
+
+#: The noise survey's tones (harmonics of 2π/T_b, 12.6–62.8 rad/s at T_b = 0.5 s): where every
+#: joint of the grid has its crossover and its automatic ω̄ (17–38 rad/s) and where the band its
+#: margins are certified over ends (50–75 rad/s); fewer tones, each larger, for the same motion.
+NOISE_HARMONICS = (1, 2, 3, 4, 5)
+#: The noise survey's model of the test loop's |T| = |C·P/(1 + C·P)|, to share the joint's motion
+#: out among the tones: NOISE_T_LOW·C/(1 + C) up to NOISE_CORNER rad/s, falling as 1/ω² above it
+#: (a velocity servo with its command filter). Calibrated on the sim's six joints (measured |T| at
+#: C = 0.5: 0.40, 0.31, 0.14, 0.074, 0.044 at the shoulder; the model is at or above them).
+NOISE_T_LOW = 1.25
+NOISE_CORNER = 25.0
+#: While travelling, the joint's velocity deviation stays this far short of the offset, so
+#: friction (whose smooth region is a few mm/s wide) never sees a reversal, rad/s: the sine's
+#: amplitude at every noise, and the noise survey's joint motion.
+REVERSAL_MARGIN = 0.025
+#: The noise survey's tones share the joint motion v0 − REVERSAL_MARGIN as a sum Σ a_i·|T_i| on the
+#: model; their phases never line up, so the peak the joint reaches is lower: the sum is this many
+#: times the budget (calibrated on the sim's six joints at paper2, 500 and 125 Hz, noise 3e-3:
+#: the measured peak deviation 0.007–0.011 rad/s at a sum of 0.015; 0.010–0.017 at 1.4×).
+NOISE_MOTION_FACTOR = 1.4
+#: The command's noise C·σ·√2/Ts (rad/s² per cycle) reaches this many of its standard
+#: deviations over a test (p ≈ 7e-6 per cycle: a few thousand cycles rarely pass it), and with
+#: the sine's planned rate it stays within NOISE_RATE_SHARE of the acceleration limit (the engine
+#: clamps at the limit, and a clamped command is no C·e: at 500 Hz a gain of 0.68 feeding 1e-2
+#: rad/s of noise back hit 20 rad/s² in the sine).
+NOISE_RATE_SIGMAS = 4.5
+NOISE_RATE_SHARE = 0.8
+#: The sine runs long enough for its P to have this relative standard error at the sine's joint
+#: motion (2σ/(√N·motion) over N cycles), at most as long as the way back allows.
+NOISE_SINE_SE = 0.02
+#: The noise survey's third-best tone has a relative standard error of about
+#: NOISE_SURVEY_SCALE·σ/(√N·motion) over N fitted cycles at the joint motion v0 − REVERSAL_MARGIN
+#: (measured 8.3–9.6 on the sim's joints at paper2, 500 and 125 Hz, noise 3e-3 and 1e-2, 3–40
+#: periods); the survey's length is chosen for NOISE_TONE_TARGET of MAX_TONE_NOISE there (the
+#: run after the advice has its own noise realisation: it needs room to pass).
+NOISE_SURVEY_SCALE = 9.0
+NOISE_TONE_TARGET = 0.8
 #: The sine's test gain is lowered from the survey's when the test loop's sensitivity at the
 #: survey's tones, max|1/(1 + C·P_i)|, exceeds TEST_MS_LIMIT: to the largest gain that keeps it
 #: within TEST_MS_TARGET (lightly damped modes lower it; `test_gain.reason` says so). Figures:

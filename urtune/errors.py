@@ -20,6 +20,7 @@ __all__ = [
     "ConfigError",
     "DesignError",
     "TransientTooLong",
+    "NoisySurvey",
     "DriverError",
     "DriverNotFound",
     "SafetyError",
@@ -48,6 +49,15 @@ class DesignError(UrtuneError, ValueError):
 
 class IdentificationError(UrtuneError, ValueError):
     """The record cannot give a frequency point (too short, no sine found, diverged)."""
+
+
+class NoisySurvey(IdentificationError):
+    """The survey's tones did not come out above the noise: `periods_needed` base periods
+    would lift three of them above it (the fit's own standard errors, scaled as 1/√N)."""
+
+    def __init__(self, message: str, *, periods_needed: int):
+        super().__init__(message)
+        self.periods_needed = periods_needed
 
 
 class TransientTooLong(IdentificationError):

@@ -12,7 +12,7 @@ from typing import Any, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from urtune.calibration import AUTO_OMEGA_MIN, SURVEY_SECONDS
+from urtune.calibration import AUTO_OMEGA_MIN, SURVEY_BASE_PERIOD, SURVEY_PERIODS
 from urtune.envelope import Envelope, exceeds, motion_envelope
 from urtune.errors import ConfigError, SafetyError
 from urtune.inputs import InputModel, _is_number, format_validation_error, joint_index
@@ -22,7 +22,7 @@ __all__ = ["TuneSpec", "Limits", "joint_index", "load_spec"]
 
 #: The offset test's timeline (s): the ramp to/from the travel velocity, the settling at it
 #: before a test starts (the offset's transient must be dead: the slope sums the sine's
-#: transient alone); the multisine survey's SURVEY_SECONDS is in urtune.calibration.
+#: transient alone); the multisine survey's length is `TuneSpec.survey_seconds`.
 TRAVEL_RAMP = 0.2
 TRAVEL_SETTLE = 0.8
 #: Travelling validation steps: the settling at the travel velocity before a step, and the
@@ -58,6 +58,9 @@ class TuneSpec(InputModel):
     reverse_settle: float = Field(0.8, ge=0.3, le=10.0, description="settling after the travel reverses, before the sine, s (longer on a "
                                                                     "real robot while the test frequency is chosen)")
     survey: bool = Field(True, description="run the multisine frequency survey (needed for omega='auto' and the predicted margins)")
+    survey_periods: int = Field(SURVEY_PERIODS, ge=1, le=60, description="base periods (0.5 s each) the survey fits after its "
+                                                                       "lead-in: more lift its tones above a noisy joint's "
+                                                                       "noise, at the offset's travel per period")
     b: float | None = Field(None, ge=0.0, le=1.0, description="PID setpoint weight on the proportional term (default: chosen by the tuner)")
     c: float = Field(0.0, ge=0.0, le=1.0, description="PID setpoint weight on the derivative term")
     test_gain: float = Field(0.5, ge=1e-3, le=50.0, description="P gain C of the test controller")
@@ -125,6 +128,11 @@ class TuneSpec(InputModel):
             return self.periods
         return max(6, int(math.ceil(self.sine_seconds * omega / (2 * math.pi))))
 
+    @property
+    def survey_seconds(self) -> float:
+        """The survey's length, s: a lead-in base period and `survey_periods` fitted ones."""
+        return SURVEY_BASE_PERIOD * (self.survey_periods + 1)
+
     def sine_duration(self, omega: float) -> float:
         return self.sine_periods(omega) * 2 * math.pi / omega
 
@@ -155,7 +163,7 @@ class TuneSpec(InputModel):
         """Durations (s) and travel (rad) of the offset test: out at +offset through the
         survey, back at −offset through the sine; worst case over the ω̄ the test may use."""
         ramp, settle = TRAVEL_RAMP, TRAVEL_SETTLE
-        survey = SURVEY_SECONDS if (self.survey or self.auto_omega) else 0.0
+        survey = self.survey_seconds if (self.survey or self.auto_omega) else 0.0
         sine = self.sine_duration(float(self.omega) if not self.auto_omega else self.auto_omega_min())
         v0 = self._planned_offset(offset)
         if survey:
@@ -202,7 +210,7 @@ class TuneSpec(InputModel):
             step_exc = 0.0
         if validate_only:
             # the survey travels out and ramps to rest; the return brings it back before the steps
-            out = v0 * (TRAVEL_RAMP / 2 + TRAVEL_SETTLE + SURVEY_SECONDS + TRAVEL_RAMP / 2) if run_survey else 0.0
+            out = v0 * (TRAVEL_RAMP / 2 + TRAVEL_SETTLE + self.survey_seconds + TRAVEL_RAMP / 2) if run_survey else 0.0
             travel = out
         else:
             # a sine deviation T·A/ω in position, |T| ≤ 1 (at rest the paper's test: 2·A/ω)

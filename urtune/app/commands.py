@@ -49,6 +49,8 @@ def spec_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--amplitude", type=t("amplitude"), help="reference sine amplitude, rad/s (default 0.1)")
     p.add_argument("--periods", type=t("periods"), help="sine periods (default: as many as fit in about 3.5 s, at least 6; sine_seconds "
                                                         "in --spec sets the time)")
+    p.add_argument("--survey-periods", type=t("survey_periods"), help="base periods (0.5 s each) the frequency survey fits "
+                                                                      "(default 3; more lift its tones above a noisy joint's noise)")
     p.add_argument("--offset", type=t("offset"), help="velocity the joint travels at during the tests, rad/s (default 0.04; 0: at rest)")
     p.add_argument("--b", type=t("b"), help="PID setpoint weight on P, 0–1 (default: chosen by the tuner)")
     p.add_argument("--test-gain", type=t("test_gain"), help="P gain of the test controller (default 0.5)")
@@ -67,7 +69,7 @@ def spec_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--yes", action="store_true", help="do not ask for confirmation on a real robot")
 
 
-_SPEC_FLAGS = ("omega", "amplitude", "periods", "offset", "b", "test_gain", "gm", "pm", "third_condition", "ti_ratio", "ti", "td",
+_SPEC_FLAGS = ("omega", "amplitude", "periods", "survey_periods", "offset", "b", "test_gain", "gm", "pm", "third_condition", "ti_ratio", "ti", "td",
                "step", "step_duration")
 
 

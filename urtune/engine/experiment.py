@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Iterator
 
@@ -38,7 +39,7 @@ from urtune.engine.motion import (
     travel,
 )
 from urtune.engine.plan import TunePlan, travel_direction
-from urtune.engine.room import ensure_room, sine_need
+from urtune.engine.room import ROOM_FRACTION, ensure_room, sine_need
 from urtune.engine.session import Abort, EventSink, CycleLoop, Trace
 from urtune.engine.validation import validation_steps
 from urtune.method.pid import PID
@@ -50,22 +51,21 @@ from urtune.method.pipeline import (
     choose_test_omega,
     design_pipeline,
     fit_survey,
-    noise_test_gain,
     survey_multisine,
 )
+from urtune.method.noise_plan import REVERSAL_MARGIN, NoisePlan, noise_plan, survey_periods_needed
 from urtune.method.predict import OmegaChoice
 from urtune.method.verdict import judge
 from urtune.method.survey import FrequencyPicture, Multisine, sine_test_gain
 from urtune.results import TuneResult
 from urtune.calibration import SURVEY_GAIN_STEP, SURVEY_RETRIES
-from urtune.errors import IdentificationError, SafetyError, TransientTooLong
-from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
+from urtune.errors import IdentificationError, NoisySurvey, SafetyError, TransientTooLong
+from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE, Limits, TuneSpec
 
 __all__ = ["tune", "validate", "TuneResult", "EventSink"]
 
-#: While travelling, the joint's velocity deviation stays this far short of the offset, so
-#: friction (whose smooth region is a few mm/s wide) never sees a reversal, rad/s.
-REVERSAL_MARGIN = 0.025
+#: REVERSAL_MARGIN (urtune.method.noise_plan): while travelling, the joint's velocity deviation
+#: stays this far short of the offset, so friction never sees a reversal, rad/s.
 #: at rest, a sine whose transient outlasted it runs again this many times as long, at most LONGER_SINES times
 LONGER_SINE = 2
 LONGER_SINES = 2
@@ -173,11 +173,12 @@ async def _tune(driver: Driver, spec: TuneSpec | None, *, events: EventSink | No
         run.baseline = await measure_baseline(sess)
         base = run.baseline.velocity
         v0 = plan.speed * _direction(sess)
+        noise = plan_for_noise(sess, v0)
         if plan.surveys:
-            run.survey = await survey(sess, base, v0)
+            run.survey = await survey(sess, base, v0, noise)
         elif plan.travels:
             await travel(sess, base, 0.0, -v0, spec.reverse_settle, "travel_back")
-        run.point = choose_test_point(sess, run.survey, v0)
+        run.point = choose_test_point(sess, run.survey, v0, noise)
         if run.point.note:
             run.notes.append(run.point.note)
         run.sine = await sine(sess, base, run.point)
@@ -209,7 +210,21 @@ def one_blas_thread() -> Iterator[None]:
 
 # -- the phases of tune ---------------------------------------------------------------
 
-async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
+def plan_for_noise(sess: CycleLoop, v0: float, gain: float | None = None) -> NoisePlan:
+    """The test plan for the pre-roll's noise (`urtune.method.noise_plan`) inside the run's
+    announced envelope; `gain`: the survey's again at a gain its watchdog lowered."""
+    spec = sess.spec
+    default = survey_multisine(spec, sess.ts, gain if gain is not None else spec.test_gain)
+    found = noise_plan(spec, sess.noise, sess.envelope.command_velocity, sess.limits["acceleration"], sess.ts, v0,
+                       default)
+    if gain is None or not found.adapted:
+        return found
+    again = noise_plan(spec.model_copy(update={"test_gain": gain}), sess.noise, sess.envelope.command_velocity,
+                       sess.limits["acceleration"], sess.ts, v0, default)
+    return dataclasses.replace(again, reason=found.reason)
+
+
+async def survey(sess: CycleLoop, baseline: float, v0: float, noise: NoisePlan | None = None) -> SurveyOutcome:
     """Travel out at v0, run the multisine survey, then reverse to −v0 while the picture is
     fitted, the sine's test gain checked on it and (ω̄ = 'auto') the test frequency chosen
     (the test loop is off). When the survey's watchdog trips (the test loop amplifies or
@@ -217,9 +232,18 @@ async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
     again at a test gain SURVEY_GAIN_STEP lower — while the excursion allows, at most
     SURVEY_RETRIES times; else the tune stops with the gain to try."""
     spec = sess.spec
-    gain, noise_reason = noise_test_gain(spec, sess.noise, sess.envelope.command_velocity,
-                                         sess.limits["acceleration"], sess.ts, v0)
-    ms = survey_multisine(spec, sess.ts, gain)
+    noise = noise or plan_for_noise(sess, v0)
+    gain, noise_reason, ms = noise.test_gain, noise.reason, noise.multisine
+    if noise.adapted:
+        sess.emit("info", "survey plan", noise=noise.noise, test_gain=gain, multisine=ms.to_dict(),
+                  sine_seconds=noise.sine_seconds, reason=noise.reason)
+    if noise.adapted and v0:
+        needed = survey_periods_needed(noise.noise, sess.ts, abs(v0) - REVERSAL_MARGIN)
+        if needed > NOISE_REFUSE_FACTOR * spec.survey_periods:
+            raise IdentificationError(
+                f"refused before the survey, nothing moved: the pre-roll measured noise {noise.noise:.2g} rad/s, which "
+                f"needs a survey of about {needed} base periods for its tones to stand above it (this run's has "
+                f"{spec.survey_periods}); {noise_advice(sess, v0, needed)}")
     settle = await travel(sess, baseline, 0.0, v0, TRAVEL_SETTLE, "travel_out")
     given_up: list[str] = []
     while True:
@@ -244,7 +268,10 @@ async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
                       f"at test gain {lower:.3g}", attempt=len(given_up), test_gain=lower)
             await travel(sess, baseline, v0, v0, spec.reverse_settle, f"survey_settle{len(given_up)}", ramp=sess.ts)
             gain = lower
-            ms = survey_multisine(spec, sess.ts, gain)
+            ms = plan_for_noise(sess, v0, gain).multisine if noise.adapted else survey_multisine(spec, sess.ts, gain)
+            if noise.adapted:
+                sess.emit("info", "survey plan", noise=noise.noise, test_gain=gain, multisine=ms.to_dict(),
+                          sine_seconds=noise.sine_seconds, reason=noise.reason)
     test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, gain)
 
     def fit_and_choose() -> tuple[FrequencyPicture, OmegaChoice | None]:
@@ -257,6 +284,9 @@ async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
         if ringing is not None:  # the cause, when the watchdog saw it: no noise the user could lower
             raise IdentificationError(f"{exc}; {ringing} at test gain {gain:g}, the lowest tried (a lightly damped "
                                       "mode a P test loop cannot settle within the survey)") from None
+        if isinstance(exc, NoisySurvey) and exc.periods_needed and v0:
+            needed = max(exc.periods_needed, spec.survey_periods + 1)
+            raise IdentificationError(f"{exc}; {noise_advice(sess, v0, needed)}") from None
         raise
     sine_gain, reason = sine_test_gain(picture, gain)
     reason = f"start: {noise_reason}; sine: {reason}"
@@ -264,6 +294,31 @@ async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
         reason = f"the survey ran at {gain:g} after its watchdog tripped at higher gains; " + reason
     sess.emit("info", "test gain", survey=gain, sine=sine_gain, reason=reason)
     return SurveyOutcome(ms, picture, choice, gain, sine_gain, reason, tuple(given_up))
+
+
+#: Before the survey, the tune refuses (nothing moved) when the noise needs this many times the
+#: survey's base periods by the calibrated model (`survey_periods_needed`); below it the survey
+#: runs, and if its tones still drown the fit's own figures say how long a survey would do.
+NOISE_REFUSE_FACTOR = 2.0
+
+
+def noise_advice(sess: CycleLoop, v0: float, periods: int) -> str:
+    """What to run instead when the survey needs `periods` base periods: the flags, with the
+    excursion the longer survey travels (what the run will then announce), or why none would do."""
+    spec = sess.spec
+    if periods > TuneSpec.model_fields["survey_periods"].metadata[-1].le:
+        return (f"{periods} periods is more than a survey may run; the joint's noise is too high for a travelling test "
+                "(lower it: the velocity measurement's filter, the controller's rate)")
+    longer = spec.model_copy(update={"survey_periods": periods})
+    need = longer.predicted(sess.ts, abs(v0), info=sess.info)["excursion"] / ROOM_FRACTION
+    excursion = max(spec.limits.max_excursion, math.ceil(need * 100) / 100)
+    if excursion > Limits.model_fields["max_excursion"].metadata[-1].le:
+        return (f"a survey of {periods} periods travels {need:.2g} rad, more than an excursion may be; the joint's "
+                "noise is too high for a travelling test (lower it: the velocity measurement's filter, the "
+                "controller's rate)")
+    flag = f" --max-excursion {excursion:g}" if excursion > spec.limits.max_excursion else ""
+    return (f"run again with --survey-periods {periods}{flag} (the survey then runs {longer.survey_seconds:g} s and the "
+            f"test travels up to {need * ROOM_FRACTION:.2g} rad from the start pose)")
 
 
 def _survey_room(sess: CycleLoop, ms: Multisine, v0: float) -> bool:
@@ -278,10 +333,12 @@ def _survey_room(sess: CycleLoop, ms: Multisine, v0: float) -> bool:
     return max(abs(out), abs(out - back)) <= 0.9 * sess.limits["excursion"]
 
 
-def choose_test_point(sess: CycleLoop, survey: SurveyOutcome | None, v0: float) -> TestPoint:
+def choose_test_point(sess: CycleLoop, survey: SurveyOutcome | None, v0: float,
+                      noise: NoisePlan | None = None) -> TestPoint:
     """ω̄ (the survey's choice, or the spec's) and the sine amplitude: the spec's, lowered so
     that while travelling the joint's velocity deviation |T(jω̄)|·A stays REVERSAL_MARGIN
-    short of the offset (it never reverses). The sine runs travelling back, at −v0."""
+    short of the offset (it never reverses); its length the noise plan's. The sine runs
+    travelling back, at −v0."""
     spec = sess.spec
     if survey is not None and survey.choice is not None:
         omega = survey.choice.omega
@@ -305,12 +362,14 @@ def choose_test_point(sess: CycleLoop, survey: SurveyOutcome | None, v0: float) 
         if T * A > room:
             A2 = max(room / T, 0.2 * A)
             A, note = A2, f"sine amplitude lowered to {A2:.3g} rad/s so the joint never reverses (|T(jω̄)| = {T:.2f})"
-    return TestPoint(omega, A, -v0, note, gain)
+    periods = noise.sine_periods(spec, omega) if noise is not None and noise.adapted else 0
+    return TestPoint(omega, A, -v0, note, gain, periods)
 
 
 async def sine(sess: CycleLoop, baseline: float, point: TestPoint) -> Trace:
     """The closed-loop single sine at the test point, then the travel's end and the post-roll."""
-    await ensure_room(sess, baseline, point.velocity, sine_need(sess.spec, point.velocity, point.omega, point.amplitude),
+    spec = sess.spec.model_copy(update={"periods": point.periods}) if point.periods else sess.spec
+    await ensure_room(sess, baseline, point.velocity, sine_need(spec, point.velocity, point.omega, point.amplitude),
                       "the sine", sess.spec.reverse_settle)
     trace = await sine_test(sess, baseline, point.omega, point.amplitude,
                             point.periods or sess.spec.sine_periods(point.omega), point.velocity, point.test_gain)

@@ -13,7 +13,6 @@ import math
 from dataclasses import dataclass
 from typing import Iterator, Sequence
 
-from urtune.calibration import SURVEY_SECONDS
 from urtune.messages import DriverInfo
 from urtune.spec import STEP_REST, STEP_SETTLE, TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 
@@ -84,7 +83,7 @@ class TunePlan:
         phases: list[tuple[str, float]] = [("pre_roll", spec.pre_roll)]
         if not self.validate_only:
             if self.surveys:
-                phases += [("travel_out", ramp + TRAVEL_SETTLE), ("survey", SURVEY_SECONDS),
+                phases += [("travel_out", ramp + TRAVEL_SETTLE), ("survey", spec.survey_seconds),
                            ("travel_back", 2 * ramp + spec.reverse_settle)]
             elif self.travels:
                 phases.append(("travel_back", 2 * ramp + spec.reverse_settle))

@@ -17,7 +17,7 @@ import numpy as np
 
 from urtune.calibration import (
     BOUND_DRIFT, BOUND_FLOOR_DP, BOUND_FLOOR_P, BOUND_GAP_DP, BOUND_GAP_P,
-    BOUND_NOISE_SIGMAS, HIGH_TONE_ACCELERATION, NOISE_GAIN_MAX, NOISE_REF,
+    BOUND_NOISE_SIGMAS, HIGH_TONE_ACCELERATION,
     SURVEY_MAX_SCALE, SURVEY_PEAK, UNCERTAINTY_SIGMAS
 )
 from urtune.errors import DesignError, IdentificationError
@@ -34,7 +34,7 @@ from urtune.spec import TuneSpec
 OMEGA_SCAN_POINTS = 28
 
 __all__ = ["SineTest", "SurveyTest", "StepLimits", "DesignOutcome", "identify_sine", "design_from_point",
-           "design_pipeline", "survey_multisine", "noise_test_gain", "fit_survey", "choose_test_omega", "combine_slope", "error_bound",
+           "design_pipeline", "survey_multisine", "fit_survey", "choose_test_omega", "combine_slope", "error_bound",
            "kc_options"]
 
 #: The step size the setpoint weights are chosen for when the spec runs no validation step, rad/s.
@@ -107,36 +107,11 @@ def survey_multisine(spec: TuneSpec, ts: float, gain: float | None = None) -> Mu
     limits hold and what lifts the tones above the noise — stays near what was planned (the
     cap: a resonant joint moves |T|·w, and |T| peaks where the watchdog tripped)."""
     lowered = min(spec.test_gain / gain, SURVEY_MAX_SCALE) if gain is not None and 0 < gain < spec.test_gain else 1.0
-    # raised for the noise (`noise_test_gain`): the high tones' command acceleration stays as planned
+    # raised for the noise (`urtune.method.noise_plan`): the high tones' command acceleration stays as planned
     high = spec.test_gain / gain if gain is not None and gain > spec.test_gain else 1.0
     scale = min(spec.amplitude / 0.1, 1.0) * lowered
-    return plan_multisine(ts, SURVEY_PEAK * scale, high_acceleration=HIGH_TONE_ACCELERATION * scale * high)
-
-
-#: the survey's reference peak over its nominal SURVEY_PEAK (the high tones add to it)
-SURVEY_PEAK_FACTOR = 1.1
-
-
-def noise_test_gain(spec: TuneSpec, noise: float, velocity_limit: float, acceleration_limit: float, period: float,
-                    v0: float) -> tuple[float, str]:
-    """The test gain for the noise the pre-roll measured: the spec's, unless the noise σ is
-    above NOISE_REF and the spec did not set the gain — then raised as σ/NOISE_REF (at most
-    NOISE_GAIN_MAX×) so the tones' command C·w stands above the noise, never past what the run
-    announced (`velocity_limit`: its envelope's command velocity, which the engine enforces;
-    v0 + 2·C·w within it for the sine's A and the survey's peak) nor the acceleration limit
-    (2·C·A·ω̄_max, as `TuneSpec.check_against` holds it). The watchdog still guards the test
-    loop's stability."""
-    C = spec.test_gain
-    if "test_gain" in spec.model_fields_set or not noise > NOISE_REF:
-        return C, f"the spec's ({C:g})"
-    w = spec.omega_bound(period)
-    reference = max(spec.amplitude, SURVEY_PEAK_FACTOR * SURVEY_PEAK * min(spec.amplitude / 0.1, 1.0))
-    cap = min((velocity_limit - abs(v0)) / (2 * reference), acceleration_limit / (2 * spec.amplitude * w))
-    raised = min(C * noise / NOISE_REF, C * NOISE_GAIN_MAX, cap)
-    if raised <= C:
-        return C, f"the spec's ({C:g}): the limits allow no higher for the measured noise {noise:.2g} rad/s"
-    return float(raised), (f"raised from {C:g} to {raised:.3g} for the pre-roll's noise {noise:.2g} rad/s "
-                           f"(above {NOISE_REF:g}; the limits allow at most {cap:.3g})")
+    return plan_multisine(ts, SURVEY_PEAK * scale, periods=spec.survey_periods,
+                          high_acceleration=HIGH_TONE_ACCELERATION * scale * high)
 
 
 def fit_survey(survey: SurveyTest) -> FrequencyPicture:

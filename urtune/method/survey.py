@@ -16,13 +16,15 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from urtune.calibration import (HIGH_TONE_ACCELERATION, HIGH_TONE_TOP, MAX_TONE_NOISE, ROLL_OFF, SURVEY_BASE_PERIOD,
-                                SURVEY_PERIODS, TEST_MS_LIMIT, TEST_MS_TARGET)
+from urtune.calibration import (HIGH_TONE_ACCELERATION, HIGH_TONE_TOP, MAX_TONE_NOISE, NOISE_CORNER, NOISE_HARMONICS,
+                                NOISE_T_LOW, NOISE_TONE_TARGET, ROLL_OFF, SURVEY_BASE_PERIOD, SURVEY_PERIODS, TEST_MS_LIMIT,
+                                TEST_MS_TARGET)
 from urtune.method.disturbance import fitted_columns
 from urtune.method.spline import CubicSpline
-from urtune.errors import IdentificationError
+from urtune.errors import IdentificationError, NoisySurvey
 
-__all__ = ["Multisine", "Tones", "FrequencyPicture", "plan_multisine", "fit_multisine", "sine_test_gain"]
+__all__ = ["Multisine", "Tones", "FrequencyPicture", "plan_multisine", "plan_noise_multisine", "test_loop_motion",
+           "fit_multisine", "sine_test_gain", "tones_needed_periods"]
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,17 @@ class Multisine:
     def to_dict(self) -> dict[str, Any]:
         return {"omega": self.omega.tolist(), "amplitude": self.amplitude.tolist(), "phase": self.phase.tolist(),
                 "base_period": self.base_period, "periods": self.periods}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Multisine":
+        """The multisine `to_dict` wrote (a run's 'survey plan' event, a result's survey)."""
+        return cls(np.asarray(d["omega"], dtype=float), np.asarray(d["amplitude"], dtype=float),
+                   np.asarray(d["phase"], dtype=float), float(d["base_period"]), int(d["periods"]))
+
+    def reference_peak(self, period: float) -> float:
+        """max|w| over one base period on the controller's grid, rad/s."""
+        t = np.arange(0.0, self.base_period, period)
+        return float(np.max(np.abs(np.sin(np.outer(t, self.omega) + self.phase) @ self.amplitude)))
 
 
 #: Harmonics of the base frequency used as tones: near log-spaced, 1…16 (12.6–201 rad/s at T_b = 0.5 s).
@@ -87,6 +100,47 @@ def plan_multisine(period: float, peak: float, *, base_period: float = SURVEY_BA
     return Multisine(omega, amp, phase, base_period, periods)
 
 
+def test_loop_motion(omega: np.ndarray, gain: float) -> np.ndarray:
+    """The noise survey's model of |T(jω)| of the test loop at gain C (see NOISE_T_LOW)."""
+    w = np.asarray(omega, dtype=float)
+    low = min(NOISE_T_LOW * gain / (1.0 + gain), 1.0)
+    out: np.ndarray = low * np.minimum(1.0, (NOISE_CORNER / np.maximum(w, 1e-12)) ** 2)
+    return out
+
+
+def plan_noise_multisine(period: float, motion: float, gain: float, reference_limit: float, *,
+                         base_period: float = SURVEY_BASE_PERIOD, periods: int = SURVEY_PERIODS,
+                         high_acceleration: float = 0.0) -> Multisine:
+    """The survey for a noisy joint: the tones NOISE_HARMONICS only (below half the Nyquist
+    frequency), each with the amplitude that moves the joint by the same amount on the test
+    loop's model |T| (`test_loop_motion`: a_i ∝ 1/|T_i|, so the higher tones, which move it
+    least, get the most reference), scaled so that the summed motion Σ a_i·|T_i| is `motion`
+    (rad/s: the joint never reverses) and the reference's peak at most `reference_limit`
+    (rad/s: the command C·e stays inside the announced envelope); the high tones as
+    `plan_multisine` adds them, sharing `high_acceleration` rad/s² (0: none)."""
+    w0 = 2 * math.pi / base_period
+    wmax = 0.5 * math.pi / period
+    k = np.array([h for h in NOISE_HARMONICS if h * w0 <= wmax], dtype=float)
+    if k.size < 3:
+        raise IdentificationError(f"sample period {period} s leaves fewer than 3 survey tones below {wmax:.3g} rad/s")
+    n = k.size
+    phase = -math.pi * np.arange(n) * (np.arange(n) + 1) / n
+    omega = k * w0
+    T = test_loop_motion(omega, gain)
+    weight = 1.0 / (T * (1.0 - np.minimum(T, 0.8)))  # a tone's P is known to se/(|S|·|T|·a): |S| ≈ 1 − |T|
+    weight = weight / weight[0]
+    amp = weight * (motion / float(np.sum(weight * test_loop_motion(omega, gain))))
+    peak = Multisine(omega, amp, phase, base_period, periods).reference_peak(period)
+    if peak > reference_limit:
+        amp = amp * (reference_limit / peak)
+    top = HIGH_TONE_TOP * math.pi / period
+    kh = np.array([h for h in HIGH_HARMONICS if h > k[-1] and h * w0 <= top * (1 + 1e-9)], dtype=float)
+    if high_acceleration > 0 and kh.size:
+        m = kh.size
+        omega = np.concatenate([omega, kh * w0])
+        amp = np.concatenate([amp, high_acceleration / m / (kh * w0)])
+        phase = np.concatenate([phase, -math.pi * np.arange(m) * (np.arange(m) + 1) / m])
+    return Multisine(omega, amp, phase, base_period, periods)
 
 
 @dataclass(frozen=True)
@@ -285,8 +339,13 @@ def fit_multisine(t: np.ndarray, w: np.ndarray, e: np.ndarray, u_dc: float, y_dc
     main = ms.omega <= HARMONICS[-1] * 2 * math.pi / ms.base_period * (1 + 1e-9)
     keep = (se_P <= MAX_TONE_NOISE * np.abs(P)) & main
     if int(np.sum(keep)) < 3:
-        raise IdentificationError(
+        rel = np.sort((se_P / np.maximum(np.abs(P), 1e-300))[main])
+        worst = float(rel[2]) if rel.size >= 3 else math.inf
+        target = NOISE_TONE_TARGET * MAX_TONE_NOISE
+        needed = int(math.ceil(ms.periods * (worst / target) ** 2)) if math.isfinite(worst) else 0
+        raise NoisySurvey(
             f"survey: only {int(np.sum(keep))} tones above the noise (their P has a standard error above "
             f"{MAX_TONE_NOISE:.0%} of |P|; the fit's residual σ = {sigma:.2g} rad/s): the joint's response to the "
-            "survey is too small against that within the survey's limits, or the test loop rang through it")
+            "survey is too small against that within the survey's limits, or the test loop rang through it",
+            periods_needed=needed)
     return FrequencyPicture(ms.omega[keep].copy(), P[keep], se_P[keep], float(dc), Tones(ms.omega.copy(), P, se_P))

@@ -92,6 +92,8 @@ class SpecRecord(Section):
     reverse_settle: float = Field(description="settling after the travel reverses, before the sine, s (longer on a real robot while the "
                                               "test frequency is chosen)")
     survey: bool = Field(description="run the multisine frequency survey (needed for omega='auto' and the predicted margins)")
+    survey_periods: int = Field(3, description="base periods (0.5 s each) the survey fits after its lead-in: more lift its tones above "
+                                               "a noisy joint's noise, at the offset's travel per period")
     b: float | None = Field(description="PID setpoint weight on the proportional term (default: chosen by the tuner)")
     c: float = Field(description="PID setpoint weight on the derivative term")
     test_gain: float = Field(description="P gain C of the test controller")

@@ -305,8 +305,8 @@ def from_session_log(log: Any, *, joint: str | int | None = None, omega: float |
     late = int(np.count_nonzero(test.late)) if test.late is not None else 0
     if late:
         notes.append(f"{late} sine samples ran a late command: their response is modelled out, as tune does")
-    survey = (_survey(before, baseline, v0, tuned, period, survey_gain if survey_gain is not None else test_gain, notes)
-              if tuned is not None else None)
+    survey = (_survey(before, baseline, v0, tuned, period, survey_gain if survey_gain is not None else test_gain, notes,
+                      _recorded_multisine(log, sine.t[0])) if tuned is not None else None)
     lim = _step_limits(spec, info)
     return SineRecord("urtune log", names[j], t_a, w_a, y_a, float(omega), float(test_gain), amp, start,
                       spec, notes, drift=travelled, at=test.at, complete=complete, step_limits=lim, late=test.late,
@@ -377,6 +377,21 @@ def _recorded_gains(log: Any, t0: float) -> tuple[float | None, float | None]:
     return found
 
 
+def _recorded_multisine(log: Any, t0: float) -> Any:
+    """The multisine the run planned for its noise (its last 'survey plan' event before the
+    sine: a noisy joint's survey is not the spec's), or None (the spec's survey)."""
+    from urtune.method.survey import Multisine
+
+    found = None
+    for ev in log.events:
+        if ev.kind == "info" and ev.message == "survey plan" and ev.t <= t0 and isinstance(ev.data.get("multisine"), dict):
+            try:
+                found = Multisine.from_dict(ev.data["multisine"])
+            except (KeyError, TypeError, ValueError):
+                found = None
+    return found
+
+
 def _test_omega(log: Any, j: int, spec: dict[str, Any], t0: float, w: np.ndarray, period: float,
                 omega: float | None, notes: list[str]) -> float:
     """ω̄: given, else the recorded spec's, else the one the run chose (its 'omega' event or
@@ -402,7 +417,7 @@ def _test_omega(log: Any, j: int, spec: dict[str, Any], t0: float, w: np.ndarray
 
 
 def _survey(before: list[Any], baseline: float, v0: float, spec: Any, period: float, test_gain: float,
-            notes: list[str]) -> Any:
+            notes: list[str], planned: Any = None) -> Any:
     """The survey the run made before its sine, as its fit reads it (None when there was
     none, or it is not whole): the slope is then combined with the survey's, as tune does."""
     from urtune.method.pipeline import SurveyTest, survey_multisine
@@ -415,13 +430,14 @@ def _survey(before: list[Any], baseline: float, v0: float, spec: Any, period: fl
                                          for r in before[k_out + 1:k]):
         return None
     survey, settle = before[k], before[k_out]
-    ms = survey_multisine(spec, period, test_gain)
+    ms = planned if planned is not None else survey_multisine(spec, period, test_gain)
     speeds = travel_velocities(0.0, v0, TRAVEL_RAMP, TRAVEL_SETTLE, period)
     if len(survey.t) != int(round(ms.duration / period)) or len(settle.t) != len(speeds) or survey.unmatched:
         notes.append("the survey in the log is not whole: the slope is the transient's alone")
         return None
     settle_y = settle.relative([baseline + v for v in speeds])
-    notes.append("the survey refitted from the log: its slope combined with the transient's, as tune does")
+    notes.append("the survey refitted from the log: its slope combined with the transient's, as tune does"
+                 + (" (the multisine the run planned for its noise)" if planned is not None else ""))
     return SurveyTest.from_loop(settle.u, settle_y, survey.t, survey.w, survey.relative(baseline + v0), survey.u,
                                 survey.lag, v0, ms, test_gain)
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import pytest
 
@@ -94,17 +95,50 @@ def test_finding6_the_automatic_omega_has_the_neighbours_the_docs_promise(tmp_pa
             assert cands[n].get("shortfall", 1.0) <= 0.0
 
 
-def test_finding3_noise_raises_the_test_gain_within_the_announced_envelope(tmp_path):
+def _covered(r) -> bool:
+    t, b = r["truth"], r["identification"]["error_bound"]
+    return t["P_rel_error"] <= b["P_rel"] and t["dP_rel_error"] <= b["dP_rel"]
+
+
+@pytest.mark.parametrize("rate", ["500", "125"])
+def test_finding3_noise_of_3e3_runs_to_a_verdict_within_the_announced_envelope(tmp_path, rate):
     # 3e-3 rad/s of noise: every tune exited 1 with "only 0–2 tones … raise --amplitude"
-    run, r = _tune(tmp_path, "-o", "noise_std=0.003", "tune", "--joint", "3")
+    run, r = _tune(tmp_path, "-o", "noise_std=0.003", "-o", f"rate={rate}", "tune")
+    assert run.code in (0, 3), run.err
     assert "raise --amplitude" not in run.err
-    survey = [e for e in r["events"] if e["kind"] == "phase" and e["message"].startswith("frequency survey")]
-    assert survey and "C=0.5," not in survey[0]["message"]  # the gain was raised for the noise
-    if "aborted" in r:  # still too noisy within the announcement: the refusal names the cause
-        assert "standard error" in r["aborted"] and "residual" in r["aborted"]
-        return
-    tg = r["test_gain"]
-    assert tg["survey"] > 0.5 and "noise" in tg["reason"]
-    assert max(abs(u) for u in r["records"]["survey"]["u"]) <= r["envelope"]["command_velocity"] + 1e-12
+    plan = [e for e in r["events"] if e["message"] == "survey plan"]
+    assert plan and sum(w < 70 for w in plan[0]["data"]["multisine"]["omega"]) == 5  # the noise's tones, not the spec's 12
+    assert "noise" in r["test_gain"]["reason"]
+    assert _covered(r)
+    env = r["envelope"]
+    assert env["measured_velocity"] <= env["peak_velocity"] + 1e-12
+    if r["verdict"]["accepted"]:
+        assert _safe(r["truth"])
+
+
+def _advised(err: str) -> list[str]:
+    """The flags a refusal advises ('run again with --flag value …'), as argv."""
+    m = re.search(r"run again with ((?:--[a-z-]+ [0-9.]+ ?)+)", err)
+    assert m, err
+    return m.group(1).split()
+
+
+@pytest.mark.parametrize("rate", ["500", "125"])
+def test_finding3_noise_of_1e2_is_refused_before_motion_and_the_advice_works(tmp_path, rate):
+    """The default tune at 10× the default noise: refused after the pre-roll, before anything
+    travelled, with the survey's length and the excursion it needs; run with those flags, the
+    tune runs to a verdict whose bounds cover the truth, and accepts nothing unsafe."""
+    argv = ("-o", "noise_std=0.01", "-o", f"rate={rate}", "tune")
+    run, r = _tune(tmp_path, *argv)
+    assert run.code == 1 and "refused before the survey, nothing moved" in run.err
+    assert set(r["records"]) <= {"pre_roll"}  # it moved nothing: no travel, no survey
+    flags = _advised(run.err)
+    assert flags[0] == "--survey-periods" and "--max-excursion" in flags
+    run, r = _tune(tmp_path, *argv, *flags)
+    assert run.code in (0, 3), run.err
+    assert r["spec"]["survey_periods"] == int(flags[1])
+    assert _covered(r)
+    env = r["envelope"]
+    assert env["measured_velocity"] <= env["peak_velocity"] + 1e-12
     if r["verdict"]["accepted"]:
         assert _safe(r["truth"])

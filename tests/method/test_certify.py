@@ -185,20 +185,3 @@ def test_a_margin_within_its_own_error_of_the_limit_is_uncertain_not_clear():
     far = verdict(35.0)
     assert far["checks"]["predicted_pm"]["decision"] == "clear" and "uncertain" not in far["reasons"][0]
     assert verdict(50.0)["checks"]["predicted_pm"]["decision"] == "clear"
-
-
-def test_the_test_gain_rises_with_the_noise_within_the_specs_limits():
-    from urtune.method.pipeline import noise_test_gain
-
-    spec = TuneSpec()
-    C, why = noise_test_gain(spec, 1e-3, 0.5, 20.0, TS, 0.04)
-    assert C == spec.test_gain  # the default noise: the spec's
-    C, why = noise_test_gain(spec, 3e-3, 0.5, 20.0, TS, 0.04)
-    assert spec.test_gain < C <= 1.0 + 1e-12 and "raised" in why
-    # never past the spec's own test-command limits (C·A·2·ω̄max ≤ the acceleration limit)
-    C, _ = noise_test_gain(spec, 1e-2, 0.5, 20.0, TS, 0.04)
-    assert C * spec.amplitude * 2 * spec.omega_bound(TS) <= 20.0 + 1e-9
-    assert C * spec.amplitude * 2 <= 0.5 - 0.04 + 1e-12
-    # a gain the user set is theirs
-    C, _ = noise_test_gain(TuneSpec(test_gain=0.3), 1e-2, 0.5, 20.0, TS, 0.04)
-    assert C == 0.3

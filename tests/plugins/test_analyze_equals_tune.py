@@ -48,6 +48,8 @@ def _assert_same(tuned: dict[str, Any], analysed: dict[str, Any]) -> None:
     ("sim_at_rest", ["--driver", "sim"], ["--offset", "0", "--step", "0"]),
     # issue 21: surveys given up by their watchdog, run again at lower gains, the sine at the gain chosen
     ("lti_lightly_damped", ["--driver", "lti", "-o", "num=3600", "-o", "den=1,12,3600", "-o", "delay=0.01"], []),
+    # issue 21: a noisy joint's survey is the noise plan's multisine (its 'survey plan' event), the sine longer
+    ("sim_noisy", ["--driver", "sim", "-o", "noise_std=0.004"], []),
 ])
 def test_analyze_of_a_recorded_tune_is_that_tune(tmp_path, name, driver, flags):
     log, res = tmp_path / f"{name}.mcap", tmp_path / f"{name}.json"

@@ -24,7 +24,7 @@ from urtune.method.spline import CubicSpline
 from urtune.errors import IdentificationError, NoisySurvey
 
 __all__ = ["Multisine", "Tones", "FrequencyPicture", "plan_multisine", "plan_noise_multisine", "test_loop_motion",
-           "fit_multisine", "sine_test_gain", "tones_needed_periods"]
+           "fit_multisine", "sine_test_gain"]
 
 
 @dataclass(frozen=True)

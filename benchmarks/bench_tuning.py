@@ -15,7 +15,8 @@ Families off the happy path (issue 21), `--family`:
              rad/s, ζ 0.05 and 0.1);
   damping    lti plants whose own mode is lightly damped (ζ 0.05 at 40, 0.1 at 60, 0.05 at 80
              rad/s), at 500 and 125 Hz, noise 1e-3 and 0;
-  noise      the sim at noise 3e-3 and 1e-2, 500 and 125 Hz, joints 2, 3, 5 at paper2;
+  noise      the sim at noise 3e-3 and 1e-2, 500 and 125 Hz, joints 2, 3, 5 at paper2, three seeds each;
+             a refusal's advice (a longer survey and its excursion) is followed, as a user would;
   seeds      the sim's paper2 elbow, seeds 0–5, at 500 and 125 Hz and latency 4: the Kp spread
              against the reported uncertainty.
 For the lti families "a safe design exists" is decided on the truth: some ω̄ of the automatic
@@ -51,7 +52,8 @@ def one(case: tuple[str, float, int, float, int, dict[str, Any], dict[str, Any]]
     async def go() -> dict[str, Any]:
         async with SimDriver(pose=POSES[pose], payload=payload, rate=rate, seed=seed, **sim) as d:
             t0 = time.perf_counter()
-            r = (await urtune.tune(d, urtune.TuneSpec(joint=joint, **options))).model_dump(mode="json")
+            spec = {k: v for k, v in options.items() if not k.startswith("_")}
+            r = (await urtune.tune(d, urtune.TuneSpec(joint=joint, **spec))).model_dump(mode="json")
             wall = time.perf_counter() - t0
         t, v = r["truth"] or {}, r["validation"] or {}
         row: dict[str, Any] = {"pose": pose, "payload": payload, "joint": joint, "rate": rate, "omega": r["omega"],
@@ -75,7 +77,24 @@ def one(case: tuple[str, float, int, float, int, dict[str, Any], dict[str, Any]]
     try:
         return anyio.run(go)
     except Exception as exc:  # a failed run is a figure too
+        advice = advised(str(exc))
+        if advice and not options.get("_followed"):  # a refusal's advice is followed, as a user would
+            row = one((pose, payload, joint, rate, seed, {**options, **advice, "_followed": True}, sim))
+            return {**row, "advised": advice, "refusal": str(exc)[:200]}
         return {"pose": pose, "payload": payload, "joint": joint, "rate": rate, "sim": sim, "error": str(exc)[:200]}
+
+
+def advised(message: str) -> dict[str, Any]:
+    """The spec fields a refusal's 'run again with --survey-periods K --max-excursion X' sets."""
+    import re
+
+    m = re.search(r"run again with --survey-periods (\d+)(?: --max-excursion ([0-9.]+))?", message)
+    if not m:
+        return {}
+    out: dict[str, Any] = {"survey_periods": int(m.group(1))}
+    if m.group(2):
+        out["limits"] = {"max_excursion": float(m.group(2))}
+    return out
 
 
 def one_lti(case: tuple[str, dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
@@ -175,7 +194,8 @@ def sim_family_cases(family: str) -> list[tuple[str, float, int, float, int, dic
         for noise in (3e-3, 1e-2):
             for rate in (500.0, 125.0):
                 for j in (2, 3, 5):
-                    cases.append(("paper2", 0.0, j, rate, 11 * len(cases), {}, {"noise_std": noise}))
+                    for seed in range(3):
+                        cases.append(("paper2", 0.0, j, rate, 11 * len(cases) + seed, {}, {"noise_std": noise}))
     elif family == "seeds":
         for rate, sim in ((500.0, {}), (125.0, {}), (500.0, {"latency": 4})):
             for seed in range(6):
@@ -200,6 +220,32 @@ def summarise_family(rows: list[dict[str, Any]]) -> dict[str, Any]:
             / max(sum(r.get("P_err") is not None for r in ok), 1),
             "dP_bound_coverage": sum(r["dP_err"] <= r["dP_bound"] for r in ok if r.get("dP_err") is not None)
             / max(sum(r.get("dP_err") is not None for r in ok), 1)}
+
+
+def summarise_noise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per noise and rate: cases, refused before motion with advice (then followed), run to a
+    verdict, accepted, unsafe accepts, P and dP/dω bound coverage, median robot time (s)."""
+    import statistics
+
+    out: dict[str, Any] = {}
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(f"{r['sim']['noise_std']:g} at {r['rate']:g} Hz", []).append(r)
+    for name, g in groups.items():
+        ok = [r for r in g if "error" not in r]
+        acc = [r for r in ok if r["accepted"]]
+        cov = [r for r in ok if r.get("P_err") is not None]
+        out[name] = {
+            "cases": len(g), "advised": sum(1 for r in g if r.get("advised")), "verdicts": len(ok),
+            "accepted": len(acc),
+            "unsafe": sum(1 for r in acc if r["true_pm"] < PM_MIN or r["true_gm"] < GM_MIN),
+            "P_cover": f"{sum(r['P_err'] <= r['P_bound'] for r in cov)}/{len(cov)}",
+            "dP_cover": f"{sum(r['dP_err'] <= r['dP_bound'] for r in cov)}/{len(cov)}",
+            "motion_s": statistics.median(r["motion_s"] for r in ok) if ok else None,
+            "survey_periods": sorted({r["advised"]["survey_periods"] for r in g if r.get("advised")}),
+            "errors": [r["error"][:80] for r in g if "error" in r],
+        }
+    return out
 
 
 def summarise_seeds(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -340,6 +386,8 @@ def family_main(a: argparse.Namespace) -> int:
         s = summarise(rows) | summarise_family(rows)
         if a.family == "seeds":
             s |= summarise_seeds(rows)
+        if a.family == "noise":
+            s |= summarise_noise(rows)
     print()
     for k, v in s.items():
         print(f"{k}: {v:.3g}" if isinstance(v, float) else f"{k}: {v}")

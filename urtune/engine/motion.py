@@ -151,7 +151,10 @@ async def _one_sine(sess: CycleLoop, baseline: float, omega: float, A: float, pe
         if n + 1 >= next_period * spp:
             peaks.append(peak)
             peak = 0.0
-            if len(peaks) >= 3 and peaks[-1] > 1.5 * A and all(
+            # above the reference by half its amplitude and the noise's own peak (a period's
+            # largest of ~100 noise samples reaches ≈ 3σ; a long noisy sine would otherwise see
+            # three rising noise peaks by chance)
+            if len(peaks) >= 3 and peaks[-1] > 1.5 * A + 6 * sess.noise and all(
                 peaks[-k] > 1.15 * peaks[-k - 1] for k in range(1, 3)
             ):
                 raise Abort(

@@ -78,9 +78,11 @@ def one(case: tuple[str, float, int, float, int, dict[str, Any], dict[str, Any]]
         return anyio.run(go)
     except Exception as exc:  # a failed run is a figure too
         advice = advised(str(exc))
-        if advice and not options.get("_followed"):  # a refusal's advice is followed, as a user would
-            row = one((pose, payload, joint, rate, seed, {**options, **advice, "_followed": True}, sim))
-            return {**row, "advised": advice, "refusal": str(exc)[:200]}
+        followed = int(options.get("_followed", 0))
+        if advice and followed < 2:  # a refusal's advice is followed, as a user would (and again, once)
+            row = one((pose, payload, joint, rate, seed, {**options, **advice, "_followed": followed + 1}, sim))
+            return {**row, "advised": row.get("advised", advice), "refusal": str(exc)[:200],
+                    "follows": row.get("follows", 0) + 1}
         return {"pose": pose, "payload": payload, "joint": joint, "rate": rate, "sim": sim, "error": str(exc)[:200]}
 
 
@@ -243,6 +245,7 @@ def summarise_noise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "dP_cover": f"{sum(r['dP_err'] <= r['dP_bound'] for r in cov)}/{len(cov)}",
             "motion_s": statistics.median(r["motion_s"] for r in ok) if ok else None,
             "survey_periods": sorted({r["advised"]["survey_periods"] for r in g if r.get("advised")}),
+            "followed_twice": sum(1 for r in g if r.get("follows", 0) > 1),
             "errors": [r["error"][:80] for r in g if "error" in r],
         }
     return out

@@ -223,6 +223,7 @@ class TuneSpec(InputModel):
             "peak_velocity": env.peak_velocity,
             "peak_acceleration": env.peak_acceleration,
             "excursion": max(travel, step_exc),
+            "travel_excursion": travel,
             "peak_command": env.command_velocity,
             "sine_acceleration": sine[0],
             "peak_command_rate": sine[1],
@@ -261,9 +262,12 @@ class TuneSpec(InputModel):
                 "amplitude or omega)"
             )
         if exceeds(p["excursion"], lim.max_excursion):
-            problems.append(
-                f"excursion {p['excursion']:.3g} rad > limit {lim.max_excursion:.3g} rad (lower step, step_duration or amplitude)"
-            )
+            if p["travel_excursion"] >= p["excursion"] and v0:  # the tests' travel, not a step, sets it
+                advice = (f"raise max_excursion to {math.ceil(p['excursion'] * 100) / 100:g}, or lower survey_periods, "
+                          "periods/sine_seconds or offset")
+            else:
+                advice = "lower step, step_duration or amplitude"
+            problems.append(f"excursion {p['excursion']:.3g} rad > limit {lim.max_excursion:.3g} rad ({advice})")
         if problems:
             raise SafetyError("experiment refused before motion: " + "; ".join(problems))
 

@@ -142,3 +142,16 @@ def test_finding3_noise_of_1e2_is_refused_before_motion_and_the_advice_works(tmp
     assert env["measured_velocity"] <= env["peak_velocity"] + 1e-12
     if r["verdict"]["accepted"]:
         assert _safe(r["truth"])
+
+
+def test_finding3_a_longer_survey_refused_for_its_excursion_is_told_the_excursion_that_works(tmp_path):
+    """A survey longer than the default excursion holds is refused before motion (exit 2) with
+    the excursion it needs — not "lower step", which would not help — and runs with it."""
+    run, _ = _tune(tmp_path, "tune", "--survey-periods", "12")
+    assert run.code == 2 and "lower step" not in run.err
+    m = re.search(r"raise max_excursion to ([0-9.]+)", run.err)
+    assert m, run.err
+    run, r = _tune(tmp_path, "tune", "--survey-periods", "12", "--max-excursion", m.group(1))
+    assert run.code in (0, 3), run.err
+    assert r["spec"]["survey_periods"] == 12 and len(r["survey"]["multisine"]["omega"]) >= 12
+    assert r["envelope"]["measured_velocity"] <= r["envelope"]["peak_velocity"] + 1e-12

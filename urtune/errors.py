@@ -172,6 +172,10 @@ def _field_path(model: type[BaseModel] | None, loc: tuple[Any, ...]) -> tuple[An
 _TYPE_LABELS = {"int", "str", "float", "bool", "list", "dict", "tuple", "none", "literal", "is-instance"}
 
 
+#: A validator's message that already echoes the input ("... (got 201)").
+_ECHOES_INPUT = re.compile(r"\bgot\b")
+
+
 def format_validation_error(exc: ValidationError, *, prefix: str = "", model: type[BaseModel] | None = None) -> str:
     """One line: per problem the field, what is wrong, what is allowed (both bounds, or
     the choices, read from the model's own field declarations) and the input, shortened."""
@@ -204,7 +208,7 @@ def format_validation_error(exc: ValidationError, *, prefix: str = "", model: ty
         line = f"{prefix}{name}: {msg}" if name else f"{prefix.rstrip()}: {msg}"
         if rng:
             line += f" (allowed: {rng})"
-        if got and got not in msg:
+        if got and got not in msg and not _ECHOES_INPUT.search(msg):  # a validator that says what it got: once
             line += f"; got {got}"
         problems.append(line)
     if len(problems) > 3:

@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 import tempfile
@@ -151,10 +152,20 @@ def _output_path(path: str | os.PathLike[str], what: str, kind: str) -> tuple[Pa
     return p, label, resolved
 
 
-def check_output_file(path: str | os.PathLike[str], *, what: str, allow_existing: bool = True) -> Path:
+def check_output_file(path: str | os.PathLike[str], *, what: str, allow_existing: bool = True,
+                      stream: bool = False) -> Path:
     """Refuse (ConfigError) an output file that could not be written: a special file or
     filesystem, a directory, an unwritable place; `allow_existing=False` refuses an
-    existing file too. Creates nothing (a probe file in the directory is removed again)."""
+    existing file too. Creates nothing (a probe file in the directory is removed again).
+
+    `stream`: the output is written once, front to back, with open-and-write (a JSON or
+    YAML text, not a log that is locked, or a file replaced by renaming): an existing
+    character device or named pipe that opens for writing is accepted too (`--json
+    /dev/null`, `/dev/stdout`, a FIFO with a reader); a block device never."""
+    if stream and str(path) != "":
+        device = _writable_stream(path, _label(path, what))
+        if device:
+            return Path(path)
     p, label, resolved = _output_path(path, what, "an output file")
     try:
         st = os.stat(resolved)
@@ -174,6 +185,24 @@ def check_output_file(path: str | os.PathLike[str], *, what: str, allow_existing
         return p
     _probe_dir(_existing_parent(resolved, label), label)
     return p
+
+
+def _writable_stream(path: str | os.PathLike[str], label: str) -> bool:
+    """Whether `path` is an existing character device or named pipe (followed through
+    symlinks) that opens for writing now; ConfigError when it is one that does not (a
+    pipe with no reader, a device without permission). False for anything else."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    if not (stat.S_ISCHR(st.st_mode) or stat.S_ISFIFO(st.st_mode)):
+        return False
+    try:  # non-blocking: a pipe without a reader fails at once (ENXIO) instead of hanging
+        os.close(os.open(path, os.O_WRONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)))
+    except OSError as exc:
+        why = "no process reads it" if exc.errno == errno.ENXIO else (exc.strerror or str(exc))
+        raise ConfigError(f"{label}: {kind_of(st.st_mode)} that cannot be written ({why})") from None
+    return True
 
 
 def check_output_dir(path: str | os.PathLike[str], *, what: str) -> Path:

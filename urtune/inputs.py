@@ -18,12 +18,13 @@ file) is checked here, once, before anything connects or moves.
 from __future__ import annotations
 
 import argparse
+import contextvars
 import functools
 import math
 import re
 import types
 import typing
-from typing import Annotated, Any, Iterable, Sequence
+from typing import Annotated, Any, Callable, Iterable, Sequence
 
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError, model_validator
 
@@ -32,7 +33,7 @@ from urtune.messages import UR_JOINT_NAMES
 
 __all__ = [
     "InputModel", "format_validation_error", "field_type", "ArgParser", "one_line", "shorten",
-    "parse_joint_list", "joint_index", "finite_float", "check_host", "check_port", "MAX_ECHO",
+    "parse_joint_list", "joint_index", "finite_float", "check_host", "check_port", "MAX_ECHO", "GLOBAL_FLAGS",
 ]
 
 # -- models -------------------------------------------------------------------------------
@@ -145,15 +146,41 @@ def finite_float(lo: float | None = None, hi: float | None = None, *, lo_open: b
 
 # -- argparse -----------------------------------------------------------------------------
 
+#: Set by the command line while a command runs: given the command's parser and its
+#: arguments, takes out the global flags given after the command (those the command has no
+#: option of the same name for), applies them, and returns the rest (`urtune.app.cli`).
+GLOBAL_FLAGS: contextvars.ContextVar[Callable[["ArgParser", list[str]], list[str]] | None] = contextvars.ContextVar(
+    "urtune_global_flags", default=None)
+
+
 class ArgParser(argparse.ArgumentParser):
     """argparse for urtune commands: a usage error raises ConfigError (exit 2, one line,
-    never the whole usage), and an option given an empty value is refused."""
+    never the whole usage), an option given an empty value is refused, and the global flags
+    may follow the command (`GLOBAL_FLAGS`)."""
 
     def error(self, message: str) -> typing.NoReturn:
         raise ConfigError(one_line(f"{self.prog}: {message}"))
 
+    def own_options(self) -> dict[str, bool]:
+        """Every option string of this parser and its sub-commands' parsers, and whether it
+        takes a value (the command's own flags: a global flag of the same name is not
+        taken from its arguments)."""
+        out: dict[str, bool] = {}
+        for action in self._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub in action.choices.values():
+                    if isinstance(sub, ArgParser):
+                        out.update(sub.own_options())
+                continue
+            for s in action.option_strings:
+                out[s] = action.nargs != 0
+        return out
+
     def parse_known_args(self, args: Sequence[str] | None = None, namespace: Any = None) -> Any:  # type: ignore[override]
         if args is not None:
+            hoist = GLOBAL_FLAGS.get()
+            if hoist is not None:
+                args = hoist(self, list(args))
             args = self._join_negative_values(list(args))
         ns, rest = super().parse_known_args(args, namespace)
         for action in self._actions:

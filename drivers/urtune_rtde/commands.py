@@ -13,7 +13,11 @@ from urtune.inputs import ArgParser, check_port, finite_float
 
 from .variables import DEFAULT_VERSION
 
-__all__ = ["emulate"]
+__all__ = ["emulate", "DEFAULT_BIND"]
+
+#: Where the emulator listens unless --bind says otherwise: a loopback address of its own,
+#: so its UR ports (30004, 30002, 29999) never clash with a URSim or a UR driver on 127.0.0.1.
+DEFAULT_BIND = "127.0.0.5"
 
 
 def _port(allow_zero: bool = True):  # type: ignore[no-untyped-def]
@@ -49,7 +53,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     ap = ArgParser(prog=prog, description=(
         "Run a protocol-faithful UR controller emulator (RTDE + secondary interface) backed by "
         "the simulator, paced in real time at the controller rate. Loopback addresses only."))
-    ap.add_argument("--bind", default="127.0.0.1", help="loopback address to listen on (default 127.0.0.1)")
+    ap.add_argument("--bind", default=DEFAULT_BIND, help=f"loopback address to listen on (default {DEFAULT_BIND}: not "
+                    "127.0.0.1, whose UR ports a local UR driver or URSim may hold)")
     ap.add_argument("--rtde-port", type=_port(), default=30004, help="RTDE port (default 30004; 0 = any free port)")
     ap.add_argument("--secondary-port", type=_port(), default=30002, help="secondary interface port (default 30002)")
     ap.add_argument("--controller-version", default=DEFAULT_VERSION,

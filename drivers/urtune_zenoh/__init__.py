@@ -467,15 +467,17 @@ class ZenohDriver(Driver):
         self._tell_rejected(op, replies)
         return replies
 
-    async def _acquire(self, *, observe_if_refused: bool) -> JointState:
+    async def _acquire(self, *, observe_if_refused: bool, jobs_only: bool = False) -> JointState:
         """Take the commander lease; its grant carries the current state (the first read).
+        `jobs_only`: a read-only lease, to list, read and collect edge tunes (`urtune jobs`),
+        which a bridge without --allow-commands grants too; it commands nothing.
 
         A refusal (read-only bridge, lease held by another client) either raises, or, for
         a first `read()`, leaves the driver observing: reads work, the first write raises."""
         cfg = self.config
         client = cfg.client or f"{socket.gethostname()}:{os.getpid()}"
-        replies = await query(self._session, self._keys["lease"],
-                              LeaseRequest("acquire", client=client, timeout=cfg.lease_timeout).encode(), timeout=cfg.timeout)
+        request = LeaseRequest("acquire", client=client, timeout=cfg.lease_timeout, purpose="jobs" if jobs_only else "")
+        replies = await query(self._session, self._keys["lease"], request.encode(), timeout=cfg.timeout)
         if not replies:
             raise DriverError(f"robot {self.robot!r}: no answer to the lease request within {cfg.timeout:g} s "
                               "(bridge gone, or its access control does not let this client command)")

@@ -48,7 +48,7 @@ def jobs(ctx: CommandContext, argv: list[str]) -> int:
     # every output proven writable, and apart from the others and the inputs, before anything connects
     json_out = ns.json if ns.result and ns.json != "-" else None
     if json_out is not None:
-        check_output_file(json_out, what="--json")
+        check_output_file(json_out, what="--json", stream=True)
     if ns.out is not None:
         check_output_file(ns.out, what="--out")
     check_apart({"--json": json_out, "--out": ns.out},
@@ -57,7 +57,7 @@ def jobs(ctx: CommandContext, argv: list[str]) -> int:
     async def run() -> tuple[dict[str, Any] | None, int | None, list[dict[str, Any]], int]:
         outcome = size = None
         async with ZenohDriver(cfg) as drv:
-            await drv._acquire(observe_if_refused=False)  # job requests are the commander's (moves nothing)
+            await drv._acquire(observe_if_refused=False, jobs_only=True)  # a read-only lease: moves nothing
             edge = drv.edge_client()
             try:
                 if ns.result:

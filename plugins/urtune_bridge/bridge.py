@@ -281,7 +281,7 @@ class Bridge:
                                                    "the lease is revoked and the robot stopped")
         if self.service.busy:
             await self.service.cancel(f"another bridge (run {other}) announces robot ID {self.robot!r}", wait=True)
-        elif lease is not None:
+        elif lease is not None and not lease.read_only:
             await self.stop_arm(f"another bridge (run {other}) announces robot ID {self.robot!r}")
 
     def _duplicate_message(self) -> str:
@@ -350,6 +350,9 @@ class Bridge:
         lease, tag, why = self.authenticate("command", payload, attachment)
         if lease is None or tag is None:
             self._count(why)
+            return
+        if lease.read_only:  # a jobs lease commands nothing
+            self._count("rejected_read_only")
             return
         assert self._mailbox is not None
         self._mailbox.put(("command", payload, tag, lease, now))
@@ -559,7 +562,9 @@ class Bridge:
             self.counters["leases_expired"] += 1
             self._report("expired", lease, None, f"lease of {lease.client!r} expired: silent for {lease.timeout:g} s")
             reason = f"lease of {lease.client!r} expired (silent for {lease.timeout:g} s)"
-            if self.service.busy:  # the tune stops the robot as it ends
+            if lease.read_only:  # a jobs lease moved nothing: nothing to stop
+                self.log(f"bridge: {reason}")
+            elif self.service.busy:  # the tune stops the robot as it ends
                 await self.service.cancel(f"the station went silent: {reason}")
             else:
                 await self.stop_arm(reason)
@@ -733,7 +738,8 @@ class Bridge:
     async def _on_lease(self, query: Any, req: LeaseRequest, held: Lease | None, now: float) -> None:
         lease = self._lease
         if req.op == "acquire":
-            if not self.allow_commands:
+            jobs_only = req.purpose == "jobs"  # reads and collects edge tunes: a read-only bridge grants it too
+            if not self.allow_commands and not jobs_only:
                 self.counters["leases_refused"] += 1
                 query.reply_err(dumps({"error": "read_only", "epoch": self.epoch, "message": f"robot {self.robot!r} is served read-only "
                                                                                              "(bridge started without --allow-commands)"}))
@@ -752,10 +758,12 @@ class Bridge:
             timeout = min(self.lease_timeout, max(MIN_LEASE_TIMEOUT, req.timeout or self.lease_timeout))
             lease_id, secret = secrets.token_hex(8), new_key()
             self._lease = Lease(lease_id, secret, req.client or "?", timeout, now + timeout, now,
-                                 Verifier(secret, self.robot, lease_id), Signer(secret, self.robot, lease_id))
+                                Verifier(secret, self.robot, lease_id), Signer(secret, self.robot, lease_id),
+                                read_only=jobs_only)
             self.stopped_since_command = True
             self.counters["leases_granted"] += 1
-            self.log(f"bridge: lease granted to {req.client or '?'!r} (timeout {timeout:g} s)")
+            self.log(f"bridge: {'jobs (read-only) ' if jobs_only else ''}lease granted to {req.client or '?'!r} "
+                     f"(timeout {timeout:g} s)")
             assert self.state is not None
             # a query reply reaches only its querier: the one place the key may travel
             query.reply(self.keys["lease"], dumps({
@@ -772,16 +780,20 @@ class Bridge:
         if req.op == "renew":
             query.reply(self.keys["lease"], dumps({"lease": held.id, "timeout": held.timeout}))
         elif req.op == "stop":
+            if held.read_only:  # nothing was moved under it; a read-only bridge sends the robot nothing
+                query.reply(self.keys["lease"], dumps({"stopped": False, "read_only": True, "seq": self.seq}))
+                return
             if self.service.busy:
                 await self.service.cancel(f"stop requested by {held.client!r}", wait=True)
             else:
                 await self.stop_arm(f"stop requested by {held.client!r}")
             query.reply(self.keys["lease"], dumps({"stopped": True, "seq": self.seq}))
         elif req.op == "release":
-            if self.service.busy:
+            if self.service.busy and not held.read_only:
                 await self.service.cancel(f"{held.client!r} released the lease", wait=True)
             self._lease = None
-            await self.stop_arm(f"{held.client!r} released the lease")
+            if not held.read_only:
+                await self.stop_arm(f"{held.client!r} released the lease")
             self.log(f"bridge: lease released by {held.client!r}")
             query.reply(self.keys["lease"], dumps({"released": True, "seq": self.seq}))
 

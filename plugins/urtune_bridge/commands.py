@@ -190,7 +190,7 @@ def robots(ctx: CommandContext, argv: list[str]) -> int:
     if ns.json is not None and ns.json != "-":
         from urtune.files import check_apart, check_output_file
 
-        check_output_file(ns.json, what="--json")
+        check_output_file(ns.json, what="--json", stream=True)
         check_apart({"--json": ns.json}, {"--zenoh-config": ns.zenoh_config, "--config": ctx.flags.get("config")})
     connect = _endpoints((ns.connect or []) + list(ctx.flags.get("connect") or [])) or (DEFAULT_ENDPOINT,)
     pattern = validate_robot(ctx.flags.get("robot") or ns.robot, pattern=True)

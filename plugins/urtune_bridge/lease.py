@@ -12,7 +12,8 @@ __all__ = ["Lease"]
 
 @dataclass
 class Lease:
-    """A held lease: its id and key, the holder's name, the timeout and the times it runs by."""
+    """A held lease: its id and key, the holder's name, the timeout and the times it runs by, and
+    whether it is a read-only (`jobs`) lease."""
 
     id: str
     key: bytes
@@ -22,3 +23,6 @@ class Lease:
     last_command: float
     verifier: Verifier
     signer: Signer
+    #: a `jobs` lease: it reads and collects edge tunes, and commands nothing — no command,
+    #: no tune started, and its end stops nothing (nothing was moved under it)
+    read_only: bool = False

@@ -12,6 +12,9 @@ collect its outcome and session log. Every request is authenticated with the lea
 - `log {job, offset}`: up to `LOG_CHUNK` bytes of the job's session log from `offset`
   (raw bytes; signed metadata `{"offset", "size", "total"}`).
 
+A read-only (`jobs`) lease — which a bridge without `--allow-commands` grants too — may
+list, read, fetch the log of and collect jobs, not start or cancel one.
+
 A job belongs to the station that started it: `result`, `collect`, `cancel` and `log`
 need the owner's proof (`auth.owner_proof`, bound to the current lease), `jobs` lists
 only what the asker proves it owns — unless the bridge runs with `share_jobs`. Every
@@ -104,6 +107,10 @@ class TuneService:
             return
         lease.deadline = max(lease.deadline, now + lease.timeout)
         reply = lambda d: query.reply(b.keys["tune"], dumps(d))  # noqa: E731
+        if lease.read_only and req.op in ("start", "cancel"):  # a jobs lease reads and collects, moves nothing
+            query.reply_err(dumps({"error": "read_only", "epoch": b.epoch, "message": f"a jobs lease cannot {req.op} "
+                                   "an edge tune: take the commander lease (the bridge needs --allow-commands)"}))
+            return
         if req.op == "start":
             await self._start(query, lease, req.spec or {}, reply)
             return

@@ -30,7 +30,7 @@ def _write_json(doc: Any, dest: str, ctx: CommandContext) -> None:
 
 
 def log(ctx: CommandContext, argv: list[str]) -> int:
-    """`urtune log info PATH [--json PATH|-]` and `urtune log recover PATH [-o OUT]`."""
+    """`urtune log info PATH [--json PATH|-]` and `urtune log recover PATH [--output OUT]`."""
     parser = ArgParser(prog=ctx.prog or "urtune log", description="Inspect and repair urtune session logs (MCAP).")
     sub = parser.add_subparsers(dest="action", metavar="{info,recover}")
     p_info = sub.add_parser("info", help="summarise a log: duration, channels, counts, spec, result")
@@ -38,14 +38,14 @@ def log(ctx: CommandContext, argv: list[str]) -> int:
     p_info.add_argument("--json", metavar="PATH|-", help="write the summary as JSON")
     p_rec = sub.add_parser("recover", help="turn a truncated log into a valid, indexed one")
     p_rec.add_argument("path", type=Path)
-    p_rec.add_argument("-o", "--output", type=Path, help="output file (default: NAME.recovered.mcap)")
+    p_rec.add_argument("--output", type=Path, help="output file (default: NAME.recovered.mcap; -o is the global driver option)")
     for p in (p_info, p_rec):
         p.error = parser.error  # type: ignore[method-assign]
     args = parser.parse_args(argv)
     if args.action is None:
         raise ConfigError(f"{parser.prog}: give an action: info PATH or recover PATH")
     if getattr(args, "json", None) not in (None, "-"):
-        check_output_file(args.json, what="--json")
+        check_output_file(args.json, what="--json", stream=True)
     if getattr(args, "output", None) is not None:
         check_output_file(args.output, what="--output")
     check_apart({"--json": getattr(args, "json", None), "--output": getattr(args, "output", None)}, {"PATH": args.path})
@@ -101,7 +101,7 @@ def analyze(ctx: CommandContext, argv: list[str]) -> int:
         if cos_pm <= 1 / args.gm:
             raise ConfigError(f"--gm {args.gm:g} with --pm {args.pm:g}°: need cos(pm) > 1/gm for a forbidden circle")
     if args.json not in (None, "-"):
-        check_output_file(args.json, what="--json")
+        check_output_file(args.json, what="--json", stream=True)
     if args.report is not None:
         check_output_dir(args.report, what="--report")
     check_apart({"--json": args.json}, {"PATH": args.path}, directories={"--report": args.report})

@@ -19,7 +19,8 @@ def summarise(log: SessionLog) -> dict[str, Any]:
     aborts = [{"t": e.t, "phase": e.phase, "message": e.message} for e in log.events if e.kind == "abort"]
     return {
         "path": str(log.path),
-        "complete": log.complete,
+        "complete": log.session_complete,  # an intact file whose session was not cut short
+        "recovered": log.recovered,
         "session": log.session,
         "driver": info.to_dict() if info else None,
         "duration": log.duration,
@@ -60,11 +61,25 @@ def _result_lines(result: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _state(log: SessionLog) -> str:
+    """complete, INCOMPLETE (the file is damaged), or RECOVERED (rebuilt from a damaged file:
+    intact, but the session ends where the damage began)."""
+    if not log.complete:
+        return "INCOMPLETE: " + log.problem
+    rec = log.recovered
+    if rec is None:
+        return "complete"
+    end = rec.get("log_time_end_s")
+    return (f"RECOVERED, the session is cut short: rebuilt by `log recover` from {rec.get('source') or 'a damaged file'}"
+            f" ({rec.get('problem') or 'damaged'}; {rec.get('kept_bytes', '?')} of {rec.get('source_bytes', '?')} bytes kept)"
+            + (f", nothing after log time {float(end):.3f} s" if end else ""))
+
+
 def format_summary(log: SessionLog) -> str:
     """A human summary of `log`, a few lines."""
     d = summarise(log)
     s, info = log.session, log.driver_info
-    out = [f"{log.path}: urtune session log ({'complete' if log.complete else 'INCOMPLETE: ' + log.problem})"]
+    out = [f"{log.path}: urtune session log ({_state(log)})"]
     out.append(f"session: command {s.get('command') or '?'!s}, driver {s.get('driver') or '?'!s}, "
                f"urtune {s.get('urtune_version', '?')}, started {s.get('started_utc', '?')}")
     if info is not None:

@@ -67,6 +67,14 @@ class SessionLog:
     other_topics: dict[str, str] = field(default_factory=dict)  # topic -> schema name
     t_first: float | None = None
     t_last: float | None = None
+    #: the `urtune.recovered` record of a file `log recover` rebuilt from a damaged one (what
+    #: was wrong, what was kept): the file is intact, the session it holds was cut short
+    recovered: dict[str, str] | None = None
+
+    @property
+    def session_complete(self) -> bool:
+        """The file is intact and the session in it was not cut short (a recovered log is not)."""
+        return self.complete and self.recovered is None
 
     @property
     def duration(self) -> float:
@@ -133,6 +141,8 @@ class SessionLog:
                 self.session = {k: v for k, v in rec.metadata.items() if k != CRC_KEY}
             elif rec.name == "urtune.driver":
                 self.driver_info = DriverInfo.from_json(rec.metadata["json"])
+            elif rec.name == "urtune.recovered":
+                self.recovered = {k: v for k, v in rec.metadata.items() if k != CRC_KEY}
             elif rec.name == "urtune.spec":
                 spec = json.loads(rec.metadata["json"])
                 if not isinstance(spec, dict):

@@ -4,6 +4,10 @@ Everything up to the first damaged record is kept, record by record (schemas, ch
 metadata, attachments and every message of every intact chunk), and written out again
 with a fresh summary and indexes. A chunk that was being written when the process died
 is lost as a whole: the recorder flushes one at least every `flush_interval` seconds.
+
+A file recovered from a damaged one carries an `urtune.recovered` metadata record (what
+was wrong, how much was kept): the new file is intact, the session it holds is not, and
+`log info` says so.
 """
 
 from __future__ import annotations
@@ -19,7 +23,10 @@ from urtune.errors import ConfigError
 
 from .scan import scan
 
-__all__ = ["RecoverReport", "recover", "default_output"]
+__all__ = ["RecoverReport", "recover", "default_output", "RECOVERED"]
+
+#: The metadata record a recovery of a damaged file adds (sealed with its CRC).
+RECOVERED = "urtune.recovered"
 
 
 @dataclass
@@ -102,6 +109,13 @@ def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None 
             for ch in pending_channels.values():  # channels with no surviving message
                 sid = schema_ids.get(ch.schema_id, 0) if ch.schema_id else 0
                 w.register_channel(ch.topic, ch.message_encoding, sid, dict(ch.metadata))
+            if not s.ok:  # the file is whole again, the session in it is not: say so in it
+                from .recorder import _sealed
+
+                w.add_metadata(RECOVERED, _sealed(RECOVERED, {
+                    "problem": s.problem, "source": src.name, "kept_bytes": str(s.good_offset),
+                    "source_bytes": str(s.size), "log_time_end_s": "" if rep.t_last is None else f"{rep.t_last:.6f}"}))
+                rep.metadata += 1
             w.finish()
         os.replace(tmp, out)
     except OSError as exc:

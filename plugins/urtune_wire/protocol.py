@@ -38,6 +38,7 @@ from .auth import AuthTag, MalformedTag
 __all__ = [
     "WireProtocolError",
     "LEASE_OPS",
+    "LEASE_PURPOSES",
     "TUNE_OPS",
     "ERROR_KINDS",
     "dumps",
@@ -48,6 +49,9 @@ __all__ = [
 ]
 
 LEASE_OPS = ("acquire", "renew", "stop", "release")
+#: What an `acquire` asks the lease for: "" to command the robot, "jobs" only to read and
+#: collect the bridge's edge tunes (`urtune jobs`: granted by a read-only bridge too).
+LEASE_PURPOSES = ("", "jobs")
 TUNE_OPS = ("start", "result", "collect", "cancel", "jobs", "log")
 ERROR_KINDS = ("malformed", "read_only", "stale", "limits", "expired", "busy", "closing", "duplicate")
 _JOB_ID = re.compile(r"^[0-9a-f]{6,32}$")
@@ -115,6 +119,7 @@ class LeaseRequest:
     op: str
     client: str = ""
     timeout: float | None = None
+    purpose: str = ""  # acquire: one of LEASE_PURPOSES
 
     def encode(self) -> bytes:
         d: dict[str, Any] = {"op": self.op}
@@ -122,6 +127,8 @@ class LeaseRequest:
             d["client"] = self.client
         if self.timeout is not None:
             d["timeout"] = self.timeout
+        if self.purpose:
+            d["purpose"] = self.purpose
         return dumps(d)
 
     @classmethod
@@ -138,7 +145,11 @@ class LeaseRequest:
             if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or not math.isfinite(timeout) or timeout <= 0:
                 raise WireProtocolError(f"lease request.timeout: expected a positive number of seconds, got {str(timeout)[:40]!r}")
             timeout = float(timeout)
-        return cls(op, client[:200], timeout)
+        purpose = d.get("purpose", "")
+        if purpose not in LEASE_PURPOSES:
+            raise WireProtocolError(f"lease request.purpose: expected one of {', '.join(map(repr, LEASE_PURPOSES))}, "
+                                    f"got {str(purpose)[:40]!r}")
+        return cls(op, client[:200], timeout, purpose)
 
 
 @dataclass(frozen=True, slots=True)

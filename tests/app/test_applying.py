@@ -31,7 +31,7 @@ def exported(tmp_path_factory) -> Path:
     res = d / "result.json"
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         assert main(["--driver", "lti", "tune", "--json", str(res)]) == 0
-        assert main(["export", str(res), "--format", "json", "-o", str(d / "pid.json")]) == 0
+        assert main(["export", str(res), "--format", "json", "--output", str(d / "pid.json")]) == 0
     return d
 
 
@@ -96,7 +96,7 @@ def test_doc_yaml_example_matches_an_export_layout(exported, tmp_path):
     shown = yaml.safe_load(doc_yaml)
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         assert main(["export", str(exported / "result.json"), "--format", "ros2", "--ros", "jazzy",
-                     "-o", str(tmp_path / "p.yaml")]) == 0
+                     "--output", str(tmp_path / "p.yaml")]) == 0
     real = yaml.safe_load((tmp_path / "p.yaml").read_text())
     name = "urtune_pid_controller"
     shown_p, real_p = shown[name]["ros__parameters"], real[name]["ros__parameters"]

@@ -119,7 +119,7 @@ def test_every_joint_gets_its_ur_ros2_name_and_tf_prefix(tmp_path, capsys):
 def test_json_export_has_isa_parallel_units_and_names(tmp_path, capsys):
     r = result(3, kp=2.0, ti=0.1, td=0.01, b=0.7)
     out_file = tmp_path / "pid.json"
-    rc, out, err = export(capsys, write(tmp_path, r), "--format", "json", "-o", out_file)
+    rc, out, err = export(capsys, write(tmp_path, r), "--format", "json", "--output", out_file)
     assert rc == 0 and out == "" and "pid.json" in err
     doc = json.loads(out_file.read_text())
     assert doc["format"] == "urtune-pid" and doc["units"]["ki_per_s"] == "1/s" and doc["units"]["td_s"] == "s"
@@ -146,8 +146,8 @@ def test_a_rejected_design_exports_with_a_warning(tmp_path, capsys):
     (lambda p: p.write_text(json.dumps(result(kp=-1.0))), ["--format", "ros2"], "kp > 0"),
     (lambda p: p.write_text(json.dumps([result(), result()])), ["--format", "ros2"], "more than once"),
     (lambda p: p.write_text(json.dumps(result())), ["--format", "xml"], "invalid choice"),
-    (lambda p: p.write_text(json.dumps(result())), ["--format", "ros2", "-o", "/proc/nope.yaml"], "-o"),
-    (lambda p: p.write_text(json.dumps(result())), ["--format", "ros2", "-o", "{dir}"], "-o"),
+    (lambda p: p.write_text(json.dumps(result())), ["--format", "ros2", "--output", "/proc/nope.yaml"], "--output"),
+    (lambda p: p.write_text(json.dumps(result())), ["--format", "ros2", "--output", "{dir}"], "--output"),
     (lambda p: p.write_text(json.dumps(result())), ["--format", "ros2", "--controller", "9bad name"], "--controller"),
 ])
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, make, argv, needle):

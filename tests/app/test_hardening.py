@@ -110,7 +110,7 @@ def test_a_full_disk_mid_run_aborts_with_exit_1_and_says_what_was_kept(tmp_path)
     assert "keeps everything up to t = " in last, last
     kept_t = float(last.split("keeps everything up to t = ")[1].split()[0])
     assert os.path.getsize(log) <= limit
-    rec = run_cli(["log", "recover", str(log), "-o", str(tmp_path / "r.mcap")])
+    rec = run_cli(["log", "recover", str(log), "--output", str(tmp_path / "r.mcap")])
     assert rec.code == 0, rec.err
     info = json.loads(run_cli(["log", "info", str(tmp_path / "r.mcap"), "--json", "-"]).out)
     assert info["t_last"] >= kept_t - 1e-9  # the message's claim is true: the file holds that much
@@ -281,7 +281,7 @@ def test_analyze_options_are_ranged(lti_log, analyze_args, needle):
 @pytest.mark.parametrize("argv", [
     ["--driver", "replay", "--log", "{fifo}", "tune"],
     ["log", "info", "{fifo}"],
-    ["log", "recover", "{fifo}", "-o", "{out}"],
+    ["log", "recover", "{fifo}", "--output", "{out}"],
     ["analyze", "{fifo}"],
     ["analyze", "/dev/zero"],
     ["--driver", "lti", "tune", "--spec", "{fifo}"],
@@ -362,7 +362,7 @@ def test_a_flipped_byte_in_the_recorded_spec_or_driver_info_is_named_as_corrupti
         r = run_main(argv)
         assert r.code == 2 and "CRC" in r.err and len(r.err_lines) == 1, r.err
     rec = tmp_path / "rec.mcap"  # recovery cannot launder it: the record's own CRC travels with it
-    assert run_cli(["log", "recover", str(bad), "-o", str(rec)]).code == 0
+    assert run_cli(["log", "recover", str(bad), "--output", str(rec)]).code == 0
     r = run_main(["log", "info", str(rec)])
     assert r.code == 2 and "CRC" in r.err and record in r.err, r.err
 
@@ -434,8 +434,8 @@ def test_export_never_replaces_the_result_it_exports(tmp_path, how):
         out.symlink_to(res)
     else:  # a link to where the result will be read from, resolved by name
         out.symlink_to(tmp_path / "r.json")
-    r = run_main(["export", str(res), "--format", "json", "-o", str(out)])
-    assert r.code == 2 and len(r.err_lines) == 1 and "-o" in r.err and "RESULT" in r.err, r.err
+    r = run_main(["export", str(res), "--format", "json", "--output", str(out)])
+    assert r.code == 2 and len(r.err_lines) == 1 and "--output" in r.err and "RESULT" in r.err, r.err
     assert ("hard link" in r.err) == (how == "hard link") and ("symlink" in r.err) == ("symlink" in how)
     assert res.read_bytes() == before
 
@@ -443,7 +443,7 @@ def test_export_never_replaces_the_result_it_exports(tmp_path, how):
 def test_log_tools_never_write_over_the_log_they_read(lti_log, tmp_path):
     log, _ = lti_log
     before = log.read_bytes()
-    for argv in (["log", "recover", str(log), "-o", str(log)], ["log", "info", str(log), "--json", str(log)]):
+    for argv in (["log", "recover", str(log), "--output", str(log)], ["log", "info", str(log), "--json", str(log)]):
         r = run_main(argv)
         assert r.code == 2 and "an input of this run" in r.err and len(r.err_lines) == 1, r.err
     assert log.read_bytes() == before

@@ -399,3 +399,148 @@ def test_cli_tune_two_joints_writes_the_index(tmp_path, capsys):
         assert _too_many_digits(_text(page)) == []
         for name in ("bode.png", "nyquist.png", "sine.png", "steps.png"):
             check_png(out / link.rsplit("/", 1)[0] / name)
+
+
+# -- the plots' marks and layout (issue 23, finding 8) -------------------------------------------
+
+def _with_margins() -> TuneResult:
+    """The synthetic result with each loop's margins as python-control finds them on the very
+    curves the plot draws: the true loop (analytic plant × discrete PID) and the picture's."""
+    import control
+
+    r = synthetic_result()
+    d = bode_data(r)
+    data = r.model_dump(mode="json")
+    for key, where in (("truth", data["truth"]), ("picture", data["pid"]["predicted"])):
+        w, L = d[key]["omega"], d[key]["L"]
+        gm, pm, _sm, wpc, wgc, _wms = control.stability_margins(control.frd(L, w))
+        where.update(gm=float(gm), pm_deg=float(pm), w_gm=float(wpc), w_pm=float(wgc))
+    return TuneResult.model_validate(data)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _gid(ax, gid: str):
+    (line,) = [x for x in ax.lines if x.get_gid() == gid]
+    return line
+
+
+def test_bode_marks_each_loops_margins_on_its_curves_at_its_crossovers():
+    from urtune.app.report import bode_figure
+
+    r = _with_margins()
+    d = bode_data(r)
+    plt = _plt()
+    fig = bode_figure(plt, r)
+    am, ap = fig.axes[:2]
+    for key, m in (("truth", r.truth), ("picture", r.pid.predicted)):
+        w, L = d[key]["omega"], d[key]["L"]
+        lw, drawn_db, drawn_deg = np.log(w), 20 * np.log10(np.abs(L)), np.degrees(np.unwrap(np.angle(L)))
+
+        def mag_db(x: float, lw=lw, drawn_db=drawn_db) -> float:
+            return float(np.interp(math.log(x), lw, drawn_db))
+
+        def phase(x: float, lw=lw, drawn_deg=drawn_deg) -> float:
+            return float(np.interp(math.log(x), lw, drawn_deg))
+        pm_bar = _gid(ap, f"pm:{key}")
+        if not math.isfinite(m.gm):  # the picture's loop never reaches −180° on its band: no GM to mark
+            assert key == "picture" and not [x for x in am.lines if x.get_gid() == f"gm:{key}"]
+        else:
+            # GM: a bar at the phase crossover from |L| up to 0 dB, where the curve drawn is at −20·log10(GM)
+            gm_bar = _gid(am, f"gm:{key}")
+            assert list(gm_bar.get_xdata()) == [m.w_gm, m.w_gm] and f"GM {m.gm:.3g}" in gm_bar.get_label()
+            low, top = gm_bar.get_ydata()
+            assert top == 0.0 and low == pytest.approx(-20 * math.log10(m.gm), rel=1e-12)
+            assert mag_db(m.w_gm) == pytest.approx(low, abs=0.05), key
+            assert phase(m.w_gm) % 360 == pytest.approx(180.0, abs=0.5), key
+            assert list(_gid(ap, f"w_gm:{key}").get_ydata()) == [-180.0]
+        # PM: a bar at the gain crossover from −180° to the curve drawn, |L| = 1 (0 dB) there
+        base, tip = pm_bar.get_ydata()
+        assert list(pm_bar.get_xdata()) == [m.w_pm, m.w_pm] and (base + 180) % 360 == 0
+        assert tip - base == pytest.approx(m.pm_deg, rel=1e-12) and phase(m.w_pm) == pytest.approx(tip, abs=0.5)
+        assert abs(mag_db(m.w_pm)) < 0.05, key
+        assert f"PM {m.pm_deg:.3g}°" in pm_bar.get_label() and list(_gid(am, f"w_pm:{key}").get_ydata()) == [0.0]
+    plt.close(fig)
+
+
+def _off_curve(curve: np.ndarray, z: complex) -> float:
+    """The distance from z to the polyline through the curve's points."""
+    a, b = curve[:-1], curve[1:]
+    f = np.clip(((z - a) * np.conj(b - a)).real / np.maximum(np.abs(b - a) ** 2, 1e-300), 0.0, 1.0)
+    return float(np.min(np.abs(a + f * (b - a) - z)))
+
+
+def test_nyquist_zoom_hides_no_tick_label_and_the_margins_sit_on_the_loop():
+    from urtune.app.report import nyquist_figure
+
+    r = _with_margins()
+    plt = _plt()
+    fig = nyquist_figure(plt, r)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    main_ax, zoom = fig.axes[:2]
+    zb = zoom.get_tightbbox(renderer)
+    labels = [t for t in [*main_ax.get_xticklabels(), *main_ax.get_yticklabels()] if t.get_text()]
+    assert labels and not any(t.get_window_extent(renderer).overlaps(zb) for t in labels)
+    assert not main_ax.get_tightbbox(renderer).overlaps(zb)  # the zoom covers nothing of the plot
+    _w, L = nyquist_data(r)["curves"]["truth"]
+    m = r.truth
+    arc = _gid(main_ax, "pm:truth")
+    x, y = arc.get_xdata(), arc.get_ydata()
+    assert (x[0], y[0]) == pytest.approx((-1.0, 0.0), abs=1e-12)  # from −1 along |L| = 1 ...
+    np.testing.assert_allclose(np.hypot(x, y), 1.0, atol=1e-12)
+    end = complex(x[-1], y[-1])  # ... to where the true loop crosses it, PM away from −1
+    assert math.degrees(np.angle(end)) + 180 == pytest.approx(m.pm_deg, abs=1e-9)
+    assert _off_curve(L, end) < 1e-3
+    gm = _gid(main_ax, "gm:truth")
+    cross = complex(gm.get_xdata()[0], gm.get_ydata()[0])
+    assert cross == pytest.approx(-1 / m.gm) and _off_curve(L, cross) < 1e-3  # the loop passes −1/GM
+    plt.close(fig)
+
+
+def test_the_steps_legends_cover_no_trace():
+    from urtune.app.report import steps_figure
+
+    plt = _plt()
+    fig = steps_figure(plt, synthetic_result())
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    for ax in fig.axes:
+        legend = ax.get_legend()
+        assert legend is not None and not legend.get_window_extent(renderer).overlaps(ax.get_window_extent(renderer))
+    plt.close(fig)
+
+
+def test_the_sine_plot_says_the_travel_velocity_was_removed():
+    from urtune.app.report import sine_figure
+
+    plt = _plt()
+    r = synthetic_result()
+    fig = sine_figure(plt, r)
+    title = fig.get_suptitle()
+    assert "the travel velocity (-0.04 rad/s) removed" in title, title  # the synthetic record's v0
+    assert {line.get_label() for line in fig.axes[0].lines} >= {"measured y (travel removed)", "command u (travel removed)"}
+    plt.close(fig)
+    data = r.model_dump(mode="json")  # at rest: u = C·e, nothing to remove, and it says so
+    data["records"]["sine"]["u"] = [C_TEST * v for v in data["records"]["sine"]["e"]]
+    fig = sine_figure(plt, TuneResult.model_validate(data))
+    assert "at rest (no travel velocity to remove)" in fig.get_suptitle()
+    plt.close(fig)
+
+
+def test_a_slim_sine_record_keeps_the_transient_in_seconds():
+    """The diagnostics count samples of the driver period: a record slimmed to every third
+    point keeps K and the window where they were (not three times later)."""
+    data = synthetic_result().model_dump(mode="json")
+    sine = data["records"]["sine"]
+    for key in ("t", "w", "y", "u", "e"):
+        sine[key] = sine[key][::3]
+    s = sine_data(TuneResult.model_validate(data))
+    assert s["K_s"] == pytest.approx(286 * TS) and s["window_s"][0] == pytest.approx(286 * TS)

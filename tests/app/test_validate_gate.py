@@ -142,7 +142,7 @@ def test_export_of_a_validate_result_carries_its_verdict(saved, tmp_path, capsys
     out = tmp_path / "v.json"
     assert main(["--driver", "lti", "validate", "--pid", str(saved / "j2.json"), "--json", str(out)]) == 0
     capsys.readouterr()
-    assert main(["export", str(out), "--format", "json", "-o", str(tmp_path / "e.json")]) == 0
+    assert main(["export", str(out), "--format", "json", "--output", str(tmp_path / "e.json")]) == 0
     text = (tmp_path / "e.json").read_text()
     assert "ACCEPTED" in text or '"accepted": true' in text
 

@@ -64,7 +64,7 @@ def test_recover_truncated_keeps_every_complete_chunk(session, tmp_path):
         cut.write_bytes(raw[: int(len(raw) * frac)])
         with pytest.raises(ConfigError, match=r"ends early.*urtune log recover"):
             SessionLog.load(cut)
-        code, out = run(["recover", str(cut), "-o", str(tmp_path / f"rec{frac}.mcap")])
+        code, out = run(["recover", str(cut), "--output", str(tmp_path / f"rec{frac}.mcap")])
         assert code == 0 and "recovered" in out
         rec = SessionLog.load(tmp_path / f"rec{frac}.mcap")
         assert rec.complete

@@ -42,7 +42,7 @@ def test_sigkill_loses_at_most_about_one_second(tmp_path, capsys):
             proc.wait()
     assert proc.returncode == -signal.SIGKILL
     out = tmp_path / "kept.mcap"
-    assert main(["log", "recover", str(path), "-o", str(out)]) == 0
+    assert main(["log", "recover", str(path), "--output", str(out)]) == 0
     assert "recovered (file ends early" in capsys.readouterr().out
     log = SessionLog.load(out)
     assert log.complete and log.spec is not None and log.driver_info.name == "sim"

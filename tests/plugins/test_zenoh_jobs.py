@@ -413,3 +413,67 @@ def test_an_unusable_jobs_directory_is_bad_input_at_start(tmp_path: Path) -> Non
     r = subprocess.run(cli(*LTI, "bridge", "--robot", "x/r", "--listen", endpoint(free_port()),
                            "--jobs-dir", str(tmp_path / "f" / "jobs")), cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--jobs-dir" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_jobs_needs_no_commands_a_read_only_bridge_lists_reads_and_collects(tmp_path: Path, capsys: Any) -> None:
+    """`jobs` only reads (issue 23, finding 8): an edge tune run under a bridge that allowed
+    commands is listed, read and collected (the station's tune collected it already: again is
+    no error) after the bridge is restarted read-only; the jobs lease it takes there can start
+    no tune, command nothing, and its end stops nothing."""
+    jobs = tmp_path / "jobs"
+    ep = endpoint(free_port())
+    with bridge_process(LTI, "ro/r1", "--listen", ep, "--allow-commands", "--jobs-dir", str(jobs)):
+        s = raw_session(connect=(ep,))
+        try:
+            wait_alive(s, "ro/r1")
+            assert main(_station(ep, "ro/r1", "-o", "edge=always", "tune", *QUICK, "--json", str(tmp_path / "edge.json"))) in (0, 3)
+        finally:
+            s.close()
+    (job,) = [p.name for p in jobs.iterdir()]
+    ep = endpoint(free_port())
+    with bridge_process(LTI, "ro/r1", "--listen", ep, "--jobs-dir", str(jobs)) as bridge:  # read-only
+        s = raw_session(connect=(ep,))
+        try:
+            wait_alive(s, "ro/r1")
+            stops = status(s, "ro/r1")["counters"]["stops"]
+            capsys.readouterr()
+            rc_list = main(_station(ep, "ro/r1", "jobs"))
+            listing = capsys.readouterr().out
+            rc_result = main(_station(ep, "ro/r1", "jobs", "--result", job, "--json", str(tmp_path / "fetched.json")))
+
+            async def start_and_command(d: ZenohDriver) -> tuple[bool, dict[str, Any]]:
+                from urtune.messages import JointCommand
+
+                ok, reply, _ = await d.tune_request({"op": "start", "spec": SPEC})
+                assert d._signer is not None
+                d._stream()
+                payload = JointCommand(t=0.0, qd=(0.0, 0.3, 0.0, 0.0, 0.0, 0.0)).to_json()
+                for _ in range(5):  # commands under the jobs lease: counted and dropped by the bridge
+                    d._pub.put(payload, attachment=d._signer.attachment("command", payload, max(d._seq, 0)))
+                await anyio.sleep(0.3)
+                return ok, reply
+
+            async def jobs_lease(d: ZenohDriver) -> Any:
+                await d._acquire(observe_if_refused=False, jobs_only=True)
+                return await start_and_command(d)
+
+            async def as_jobs_station() -> Any:
+                async with ZenohDriver(robot="ro/r1", connect=ep) as d:
+                    return await jobs_lease(d)
+
+            started, refusal = anyio.run(as_jobs_station)
+            st = status(s, "ro/r1")
+            rc_collect = main(_station(ep, "ro/r1", "jobs", "--collect", job))
+        finally:
+            s.close()
+    err = capsys.readouterr().err
+    assert rc_list == 0 and job in listing and "'done'" in listing, (listing, err)
+    assert rc_result == 0, err
+    edge, fetched = (json.loads((tmp_path / n).read_text()) for n in ("edge.json", "fetched.json"))
+    assert fetched["pid"] == edge["pid"] and fetched["identification"] == edge["identification"]
+    assert not started and refusal["error"] == "read_only", refusal
+    counters = st.get("counters", {})
+    assert counters["rejected_read_only"] >= 5 and counters["commands_accepted"] == 0, counters
+    assert counters["stops"] == stops, counters  # a read-only bridge sends its robot nothing for a jobs lease
+    assert rc_collect == 0 and json.loads((jobs / job / "job.json").read_text()).get("collected") is True, err
+    assert "jobs (read-only) lease granted" in "".join(bridge.lines)

@@ -26,7 +26,7 @@ from urtune.engine import registry
 from urtune.app.cliio import dump_json, load_toml
 from urtune.app.context import CommandContext
 from urtune.errors import ConfigError, DesignError, DriverError, ExperimentAborted, IdentificationError, UrtuneError
-from urtune.inputs import ArgParser, InputModel, format_validation_error, one_line, shorten
+from urtune.inputs import GLOBAL_FLAGS, ArgParser, InputModel, format_validation_error, one_line, shorten
 from urtune.engine.interrupts import INTERRUPT as _INTERRUPT
 from urtune.engine.interrupts import interrupted_by
 
@@ -108,7 +108,8 @@ def _parse_options(items: Sequence[str]) -> dict[str, str]:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise ConfigError(f"-o {shorten(item)}: expected KEY=VALUE")
+            raise ConfigError(f"-o {shorten(item)}: expected KEY=VALUE (-o sets a driver option, before or after the "
+                              "command; an output file is --output FILE)")
         out[key.strip().replace("-", "_")] = value.strip()
     return out
 
@@ -122,30 +123,98 @@ def load_config(path: Path) -> dict[str, Any]:
         raise ConfigError(format_validation_error(exc, prefix=f"--config {path}: ", model=ConfigFile)) from None
 
 
-def _hoist_record(ns: argparse.Namespace) -> None:
-    """`--record PATH` given after the command is the global flag (a command's parser would
-    otherwise read it as an abbreviation of its own `--records` and say PATH is no records
-    level); given both before and after, it is refused."""
-    args, out, i = list(ns.args), [], 0
+#: Global flags that stay before the command: they act before any command runs.
+_BEFORE_ONLY = frozenset({"-h", "--help", "-V", "--version"})
+
+
+def _global_options(parser: argparse.ArgumentParser) -> dict[str, argparse.Action]:
+    """The global option strings that may also follow the command, with their actions."""
+    return {s: a for a in parser._actions for s in a.option_strings if s not in _BEFORE_ONLY}
+
+
+def _take_globals(own: dict[str, bool], args: list[str], globals_: dict[str, argparse.Action]) -> tuple[list[str], list[str]]:
+    """Split a command's arguments into (the global flags given among them, the rest): a
+    token is a global flag when it is one exactly (`--yes`, `--record PATH`, `--record=PATH`)
+    and the command has no option of that name; the value of the command's own options is
+    never looked at (`--spec --yes` is --spec's value), nor anything after `--`."""
+    found: list[str] = []
+    rest: list[str] = []
+    i = 0
     while i < len(args):
         a = args[i]
         if a == "--":
-            out += args[i:]
+            rest += args[i:]
             break
-        if a == "--record" or a.startswith("--record="):
-            if a == "--record":
+        name, eq, _ = a.partition("=")
+        if a.startswith("-") and name in globals_ and name not in own:
+            takes = globals_[name].nargs != 0
+            if takes and not eq:
                 if i + 1 >= len(args):
-                    raise ConfigError("--record: expected a PATH")
-                value, i = args[i + 1], i + 2
+                    raise ConfigError(f"{name}: expected a value")
+                found += [a, args[i + 1]]
+                i += 2
             else:
-                value, i = a.partition("=")[2], i + 1
-            if ns.record is not None:
-                raise ConfigError("--record: given twice (before and after the command); give it once")
-            ns.record = value
+                found.append(a)
+                i += 1
             continue
-        out.append(a)
+        rest.append(a)
+        if own.get(name) and not eq and i + 1 < len(args):
+            rest.append(args[i + 1])
+            i += 2
+            continue
         i += 1
-    ns.args = out
+    return found, rest
+
+
+def _merge_globals(ns: argparse.Namespace, after: argparse.Namespace, found: list[str]) -> None:
+    """The global flags given after the command, into the namespace of those given before:
+    a switch may be given in both places, a repeatable option (-o, --connect) adds to the
+    list, a flag with one value given twice is refused."""
+    defaults = build_parser().parse_args([])
+    given = {t.partition("=")[0] for t in found if t.startswith("-")}
+    for action in build_parser()._actions:
+        if not set(action.option_strings) & given or action.dest in ("help", "version"):
+            continue
+        value, before = getattr(after, action.dest), getattr(ns, action.dest)
+        if isinstance(value, list):
+            setattr(ns, action.dest, [*(before or []), *value])
+        elif action.nargs == 0:
+            setattr(ns, action.dest, bool(before) or bool(value))
+        else:
+            if before != getattr(defaults, action.dest):
+                raise ConfigError(f"{action.option_strings[-1]}: given twice (before and after the command); give it once")
+            setattr(ns, action.dest, value)
+
+
+def _after_command(ns: argparse.Namespace, toml: dict[str, Any], ctx: CommandContext) -> Any:
+    """The hook (`urtune.inputs.GLOBAL_FLAGS`) a command's parser calls: takes the global
+    flags given after the command out of its arguments, applies them to `ctx`, and checks
+    the session flags together (as if all had been given before the command)."""
+    globals_ = _global_options(build_parser())
+
+    def hoist(parser: ArgParser, args: list[str]) -> list[str]:
+        if isinstance(parser, _MainParser):  # the global flags' own parser, parsing them below
+            return args
+        found, rest = _take_globals(parser.own_options(), args, globals_)
+        if found:
+            try:
+                after = build_parser().parse_args([*found, ns.command])
+            except ConfigError as exc:
+                raise ConfigError(str(exc).replace("urtune: ", f"urtune {ns.command}: ", 1)) from None
+            _merge_globals(ns, after, found)
+            if after.config is not None:
+                toml.clear()
+                toml.update(load_config(ns.config))
+        fresh = _context(ns, toml)
+        if ns.overwrite and ns.record is None:
+            raise ConfigError("--overwrite applies to --record PATH, which is not given")
+        for name in ("driver_name", "driver_options", "record", "no_record", "yes", "overwrite"):
+            setattr(ctx, name, getattr(fresh, name))
+        ctx.flags.update(fresh.flags)
+        ctx.flags["tune_table"] = toml.get("tune", {})
+        return rest
+
+    return hoist
 
 
 def _context(ns: argparse.Namespace, toml: dict[str, Any]) -> CommandContext:
@@ -159,8 +228,6 @@ def _context(ns: argparse.Namespace, toml: dict[str, Any]) -> CommandContext:
     }
     if ns.record is not None and ns.no_record:
         raise ConfigError("--record and --no-record: give one or the other")
-    if ns.overwrite and ns.record is None:
-        raise ConfigError("--overwrite applies to --record PATH, which is not given")
     return CommandContext(driver_name=driver, driver_options=opts, flags=flags, record=ns.record,
                           no_record=ns.no_record, yes=ns.yes, command=ns.command, overwrite=ns.overwrite)
 
@@ -176,21 +243,25 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             print(f"urtune {__version__}")
             return 0
-        _hoist_record(ns)
         toml = load_config(ns.config) if ns.config else {}
         ctx = _context(ns, toml)
         ctx.flags["tune_table"] = toml.get("tune", {})
-        if ns.command in CORE_COMMANDS:
-            from urtune.app import commands
+        hook = GLOBAL_FLAGS.set(_after_command(ns, toml, ctx))  # global flags may follow the command
+        try:
+            if ns.command in CORE_COMMANDS:
+                from urtune.app import commands
 
-            return getattr(commands, f"cmd_{ns.command}")(ctx, ns.args)
-        func = registry.load(registry.COMMANDS, ns.command) if registry.find(registry.COMMANDS, ns.command) else None
-        if func is None:
-            known = ", ".join([*CORE_COMMANDS, *(r.name for r in registry.available(registry.COMMANDS))])
-            raise ConfigError(f"unknown command {ns.command!r} (commands: {known})")
-        return int(func(ctx, ns.args) or 0)
+                return getattr(commands, f"cmd_{ns.command}")(ctx, ns.args)
+            func = registry.load(registry.COMMANDS, ns.command) if registry.find(registry.COMMANDS, ns.command) else None
+            if func is None:
+                known = ", ".join([*CORE_COMMANDS, *(r.name for r in registry.available(registry.COMMANDS))])
+                raise ConfigError(f"unknown command {ns.command!r} (commands: {known})")
+            return int(func(ctx, ns.args) or 0)
+        finally:
+            GLOBAL_FLAGS.reset(hook)
     except ConfigError as exc:
-        _say(f"urtune: {exc}", 400)
+        text = str(exc)  # a command's usage error already names it: 'urtune tune: ...'
+        _say(text if text.startswith(("urtune ", "urtune:")) else f"urtune: {text}", 400)
         return 2
     except ExperimentAborted as exc:
         safe = "the arm was commanded to stop" if exc.stopped else "WARNING: the stop command could not be delivered"

@@ -28,7 +28,8 @@ from urtune.app.arm_cli import arm_applies, tune_together
 from urtune.app.export import cmd_export  # noqa: F401  (cli dispatches core commands by name from here)
 from urtune.results import SUMMARY_POINTS, TuneResult, ValidateResult, slim_result
 
-__all__ = ["cmd_tune", "cmd_validate", "cmd_kc", "cmd_drivers", "cmd_status", "spec_arguments", "spec_from_args"]
+__all__ = ["cmd_tune", "cmd_validate", "cmd_kc", "cmd_drivers", "cmd_status", "spec_arguments", "spec_from_args",
+           "sine_frequency"]
 
 
 
@@ -181,6 +182,15 @@ def _is_real(driver: Any) -> bool:
     return driver.info.has("real_robot")
 
 
+def sine_frequency(spec: TuneSpec, period: float) -> str:
+    """The sine's frequency as the confirmation announces it: the given one, or for 'auto'
+    the band it will be chosen in after the survey (the announced limits hold over all of it)."""
+    if not spec.auto_omega:
+        return format(float(spec.omega), "g") + " rad/s"
+    return (f"a frequency chosen after the frequency survey (omega auto), between {spec.auto_omega_min():.3g} and "
+            f"{spec.omega_bound(period):.3g} rad/s")
+
+
 async def _confirm(ctx: CommandContext, driver: Any, specs: Sequence[TuneSpec], what: str, *, fleet: bool = False) -> None:
     """Ask once before moving a real robot (after connecting, which moves nothing), unless
     --yes: every joint of the run, in turn, with its predicted peak velocity and excursion."""
@@ -195,7 +205,7 @@ async def _confirm(ctx: CommandContext, driver: Any, specs: Sequence[TuneSpec], 
     for spec in specs:
         v0 = spec.travel_velocity(info)
         p = spec.predicted(info.period, v0, info=info)  # the envelope on this driver's limits
-        omega = spec.omega if spec.auto_omega else format(float(spec.omega), "g") + " rad/s"
+        omega = sine_frequency(spec, info.period)
         motion = (f"velocity steps of {spec.step:g} rad/s for {spec.step_duration:g} s" if steps_only
                   else f"a sine of ≤ {spec.amplitude:g} rad/s at {omega}")
         rows.append(f"joint {spec.joint_index + 1} ({_joint_name(driver, spec)}): travelling at ±{v0:g} rad/s with "
@@ -394,7 +404,7 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
 
     p = ArgParser(prog=ctx.prog, description="Validation step tests with a PID saved by 'urtune tune --json', "
                 "gated like tune: its predicted margins on this joint at this pose first.")
-    p.add_argument("--pid", type=Path, required=True, help="JSON from 'tune --json' (or {kp, ti, td})")
+    p.add_argument("--pid", type=Path, required=True, help="JSON from 'tune --json', from 'export --format json', or {kp, ti, td}")
     spec_arguments(p)
     p.add_argument("--force", action="store_true", help="on a real robot, run a PID the gate refuses (another "
                    "joint's, a rejected result's, failing predicted margins): at the risk of an unstable loop")
@@ -406,11 +416,8 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
     _apply_pose(ctx, ns)
     runs = []
     for joint, saved, pid in entries:
-        base = saved.get("spec") if isinstance(saved, dict) and isinstance(saved.get("spec"), dict) else {}
-        if isinstance(saved, dict) and "joint" in saved:
-            base = {**base, "joint": saved["joint"]}
         ns.joint = joint
-        runs.append((spec_from_args(ctx, ns, base)[0], vg.PidSource.from_saved(saved, pid, str(ns.pid)), pid))
+        runs.append((spec_from_args(ctx, ns, vg.spec_base(saved))[0], vg.pid_source(saved, pid, str(ns.pid)), pid))
     ctx.driver_config()
     ctx.check_outputs(json=ns.json, inputs={"--pid": ns.pid, "--spec": ns.spec})  # before anything connects or moves
     from urtune.engine.experiment import validate
@@ -507,7 +514,7 @@ def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
     if ns.json is not None and ns.json != "-":
         from urtune.files import check_output_file
 
-        check_output_file(ns.json, what="--json")
+        check_output_file(ns.json, what="--json", stream=True)
     try:
         d = kc_design(P, dP, ns.omega, gm=ns.gm, pm_deg=ns.pm, third_condition=ns.third_condition,
                       ti_ratio=ns.ti_ratio, ti=ns.ti, td=ns.td, period=ns.period, n_filter=ns.n_filter)

@@ -98,7 +98,7 @@ class CommandContext:
         if self.record is not None:
             check_output_file(self.record, what="--record", allow_existing=self.overwrite)
         if json is not None and json != "-":
-            check_output_file(json, what="--json")
+            check_output_file(json, what="--json", stream=True)
         for flag, path in (outputs or {}).items():
             if path is not None and str(path) != "-":
                 check_output_file(path, what=flag)

@@ -1,4 +1,4 @@
-"""Carry a tuned PID to the robot: `urtune export RESULT --format ros2|json [-o FILE]`.
+"""Carry a tuned PID to the robot: `urtune export RESULT --format ros2|json [--output FILE]`.
 
 - `ros2`: one ros2_controllers `pid_controller` (type `pid_controller/PidController`) for
   all six joints of the arm, named as the UR ROS 2 driver names them: the UR driver starts a
@@ -448,12 +448,12 @@ def _load(path: Path) -> Any:
 
 
 def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
-    """urtune export RESULT --format ros2|json [-o FILE]: the tuned PID in a form a robot's
+    """urtune export RESULT --format ros2|json [--output FILE]: the tuned PID in a form a robot's
     own stack loads; exits 2 on bad input, 0 otherwise (a rejected design warns on stderr)."""
     p = ArgParser(prog=ctx.prog, description="Export a tuned PID: a ros2_controllers pid_controller parameter file, or JSON.")
     p.add_argument("result", type=Path, metavar="RESULT", help="JSON written by 'urtune tune --json' (or 'validate --json')")
     p.add_argument("--format", required=True, choices=["ros2", "json"], help="ros2: pid_controller YAML; json: gains with units")
-    p.add_argument("-o", "--output", metavar="FILE", help="write here (default: standard output)")
+    p.add_argument("--output", metavar="FILE", help="write here (default: standard output; -o is the global driver option)")
     p.add_argument("--joint", help="export only these joints (UR names or numbers, '2,3'; default: every joint in RESULT)")
     p.add_argument("--robot", help="export only this robot's joints (a fleet result; see the result's 'robot')")
     p.add_argument("--controller", default="urtune_pid_controller", help="ros2: the controller's name (default urtune_pid_controller)")
@@ -470,8 +470,8 @@ def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
     if ns.output is not None and ns.output != "-":
         from urtune.files import check_apart, check_output_file
 
-        check_output_file(ns.output, what="-o")
-        check_apart({"-o": ns.output}, {"RESULT": ns.result})  # never the result it exports
+        check_output_file(ns.output, what="--output", stream=True)
+        check_apart({"--output": ns.output}, {"RESULT": ns.result})  # never the result it exports
     wanted = None
     if ns.joint is not None:
         from urtune.inputs import parse_joint_list
@@ -505,7 +505,7 @@ def cmd_export(ctx: CommandContext, argv: Sequence[str]) -> int:
         try:
             Path(ns.output).write_text(text, encoding="utf-8")
         except OSError as exc:
-            raise ConfigError(f"-o {ns.output}: cannot write ({exc.strerror or exc})") from None
+            raise ConfigError(f"--output {ns.output}: cannot write ({exc.strerror or exc})") from None
         ctx.say(f"exported {len(entries)} joint{'s' if len(entries) != 1 else ''} ({ns.format}): {ns.output}")
     return 0
 

@@ -104,7 +104,11 @@ class Progress:
         self._phase, self._message = ev.phase, ev.message
 
     def __call__(self, ev: ExperimentEvent) -> None:
-        self._clock(ev.t)
+        if ev.kind == "phase" or self._t0 is not None:
+            # the pace is measured from the first phase on: what comes before it (the connect
+            # info) is stamped 0.0, not with the robot's clock, which at an edge has run
+            # for as long as the bridge has — an ETA of 0:00 that then grew
+            self._clock(ev.t)
         if ev.kind == "phase":
             self._enter(ev)
             self._show(f"· {ev.phase}: {ev.message}", ev.t)

@@ -36,8 +36,11 @@ from urtune.app.failure import FailedRun
 from urtune.messages import complex_value
 from urtune.results import PidResult, TuneResult
 
-__all__ = ["write_report", "write_reports", "bode_data", "nyquist_data", "sine_data", "step_data",
-           "controller_response", "fmt", "report_dir_names"]
+__all__ = ["write_report", "write_reports", "bode_data", "nyquist_data", "sine_data", "step_data", "margin_marks",
+           "bode_figure", "nyquist_figure", "sine_figure", "steps_figure", "controller_response", "fmt", "report_dir_names"]
+
+#: The colour of each loop's curve and margin marks (the picture's: what the verdict judges).
+_LOOP_COLORS = {"picture": "tab:red", "truth": "tab:purple"}
 
 
 
@@ -148,6 +151,34 @@ def bode_data(result: TuneResult) -> dict[str, Any]:
     ident = result.identification
     if ident.omega:
         out["point"] = {"omega": ident.omega, "P": ident.P.value, "P_rel": ident.error_bound.P_rel}
+    marks = margin_marks(result)
+    if marks:
+        out["margins"] = marks
+    return out
+
+
+def margin_marks(result: TuneResult) -> dict[str, dict[str, float]]:
+    """The crossovers and margins the plots mark, as the result holds them: `picture` (the
+    margins predicted from the measured picture, those the verdict judges) and `truth` (the
+    driver's true loop). Each has what is known of gm, w_gm (phase crossover, rad/s), pm_deg,
+    w_pm (gain crossover, rad/s) — a margin without its frequency, or not finite, is left out —
+    and for the picture `band_top`, the top of the measured band (a GM found above it is the
+    survey's bound on the unmeasured part, not a measured crossing)."""
+    out: dict[str, dict[str, float]] = {}
+    sources = (("picture", result.pid.predicted if result.pid else None), ("truth", result.truth))
+    for key, m in sources:
+        if m is None:
+            continue
+        marks: dict[str, float] = {}
+        for value, where, name in ((m.gm, m.w_gm, "gm"), (m.pm_deg, m.w_pm, "pm_deg")):
+            v, w = _num(value), _num(where)
+            if v is not None and w is not None and math.isfinite(v) and math.isfinite(w) and w > 0:
+                marks[name], marks["w_gm" if name == "gm" else "w_pm"] = v, w
+        band = getattr(m, "band", None)
+        if marks and band and len(band) == 2 and _num(band[1]) is not None:
+            marks["band_top"] = float(band[1])  # a predicted margin beyond it is the survey's bound
+        if marks:
+            out[key] = marks
     return out
 
 
@@ -175,6 +206,8 @@ def nyquist_data(result: TuneResult) -> dict[str, Any]:
         if key in bd and "L" in bd[key]:
             curves[key] = (bd[key]["omega"], bd[key]["L"])
     out["curves"] = curves
+    if "margins" in bd:
+        out["margins"] = bd["margins"]
     return out
 
 
@@ -218,7 +251,8 @@ def sine_data(result: TuneResult) -> dict[str, Any] | None:
         if v:
             out[key] = np.asarray(v, dtype=float)[: t.size]
     dg = result.identification.diagnostics
-    ts = float(t[1] - t[0]) if t.size > 1 else (_period(result) or 0.0)
+    # the diagnostics count samples of the driver's period (a slim record's points are further apart)
+    ts = _period(result) or (float(t[1] - t[0]) if t.size > 1 else 0.0)
     win = dg.window
     if len(win) == 2:
         out["window_s"] = (float(win[0]) * ts, float(win[1]) * ts)
@@ -265,29 +299,87 @@ def step_data(result: TuneResult) -> list[dict[str, Any]]:
 # -- plots ----------------------------------------------------------------------------------
 
 def _save(fig, path: Path) -> None:
-    fig.tight_layout()
+    if not fig.get_layout_engine():
+        fig.tight_layout()
     fig.savefig(path, dpi=90)
     import matplotlib.pyplot as plt
 
     plt.close(fig)
 
 
-def _plot_bode(plt, result: TuneResult, path: Path) -> bool:
+def _saved(figure: Any, plt: Any, result: TuneResult, path: Path) -> bool:
+    """Draw with `figure(plt, result)` and save it at `path`; False when there is nothing to draw."""
+    fig = figure(plt, result)
+    if fig is None:
+        return False
+    _save(fig, path)
+    return True
+
+
+def _legend_above(ax: Any, ncol: int = 2) -> None:
+    """The axes' legend above its plotting area, never over a trace (the figure makes room)."""
+    ax.legend(fontsize=7, loc="lower left", bbox_to_anchor=(0.0, 1.01, 1.0, 0.1), mode="expand", ncol=ncol,
+              borderaxespad=0.0, frameon=False)
+
+
+def _db(z: Any) -> Any:
+    return 20 * np.log10(np.maximum(np.abs(z), 1e-300))
+
+
+def _deg(z: Any) -> Any:
+    return np.degrees(np.unwrap(np.angle(z)))
+
+
+def _bode_margins(am: Any, ap: Any, d: Mapping[str, Any]) -> None:
+    """Each loop's margins where they occur: the gain margin as a bar from |L| to 0 dB at the
+    phase crossover, the phase margin as a bar from −180° to the loop's phase at the gain
+    crossover (each crossover ringed on its reference line), labelled with the value."""
+    curves = {"picture": d.get("picture"), "truth": d.get("truth")}
+    names = {"picture": "picture", "truth": "true"}
+    for key, m in d.get("margins", {}).items():
+        color = _LOOP_COLORS[key]
+        entry = curves.get(key)
+        side: dict[str, Any] = {"xytext": (-5, 0), "ha": "right"} if key == "picture" else {"xytext": (5, 0), "ha": "left"}
+        side["bbox"] = {"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8}  # legible over curves
+        if "gm" in m:
+            w, low = m["w_gm"], -20 * math.log10(m["gm"]) if m["gm"] > 0 else 0.0
+            beyond = m.get("band_top") is not None and w > m["band_top"]
+            bar, = am.plot([w, w], [low, 0.0], color=color, lw=2.2, solid_capstyle="butt",
+                           label=f"GM {m['gm']:.3g} ({-low:.1f} dB) at {w:.3g} rad/s, {names[key]} loop"
+                                 + (" (a bound: above the measured band)" if beyond else ""))
+            bar.set_gid(f"gm:{key}")
+            am.plot([w], [low], "v", color=color, ms=6)
+            ap.plot([w], [-180.0], "o", mfc="none", color=color, ms=7)[0].set_gid(f"w_gm:{key}")
+            am.annotate(f"GM {m['gm']:.3g}", (w, low / 2), textcoords="offset points", fontsize=7,
+                        color=color, va="center", **side)
+        if "pm_deg" in m:
+            w, pm = m["w_pm"], m["pm_deg"]
+            base = -180.0
+            if entry is not None and "L" in entry:  # the −180° line the drawn (unwrapped) phase is measured from
+                here = float(np.interp(math.log(w), np.log(entry["omega"]), _deg(entry["L"])))
+                base = -180.0 + 360.0 * round((here - pm + 180.0) / 360.0)
+            bar, = ap.plot([w, w], [base, base + pm], color=color, lw=2.2, solid_capstyle="butt",
+                           label=f"PM {pm:.3g}° at {w:.3g} rad/s, {names[key]} loop")
+            bar.set_gid(f"pm:{key}")
+            ap.plot([w], [base + pm], "^", color=color, ms=6)
+            am.plot([w], [0.0], "o", mfc="none", color=color, ms=7)[0].set_gid(f"w_pm:{key}")
+            ap.annotate(f"PM {pm:.3g}°", (w, base + pm / 2), textcoords="offset points", fontsize=7,
+                        color=color, va="center", **side)
+
+
+def bode_figure(plt: Any, result: TuneResult) -> Any:
+    """bode.png: plant P (true, picture, tones), the PID C, the loop L, the identified point,
+    and each loop's gain and phase margin at its crossover (None: nothing to draw)."""
     d = bode_data(result)
     if not any(k in d for k in ("picture", "truth", "point")):
-        return False
-    fig, (am, ap) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-
-    def db(z):
-        return 20 * np.log10(np.maximum(np.abs(z), 1e-300))
-
-    def deg(z):
-        return np.degrees(np.unwrap(np.angle(z)))
+        return None
+    fig, (am, ap) = plt.subplots(2, 1, figsize=(8, 8.5), sharex=True, layout="constrained")
 
     def deg_near(z, ref_deg):
         a = math.degrees(np.angle(z))
         return a + 360 * round((ref_deg - a) / 360)
 
+    db, deg = _db, _deg
     pic, tru = d.get("picture"), d.get("truth")
     if tru and "P" in tru:
         am.semilogx(tru["omega"], db(tru["P"]), color="tab:blue", lw=1.4, label="P true (driver's model)")
@@ -311,7 +403,8 @@ def _plot_bode(plt, result: TuneResult, path: Path) -> bool:
     if src and "C" in src:
         am.semilogx(src["omega"], db(src["C"]), color="tab:orange", lw=1, ls=":", label="C PID (as it runs)")
         ap.semilogx(src["omega"], deg(src["C"]), color="tab:orange", lw=1, ls=":")
-    for entry, label, color in ((tru, "L = P·C true", "tab:purple"), (pic, "L = P·C from the picture", "tab:red")):
+    for entry, label, color in ((tru, "L = P·C true", _LOOP_COLORS["truth"]),
+                                (pic, "L = P·C from the picture", _LOOP_COLORS["picture"])):
         if entry and "L" in entry:
             am.semilogx(entry["omega"], db(entry["L"]), color=color, lw=1.1, alpha=0.85, label=label)
             ap.semilogx(entry["omega"], deg(entry["L"]), color=color, lw=1.1, alpha=0.85)
@@ -337,36 +430,78 @@ def _plot_bode(plt, result: TuneResult, path: Path) -> bool:
         for a in (am, ap):
             a.axvspan(pic["band"][1], pic["omega"][-1], color="0.85", alpha=0.35, lw=0)
         am.text(pic["band"][1] * 1.05, 0.02, "picture extrapolated", transform=am.get_xaxis_transform(), fontsize=7, color="0.35")
+    _bode_margins(am, ap, d)
     am.axhline(0, color="0.4", lw=0.7)
     ap.axhline(-180, color="0.4", lw=0.7)
     am.set_ylabel("magnitude (dB)")
     ap.set_ylabel("phase (deg)")
     ap.set_xlabel("ω (rad/s)")
-    am.set_title("Bode: plant P, PID C and loop L" + (f" (ω̄ = {fmt(d['point']['omega'], 3)} rad/s dashed)" if "point" in d else ""))
+    fig.suptitle("Bode: plant P, PID C and loop L" + (f" (ω̄ = {fmt(d['point']['omega'], 3)} rad/s dashed)" if "point" in d else "")
+                 + "; margins at the crossovers (ringed)")
     for a in (am, ap):
         a.grid(True, which="both", alpha=0.3)
-    am.legend(fontsize=7, loc="lower left")
-    _save(fig, path)
-    return True
+    _legend_above(am)
+    if any(line.get_label() and not line.get_label().startswith("_") for line in ap.lines):
+        _legend_above(ap)
+    return fig
 
 
-def _plot_nyquist(plt, result: TuneResult, path: Path) -> bool:
+def _plot_bode(plt, result: TuneResult, path: Path) -> bool:
+    return _saved(bode_figure, plt, result, path)
+
+
+#: The colour of each loop's curve and margin marks on the Nyquist plot.
+_NYQUIST_COLORS = {"truth": "tab:blue", "picture": "tab:green"}
+
+
+def _nyquist_margins(ax: Any, d: Mapping[str, Any]) -> None:
+    """The unit circle, and each loop's margins: the phase margin as the arc of the unit circle
+    from −1 to where the loop crosses it, the gain margin as the loop's crossing of the
+    negative real axis at −1/GM."""
+    marks = d.get("margins", {})
+    th = np.linspace(0, 2 * math.pi, 361)
+    ax.plot(np.cos(th), np.sin(th), color="0.55", lw=0.8, ls=(0, (4, 3)), label="|L| = 1")
+    names = {"picture": "picture", "truth": "true"}
+    for key, m in marks.items():
+        color = _NYQUIST_COLORS[key]
+        if "pm_deg" in m:
+            pm = math.radians(m["pm_deg"])
+            arc = np.linspace(math.pi, math.pi + pm, 60)  # from −1, turning towards the crossing
+            ax.plot(np.cos(arc), np.sin(arc), color=color, lw=2.4, alpha=0.8,
+                    label=f"PM {m['pm_deg']:.3g}° ({names[key]} loop, {m['w_pm']:.3g} rad/s)")[0].set_gid(f"pm:{key}")
+            ax.plot([math.cos(math.pi + pm)], [math.sin(math.pi + pm)], "o", mfc="none", color=color, ms=8)
+        if "gm" in m and m["gm"] > 0:
+            x = -1.0 / m["gm"]
+            beyond = m.get("band_top") is not None and m["w_gm"] > m["band_top"]
+            ax.plot([x], [0.0], "D", mfc="none", color=color, ms=7, mew=1.5,
+                    label=f"GM {m['gm']:.3g}: −1/GM ({names[key]} loop, {m['w_gm']:.3g} rad/s"
+                          + (", a bound above the band)" if beyond else ")"))[0].set_gid(f"gm:{key}")
+
+
+def nyquist_figure(plt: Any, result: TuneResult) -> Any:
+    """nyquist.png: the forbidden circle, the loops with frequency ticks, the unit circle and
+    the margins, the loop point with its disc and tangent; beside it, a zoom on the point."""
     d = nyquist_data(result)
     if not any(k in d for k in ("circle", "point")) and not d["curves"]:
-        return False
-    fig, ax = plt.subplots(figsize=(7, 7))
+        return None
+    pt = d.get("point")
+    zoom = bool(pt and pt["radius"])
+    if zoom:
+        fig, (ax, ins) = plt.subplots(1, 2, figsize=(11, 7), width_ratios=[2.2, 1], layout="constrained")
+    else:
+        fig, ax = plt.subplots(figsize=(7, 7.5), layout="constrained")
     cc, r = d.get("circle", (None, None))
     th = np.linspace(0, 2 * math.pi, 361)
     if cc is not None:
         ax.fill(-cc + r * np.cos(th), r * np.sin(th), color="tab:red", alpha=0.12,
                 label=f"forbidden circle (centre −{cc:.3g}, R {r:.3g})")
         ax.plot(-cc + r * np.cos(th), r * np.sin(th), color="tab:red", lw=1)
-    pt = d.get("point")
     span = max(2.5, (cc or 0) + (r or 0) + 0.5)
     if pt:
         span = max(span, abs(pt["L"].real) + 0.6, abs(pt["L"].imag) + 0.6)
     xlim, ylim = (-span, span * 0.6), (-span, span * 0.6)
-    styles = {"truth": ("tab:blue", "true loop L(jω)"), "picture": ("tab:green", "loop from the measured picture")}
+    styles = {"truth": (_NYQUIST_COLORS["truth"], "true loop L(jω)"),
+              "picture": (_NYQUIST_COLORS["picture"], "loop from the measured picture")}
     for key, (w, L) in d["curves"].items():
         color, label = styles[key]
         ax.plot(L.real, L.imag, color=color, lw=1.4 if key == "truth" else 1.1, ls="-" if key == "truth" else "--", label=label)
@@ -378,6 +513,7 @@ def _plot_nyquist(plt, result: TuneResult, path: Path) -> bool:
                     labelled.append(z)
                     ax.annotate(f"{x:g}", (z.real, z.imag), textcoords="offset points",
                                 xytext=(4, 3 if key == "truth" else -9), fontsize=7, color=color)
+    _nyquist_margins(ax, d)
     if pt:
         L = pt["L"]
         if pt["radius"]:
@@ -402,8 +538,8 @@ def _plot_nyquist(plt, result: TuneResult, path: Path) -> bool:
             ys = np.concatenate([[L.imag], L.imag + length * np.sin(fan), [L.imag]])
             ax.fill(xs, ys, color="tab:orange", alpha=0.15, lw=0, label=f"slope bound (±{math.degrees(half):.0f}°)")
     ax.plot([-1], [0], "x", color="tab:red", ms=9, mew=2, label="−1")
-    if pt and pt["radius"]:
-        _nyquist_inset(ax, d, span)
+    if zoom:
+        _nyquist_zoom(plt, ins, d, span)
     ax.axhline(0, color="0.6", lw=0.6)
     ax.axvline(0, color="0.6", lw=0.6)
     ax.set_xlim(*xlim)
@@ -413,23 +549,23 @@ def _plot_nyquist(plt, result: TuneResult, path: Path) -> bool:
     ax.set_ylabel("Im L")
     ax.set_title("Nyquist: loop with the designed PID (ticks: ω in rad/s)")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right", fontsize=7)
-    _save(fig, path)
-    return True
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.09), ncol=2, fontsize=7, frameon=False)
+    return fig
 
 
-def _nyquist_inset(ax, d: Mapping[str, Any], span: float) -> None:
-    """A zoom on the loop point: its uncertainty disc, the tangent and its slope bound, the
-    curves through it (the disc is a few per cent of |L|, a dot at full scale)."""
-    import matplotlib.pyplot as plt
+def _plot_nyquist(plt, result: TuneResult, path: Path) -> bool:
+    return _saved(nyquist_figure, plt, result, path)
 
+
+def _nyquist_zoom(plt: Any, ins: Any, d: Mapping[str, Any], span: float) -> None:
+    """A zoom on the loop point, in its own axes beside the plot (never over its ticks or
+    curves): its uncertainty disc, the tangent and its slope bound, the curves through it
+    (the disc is a few per cent of |L|, a dot at full scale)."""
     pt, tg = d["point"], d.get("tangent")
     L, rad = pt["L"], pt["radius"]
     h = max(3 * rad, 0.02 * span)
-    ins = ax.inset_axes([0.03, 0.62, 0.34, 0.34])
     for key, (_w, Lc) in d["curves"].items():
-        ins.plot(Lc.real, Lc.imag, color="tab:blue" if key == "truth" else "tab:green", lw=1.2,
-                 ls="-" if key == "truth" else "--")
+        ins.plot(Lc.real, Lc.imag, color=_NYQUIST_COLORS[key], lw=1.2, ls="-" if key == "truth" else "--")
     ins.add_patch(plt.Circle((L.real, L.imag), rad, color="k", alpha=0.18, lw=0))
     ins.add_patch(plt.Circle((L.real, L.imag), rad, fill=False, color="k", lw=0.8, ls=":"))
     ins.plot([L.real], [L.imag], "o", color="k", ms=3)
@@ -446,21 +582,37 @@ def _nyquist_inset(ax, d: Mapping[str, Any], span: float) -> None:
     ins.set_xlim(L.real - h, L.real + h)
     ins.set_ylim(L.imag - h, L.imag + h)
     ins.set_aspect("equal")
-    ins.tick_params(labelsize=6)
-    ins.set_title(f"zoom: disc radius {rad:.2g}", fontsize=7)
+    from matplotlib.ticker import MaxNLocator
+
+    for axis in (ins.xaxis, ins.yaxis):
+        axis.set_major_locator(MaxNLocator(5))
+    ins.tick_params(labelsize=7)
+    ins.set_xlabel("Re L", fontsize=8)
+    ins.set_ylabel("Im L", fontsize=8)
+    ins.set_title(f"zoom on the loop point: disc radius {rad:.2g}", fontsize=8)
     ins.grid(True, alpha=0.3)
 
 
-def _plot_sine(plt, result: TuneResult, path: Path) -> bool:
+def sine_figure(plt: Any, result: TuneResult) -> Any:
+    """sine.png: the sine test in time from its start — every trace a deviation from the
+    travel (the travel velocity, as the command shows it, removed and named)."""
     s = sine_data(result)
     if s is None:
-        return False
+        return None
     t = s["t"]
-    fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    for key, label in (("w", "reference w"), ("y", "measured y"), ("u", "command u (less the travel velocity)")):
+    fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True, layout="constrained")
+    travel = s.get("u_offset")
+    removed = (" (travel removed)" if travel is not None and abs(travel) > 1e-9 else "")
+    for key, label in (("w", "reference w"), ("y", "measured y" + removed), ("u", "command u" + removed)):
         if key in s:
             a1.plot(t[: s[key].size], s[key], lw=1, label=label)
-    a1.set_title("closed-loop sine test, from its start (paper Figs. 12–14)")
+    if travel is None:
+        how = "velocities as recorded, relative to the baseline (and the travel, if the joint travelled)"
+    elif abs(travel) > 1e-9:
+        how = f"the travel velocity ({travel:+.3g} rad/s) removed: deviations from the travel"
+    else:
+        how = "the joint at rest (no travel velocity to remove)"
+    fig.suptitle(f"closed-loop sine test, from its start (paper Figs. 12–14)\n{how}", fontsize=11)
     if "e" in s:
         a2.plot(t[: s["e"].size], s["e"], lw=1, color="tab:red", label="error e = w − y")
     if "e_tr" in s:
@@ -475,17 +627,23 @@ def _plot_sine(plt, result: TuneResult, path: Path) -> bool:
         a.set_ylabel("rad/s")
         if a.lines:
             a.legend(fontsize=7, loc="upper right")
+    a1.set_ylabel("rad/s" + (" from the travel" if travel else ""))
     a3.set_xlabel("time from the start of the sine (s)")
     a3.set_xlim(0, float(t[-1]) if t.size else 1)
-    _save(fig, path)
-    return True
+    return fig
 
 
-def _plot_steps(plt, result: TuneResult, path: Path) -> bool:
+def _plot_sine(plt, result: TuneResult, path: Path) -> bool:
+    return _saved(sine_figure, plt, result, path)
+
+
+def steps_figure(plt: Any, result: TuneResult) -> Any:
+    """steps.png: the validation steps, velocity and command, each controller's in the
+    step's direction; the legends above the plots, over no trace."""
     steps = step_data(result)
     if not steps:
-        return False
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        return None
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 7), sharex=True, layout="constrained")
     a1.plot(steps[0]["t"], steps[0]["w"], color="k", lw=1, ls="--", label="reference step")
     colors = {"default": "tab:gray", "pid": "tab:blue"}
     for s in steps:
@@ -497,13 +655,16 @@ def _plot_steps(plt, result: TuneResult, path: Path) -> bool:
     a1.set_ylabel("velocity deviation (rad/s)")
     a2.set_ylabel("command deviation (rad/s)")
     a2.set_xlabel("time from the start of each step (s)")
-    a1.set_title("validation steps in the step's direction (paper Figs. 19–22)")
+    fig.suptitle("validation steps in the step's direction (paper Figs. 19–22)")
     for a in (a1, a2):
         a.grid(True, alpha=0.3)
         if a.lines:
-            a.legend(fontsize=7, loc="lower right")
-    _save(fig, path)
-    return True
+            _legend_above(a, ncol=1)
+    return fig
+
+
+def _plot_steps(plt, result: TuneResult, path: Path) -> bool:
+    return _saved(steps_figure, plt, result, path)
 
 
 # -- HTML -----------------------------------------------------------------------------------

@@ -131,6 +131,19 @@ def _gain_lines(kp: float, ti: float, td: float, ki: float, kd: float, n: int, *
     ]
 
 
+def _filter_text(td: float, n: float, ts: float) -> str:
+    """The derivative filter as it runs at Ts: its time constant Td/N, and when that is
+    shorter than one sample, that the discrete filter (backward Euler: a pole at
+    z = Td/(Td + N·Ts)) then smooths over less than a sample: the D acts nearly unfiltered."""
+    tau = td / n
+    text = f"derivative filter time constant Td/N = {_seconds(tau)}"
+    if td > 0 and tau < ts:
+        pole = td / (td + n * ts)
+        text += (f", shorter than one sample (Ts = {_seconds(ts)}): at this rate the filter (pole z = {pole:.2g}) "
+                 "hardly filters, the derivative is nearly the plain difference of two samples")
+    return text
+
+
 def _form_lines(pid: PidResult, r: TuneResult) -> list[str]:
     ts = pid.period
     nf = pid.n_filter or r.spec.n_filter
@@ -140,7 +153,7 @@ def _form_lines(pid: PidResult, r: TuneResult) -> list[str]:
              + (f" ({why})" if why else "") + ("; c = 0: the derivative acts on the measurement only" if c == 0 else "")]
     if ts:
         lines.append(f"  Ts = {_seconds(ts)}  the period it was designed for and must run at ({1 / ts:g} Hz);"
-                     f" N = {nf:g}: derivative filter time constant Td/N = {_seconds(pid.td / nf)}")
+                     f" N = {nf:g}: {_filter_text(pid.td, nf, ts)}")
     else:
         lines.append(f"  designed as the ideal continuous PID (no period); derivative filter N = {nf:g} when it runs")
     lines.append(f"  form: ISA, two degrees of freedom: {PID_FORM}; KC third condition {pid.rule}")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Optional, Sequence
 
 import anyio
 from pydantic import Field, ValidationError
@@ -19,8 +19,11 @@ from urtune.app.cliio import load_json
 from urtune.inputs import InputModel, format_validation_error, joint_index, parse_joint_list, shorten
 from urtune.results import TuneResult
 
-__all__ = ["PidGains", "saved_result", "load_pid_file", "validation_pids", "refuse_tune_only_flags", "refusals_before_motion",
-           "confirm_validation", "TUNE_ONLY_FLAGS"]
+__all__ = ["PidGains", "ExportedPid", "saved_result", "load_pid_file", "validation_pids", "pid_source", "spec_base",
+           "refuse_tune_only_flags", "refusals_before_motion", "confirm_validation", "TUNE_ONLY_FLAGS", "EXPORT_FORMAT"]
+
+#: The `format` of an `urtune export --format json` file (urtune.app.export.to_json).
+EXPORT_FORMAT = "urtune-pid"
 
 #: Flags of `tune` that shape the sine test or the design, which `validate` does not run: it
 #: refuses them rather than ignore them (the PID file holds the gains, b and c; the margins
@@ -41,6 +44,67 @@ class PidGains(InputModel):
     c: float = Field(0.0, ge=0.0, le=1.0, description="setpoint weight on the derivative term (a saved result's)")
 
 
+class ExportedIsa(InputModel):
+    """The ISA gains of one joint of an export file."""
+
+    model_config = {**InputModel.model_config, "extra": "ignore"}  # type: ignore[misc]
+
+    kp: float = Field(ge=1e-4, le=1000.0, description="proportional gain, (rad/s) per (rad/s)")
+    ti_s: float = Field(ge=1e-3, le=100.0, description="integral time, s")
+    td_s: float = Field(ge=0.0, le=10.0, description="derivative time, s")
+
+
+class ExportedPid(InputModel):
+    """One joint of an `urtune export --format json` file, as far as validate needs it (its
+    parallel gains, units and predictions are ignored: the ISA gains are the PID)."""
+
+    model_config = {**InputModel.model_config, "extra": "ignore"}  # type: ignore[misc]
+
+    joint: int = Field(ge=1, le=6, description="the joint it was tuned for (the paper's number)")
+    isa: ExportedIsa = Field(description="Kp, Ti, Td")
+    b: float = Field(1.0, ge=0.0, le=1.0, description="setpoint weight on the proportional term")
+    c: float = Field(0.0, ge=0.0, le=1.0, description="setpoint weight on the derivative term")
+    n_filter: float = Field(10.0, ge=2.0, le=100.0, description="derivative filter N")
+    period_s: Optional[float] = Field(None, gt=0.0, le=1.0, description="the sample period it was designed for, s")
+
+
+def _exported(path: Path, data: dict[str, Any]) -> list[dict[str, Any]]:
+    """The joints of an export file, each checked (ConfigError naming the joint and field)."""
+    joints = data.get("joints")
+    if not isinstance(joints, list) or not joints or not all(isinstance(e, dict) for e in joints):
+        raise ConfigError(f"--pid {path}: an export file ({EXPORT_FORMAT}) must hold a list of joints")
+    for i, e in enumerate(joints):
+        try:
+            ExportedPid.model_validate(e)
+        except ValidationError as exc:
+            raise ConfigError(format_validation_error(exc, prefix=f"--pid {path}: joints[{i}].", model=ExportedPid)) from None
+    return joints
+
+
+def _is_export_entry(entry: Any) -> bool:
+    return isinstance(entry, dict) and isinstance(entry.get("isa"), dict) and "identification" not in entry
+
+
+def pid_source(saved: Any, gains: dict[str, float], path: str) -> PidSource:
+    """Where the PID came from: a saved result, one joint of an export file, or bare gains."""
+    if _is_export_entry(saved):
+        return PidSource.from_export(saved, gains, path)
+    return PidSource.from_saved(saved, gains, path)
+
+
+def spec_base(saved: Any) -> dict[str, Any]:
+    """The TuneSpec fields a PID file fixes for its validation: a saved result's spec and
+    joint, an export entry's joint and derivative filter N (flags override them)."""
+    if not isinstance(saved, dict):
+        return {}
+    if _is_export_entry(saved):
+        return {"joint": saved["joint"], "n_filter": saved.get("n_filter", 10.0)}
+    base = dict(saved["spec"]) if isinstance(saved.get("spec"), dict) else {}
+    if "joint" in saved:
+        base["joint"] = saved["joint"]
+    return base
+
+
 def _json_kind(value: Any) -> str:
     return {list: "a list", str: "a string", bool: "a boolean", type(None): "null", int: "a number",
             float: "a number"}.get(type(value), type(value).__name__)
@@ -59,6 +123,9 @@ def _gains(path: Path, entry: Any) -> dict[str, float]:
     if not isinstance(entry, dict):
         raise ConfigError(f"--pid {path}: must be a JSON object ({{kp, ti, td}} or a saved result), not {_json_kind(entry)}")
     pid = entry.get("pid", entry)
+    if _is_export_entry(entry):  # one joint of an export file: its ISA gains (checked by _exported)
+        isa = entry["isa"]
+        pid = {"kp": isa["kp"], "ti": isa["ti_s"], "td": isa["td_s"], "b": entry.get("b", 1.0), "c": entry.get("c", 0.0)}
     if "identification" in entry:  # a tune's result: the whole of it is checked here, at the edge
         result = saved_result(entry, f"--pid {path}")
         if result.pid is None:
@@ -85,8 +152,12 @@ def validation_pids(path: Path, joint: str | None) -> list[tuple[str | None, Any
     a joint it has none for, or several joints asked of a file with one PID, is refused."""
     saved = load_json(path, "--pid")  # a saved result as big as tune --json writes, parsed bounded
     asked = parse_joint_list(joint) if joint is not None else [None]
+    if isinstance(saved, dict) and saved.get("format") == EXPORT_FORMAT:  # `urtune export --format json`
+        saved = _exported(path, saved)
+        if len(saved) == 1 and len(asked) == 1:  # one PID, as a single saved result: the gate judges the joint
+            return [(asked[0], saved[0], _gains(path, saved[0]))]
     if isinstance(saved, list):  # a multi-joint (or fleet) result: each joint's entry
-        entries = [r for r in saved if isinstance(r, dict) and "pid" in r]
+        entries = [r for r in saved if isinstance(r, dict) and ("pid" in r or _is_export_entry(r))]
         out = []
         for j in asked:
             mine = entries if j is None else [r for r in entries if r.get("joint") == joint_index(j) + 1]

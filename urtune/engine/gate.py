@@ -79,6 +79,20 @@ class PidSource:
             pm=float(spec["pm"]) if _finite(spec.get("pm")) else None,
         )
 
+    @classmethod
+    def from_export(cls, entry: dict[str, Any], gains: dict[str, float], path: str = "") -> "PidSource":
+        """From one joint of an `urtune export --format json` file: its joint, period and
+        verdict are known; its pose, driver, picture and margins are not (the gate surveys)."""
+        accepted = entry.get("accepted")
+        return cls(
+            gains=dict(gains), path=path,
+            joint=int(entry["joint"]),
+            joint_name=str(entry.get("joint_name") or ""),
+            period=float(entry["period_s"]) if _finite(entry.get("period_s")) else None,
+            accepted=accepted if isinstance(accepted, bool) else None,
+            reasons=tuple(str(r) for r in entry.get("reasons") or ()),
+        )
+
     @property
     def known(self) -> bool:
         """A saved result (or a partial record of one), not bare gains."""

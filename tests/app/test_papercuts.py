@@ -277,7 +277,7 @@ def test_a_derivative_filter_shorter_than_a_sample_is_said_to_be(ts, short):
     assert "Td/N = 0.818 ms" in line, line
     if short:
         pole = td / (td + n * ts)  # the backward-Euler filter's pole
-        assert "shorter than one sample (Ts = 8 ms)" in line and f"pole z = {pole:.2g}" in line, line
+        assert "shorter than one sample (Ts = 8 ms)" in line and f"a pole at z = {pole:.2g}" in line, line
     else:
         assert "shorter than one sample" not in line, line
 

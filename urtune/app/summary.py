@@ -133,14 +133,14 @@ def _gain_lines(kp: float, ti: float, td: float, ki: float, kd: float, n: int, *
 
 def _filter_text(td: float, n: float, ts: float) -> str:
     """The derivative filter as it runs at Ts: its time constant Td/N, and when that is
-    shorter than one sample, that the discrete filter (backward Euler: a pole at
-    z = Td/(Td + N·Ts)) then smooths over less than a sample: the D acts nearly unfiltered."""
+    shorter than one sample, that it is (the discrete filter, backward Euler, is then a pole
+    at z = Td/(Td + N·Ts) below 0.5: it smooths the derivative over less than a sample)."""
     tau = td / n
     text = f"derivative filter time constant Td/N = {_seconds(tau)}"
     if td > 0 and tau < ts:
         pole = td / (td + n * ts)
-        text += (f", shorter than one sample (Ts = {_seconds(ts)}): at this rate the filter (pole z = {pole:.2g}) "
-                 "hardly filters, the derivative is nearly the plain difference of two samples")
+        text += (f", shorter than one sample (Ts = {_seconds(ts)}): as it runs, the filter is a pole at z = {pole:.2g},"
+                 " smoothing the derivative over less than a sample")
     return text
 
 

@@ -161,7 +161,8 @@ def check_output_file(path: str | os.PathLike[str], *, what: str, allow_existing
     `stream`: the output is written once, front to back, with open-and-write (a JSON or
     YAML text, not a log that is locked, or a file replaced by renaming): an existing
     character device or named pipe that opens for writing is accepted too (`--json
-    /dev/null`, `/dev/stdout`, a FIFO with a reader); a block device never."""
+    /dev/null`, `/dev/stdout`, a FIFO with a reader); a block device, `/dev/full` and the
+    kernel's memory devices never."""
     if stream and str(path) != "":
         device = _writable_stream(path, _label(path, what))
         if device:
@@ -187,6 +188,12 @@ def check_output_file(path: str | os.PathLike[str], *, what: str, allow_existing
     return p
 
 
+#: Linux's memory character devices (major 1), of which only null (1, 3) and zero (1, 5)
+#: swallow what is written: full (1, 7) fails every write, mem, kmem, port, kmsg are the kernel's.
+_MEMORY_DEVICES = 1
+_SINKS = frozenset({3, 5})
+
+
 def _writable_stream(path: str | os.PathLike[str], label: str) -> bool:
     """Whether `path` is an existing character device or named pipe (followed through
     symlinks) that opens for writing now; ConfigError when it is one that does not (a
@@ -197,10 +204,15 @@ def _writable_stream(path: str | os.PathLike[str], label: str) -> bool:
         return False
     if not (stat.S_ISCHR(st.st_mode) or stat.S_ISFIFO(st.st_mode)):
         return False
+    if stat.S_ISCHR(st.st_mode) and os.major(st.st_rdev) == _MEMORY_DEVICES and os.minor(st.st_rdev) not in _SINKS:
+        # /dev/full refuses every write, /dev/mem, /dev/port, /dev/kmsg are no place for a result
+        raise ConfigError(f"{label}: a character device that takes no output file (of the memory devices only "
+                          "/dev/null and /dev/zero do)")
     try:  # non-blocking: a pipe without a reader fails at once (ENXIO) instead of hanging
         os.close(os.open(path, os.O_WRONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)))
     except OSError as exc:
-        why = "no process reads it" if exc.errno == errno.ENXIO else (exc.strerror or str(exc))
+        fifo = stat.S_ISFIFO(st.st_mode)
+        why = "no process reads it" if fifo and exc.errno == errno.ENXIO else (exc.strerror or str(exc))
         raise ConfigError(f"{label}: {kind_of(st.st_mode)} that cannot be written ({why})") from None
     return True
 

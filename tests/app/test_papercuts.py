@@ -303,6 +303,9 @@ def test_json_may_be_dev_null_a_character_device_or_a_pipe_with_a_reader(tmp_pat
         assert json.loads(got)["info"]["name"] == "lti"
     finally:
         os.close(reader)
+    # /dev/full fails every write: refused before anything connects, as an unwritable file is
+    r = run_main([*LTI, "status", "--json", "/dev/full"])
+    assert r.code == 2 and "--json /dev/full" in r.err and len(r.err_lines) == 1, r.err
     # a session log is still a regular file: locked and appended, never a device
     r = run_main([*LTI, "--record", "/dev/null", "status"])
     assert r.code == 2 and "--record /dev/null" in r.err, r.err

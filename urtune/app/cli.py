@@ -3,6 +3,9 @@ drivers and plugins contribute through the `urtune.commands` entry points.
 
     urtune [--driver NAME] [-o KEY=VALUE ...] [--host H] [--record PATH] COMMAND [...]
 
+The global options may also follow the command (a command's own option of the same name
+stays the command's): `urtune tune --no-record` is `urtune --no-record tune`.
+
 Exit codes: 0 ok, 2 bad input (one line naming the field and the allowed range), 1 runtime
 failure (with the reason and what was done to make the arm safe), 3 a design the tool
 rejects, 130 interrupted (SIGINT, SIGTERM or SIGHUP: the arm is commanded to stop first; a
@@ -73,7 +76,8 @@ class _MainParser(ArgParser):
             lines = [f"  {name:<10} {text}" for name, text in CORE_COMMANDS.items()]
             lines += [f"  {r.name:<10} {r.summary}" for r in extra]
             self.epilog = ("commands:\n" + "\n".join(lines) + "\n\nRun 'urtune COMMAND --help' for a command's options,"
-                           " 'urtune drivers NAME' for a driver's -o options.")
+                           " 'urtune drivers NAME' for a driver's -o options. The options above may also follow"
+                           " the command, unless it has one of the same name.")
         return super().format_help()
 
 
@@ -135,8 +139,8 @@ def _global_options(parser: argparse.ArgumentParser) -> dict[str, argparse.Actio
 def _take_globals(own: dict[str, bool], args: list[str], globals_: dict[str, argparse.Action]) -> tuple[list[str], list[str]]:
     """Split a command's arguments into (the global flags given among them, the rest): a
     token is a global flag when it is one exactly (`--yes`, `--record PATH`, `--record=PATH`)
-    and the command has no option of that name; the value of the command's own options is
-    never looked at (`--spec --yes` is --spec's value), nor anything after `--`."""
+    and the command has no option of that name; the token after one of the command's own
+    options that takes a value is that option's, and nothing after `--` is looked at."""
     found: list[str] = []
     rest: list[str] = []
     i = 0

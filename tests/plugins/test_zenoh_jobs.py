@@ -288,7 +288,7 @@ def test_a_station_that_loses_its_edge_says_where_the_tune_is_and_how_to_collect
 
 
 @pytest.mark.parametrize("args,expect", [
-    (["--result", "0123456789abcdef", "--json", "/dev/full"], "special filesystem"),
+    (["--result", "0123456789abcdef", "--json", "/dev/full"], "takes no output file"),
     (["--result", "0123456789abcdef", "--json", "{tmp}"], "directory"),
     (["--result", "0123456789abcdef", "--json", "{tmp}/fifo"], "named pipe"),
     (["--log", "0123456789abcdef", "--out", "{tmp}/fifo"], "named pipe"),

@@ -11,10 +11,13 @@ One run, every tuned joint at once (docs/method.md §8):
 4. the sine leg: the travel reverses and settles while the matrix is fitted and each
    joint's ω̄ chosen from its own entry's picture (distinct frequencies); then every joint's
    closed-loop sine at its own ω̄, all at once (`urtune.method.coupled_sine`);
-5. to rest, the post-roll, the identification and KC design of every joint while the arm
-   holds still, the return to the start pose;
-6. the together stage (`together`, the caller's: together margins, redesign, together
-   validation) with the matrix and the designs (`ArmHandoff`).
+5. the together stage (`together`, the caller's: together margins, redesign, together
+   validation; `ArmHandoff`), straight on from the sines' travel — no stop, no return before
+   it: its legs stay within the excursion envelope, returning first only when none fits —
+   the identification and KC design of every joint computed while the robot's own controller
+   makes its first step (off the loop on a real-time driver); then the one return to the
+   start pose. Without a together stage: to rest, the post-roll while the designs are
+   computed, the return.
 
 The robot time is every cycle the driver ran, counted once (`ArmLoop.robot_time`). One
 joint tuned alone, and the one-at-a-time path, stay `urtune.engine.experiment.tune`.
@@ -28,7 +31,9 @@ from typing import Any, Awaitable, Callable, Sequence
 
 import numpy as np
 
-from urtune.engine.arm_motion import compute_while, measure_baselines, post_roll_all, return_all, travel_all
+from urtune.engine.arm_motion import (RETURN_SPEED, LateRest, compute_while, measure_baselines,
+                                      planned_return_seconds, post_roll_all, return_all, travel_all)
+from urtune.engine.together_steps import planned_phases as together_phases
 from urtune.engine.arm_loop import ArmLoop, ArmTrace
 from urtune.engine.driver import Driver
 from urtune.engine.joint_survey import fit_joint_survey, run_joint_survey
@@ -46,7 +51,8 @@ from urtune.method.survey import FrequencyPicture
 from urtune.results import TuneResult
 from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 
-__all__ = ["tune_arm", "ArmHandoff", "JointOutcome", "arm_plan", "planned_arm_phases", "POSITION_SPEED"]
+__all__ = ["tune_arm", "ArmHandoff", "JointOutcome", "arm_plan", "planned_arm_phases", "plan_arm_multisine",
+           "POSITION_SPEED"]
 
 #: The positioning moves (before the survey leg, and the return) go at most this fast, rad/s.
 POSITION_SPEED = 0.1
@@ -94,20 +100,26 @@ class JointOutcome:
         return self.outcome.design
 
 
-@dataclass(frozen=True)
+@dataclass
 class ArmHandoff:
-    """What the together stage is given: the measured matrix, each joint's outcome, the session
-    (to run the together validation on the arm: every joint at rest at its start pose)."""
+    """What the together stage is given: the measured matrix, the session — the arm where the
+    identification left it, within its excursion envelope, still travelling at `velocity`
+    (per tuned joint, rad/s; zeros: at rest) — and `identify`, the identification and alone
+    design of every joint (a pure computation: the stage runs it while the arm does something
+    useful, and sets `outcomes` to its answer). The stage leaves the arm at rest, returned to
+    the start pose as the spec asks: the arm tune's one return."""
 
     session: ArmLoop
     matrix: MatrixPicture
-    outcomes: tuple[JointOutcome, ...]
     specs: tuple[TuneSpec, ...]
+    identify: Callable[[], list[JointOutcome]]
+    velocity: np.ndarray
+    outcomes: tuple[JointOutcome, ...] | None = None
 
 
-#: The together stage: given the hand-off, it may move the arm (the together validation) and
-#: returns the arm section's further fields and, per joint, a verdict to replace the alone one
-#: (None: keep it) — see `tune_arm`.
+#: The together stage: given the hand-off, it moves the arm (the together validation, the
+#: return), sets the hand-off's `outcomes`, and returns the arm section's further fields and,
+#: per joint, a verdict to replace the alone one (None: keep it) — see `tune_arm`.
 Together = Callable[[ArmHandoff], Awaitable[tuple[dict[str, Any], list[dict[str, Any] | None]]]]
 
 
@@ -362,14 +374,53 @@ async def _truth(driver: Driver, sess: ArmLoop, matrix: MatrixPicture, outcomes:
     return per, arm_truth
 
 
-def planned_arm_phases(specs: Sequence[TuneSpec], info: Any) -> list[tuple[str, float]]:
-    """The arm's phases and their planned seconds (the progress display's plan)."""
+def planned_arm_phases(specs: Sequence[TuneSpec], info: Any, *, together: bool = True) -> list[tuple[str, float]]:
+    """The arm's phases in order and their planned robot time, s (the progress display's
+    plan): what `tune_arm` runs, with the together stage's steps when `together` (the CLI's
+    tune) and the spec steps, every joint designed, and no leg needing a return first."""
     n = len(specs)
-    ms = plan_joint_multisine(n, info.period, MOTION)
-    return [("pre_roll", specs[0].pre_roll), ("position", 1.1), ("travel_out", TRAVEL_SETTLE + 2 * TRAVEL_RAMP),
-            ("joint_survey", ms.duration), ("travel_back", max(s.reverse_settle for s in specs) + 2 * TRAVEL_RAMP),
-            ("arm_sines", SINE_SECONDS), ("travel_end", TRAVEL_RAMP), ("post_roll", specs[0].post_roll),
-            ("design", specs[0].design_hold), ("return", 2.0 if specs[0].return_to_start else 0.0)]
+    spec = specs[0]
+    ms = plan_arm_multisine(specs, info)
+    legs = arm_plan(specs, info, [0.0] * info.n_joints, ms, SINE_SECONDS)
+    reverse = max(s.reverse_settle for s in specs)
+    phases: list[tuple[str, float]] = [("pre_roll", max(round(spec.pre_roll / info.period), 2) * info.period)]
+    if legs.hold > 0:
+        phases += [("position", TRAVEL_RAMP + legs.hold), ("travel_out", 2 * TRAVEL_RAMP + TRAVEL_SETTLE)]
+    else:
+        phases.append(("travel_out", TRAVEL_RAMP + TRAVEL_SETTLE))
+    phases += [("joint_survey", ms.duration), ("travel_back", 2 * TRAVEL_RAMP + reverse)]
+    for b in range(1 if n <= BATCH else math.ceil(n / BATCH)):
+        if b > 0:
+            phases.append(("travel_turn", 2 * TRAVEL_RAMP + reverse))
+        phases.append(("arm_sines", SINE_SECONDS))
+    travelling = any(s.travel_velocity(info) for s in specs)
+    end = float(np.max(np.abs(legs.start + legs.v0 * (TRAVEL_SETTLE + ms.duration))))  # the survey leg's end
+    if together and spec.step > 0:  # straight on from the sines' travel
+        phases += together_phases([s.joint_index for s in specs], spec.step_duration, travelling,
+                                  moving=bool(np.any(legs.v0)))
+    else:
+        phases += [("travel_end", TRAVEL_RAMP)] + ([] if together else [("post_roll", spec.post_roll)])
+    if spec.return_to_start:
+        name = "together_return" if together else "return"
+        speed = min(RETURN_SPEED, 0.5 * min(s.limits.max_velocity for s in specs),
+                    min(s.envelope(info).return_speed for s in specs))
+        phases.append((name, planned_return_seconds(end, speed)))
+    return [(name, round(sec, 6)) for name, sec in phases]
+
+
+def plan_arm_multisine(specs: Sequence[TuneSpec], info: Any) -> JointMultisine:
+    """The joint survey's multisine `tune_arm` plays: each joint's motion a share of the room
+    its travel leaves to a reversal (`SURVEY_SHARE`), or MOTION."""
+    n = len(specs)
+    ts = info.period
+    gain = float(specs[0].test_gain)
+    accel = min(min(s.limits.max_acceleration, info.limits.acceleration[s.joint_index]) for s in specs)
+    ms = plan_joint_multisine(n, ts, MOTION, controller_gain=gain, max_rate=0.5 * accel)
+    speeds = travel_speeds(specs, info, ms, SINE_SECONDS)
+    if np.all(speeds > 0):
+        motion = np.maximum(SURVEY_SHARE * (speeds - REVERSAL_MARGIN), 0.2 * MOTION)
+        ms = plan_joint_multisine(n, ts, motion, controller_gain=gain, max_rate=0.5 * accel)
+    return ms
 
 
 def _check_specs(specs: Sequence[TuneSpec], info: Any) -> None:
@@ -400,14 +451,8 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
     sess = ArmLoop(driver, specs, events)
     n = len(specs)
     ts = sess.ts
-    gains = np.array([s.test_gain for s in specs])
-    accel = min(min(s.limits.max_acceleration, info.limits.acceleration[s.joint_index]) for s in specs)
     sine_seconds = SINE_SECONDS
-    ms = plan_joint_multisine(n, ts, MOTION, controller_gain=float(gains[0]), max_rate=0.5 * accel)
-    speeds = travel_speeds(specs, info, ms, sine_seconds)
-    if np.all(speeds > 0):
-        motion = np.maximum(SURVEY_SHARE * (speeds - REVERSAL_MARGIN), 0.2 * MOTION)
-        ms = plan_joint_multisine(n, ts, motion, controller_gain=float(gains[0]), max_rate=0.5 * accel)
+    ms = plan_arm_multisine(specs, info)
     for s in specs:  # as the single path does: a recorder keeps each spec, a replay runs them again
         sess.emit("info", "spec", spec=s.model_dump(mode="json"))
     sess.emit("info", "arm", joints=[j + 1 for j in sess.joints])
@@ -476,25 +521,27 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
                 await travel_all(sess, v, -v, reverse, "travel_turn", 2 * TRAVEL_RAMP)
                 v = -v
             runs.append((batch, pairs, await _run_sines(sess, v, pairs, batch)))
-        await travel_all(sess, v, np.zeros(n), 0.0, "travel_end", TRAVEL_RAMP)
-        await post_roll_all(sess)
         where = {k: r for r in runs for k in r[0]}
 
         def identify_and_design() -> list[JointOutcome]:
             return [_design_joint(k, sess, matrix, where[k][2], where[k][1], where[k][0], choices) for k in range(n)]
 
-        async def hold(done: Callable[[], bool]) -> None:
-            trace = sess.enter_arm("design", "identification and KC design of every joint; holding the arm still")
-            zeros = np.zeros(n)
-            for _ in range(int(round(sess.spec.design_hold / ts))):
-                assert sess.state is not None
-                await sess.cycle_all(zeros, zeros, trace, sess.measured_all(sess.state))
+        if together is not None:  # the stage goes on from the sines' travel; it computes the designs
+            handoff = ArmHandoff(sess, matrix, tuple(specs), identify_and_design, v.copy())
+            extra, verdicts = await together(handoff)
+            if handoff.outcomes is None:
+                raise RuntimeError("the together stage left the joints' designs uncomputed")
+            outcomes = list(handoff.outcomes)
+        else:
+            await travel_all(sess, v, np.zeros(n), 0.0, "travel_end", TRAVEL_RAMP)
 
-        outcomes = await compute_while(sess, identify_and_design, hold)
-        if specs[0].return_to_start:
-            await return_all(sess)
-        if together is not None:
-            extra, verdicts = await together(ArmHandoff(sess, matrix, tuple(outcomes), tuple(specs)))
+            async def post_roll(done: Callable[[], bool]) -> None:
+                await post_roll_all(sess)
+
+            outcomes = await compute_while(sess, identify_and_design, post_roll, LateRest(
+                sess, "design", "identification and KC design of every joint; the arm at rest"))
+            if specs[0].return_to_start:
+                await return_all(sess)
         sess.phase = "done"
         await sess.stop()
     truths, arm_truth = await _truth(driver, sess, matrix, outcomes)

@@ -1,19 +1,22 @@
 """The arm's motion between its tests, every tuned joint at once: the pre-roll at rest,
 travel at per-joint velocities (raised-cosine ramps, then a settle with the robot's own
-controller alone), a computation while the arm travels or holds, the post-roll with the
-test loops holding zero, and the return to the start pose. Each records an `ArmTrace`."""
+controller alone), a computation while the arm travels or holds (and, when it is late, a
+wait at rest), the post-roll with the test loops holding zero, and the return to the start
+pose. Each records an `ArmTrace`."""
 
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Sequence, TypeVar
+from typing import Any, Awaitable, Callable, Sequence, TypeVar
 
 import numpy as np
 
 from urtune.engine.arm_loop import ArmLoop, ArmTrace
 from urtune.engine.offload import compute_while_moving
+from urtune.spec import TRAVEL_RAMP
 
-__all__ = ["measure_baselines", "travel_all", "compute_while", "post_roll_all", "return_all"]
+__all__ = ["measure_baselines", "travel_all", "compute_while", "LateRest", "compute_at_rest", "post_roll_all", "return_all",
+           "return_speeds", "commanded_travel", "planned_return_seconds"]
 
 T = TypeVar("T")
 
@@ -61,20 +64,62 @@ async def travel_all(sess: ArmLoop, v_from: Sequence[float], v_to: Sequence[floa
     return trace
 
 
-async def compute_while(sess: ArmLoop, compute: Callable[[], T], move: Callable[[Callable[[], bool]], Any]) -> T:
+async def compute_while(sess: ArmLoop, compute: Callable[[], T], move: Callable[[Callable[[], bool]], Any],
+                        late: Callable[[], Awaitable[None]] | None = None) -> T:
     """Run `compute` while `move` keeps the arm cycling (`move(done)` gets a `done` that is
     always true here: the motion is its planned length): inline first on virtual-time drivers
-    (deterministic), off the loop on real-time ones (`urtune.engine.offload`), the last
-    command held after the motion until the computation is done."""
+    (deterministic), off the loop on real-time ones (`urtune.engine.offload`); should the
+    motion end before the answer, `late` runs cycle by cycle until it is in (default: the last
+    command held — only where that spends no excursion; `LateRest` brings the arm to rest)."""
     async def planned() -> None:
         await move(lambda: True)
 
     async def more() -> None:  # the motion ended before the answer: keep its last command
+        if late is not None:
+            await late()
+            return
         assert sess.state is not None
         trace = sess.arm_traces[sess.phase_log[-1][0]]
         await sess.cycle_all(sess.u_prev_all, np.zeros(sess.n_tuned), trace, sess.measured_all(sess.state))
 
     return await compute_while_moving(sess, compute, planned, more)
+
+
+class LateRest:
+    """A late computation's wait that spends no excursion (#18): called once per cycle, the
+    first call ramps every tuned joint from its last command to rest (TRAVEL_RAMP, phase
+    `name`), then it holds the arm at rest. `stopped` says whether it ran at all."""
+
+    def __init__(self, sess: ArmLoop, name: str, message: str) -> None:
+        self.sess, self.name, self.message = sess, name, message
+        self.trace: ArmTrace | None = None
+
+    @property
+    def stopped(self) -> bool:
+        return self.trace is not None
+
+    async def __call__(self) -> None:
+        sess = self.sess
+        zeros = np.zeros(sess.n_tuned)
+        if self.trace is None:
+            start = sess.u_prev_all.copy()
+            self.trace = sess.enter_arm(self.name, self.message)
+            n = max(int(round(TRAVEL_RAMP / sess.ts)), 1)
+            for k in range(1, n + 1):
+                assert sess.state is not None
+                await sess.cycle_all(_ramp(start, zeros, k, n), zeros, self.trace, sess.measured_all(sess.state))
+            return
+        assert sess.state is not None
+        await sess.cycle_all(zeros, zeros, self.trace, sess.measured_all(sess.state))
+
+
+async def compute_at_rest(sess: ArmLoop, compute: Callable[[], T], name: str, message: str) -> T:
+    """`compute` with the arm at rest: inline on a virtual-time driver (no cycle at all), off
+    the loop on a real-time one, the arm held at rest (phase `name`) until it is done."""
+    async def still(done: Callable[[], bool]) -> None:
+        return None
+
+    return await compute_while(sess, compute, still, LateRest(sess, name, message))
 
 
 async def post_roll_all(sess: ArmLoop) -> None:
@@ -88,24 +133,88 @@ async def post_roll_all(sess: ArmLoop) -> None:
         await sess.cycle_all(-gains * y, zeros, trace, y)
 
 
-#: The return to the start pose: proportional gain (1/s), tolerance (rad), longest (s), and
-#: the fastest command (rad/s): every joint returns at once, and a coupled joint moves with
-#: the others too (on the sim's wrist 1, up to 3× what it is commanded).
-RETURN_GAIN, RETURN_TOL, RETURN_LONGEST, RETURN_SPEED = 3.0, 2e-4, 8.0, 0.1
+#: The return to the start pose: tolerance (rad), longest (s) and the fastest command (rad/s);
+#: every joint returns at once, and a coupled joint moves with the others too (on the sim's
+#: wrist 1, up to 3× what it is commanded).
+RETURN_TOL, RETURN_LONGEST, RETURN_SPEED = 2e-4, 8.0, 0.1
+#: The return's law (`return_all`): how fast the robot's target follows the one the return
+#: sets (1/s), how far past the start pose that target leads the joint (LEAD·offset), and, as
+#: the fallback, the plain proportional gain (1/s). LEAD_GAIN·LEAD is the law's gain on the
+#: offset while the joint moves (4/s: the old proportional return's 3/s had the sim's wrists
+#: at up to 0.25 rad/s at 125 Hz; 8/s went past the announced peak there).
+LEAD_GAIN, LEAD, RETURN_GAIN = 2.0, 2.0, 3.0
+#: The return's commands change by at most this, rad/s² (every joint setting off at once at the
+#: speed cap shakes a coupled wrist up to 2.5× that cap).
+RETURN_ACCEL = 1.0
+#: The lead law gives way to the plain one when the offset has not halved in this long, s
+#: (a robot whose target does not follow the commands' integral: the lead's bias stalls it).
+STALL = 0.6
+
+
+#: The return's planned length beyond its travel at the speed cap, s: the approach's last few
+#: mrad (measured on the sim: 1.9–2.4 s, every pose and payload, 500 and 125 Hz).
+RETURN_SETTLE = 2.2
+
+
+def planned_return_seconds(offset: float, speed: float) -> float:
+    """The planned length of `return_all` from `offset` rad (the farthest joint) at `speed`."""
+    return abs(offset) / speed + RETURN_SETTLE
+
+
+def return_speeds(sess: ArmLoop) -> np.ndarray:
+    """Each tuned joint's return speed cap: RETURN_SPEED, at most half its velocity limit and
+    the return speed its run's envelope announces (`urtune.envelope`)."""
+    return np.array([min(RETURN_SPEED, 0.5 * lim["velocity"], spec.envelope(sess.info).return_speed)
+                     for lim, spec in zip(sess.arm_limits, sess.specs)])
+
+
+def commanded_travel(sess: ArmLoop) -> np.ndarray:
+    """How far every command the robot ran so far takes each tuned joint's target (rad): the
+    sum of the commands, each as the robot ran it (a late cycle ran the one before)."""
+    total = np.zeros(sess.n_tuned)
+    for tr in sess.arm_traces.values():
+        if len(tr.u):
+            total += (tr.array("u") + tr.deviation()).sum(axis=0) * sess.ts
+    return total
 
 
 async def return_all(sess: ArmLoop, name: str = "return") -> None:
-    """Back to the start pose, every tuned joint at once (at most RETURN_SPEED, and half its
-    speed limit)."""
+    """Back to the start pose, every tuned joint at once, each command within the joint's
+    return speed (`return_speeds`), until every joint is within RETURN_TOL and at rest.
+
+    The robot's controller integrates the velocity commands into a target that the joint
+    follows, behind it by what its friction holds back (the sim's wrists creep the last few
+    mrad at a second's time constant, and a proportional return hunts there for seconds and
+    then creeps on past its tolerance). The law sets that target instead: S, the commands'
+    integral since the start (the target's travel), is driven to (1 − LEAD)·e, e the joint's
+    offset, i.e. the target leads the joint past the start pose by (LEAD − 1)·e and comes back
+    to it as e does, so the joint ends at rest where its target is. Should the offset stall (a
+    robot whose target is not that integral), the plain proportional approach takes over."""
     trace = sess.enter_arm(name, "returning to the start pose")
-    vmax = np.array([min(RETURN_SPEED, 0.5 * lim["velocity"]) for lim in sess.arm_limits])
+    vmax = return_speeds(sess)
     zeros = np.zeros(sess.n_tuned)
     q0 = np.array([sess.q0[j] for j in sess.joints])
+    target = commanded_travel(sess)
+    lead = True
+    best, since = math.inf, 0
+    stall = int(round(STALL / sess.ts))
     for _ in range(int(round(RETURN_LONGEST / sess.ts))):
         s = sess.state
         assert s is not None
         err = np.array([s.q[j] for j in sess.joints]) - q0
         y = sess.measured_all(s)
-        if float(np.max(np.abs(err))) < RETURN_TOL and float(np.max(np.abs(y))) < 0.01:
+        worst = float(np.max(np.abs(err)))
+        settled = not lead or float(np.max(np.abs(target))) < RETURN_TOL  # where the joints will rest
+        if worst < RETURN_TOL and settled and float(np.max(np.abs(y))) < 0.01:
             break
-        await sess.cycle_all(np.clip(-RETURN_GAIN * err, -vmax, vmax), zeros, trace, y)
+        if worst < 0.5 * best:
+            best, since = worst, 0
+        elif lead and (since := since + 1) > stall:
+            lead = False
+            sess.emit("info", "the return's lead law stalled: the plain proportional approach takes over",
+                      offset=err.tolist())
+        u = -LEAD_GAIN * (target - (1.0 - LEAD) * err) if lead else -RETURN_GAIN * err
+        du = RETURN_ACCEL * sess.ts
+        u = np.clip(np.clip(u, sess.u_prev_all - du, sess.u_prev_all + du), -vmax, vmax)
+        await sess.cycle_all(u, zeros, trace, y)
+        target += sess.u_prev_all * sess.ts

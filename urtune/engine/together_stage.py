@@ -4,8 +4,13 @@ tuned PID running; the setpoint weights chosen for the together step; the togeth
 added to each joint's verdict; the together validation on the arm; and, on the simulator,
 the truth's together margins (docs/method.md §11).
 
-Given the hand-off (the session, at rest at the start pose; the matrix; each joint's outcome
-of the single-joint pipeline on its own entry), it returns the arm section's further fields —
+Given the hand-off (the session, the arm still travelling where the identification left it,
+within its excursion envelope; the matrix; the computation of each joint's outcome of the
+single-joint pipeline on its own entry), it runs the together validation straight on, every
+joint's identification and alone design and the set's together design computed while the
+robot's own controller makes the first step (nothing waits for a design holding still:
+docs/method.md §12), sets the hand-off's outcomes, and returns the arm to the start pose (the
+arm tune's one return); it returns the arm section's further fields —
 `together` (urtune.results.TogetherMargins, with the PID each joint runs together),
 `validation` (TogetherValidation), `together_truth` (TogetherTruth) — and each joint's verdict
 (`together_verdict.judge_joint`: its single-joint checks with the margins of the PID it runs
@@ -15,17 +20,18 @@ without a design (its verdict stays).
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
-from urtune.engine.arm import ArmHandoff
-from urtune.engine.arm_motion import compute_while, return_all
-from urtune.engine.together_steps import together_steps
+from urtune.engine.arm import ArmHandoff, JointOutcome
+from urtune.engine.arm_motion import compute_at_rest, return_all, travel_all
+from urtune.engine.together_steps import together_steps_designing
 from urtune.engine.together_truth import together_truth
 from urtune.method.pid import PID
 from urtune.method.together_design import JointDesign, design_arm
 from urtune.method.together_verdict import judge_joint, together_checks
+from urtune.spec import TRAVEL_RAMP
 
 __all__ = ["together_stage", "SubMatrix"]
 
@@ -48,51 +54,58 @@ class SubMatrix:
 
 
 async def together_stage(handoff: ArmHandoff) -> tuple[dict[str, Any], list[dict[str, Any] | None]]:
-    """See the module. Fewer than two designs: nothing to judge together."""
-    sess, outcomes, specs = handoff.session, handoff.outcomes, handoff.specs
+    """See the module. Fewer than two designs: nothing to judge together (the arm returns)."""
+    sess, specs = handoff.session, handoff.specs
     spec = specs[0]
     ts = sess.ts
-    keep = [o.index for o in outcomes if o.design is not None]
-    verdicts: list[dict[str, Any] | None] = [None] * len(outcomes)
-    if len(keep) < 2:
-        return {}, verdicts
-    matrix = SubMatrix(handoff.matrix, keep)
-    designs = [JointDesign(o.joint, o.design.kp, o.design.ti, o.design.td, o.outcome.b, o.outcome.c)
-               for o in outcomes if o.design is not None]
-    limits = [sess.arm_limits[k] for k in keep]
-    velocity = min(lim["velocity"] for lim in limits)
-    acceleration = min(lim["acceleration"] for lim in limits)
+    n = len(specs)
+    limits = sess.arm_limits
 
-    def design() -> Any:
-        return design_arm(matrix, designs, spec, ts, (velocity, acceleration))
+    def design() -> tuple[list[JointOutcome], Any]:
+        """Every joint's identification and alone design, then the set's together design."""
+        outcomes = handoff.identify()
+        keep = [o.index for o in outcomes if o.design is not None]
+        if len(keep) < 2:
+            return outcomes, None
+        designs = [JointDesign(o.joint, o.design.kp, o.design.ti, o.design.td, o.outcome.b, o.outcome.c)
+                   for o in outcomes if o.design is not None]
+        velocity = min(limits[k]["velocity"] for k in keep)
+        acceleration = min(limits[k]["acceleration"] for k in keep)
+        return outcomes, design_arm(SubMatrix(handoff.matrix, keep), designs, spec, ts, (velocity, acceleration))
 
-    async def hold(done: Callable[[], bool]) -> None:
-        """The arm held at rest while the set is designed: design_hold s (a fixed count, so a
-        virtual-time run stays deterministic), longer on a real robot if the computation is."""
-        trace = sess.enter_arm("together_design", "the designs judged with every tuned PID running; "
-                               "holding the arm still")
-        zeros = np.zeros(sess.n_tuned)
-        k = 0
-        while k < int(round(spec.design_hold / ts)) or not done():
-            assert sess.state is not None
-            await sess.cycle_all(zeros, zeros, trace, sess.measured_all(sess.state))
-            k += 1
+    def holds(arm: Any) -> bool:
+        return bool(arm.margins.stability.stable is True and all(
+            c["passed"] for d in arm.designs for c in together_checks(arm.margins, d.joint, spec).values()))
 
-    arm = await compute_while(sess, design, hold)  # off the loop on a real-time driver
-    predicted_ok = arm.margins.stability.stable is True and all(
-        c["passed"] for d in arm.designs for c in together_checks(arm.margins, d.joint, spec).values())
-    index = {o.joint: o for o in outcomes}
+    def pids_of(found: tuple[list[JointOutcome], Any]) -> tuple[list[PID | None], bool]:
+        outcomes, arm = found
+        pids: list[PID | None] = [None] * n
+        if arm is None:
+            return pids, False
+        keep = [o.index for o in outcomes if o.design is not None]
+        for k, d in zip(keep, arm.designs):
+            v = float(limits[k]["velocity"])
+            pids[k] = PID(d.kp, d.ti, d.td, ts, float(spec.n_filter), -v, v, b=d.b, c=d.c)
+        return pids, holds(arm)
+
     v0 = [abs(s.travel_velocity(sess.info)) for s in specs]
     validation: dict[str, Any] | None = None
-    if spec.step > 0:
-        pids: list[PID | None] = [None] * len(outcomes)
-        for k, d in zip(keep, arm.designs):
-            v = float(sess.arm_limits[k]["velocity"])
-            pids[k] = PID(d.kp, d.ti, d.td, ts, float(spec.n_filter), -v, v, b=d.b, c=d.c)
-        validation = await together_steps(sess, pids, v0, step=float(spec.step), duration=float(spec.step_duration),
-                                          holds=predicted_ok)
-        if spec.return_to_start:
-            await return_all(sess, "together_return")
+    if spec.step > 0:  # designed while the robot's own controller makes the first step
+        validation, (outcomes, arm) = await together_steps_designing(
+            sess, list(range(n)), design, pids_of, v0, step=float(spec.step), duration=float(spec.step_duration),
+            moving=handoff.velocity)
+    else:  # to rest, then designed off the loop on a real-time driver, the arm at rest
+        if np.any(handoff.velocity):
+            await travel_all(sess, handoff.velocity, np.zeros(n), 0.0, "travel_end", TRAVEL_RAMP)
+        outcomes, arm = await compute_at_rest(sess, design, "design", "the designs of every joint, alone and "
+                                              "together; the arm at rest")
+    handoff.outcomes = tuple(outcomes)
+    if spec.return_to_start:  # the one return of the arm tune (the truth below is the start pose's)
+        await return_all(sess, "together_return")
+    verdicts: list[dict[str, Any] | None] = [None] * n
+    if arm is None:  # fewer than two designs: nothing together
+        return {}, verdicts
+    index = {o.joint: o for o in outcomes}
     steps = {row["joint"]: row for row in (validation or {}).get("joints", [])}
     for d, v in zip(arm.designs, arm.views):
         o = index[d.joint]
@@ -113,4 +126,3 @@ async def together_stage(handoff: ArmHandoff) -> tuple[dict[str, Any], list[dict
     if truth is not None:
         extra["together_truth"] = truth
     return extra, verdicts
-

@@ -136,24 +136,26 @@ async def post_roll_all(sess: ArmLoop) -> None:
 #: The return to the start pose: tolerance (rad), longest (s) and the fastest command (rad/s);
 #: every joint returns at once, and a coupled joint moves with the others too (on the sim's
 #: wrist 1, up to 3× what it is commanded).
-RETURN_TOL, RETURN_LONGEST, RETURN_SPEED = 2e-4, 8.0, 0.1
+RETURN_TOL, RETURN_LONGEST, RETURN_SPEED = 2e-4, 10.0, 0.1
 #: The return's law (`return_all`): how fast the robot's target follows the one the return
 #: sets (1/s), how far past the start pose that target leads the joint (LEAD·offset), and, as
 #: the fallback, the plain proportional gain (1/s). LEAD_GAIN·LEAD is the law's gain on the
-#: offset while the joint moves (4/s: the old proportional return's 3/s had the sim's wrists
-#: at up to 0.25 rad/s at 125 Hz; 8/s went past the announced peak there).
-LEAD_GAIN, LEAD, RETURN_GAIN = 2.0, 2.0, 3.0
+#: offset while the joint moves (5/s; 8/s shook the sim's coupled wrist 1 past the announced
+#: peak velocity at 10 kg and 125 Hz, 6/s did not).
+LEAD_GAIN, LEAD, RETURN_GAIN = 2.5, 2.0, 3.0
 #: The return's commands change by at most this, rad/s² (every joint setting off at once at the
 #: speed cap shakes a coupled wrist up to 2.5× that cap).
 RETURN_ACCEL = 1.0
-#: The lead law gives way to the plain one when the offset has not halved in this long, s
-#: (a robot whose target does not follow the commands' integral: the lead's bias stalls it).
-STALL = 0.6
+#: The lead law gives way to the plain one when it has not brought the arm back in this long,
+#: s (it takes 2–3.5 s on the sim: a robot whose target does not follow the commands' integral
+#: stalls it short of the start pose).
+LEAD_LONGEST = 5.0
 
 
 #: The return's planned length beyond its travel at the speed cap, s: the approach's last few
-#: mrad (measured on the sim: 1.9–2.4 s, every pose and payload, 500 and 125 Hz).
-RETURN_SETTLE = 2.2
+#: mrad (measured on the sim from 0.065 rad: 2.4–2.8 s in all, every pose, 0 and 10 kg, 500
+#: and 125 Hz).
+RETURN_SETTLE = 1.9
 
 
 def planned_return_seconds(offset: float, speed: float) -> float:
@@ -189,16 +191,16 @@ async def return_all(sess: ArmLoop, name: str = "return") -> None:
     integral since the start (the target's travel), is driven to (1 − LEAD)·e, e the joint's
     offset, i.e. the target leads the joint past the start pose by (LEAD − 1)·e and comes back
     to it as e does, so the joint ends at rest where its target is. Should the offset stall (a
-    robot whose target is not that integral), the plain proportional approach takes over."""
+    robot whose target is not that integral: LEAD_LONGEST), the plain proportional approach
+    takes over."""
     trace = sess.enter_arm(name, "returning to the start pose")
     vmax = return_speeds(sess)
     zeros = np.zeros(sess.n_tuned)
     q0 = np.array([sess.q0[j] for j in sess.joints])
     target = commanded_travel(sess)
     lead = True
-    best, since = math.inf, 0
-    stall = int(round(STALL / sess.ts))
-    for _ in range(int(round(RETURN_LONGEST / sess.ts))):
+    stall = int(round(LEAD_LONGEST / sess.ts))
+    for k in range(int(round(RETURN_LONGEST / sess.ts))):
         s = sess.state
         assert s is not None
         err = np.array([s.q[j] for j in sess.joints]) - q0
@@ -207,9 +209,7 @@ async def return_all(sess: ArmLoop, name: str = "return") -> None:
         settled = not lead or float(np.max(np.abs(target))) < RETURN_TOL  # where the joints will rest
         if worst < RETURN_TOL and settled and float(np.max(np.abs(y))) < 0.01:
             break
-        if worst < 0.5 * best:
-            best, since = worst, 0
-        elif lead and (since := since + 1) > stall:
+        if lead and k >= stall:
             lead = False
             sess.emit("info", "the return's lead law stalled: the plain proportional approach takes over",
                       offset=err.tolist())

@@ -4,18 +4,22 @@ the same (every joint on it, the stepped one's command stepped).
 
 As the single-joint validation does, the steps run travelling when the tests did (every
 tuned joint at its own travel velocity, so Coulomb friction is a constant torque and the
-loop is the one the joint survey measured). They are chained on legs, one step each, in
-pairs — joint i's robot's own step, then its PIDs' step — with no stop between: a leg is
-the change of travel (a reversal over 2·TRAVEL_RAMP, or the direction held as long), the
-settle (STEP_SETTLE) and the step's window (T); the next leg's change begins where a window
-ends, so what follows a step (its fall back to the travel) settles for 2·TRAVEL_RAMP +
-STEP_SETTLE before the next step starts, as long as a travel reversal's does (a step that
-did not settle within its window: STEP_REST longer). A pair's
-second leg is its first's mirror (every joint reversed: the two controllers compared under
-the same conditions, and the pair ends about where it began); each pair's first leg heads
-every joint back towards its start position (what is left over adds up over n pairs: the
-robot's own controller and the PIDs do not travel exactly alike), from wherever the arm is
-— no return first (the identification leaves the arm within its envelope) unless the pair
+loop is the one the joint survey measured). They are chained on legs, one step each, with
+no stop between: a leg is the change of travel (a reversal over 2·TRAVEL_RAMP, or the
+direction held as long), the settle (STEP_SETTLE) and the step's window (T); the next leg's
+change begins where a window ends, so what follows a step (its fall back to the travel)
+settles for 2·TRAVEL_RAMP + STEP_SETTLE before the next step starts, as long as a travel
+reversal's does (a step that did not settle within its window: STEP_REST longer). The order:
+the first joint's robot's own step (while the PIDs are computed), then every other joint's
+pair — its PIDs' step, then its robot's own step on the mirrored leg (every joint reversed:
+the two controllers compared under the same conditions, and the pair ends about where it
+began) — and last the first joint's PIDs' step, its robot's own step's mirror. A PIDs' step
+never follows its own joint's robot's own step: with every PID running, the whole set acts
+on what that step leaves in the coupled joints (on the simulator's linear model the PIDs'
+IAE read 10–14 % low right after it, 1–2 % in this order; docs/method.md §11d). Each pair's
+first leg heads every joint back towards its start position (what is left over adds up:
+the robot's own controller and the PIDs do not travel exactly alike), from wherever the arm
+is — no return first (the identification leaves the arm within its envelope) unless a leg
 would take a joint beyond EXCURSION_USE of its excursion limit (`pair_extent`), when the arm
 stops and returns to the start pose first. At rest (v0 = 0, a linear plant) the step goes
 up, rests, down and rests. Each step reports the stepped joint's IAE, overshoot and settling
@@ -64,20 +68,24 @@ def planned_phases(joints: Sequence[int], step_duration: float, travelling: bool
     """The together steps' phases for these joints (0-based, in the order stepped) and their
     planned robot time, s: what `together_steps` runs when no leg needs a return first and
     every step settles within its window; `moving`: the chain starts from a travel."""
-    out: list[tuple[str, float]] = []
-    for i, j in enumerate(joints):
-        name = j + 1
-        if travelling:
-            out.append((f"together_travel_j{name}", (TRAVEL_RAMP if i == 0 and not moving else 2 * TRAVEL_RAMP)
-                        + STEP_SETTLE))
-            out += [(f"together_default_j{name}", step_duration), (f"together_reverse_j{name}", GAP),
-                    (f"together_pid_j{name}", step_duration)]
-        else:
-            out += [(f"together_default_j{name}", 3 * step_duration + REST_TAIL),
-                    (f"together_pid_j{name}", 3 * step_duration + REST_TAIL)]
-    if travelling and joints:
-        out.append((f"together_stop_j{joints[-1] + 1}", TRAVEL_RAMP))
-    return out
+    if not joints:
+        return []
+    T = step_duration
+    if not travelling:
+        per = 3 * T + REST_TAIL
+        head = joints[0] + 1
+        out = [(f"together_default_j{head}", per)]
+        for j in joints[1:]:
+            out += [(f"together_pid_j{j + 1}", per), (f"together_default_j{j + 1}", per)]
+        return out + [(f"together_pid_j{head}", per)]
+    head = joints[0] + 1
+    out = [(f"together_travel_j{head}", (2 * TRAVEL_RAMP if moving else TRAVEL_RAMP) + STEP_SETTLE),
+           (f"together_default_j{head}", T)]
+    for j in joints[1:]:
+        out += [(f"together_travel_j{j + 1}", GAP), (f"together_pid_j{j + 1}", T),
+                (f"together_reverse_j{j + 1}", GAP), (f"together_default_j{j + 1}", T)]
+    return out + [(f"together_reverse_j{head}", GAP), (f"together_pid_j{head}", T),
+                  (f"together_stop_j{head}", TRAVEL_RAMP)]
 
 
 def planned_seconds(n: int, step_duration: float, travelling: bool, *, moving: bool = False) -> float:
@@ -166,12 +174,12 @@ DRIFT = 0.01
 
 
 def pair_extent(offsets: np.ndarray, now: np.ndarray, first: np.ndarray, speeds: np.ndarray, stepped: int,
-                step: float, duration: float) -> np.ndarray:
+                step: float, duration: float, *, mirror: bool = True) -> np.ndarray:
     """How far from its start position (|rad|) each joint gets over a pair of legs: from
     `offsets`, travelling in direction `now` (0: at rest), the first leg in direction `first`
     (the change of travel — from rest one ramp, a reversal 2·TRAVEL_RAMP that turns after
     2·TRAVEL_RAMP·v/π, or the direction held as long — the settle and the window, the stepped
-    joint `step·T` further), the second its mirror."""
+    joint `step·T` further), the second its mirror (`mirror` False: one leg, then the stop)."""
     v, R = np.abs(speeds), TRAVEL_RAMP
     window = v * (STEP_SETTLE + duration)
     extra = np.zeros_like(v)
@@ -181,6 +189,9 @@ def pair_extent(offsets: np.ndarray, now: np.ndarray, first: np.ndarray, speeds:
     gap = np.where(at_rest, first * v * R / 2, np.where(same, first * v * 2 * R, 0.0))
     turn = np.where(at_rest | same, 0.0, np.abs(offsets + now * v * 2 * R / np.pi))
     mid = offsets + gap + first * (window + extra)
+    if not mirror:
+        out: np.ndarray = np.max(np.stack([np.abs(offsets), turn, np.abs(mid + first * v * R / 2)]), axis=0)
+        return out
     back = np.abs(mid + first * v * 2 * R / np.pi)  # the mirror's reversal turns after this
     end = mid - first * (window + extra)
     reach: np.ndarray = np.max(np.stack([np.abs(offsets), turn, np.abs(mid), back, np.abs(end)]), axis=0)
@@ -243,6 +254,18 @@ class _Legs:
         self.pair = first
         return await self._leg(first, name)
 
+    async def into_solo(self, direction: np.ndarray, stepped: int, name: str) -> np.ndarray:
+        """The change of travel before a step with no mirror after it (the last): each joint in
+        `direction`, the arm first stopped and returned if the leg would take a joint beyond
+        EXCURSION_USE of its limit; then the settle."""
+        if np.any(pair_extent(self._offsets(), self.direction, direction, self.speed, stepped, self.step,
+                              self.duration, mirror=False) > self.limits):
+            joint = self.sess.joints[stepped] + 1
+            await self.stop(f"together_stop_j{joint}")
+            await return_all(self.sess, f"together_return_j{joint}")
+        self.pair = np.asarray(direction, dtype=float)
+        return await self._leg(self.pair, name)
+
     async def into_mirror(self, name: str) -> np.ndarray:
         """The change of travel before a pair's second step: every joint the other way from its
         first (from rest, should a late design have stopped the arm), the settle."""
@@ -266,59 +289,79 @@ async def _sequence(sess: ArmLoop, stepped: Sequence[int], design: Callable[[], 
                     pids_of: Callable[[T | None], tuple[Sequence[PID | None], bool]], v0: np.ndarray, step: float,
                     duration: float, moving: np.ndarray | None = None) -> tuple[dict[str, Any], T | None]:
     """The steps (see the module) of the `stepped` joints (matrix indices) that get a PID, the
-    chain starting from the travel `moving` (None: at rest), the PIDs computed (`design`, then
-    `pids_of`: the PIDs and whether the set is predicted to hold) while the first robot's own
-    step runs; given (`design` None), `pids_of(None)` at once. A joint whose PID turns out None
-    has no pair (the first's robot's own step, run while computing, is left in the records)."""
+    chain starting from the travel `moving` (None: at rest): the first joint's robot's own
+    step, the PIDs computed meanwhile (`design`, then `pids_of`: the PIDs and whether the set
+    is predicted to hold; given, `design` None: `pids_of(None)` at once); every other joint's
+    pair, its PIDs' step, then the robot's own, mirrored; last, the first joint's PIDs' step,
+    its robot's own step's mirror. A joint whose PID turns out None has no steps (the first's
+    robot's own step, run while computing, is left in the records)."""
     out: dict[str, Any] = {"step": step, "duration": duration, "travelling": [float(abs(x)) for x in v0],
                            "joints": [], "beats_default": 0}
     travelling = bool(np.any(v0))
     legs = _Legs(sess, np.abs(v0), step, duration, moving) if travelling else None
     if legs is None and moving is not None and np.any(moving):  # at rest from here on
         await travel_all(sess, moving, np.zeros(sess.n_tuned), 0.0, "together_stop", TRAVEL_RAMP)
+    zeros = np.zeros(sess.n_tuned)
     value: T | None = None
     pids: Sequence[PID | None] | None = pids_of(None)[0] if design is None else None
-    last: int | None = None
-    for i in stepped:
-        if pids is not None and pids[i] is None:
-            continue
-        joint = sess.joints[i]
-        v = await legs.into_pair(i, f"together_travel_j{joint + 1}") if legs is not None else np.zeros(sess.n_tuned)
-        if pids is None and design is not None:  # the first step: the robot's own, while the PIDs are computed
-            box: dict[str, dict[str, Any]] = {}
-            wait = LateRest(sess, "together_wait", "the design is late: the arm at rest until it is done")
+    order = [i for i in stepped if pids is None or pids[i] is not None]
+    defaults: dict[int, dict[str, Any]] = {}
+    tuned: dict[int, dict[str, Any]] = {}
 
-            async def first(done: Callable[[], bool], v: np.ndarray = v, i: int = i, joint: int = joint) -> None:
-                box["default"] = await _step(sess, i, "default", None, v, step, duration,
-                                             f"together_default_j{joint + 1}")
+    def name(kind: str, i: int) -> str:
+        return f"together_{kind}_j{sess.joints[i] + 1}"
 
-            value = await compute_while(sess, design, first, wait)
-            default = box["default"]
-            pids, holds = pids_of(value)
-            if wait.stopped and legs is not None:
-                legs.rested()
-            if not holds and sess.info.has("real_robot"):
-                out["skipped"] = ("together steps not run on the real robot: the set's predicted together margins "
-                                  "fail (the robot's own controller's first step ran while they were computed)")
-                break
-            if pids[i] is None:
-                continue
-        else:
-            default = await _step(sess, i, "default", None, v, step, duration, f"together_default_j{joint + 1}")
+    async def finish() -> None:
         if legs is not None:
-            legs.after(default)
-            v = await legs.into_mirror(f"together_reverse_j{joint + 1}")
-        assert pids is not None
-        tuned = await _step(sess, i, "pid", pids, v, step, duration, f"together_pid_j{joint + 1}")
-        if legs is not None:
-            legs.after(tuned)
-        beats = _beats(default, tuned)
-        out["joints"].append({"joint": joint + 1, "default": default, "pid": tuned, "beats_default": beats})
-        out["beats_default"] += int(bool(beats))
-        last = i
+            await legs.stop(name("stop", order[0] if order else stepped[0]))
+
+    if not order:
+        await finish()
+        return out, value
+    head = order[0]
+    v = await legs.into_pair(head, name("travel", head)) if legs is not None else zeros
+    if design is not None:  # the robot's own step while the PIDs are computed
+        wait = LateRest(sess, "together_wait", "the design is late: the arm at rest until it is done")
+
+        async def first(done: Callable[[], bool]) -> None:
+            defaults[head] = await _step(sess, head, "default", None, v, step, duration, name("default", head))
+
+        value = await compute_while(sess, design, first, wait)
+        pids, holds = pids_of(value)
+        if wait.stopped and legs is not None:
+            legs.rested()
+        if not holds and sess.info.has("real_robot"):
+            out["skipped"] = ("together steps not run on the real robot: the set's predicted together margins fail "
+                              "(the robot's own controller's first step ran while they were computed)")
+            await finish()
+            return out, value
+        order = [i for i in order if pids[i] is not None]
+    else:
+        defaults[head] = await _step(sess, head, "default", None, v, step, duration, name("default", head))
+    assert pids is not None
+    head_direction = legs.pair.copy() if legs is not None else zeros
     if legs is not None:
-        name = sess.joints[last if last is not None else stepped[0]] + 1 if stepped else 0
-        await legs.stop(f"together_stop_j{name}")
+        legs.after(defaults[head])
+    for i in order:
+        if i == head:
+            continue
+        v = await legs.into_pair(i, name("travel", i)) if legs is not None else zeros
+        tuned[i] = await _step(sess, i, "pid", pids, v, step, duration, name("pid", i))
+        if legs is not None:
+            legs.after(tuned[i])
+            v = await legs.into_mirror(name("reverse", i))
+        defaults[i] = await _step(sess, i, "default", None, v, step, duration, name("default", i))
+        if legs is not None:
+            legs.after(defaults[i])
+    if order and order[0] == head:  # the first joint's PIDs' step: its robot's own step's mirror
+        v = await legs.into_solo(-head_direction, head, name("reverse", head)) if legs is not None else zeros
+        tuned[head] = await _step(sess, head, "pid", pids, v, step, duration, name("pid", head))
+    for i in sorted(order):
+        beats = _beats(defaults[i], tuned[i])
+        out["joints"].append({"joint": sess.joints[i] + 1, "default": defaults[i], "pid": tuned[i],
+                              "beats_default": beats})
+        out["beats_default"] += int(bool(beats))
+    await finish()
     return out, value
 
 

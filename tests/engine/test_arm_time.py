@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("pinocchio")
+pytestmark = pytest.mark.slow  # one whole six-joint tune with its together stage (~40 s of CPU)
 
 from urtune.engine.arm import planned_arm_phases, tune_arm  # noqa: E402
 from urtune.engine.arm_motion import RETURN_TOL  # noqa: E402

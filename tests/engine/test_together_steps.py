@@ -113,7 +113,7 @@ def _linear_sequence(lin, joints, gains, v0, ts, limits, rest=0.0):
             y0 = lin.C[joints] @ state["x"] - vt
             for p, y in zip(pids, y0):
                 p.reset(0.0, float(y), reference=0.0)
-        for k in range(n1):
+        for _ in range(n1):
             y = lin.C[joints] @ state["x"] - vt
             ref = np.zeros(n)
             ref[stepped] = sign * STEP
@@ -280,6 +280,7 @@ def test_a_real_robot_stops_after_the_first_step_when_the_set_computed_meanwhile
     assert phases == ["pre_roll", "together_travel_j2", "together_default_j2", "together_stop_j2"]
 
 
+@pytest.mark.realtime
 def test_a_late_design_waits_at_rest():
     """On a real-time driver the design runs off the loop while the robot's own first step
     runs; when it takes longer, the arm ramps to rest and waits there (no excursion spent),

@@ -70,6 +70,16 @@ def one(case: tuple[str, float, int, float, int, dict[str, Any], dict[str, Any]]
         pid = r["pid"] or {}
         row.update(kp=pid.get("kp"), ti=pid.get("ti"), td=pid.get("td"), b=pid.get("b"), sim=sim,
                    kp_rel_std=(pid.get("uncertainty") or {}).get("kp_rel_std"))
+        diag = r["identification"].get("diagnostics", {})
+        row["slope_method"] = diag.get("slope_method")
+        row["remeasured"] = len((r.get("remeasure") or {}).get("attempts", []))
+        row["uncertain"] = [k for k, c in r["verdict"]["checks"].items() if c.get("decision") == "uncertain"]
+        if t.get("dP"):  # each slope estimate's error against the truth
+            tdP = complex(t["dP"]["re"], t["dP"]["im"])
+            for k in ("dP_transient", "dP_survey"):
+                if diag.get(k):
+                    row[k + "_err"] = abs(complex(diag[k]["re"], diag[k]["im"]) - tdP) / abs(tdP)
+                    row["se_" + k + "_rel"] = diag["se_" + k] / abs(tdP)
         return row
 
     try:
@@ -230,6 +240,24 @@ def summarise_seeds(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _override(values: dict[str, float]) -> None:
+    """A calibration sweep (`--override`): set module constants (``"urtune.method.predict.ANCHOR_LEAD"``)
+    in this worker before it tunes."""
+    import importlib
+
+    for name, value in values.items():
+        module, attr = name.rsplit(".", 1)
+        mod = importlib.import_module(module)
+        if not hasattr(mod, attr):
+            raise SystemExit(f"--override: {module} has no {attr}")
+        setattr(mod, attr, value)
+
+
+def _pool(a: argparse.Namespace) -> Any:
+    overrides = json.loads(a.override)
+    return mp.get_context("spawn").Pool(a.workers, initializer=_override, initargs=(overrides,))
+
+
 def _beats(r: dict[str, Any]) -> bool:
     return (r.get("pid_iae") is not None and r["pid_iae"] < r["def_iae"]
             and r["pid_os"] <= r["def_os"] + 5.0)
@@ -290,6 +318,8 @@ def main() -> int:
     ap.add_argument("--json", help="write every row and the summary as JSON")
     ap.add_argument("--spec", default="{}", help="TuneSpec fields as JSON, e.g. '{\"ti_ratio\": 6}'")
     ap.add_argument("--sim", default="{}", help="sim driver options as JSON, e.g. '{\"stall_rate\": 0.5}' (client pauses)")
+    ap.add_argument("--override", default="{}",
+                    help="module constants for a calibration sweep, as JSON, e.g. '{\"urtune.method.predict.ANCHOR_LEAD\": 0}'")
     ap.add_argument("--family", choices=["default", "resonance", "damping", "noise", "seeds"], default="default",
                     help="the default grid, or a family off the happy path (issue 21)")
     a = ap.parse_args()
@@ -303,7 +333,7 @@ def main() -> int:
     cases = [(p, m, j, r, 7 * i, options, sim) for i, (p, m, j, r) in enumerate(
         (p, m, j, r) for r in rates for p in poses for m in payloads for j in range(1, 7))]
     t0 = time.perf_counter()
-    with mp.get_context("spawn").Pool(a.workers) as pool:
+    with _pool(a) as pool:
         rows = pool.map(one, cases, chunksize=1)
     s = summarise(rows)
     print(table(rows))
@@ -320,7 +350,7 @@ def main() -> int:
 def family_main(a: argparse.Namespace) -> int:
     """Run one family (see the module's docstring) and print its rows and summary."""
     t0 = time.perf_counter()
-    with mp.get_context("spawn").Pool(a.workers) as pool:
+    with _pool(a) as pool:
         if a.family in ("resonance", "damping"):
             rows = pool.map(one_lti, lti_cases(a.family), chunksize=1)
         else:

@@ -15,13 +15,13 @@ __all__ = [
     "MARGIN_TOLERANCE", "VERDICT_MS_FACTOR", "MAX_SLOPE_MISMATCH_DEG", "MAX_P_BOUND", "MAX_DP_BOUND",
     "MAX_SURVEY_DISAGREEMENT", "MIN_PM_ERROR", "MAX_IAE_RATIO", "OVERSHOOT_ALLOWANCE", "BEATS_OVERSHOOT",
     "TIE", "WEIGHT_OVERSHOOT_MARGIN", "WEIGHT_OVERSHOOT_FLOOR", "WEIGHT_IAE_RATIO", "WEIGHT_OVERSHOOT_ABOVE",
-    "SURPLUS", "AUTO_MS_FACTOR", "SURVEY_BASE_PERIOD", "SURVEY_PERIODS", "SURVEY_SECONDS", "AUTO_OMEGA_MIN",
+    "SURPLUS", "AUTO_MS_FACTOR", "OMEGA_SCAN_RATIO", "ANCHOR_LEAD", "IAE_FLAT", "SURVEY_BASE_PERIOD", "SURVEY_PERIODS", "SURVEY_SECONDS", "AUTO_OMEGA_MIN",
     "MAX_TONE_NOISE", "ROLL_OFF", "SURVEY_PEAK", "RESONANCE_PEAK", "ENVELOPE_ROLL_OFF", "TONE_BOUND_SIGMAS",
     "HIGH_TONE_TOP", "HIGH_TONE_ACCELERATION", "BOUND_NOISE_SIGMAS", "BOUND_GAP_P", "BOUND_GAP_DP",
     "BOUND_DRIFT", "BOUND_FLOOR_P", "BOUND_FLOOR_DP", "UNCERTAINTY_SIGMAS", "COHERENCE_LIMIT",
     "MAX_SENSITIVITY", "SURVEY_SOFT_SENSITIVITY", "SURVEY_GROWTH", "SURVEY_GROWING", "SURVEY_GROWTH_FLOOR",
     "SURVEY_RING_FLOOR", "SURVEY_GAIN_STEP", "SURVEY_MAX_SCALE", "SURVEY_MAX_MOTION", "SURVEY_RETRIES",
-    "TEST_MS_LIMIT", "TEST_MS_TARGET", "NOISE_REF", "NOISE_GAIN_MAX",
+    "TEST_MS_LIMIT", "TEST_MS_TARGET", "NOISE_REF", "NOISE_GAIN_MAX", "REMEASURES", "REMEASURE_NARROWING",
 ]
 
 # -- the verdict (urtune/method/verdict.py) ------------------------------------------------
@@ -92,6 +92,25 @@ SURPLUS = 1.02
 #: own (stricter than the verdict's VERDICT_MS_FACTOR, so a choice is not rejected later).
 #: Figures: as SURPLUS.
 AUTO_MS_FACTOR = 1.05
+#: The scan's points are AUTO_OMEGA_MIN·OMEGA_SCAN_RATIO^k, a fixed grid (16 per octave: ≈ 28
+#: points over the default band 12.6–42 rad/s, 2·AUTO_OMEGA_MIN = 25.1 rad/s — the 125 Hz scan's
+#: usual top — among them), whatever band the survey's noise leaves: before issue 21 item 4 the
+#: 28 points spanned the band, so a tone kept or dropped moved every candidate. Figures: the ω̄
+#: column, the seeds family.
+OMEGA_SCAN_RATIO = 2.0 ** (1 / 16)
+#: The phase anchor (predict.phase_anchor) is where the picture's phase reaches −180° + PM −
+#: ANCHOR_LEAD, degrees: the rule prefers it inside the flat region. The picture's phase is its
+#: best-measured feature (a fraction of a degree, falling 3–5° per scan step), so the anchor
+#: moves ±1–3 % run to run where the margins' edge moves ±2 scan steps. Calibrated on the grid
+#: (beats the default 70 % at 0°, 75 % at 5°, 79 % at 10°, 82 % at 15°) against the seeds family
+#: (500 Hz Kp spread 8 % at 0°, 9 % at 5°, 14 % at 10°, 16 % at 15°): docs/benchmarks.md
+#: § "Off the happy path". Figures: the ω̄ column, the seeds family, "beats the default".
+ANCHOR_LEAD = 15.0
+#: The flat region: the inner candidates whose predicted IAE is within IAE_FLAT of the lowest —
+#: about twice the run-to-run spread of one design's predicted IAE on the seeds family (11 % at
+#: 28 rad/s, 500 Hz): inside it the IAE cannot rank, and the anchor decides. Figures: as
+#: ANCHOR_LEAD.
+IAE_FLAT = 0.2
 
 # -- the frequency survey (urtune/method/survey.py) ------------------------------------------
 
@@ -206,6 +225,15 @@ NOISE_GAIN_MAX = 3.0
 #: the light-damping family; none on the default grid (its test loops have Ms ≈ 1.1–1.6).
 TEST_MS_LIMIT = 2.0
 TEST_MS_TARGET = 1.7
+#: A predicted margin within its own error of its limit (the verdict's `uncertain`) makes the
+#: tuner survey once more and average the pictures (urtune/engine/experiment.py measure_again),
+#: at most this many times; then the verdict decides on the values. Each costs ≈ 4.5 s of robot
+#: time at 500 Hz. Figures: "measured again" in the grid and the seeds family, robot time.
+REMEASURES = 1
+#: A repeat that leaves every uncertain check's error above this fraction of what it was (two
+#: surveys of pure noise narrow the survey's share by 1/√2) is the last: the sine and the
+#: survey disagree by more than their noise, which more surveys do not average away.
+REMEASURE_NARROWING = 0.9
 #: The sine test aborts when |e| exceeds this many times the amplitude: |S| that large means the
 #: test loop is unstable or nearly so (a closed-loop sensitivity peak above 6). A safety limit;
 #: never reached on the grid. Figures: none.

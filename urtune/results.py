@@ -18,7 +18,7 @@ __all__ = [
     "TuneResult", "ValidateResult", "ValidatedPid", "Complex", "SpecRecord", "LimitsRecord", "DriverRecord", "JointLimitsRecord", "Baseline",
     "Diagnostics", "ErrorBound", "ErrorBoundTerms", "Identification", "Margins", "StepMetrics",
     "SetpointWeight", "PredictedSteps", "Uncertainty", "PidResult", "Check", "Verdict", "Multisine",
-    "Picture", "Survey", "Candidate", "OmegaChoice", "Validation", "Truth", "Trace", "SineTrace",
+    "Picture", "Survey", "Candidate", "OmegaChoice", "Remeasure", "RemeasureAttempt", "Validation", "Truth", "Trace", "SineTrace",
     "Records", "Event", "PhaseTiming", "Timing", "slim_result", "SlimLevel", "SUMMARY_POINTS",
     "ArmSection", "ArmMatrixRecord", "RobotTime", "PhaseTime", "ArmSines",
     "SetStability", "DiskMargin", "TogetherJoint", "TogetherMargins", "TogetherStepMetrics", "TogetherStep",
@@ -370,6 +370,25 @@ class TestGain(Section):
     surveys_given_up: list[str] = Field(description="why each survey given up was stopped (its watchdog)")
 
 
+class RemeasureAttempt(Section):
+    """One repeated survey the tuner ran by itself."""
+
+    uncertain: list[str] = Field(description="the predicted-margin checks within their own error of the limit before it")
+    remedy: str = Field(description="what was measured again, in words")
+    robot_time: float = Field(description="robot time it took (counted in motion_time), s")
+    uncertain_after: list[str] = Field(description="the checks still uncertain after it")
+    error_before: dict[str, float] = Field(description="each uncertain check's own error before it (its units)")
+    error_after: dict[str, float] = Field(description="the same checks' errors after it")
+
+
+class Remeasure(Section):
+    """Measuring again by itself: a predicted margin within its own error of its limit made the
+    tuner survey once more (the pictures averaged), at most twice; then the verdict decides."""
+
+    attempts: list[RemeasureAttempt] = Field(description="each repeated survey, in order")
+    decided: str = Field(description="how it ended, in words")
+
+
 class Picture(Section):
     """The measured frequency picture: P at the tones above the noise."""
 
@@ -395,7 +414,7 @@ class Candidate(Section):
     """One scanned frequency of the automatic ω̄ choice (design and predictions on the picture)."""
 
     OPTIONAL = frozenset({"infeasible", "kp", "ti", "td", "gm", "pm_deg", "ms", "shortfall", "b", "iae",
-                          "overshoot_pct", "confirmed"})
+                          "overshoot_pct", "confirmed", "anchor"})
 
     omega: float = Field(description="scanned frequency, rad/s")
     infeasible: str | None = _opt("why no KC design exists there")
@@ -410,12 +429,17 @@ class Candidate(Section):
     iae: float | None = _opt("predicted unit-step IAE, s")
     overshoot_pct: float | None = _opt("predicted step overshoot, %")
     confirmed: bool | None = _opt("confirmed with the discrete design as it will run")
+    anchor: bool | None = _opt("the phase anchor itself, evaluated because it lies inside the flat region")
 
 
 class OmegaChoice(Section):
     """The automatic test frequency and how it was chosen."""
 
+    OPTIONAL = frozenset({"anchor"})
+
     omega: float = Field(description="the chosen ω̄, rad/s")
+    anchor: float | None = _opt("where the picture's phase reaches −180° + PM − ANCHOR_LEAD, rad/s (the rule "
+                                "prefers it; absent when the phase does not reach it in the scan)")
     reason: str = Field(description="why, in words")
     candidates: list[Candidate] = Field(description="every scanned frequency")
 
@@ -622,7 +646,7 @@ class EnvelopeRecord(Section):
 class TuneResult(Section):
     """Everything a tune produced, JSON-serialisable (complex numbers as {"re","im"})."""
 
-    OPTIONAL = frozenset({"timing", "robot", "arm", "envelope", "test_gain"})
+    OPTIONAL = frozenset({"timing", "robot", "arm", "envelope", "test_gain", "remeasure"})
 
     urtune_version: str = Field(description="the urtune version that ran the tune")
     spec: SpecRecord = Field(description="the TuneSpec as run")
@@ -639,6 +663,7 @@ class TuneResult(Section):
     survey: Survey | None = Field(None, description="the frequency survey (null: none)")
     omega_choice: OmegaChoice | None = Field(None, description="the automatic ω̄ choice (null: ω̄ given)")
     test_gain: TestGain | None = _opt("the test gains the survey and the sine ran at, and why (with a survey)")
+    remeasure: Remeasure | None = _opt("the surveys the tuner repeated by itself for an uncertain predicted margin")
     validation: Validation | None = Field(None, description="the validation steps (null: none run)")
     truth: Truth | None = Field(None, description="the simulator's exact answer (null: driver has no truth)")
     records: Records = Field(description="per-cycle records of every phase (see slim_result)")

@@ -59,6 +59,7 @@ class SineRecord:
     step_limits: tuple[float, float] | None = None  # the engine's velocity and acceleration limits (urtune logs)
     late: np.ndarray | None = None  # per sample: the command the robot ran minus the recorded one (urtune logs)
     survey: Any = None  # the survey before the sine, as its fit reads it (urtune.method.pipeline.SurveyTest)
+    resurveys: tuple[Any, ...] = ()  # the surveys tune repeated after the sine (an uncertain margin), as their fit reads them
     sample_period: float | None = None  # the controller's period as the driver declared it (urtune logs)
 
     @property
@@ -305,12 +306,13 @@ def from_session_log(log: Any, *, joint: str | int | None = None, omega: float |
     late = int(np.count_nonzero(test.late)) if test.late is not None else 0
     if late:
         notes.append(f"{late} sine samples ran a late command: their response is modelled out, as tune does")
-    survey = (_survey(before, baseline, v0, tuned, period, survey_gain if survey_gain is not None else test_gain, notes)
-              if tuned is not None else None)
+    gain = survey_gain if survey_gain is not None else test_gain
+    survey = _survey(before, baseline, v0, tuned, period, gain, notes) if tuned is not None else None
+    resurveys = _resurveys(runs[k_sine + 1:], baseline, v0, tuned, period, gain, notes) if survey is not None else ()
     lim = _step_limits(spec, info)
     return SineRecord("urtune log", names[j], t_a, w_a, y_a, float(omega), float(test_gain), amp, start,
                       spec, notes, drift=travelled, at=test.at, complete=complete, step_limits=lim, late=test.late,
-                      survey=survey, sample_period=period)
+                      survey=survey, resurveys=resurveys, sample_period=period)
 
 
 def _joint_and_spec(log: Any, joint: str | int | None, names: tuple[str, ...],
@@ -424,6 +426,34 @@ def _survey(before: list[Any], baseline: float, v0: float, spec: Any, period: fl
     notes.append("the survey refitted from the log: its slope combined with the transient's, as tune does")
     return SurveyTest.from_loop(settle.u, settle_y, survey.t, survey.w, survey.relative(baseline + v0), survey.u,
                                 survey.lag, v0, ms, test_gain)
+
+
+def _resurveys(after: list[Any], baseline: float, v0: float, spec: Any, period: float, test_gain: float,
+               notes: list[str]) -> tuple[Any, ...]:
+    """The surveys tune repeated after its sine because a predicted margin was uncertain
+    (`urtune.engine.experiment.measure_again`: each a 'resurvey_out' travel, then a 'survey'),
+    as their fit reads them; tune averaged their pictures with the first one's. A repeat that
+    is not whole ends the list (tune used none after it)."""
+    from urtune.method.pipeline import SurveyTest, survey_multisine
+    from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE
+
+    out: list[Any] = []
+    ms = survey_multisine(spec, period, test_gain)
+    speeds = travel_velocities(0.0, v0, TRAVEL_RAMP, TRAVEL_SETTLE, period)
+    for k in range(len(after) - 1):
+        settle, survey = after[k], after[k + 1]
+        if settle.phase != "resurvey_out" or survey.phase != "survey":
+            continue
+        if len(survey.t) != int(round(ms.duration / period)) or len(settle.t) != len(speeds) or survey.unmatched:
+            notes.append("a repeated survey in the log is not whole: left out, as tune left it out")
+            break
+        settle_y = settle.relative([baseline + v for v in speeds])
+        out.append(SurveyTest.from_loop(settle.u, settle_y, survey.t, survey.w, survey.relative(baseline + v0), survey.u,
+                                        survey.lag, v0, ms, test_gain))
+    if out:
+        notes.append(f"{len(out)} repeated survey{'s' if len(out) > 1 else ''} after the sine (an uncertain predicted "
+                     "margin) refitted and averaged with the first, as tune did")
+    return tuple(out)
 
 
 def _step_limits(spec: dict[str, Any], info: Any) -> tuple[float, float] | None:
@@ -601,6 +631,7 @@ def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None
     defaults), `gm`/`pm` overriding it; a JSON-ready dict."""
     from urtune.method.identify import identify_open_loop
     from urtune.method.pipeline import StepLimits, design_from_point, design_pipeline, fit_survey
+    from urtune.method.repeat import average_pictures
 
     spec = _design_spec(rec, gm, pm)
     lim = spec.limits
@@ -612,7 +643,17 @@ def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None
         else:
             sine = SineTest(rec.t, rec.reference, rec.reference - rec.measurement, rec.omega, rec.test_gain,
                             drift=rec.drift, at=rec.at if rec.drift else None, late=rec.late)
-            picture = fit_survey(rec.survey) if rec.survey is not None else None
+            picture = None
+            if rec.survey is not None:
+                pictures = [fit_survey(rec.survey)]
+                picture = pictures[0]
+                for again in rec.resurveys:  # as tune: a repeat whose fit or average fails ends them
+                    try:
+                        new = fit_survey(again)
+                        picture = average_pictures([*pictures, new])
+                    except IdentificationError:
+                        break
+                    pictures.append(new)
             outcome = design_pipeline(spec, sine, rec.period, picture, limits)
     except IdentificationError as exc:
         raise ConfigError(f"identification failed: {exc}") from None

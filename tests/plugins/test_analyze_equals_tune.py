@@ -48,11 +48,17 @@ def _assert_same(tuned: dict[str, Any], analysed: dict[str, Any]) -> None:
     ("sim_at_rest", ["--driver", "sim"], ["--offset", "0", "--step", "0"]),
     # issue 21: surveys given up by their watchdog, run again at lower gains, the sine at the gain chosen
     ("lti_lightly_damped", ["--driver", "lti", "-o", "num=3600", "-o", "den=1,12,3600", "-o", "delay=0.01"], []),
+    # an uncertain predicted PM: the survey measured again after the sine, the pictures averaged
+    ("sim_remeasured", ["--driver", "sim", "-o", "payload=5", "-o", "rate=125", "-o", "seed=553"],
+     ["--pose", "paper1", "--joint", "2"]),
 ])
 def test_analyze_of_a_recorded_tune_is_that_tune(tmp_path, name, driver, flags):
     log, res = tmp_path / f"{name}.mcap", tmp_path / f"{name}.json"
     assert main([*driver, "--record", str(log), "tune", *flags, "--json", str(res)]) in (0, 3)
-    _assert_same(json.loads(res.read_text()), _analyze(log, tmp_path))
+    tuned = json.loads(res.read_text())
+    if name == "sim_remeasured":
+        assert tuned["remeasure"]["attempts"]  # the case is the one asked for
+    _assert_same(tuned, _analyze(log, tmp_path))
 
 
 @pytest.mark.slow

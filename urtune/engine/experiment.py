@@ -54,10 +54,11 @@ from urtune.method.pipeline import (
     survey_multisine,
 )
 from urtune.method.predict import OmegaChoice
-from urtune.method.verdict import judge
+from urtune.method.repeat import average_pictures
+from urtune.method.verdict import judge, uncertain_margins
 from urtune.method.survey import FrequencyPicture, Multisine, sine_test_gain
 from urtune.results import TuneResult
-from urtune.calibration import SURVEY_GAIN_STEP, SURVEY_RETRIES
+from urtune.calibration import REMEASURE_NARROWING, REMEASURES, SURVEY_GAIN_STEP, SURVEY_RETRIES
 from urtune.errors import IdentificationError, SafetyError, TransientTooLong
 from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
 
@@ -120,6 +121,7 @@ class TuneRun:
     outcome: DesignOutcome | None = None
     validation: dict[str, Any] | None = None
     verdict: dict[str, Any] | None = None
+    remeasure: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
 
     def sections(self) -> dict[str, Any]:
@@ -135,6 +137,8 @@ class TuneRun:
         if self.outcome is not None:
             out["identification"] = self.outcome.identification()
             out["pid"] = self.outcome.pid
+        if self.remeasure is not None:
+            out["remeasure"] = self.remeasure
         if self.validation is not None:
             out["validation"] = self.validation
         if self.verdict is not None:
@@ -182,6 +186,7 @@ async def _tune(driver: Driver, spec: TuneSpec | None, *, events: EventSink | No
             run.notes.append(run.point.note)
         run.sine = await sine(sess, base, run.point)
         run.outcome, run.sine = await identify_with_longer_sine(sess, run, base)
+        run.outcome = await measure_again(sess, run, base, v0, may_return=plan.returns)
         run.validation = await validate_design(sess, plan, base, run.outcome, v0)
         run.verdict = run.outcome.verdict(spec, run.validation)
         if plan.returns:
@@ -342,6 +347,113 @@ async def identify_with_longer_sine(sess: CycleLoop, run: TuneRun, baseline: flo
                       f"{run.point.periods}", attempt=attempt + 1)
             run.sine = await sine(sess, baseline, run.point)
     raise AssertionError("unreachable")
+
+
+async def measure_again(sess: CycleLoop, run: TuneRun, baseline: float, v0: float, *,
+                        may_return: bool = True) -> DesignOutcome:
+    """When a predicted margin's decision is `uncertain` (within its own error of its limit,
+    `urtune.method.verdict.uncertain_margins`), measure again by itself: the survey once more
+    with the same multisine, test gain and travel velocity v0 as the first (the same operating
+    point, within the announced envelope), from where the joint is when that keeps it within
+    90 % of its excursion (after the sine, which travelled back past the start, the first
+    repeat usually does), else from the start pose after a return (when the spec allows one);
+    its picture averaged with the earlier ones tone by tone (`urtune.method.repeat`), and the
+    design redone on the sine already measured (ω̄ stays). At most REMEASURES times; then the
+    verdict decides on the values. What was done is the result's `remeasure` section; its
+    robot time counts like any other phase's. Returns the design outcome to judge."""
+    spec = sess.spec
+    outcome = run.outcome
+    assert outcome is not None and run.sine is not None and run.point is not None
+    if run.survey is None or outcome.design is None:
+        return outcome
+    verdict = outcome.verdict(spec)
+    names = uncertain_margins(verdict)
+    if not names:
+        return outcome
+    survey_run = run.survey
+    pictures = [survey_run.picture]
+    attempts: list[dict[str, Any]] = []
+    stop = ""
+    gain, ms = survey_run.survey_gain or spec.test_gain, survey_run.multisine
+    while names and len(attempts) < REMEASURES:
+        start = sess.cycles
+        if not _resurvey_room(sess, ms, v0):
+            if not may_return or spec.travel_plan(sess.ts, abs(v0))["out"] > 0.9 * sess.limits["excursion"]:
+                stop = ("no room in the excursion for another survey" if may_return else
+                        "no room in the excursion for another survey without a return to the start, which the spec "
+                        "turns off")
+                break
+            await return_to_start(sess, baseline)
+        v = v0
+        sess.emit("info", f"{', '.join(names)} within its own error of the limit: measuring again (survey "
+                  f"{len(pictures) + 1}, averaged with the earlier ones)", attempt=len(attempts) + 1, uncertain=names,
+                  velocity=v)
+        settle = await travel(sess, baseline, 0.0, v, TRAVEL_SETTLE, "resurvey_out")
+        try:
+            sv, _ = await run_survey(sess, baseline, v, ms, gain)
+        except SurveyUnstable as why:
+            await travel(sess, baseline, v, 0.0, 0.0, "resurvey_end")
+            stop = f"the repeated survey was given up ({why})"
+            break
+        test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v, ms, gain)
+        if v:
+            await travel(sess, baseline, v, 0.0, 0.0, "resurvey_end")
+
+        def fit_and_average() -> tuple[FrequencyPicture, FrequencyPicture]:
+            new = fit_survey(test)
+            return new, average_pictures([*pictures, new])
+
+        try:
+            new, picture = await compute_holding(sess, baseline, fit_and_average, phase="resurvey_fit",
+                                                 message="fitting the repeated survey; holding the arm still")
+        except IdentificationError as why:
+            stop = f"the repeated survey could not be used ({why})"
+            break
+        pictures.append(new)
+        survey_run = dataclasses.replace(survey_run, picture=picture)
+        run.survey = survey_run
+        outcome = await identify_and_design(sess, baseline, run.sine, run.point, survey_run)
+        before, errors = names, _errors(verdict, names)
+        verdict = outcome.verdict(spec)
+        names = uncertain_margins(verdict) if outcome.design is not None else []
+        after = _errors(verdict, before)
+        attempts.append({"uncertain": before, "remedy": f"survey {len(pictures)}, averaged with the earlier "
+                         f"{len(pictures) - 1} tone by tone; the design redone on the same sine",
+                         "robot_time": (sess.cycles - start) * sess.ts, "uncertain_after": names,
+                         "error_before": errors, "error_after": after})
+        if outcome.design is None:
+            break
+        if names and all(after.get(k, 0.0) > REMEASURE_NARROWING * errors[k] for k in names if k in errors):
+            stop = (f"measuring again narrowed the error by less than {(1 - REMEASURE_NARROWING) * 100:.0f} %: "
+                    "the sine and the survey disagree by more than their noise")
+            break
+    if not attempts:
+        decided = f"not measured again: {stop}; the verdict decides on the values"
+    elif names:
+        decided = (f"still uncertain after {len(attempts)} repeated survey{'s' if len(attempts) > 1 else ''}"
+                   + (f" ({stop})" if stop else "") + ": the verdict decides on the values")
+    else:
+        decided = f"clear after {len(attempts)} repeated survey{'s' if len(attempts) > 1 else ''}"
+    run.remeasure = {"attempts": attempts, "decided": decided}
+    run.notes.append(f"a predicted margin was within its own error of its limit: {decided}")
+    return outcome
+
+
+def _errors(verdict: dict[str, Any], names: list[str]) -> dict[str, float]:
+    """The named checks' own errors (`uncertainty`, in their units)."""
+    return {k: float(verdict["checks"][k]["uncertainty"]) for k in names
+            if verdict["checks"].get(k, {}).get("uncertainty") is not None}
+
+
+def _resurvey_room(sess: CycleLoop, ms: Multisine, v0: float) -> bool:
+    """Whether a survey from where the joint is now (at rest: the ramp to v0, the settle, the
+    multisine, the stop) keeps it within 90 % of its excursion limit — after the sine, which
+    travelled back at −v0 past the start, the first one usually does."""
+    if not v0:
+        return True
+    assert sess.state is not None
+    now = sess.state.q[sess.j] - sess.q0[sess.j]
+    return abs(now + v0 * (TRAVEL_SETTLE + ms.duration + 2 * TRAVEL_RAMP)) <= 0.9 * sess.limits["excursion"]
 
 
 async def identify_and_design(sess: CycleLoop, baseline: float, trace: Trace, point: TestPoint,

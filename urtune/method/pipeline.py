@@ -17,7 +17,7 @@ import numpy as np
 
 from urtune.calibration import (
     BOUND_DRIFT, BOUND_FLOOR_DP, BOUND_FLOOR_P, BOUND_GAP_DP, BOUND_GAP_P,
-    BOUND_NOISE_SIGMAS, HIGH_TONE_ACCELERATION, NOISE_GAIN_MAX, NOISE_REF,
+    BOUND_NOISE_SIGMAS, HIGH_TONE_ACCELERATION, NOISE_GAIN_MAX, NOISE_REF, OMEGA_SCAN_RATIO,
     SURVEY_MAX_SCALE, SURVEY_PEAK, UNCERTAINTY_SIGMAS
 )
 from urtune.errors import DesignError, IdentificationError
@@ -30,8 +30,6 @@ from urtune.method.survey import FrequencyPicture, Multisine, fit_multisine, pla
 from urtune.method.verdict import judge
 from urtune.spec import TuneSpec
 
-#: the automatic ω̄'s scan has this many points (urtune.method.predict.choose_omega's default)
-OMEGA_SCAN_POINTS = 28
 
 __all__ = ["SineTest", "SurveyTest", "StepLimits", "DesignOutcome", "identify_sine", "design_from_point",
            "design_pipeline", "survey_multisine", "noise_test_gain", "fit_survey", "choose_test_omega", "combine_slope", "error_bound",
@@ -277,7 +275,7 @@ def _with_omega_spread(spread: dict[str, Any], spec: TuneSpec, picture: Frequenc
     wmin, wmax = max(lo, spec.auto_omega_min()), min(hi / 1.5, 0.2 * math.pi / ts)
     if not (wmax > wmin and spread.get("kp_rel_std") is not None):
         return spread
-    step = (wmax / wmin) ** (1.0 / (OMEGA_SCAN_POINTS - 1))
+    step = OMEGA_SCAN_RATIO
 
     def gains(w: float) -> tuple[float, float, float] | None:
         P, dP = picture.response(w)
@@ -326,15 +324,24 @@ def combine_slope(fp: FrequencyPoint, picture: FrequencyPicture) -> FrequencyPoi
     """dP/dω from both measurements: the sine's transient (paper §3.2, sampled form) and the
     survey's slope at ω̄, weighted by their inverse variances — two independent estimates,
     the transient's noisy when its tail is long, the survey's limited by its tone spacing.
-    When they disagree beyond 3 combined standard errors the transient's is kept; when the
-    transient ran late commands (`slope_disturbed`) the survey's is the only one."""
+    When they disagree beyond 3 combined standard errors one of them is wrong beyond its
+    noise and averaging would land between a right and a wrong value: the one with the
+    smaller standard error is kept (on the grid and the seeds family the one farther off had
+    the larger error in 4 of 5 such cases; docs/method.md §6); when the transient ran late
+    commands (`slope_disturbed`) the survey's is the only one."""
     dPs = complex(picture.response(fp.omega)[1])
     se_s = picture.slope_se(fp.omega)
     se_t = fp.se_dP
     if fp.slope_disturbed:  # late commands inside the transient sum: only the survey's slope is left
         return dataclasses.replace(fp, dP=dPs, se_dP=se_s, dP_survey=dPs, se_dP_survey=se_s,
                                    slope_method=fp.slope_method + "+survey only (late commands in the transient)")
-    if not (se_s > 0 and se_t > 0) or abs(dPs - fp.dP) > 3 * math.hypot(se_s, se_t):
+    if not (se_s > 0 and se_t > 0):
+        return dataclasses.replace(fp, dP_transient=fp.dP, se_dP_transient=se_t, dP_survey=dPs, se_dP_survey=se_s,
+                                   slope_method=fp.slope_method + "+transient only")
+    if abs(dPs - fp.dP) > 3 * math.hypot(se_s, se_t):
+        if se_s < se_t:
+            return dataclasses.replace(fp, dP=dPs, se_dP=se_s, dP_transient=fp.dP, se_dP_transient=se_t, dP_survey=dPs,
+                                       se_dP_survey=se_s, slope_method=fp.slope_method + "+survey only (disagree)")
         return dataclasses.replace(fp, dP_transient=fp.dP, se_dP_transient=se_t, dP_survey=dPs, se_dP_survey=se_s,
                                    slope_method=fp.slope_method + "+transient only")
     wt, ws = 1 / se_t**2, 1 / se_s**2

@@ -11,7 +11,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from urtune.calibration import (AUTO_MS_FACTOR, SURPLUS, TIE, WEIGHT_IAE_RATIO, WEIGHT_OVERSHOOT_ABOVE,
+from urtune.calibration import (AUTO_MS_FACTOR, AUTO_OMEGA_MIN, IAE_FLAT, OMEGA_SCAN_RATIO, ANCHOR_LEAD, SURPLUS, TIE, WEIGHT_IAE_RATIO, WEIGHT_OVERSHOOT_ABOVE,
                                 WEIGHT_OVERSHOOT_FLOOR, WEIGHT_OVERSHOOT_MARGIN)
 from urtune.errors import DesignError
 from urtune.method.margins import Margins
@@ -20,7 +20,7 @@ from urtune.method.survey import FrequencyPicture
 from urtune.method.steps import step_metrics
 
 __all__ = ["predicted_margins", "predict_steps", "simulate_steps", "choose_setpoint_weight", "choose_weights",
-           "choose_omega", "OmegaChoice"]
+           "choose_omega", "OmegaChoice", "scan_grid", "phase_anchor"]
 
 
 def predicted_margins(picture: FrequencyPicture, kp: float, ti: float, td: float, ts: float, n_filter: float) -> Margins:
@@ -236,18 +236,56 @@ class OmegaChoice:
     omega: float
     reason: str
     candidates: list[dict[str, Any]]
+    anchor: float | None = None  # the phase anchor the rule preferred (`phase_anchor`)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"omega": self.omega, "reason": self.reason, "candidates": self.candidates}
+        out: dict[str, Any] = {"omega": self.omega, "reason": self.reason, "candidates": self.candidates}
+        if self.anchor is not None:
+            out["anchor"] = self.anchor
+        return out
+
+
+def scan_grid(wmin: float, wmax: float) -> np.ndarray:
+    """The automatic ω̄'s scan points in [wmin, wmax]: a fixed geometric grid AUTO_OMEGA_MIN·r^k
+    (r = OMEGA_SCAN_RATIO), the same points whatever band the survey's noise leaves, so two
+    runs of one joint compare the same candidates."""
+    r = math.log(OMEGA_SCAN_RATIO)
+    k0 = math.ceil(math.log(wmin / AUTO_OMEGA_MIN) / r - 1e-9)
+    k1 = math.floor(math.log(wmax / AUTO_OMEGA_MIN) / r + 1e-9)
+    return AUTO_OMEGA_MIN * np.exp(r * np.arange(k0, k1 + 1))
+
+
+def phase_anchor(picture: FrequencyPicture, pm: float, wmin: float, wmax: float) -> float | None:
+    """The frequency where the measured phase of P first reaches −180° + PM: a PID adding no
+    phase there and crossing over there would have exactly the asked phase margin (the
+    classical phase-margin frequency). The picture's phase is measured to a fraction of a
+    degree and falls several degrees per scan step, so this point barely moves run to run.
+    None when the phase does not reach it inside [wmin, wmax]."""
+    w = np.geomspace(wmin, wmax, 400)
+    P, _ = picture.response(w)
+    ph = np.degrees(np.unwrap(np.angle(P)))
+    target = -180.0 + pm - ANCHOR_LEAD
+    below = np.nonzero(ph <= target)[0]
+    if below.size == 0:
+        return None
+    k = int(below[0])
+    if k == 0:
+        return float(w[0])
+    f = (ph[k - 1] - target) / (ph[k - 1] - ph[k])
+    return float(math.exp(math.log(w[k - 1]) + f * (math.log(w[k]) - math.log(w[k - 1]))))
 
 
 def choose_omega(picture: FrequencyPicture, design: Callable[[complex, complex, float], Any], ts: float,
-                 n_filter: float, gm: float, pm: float, duration: float, *, points: int = 28,
+                 n_filter: float, gm: float, pm: float, duration: float, *,
                  omega_min: float = 1.0, screen: Callable[[complex, complex, float], Any] | None = None) -> OmegaChoice:
-    """Scan ω̄ over the survey's band: KC-design from the picture's P and dP/dω at each,
-    predict the loop's margins and step response; pick the ω̄ whose design (as it will run)
-    meets the margins with the lowest predicted IAE. `screen` (e.g. the ideal-PID design,
-    faster) ranks the candidates first; `design` then confirms them best first."""
+    """Scan ω̄ over the survey's band (`scan_grid`): KC-design from the picture's P and dP/dω
+    at each, predict the loop's margins and step response. The candidates are those whose
+    design (as it will run) meets the margins with SURPLUS and whose neighbours do too; among
+    them the flat region, a predicted IAE within IAE_FLAT of the lowest (the prediction's own
+    run-to-run spread: IAE alone cannot rank them); in it, the candidate nearest the phase
+    anchor (`phase_anchor`), and the anchor itself when both its neighbours are in the flat
+    region and its design meets the margins. `screen` (e.g. the ideal-PID design, faster)
+    evaluates the scan; `design` then confirms the choice, nearest first."""
     from urtune.method.verdict import _circle_ms
 
     lo, hi = picture.band
@@ -255,6 +293,9 @@ def choose_omega(picture: FrequencyPicture, design: Callable[[complex, complex, 
     if wmin >= wmax:
         return OmegaChoice(float(wmax), f"nothing to scan: the lowest allowed frequency {wmin:.3g} rad/s is above the "
                            f"highest {wmax:.3g} rad/s the survey supports (fewer --periods, or a larger --amplitude)", [])
+    grid = scan_grid(wmin, wmax)
+    if grid.size < 3:  # a range narrower than two steps of the fixed grid: its ends and middle
+        grid = np.geomspace(wmin, wmax, 3)
     ms_lim = AUTO_MS_FACTOR * _circle_ms(gm, pm)
 
     def evaluate(w: float, how: Callable[[complex, complex, float], Any]) -> dict[str, Any]:
@@ -277,30 +318,54 @@ def choose_omega(picture: FrequencyPicture, design: Callable[[complex, complex, 
             row.update(b=sw["b"], iae=sw["predicted"]["pid"]["iae"], overshoot_pct=sw["predicted"]["pid"]["overshoot_pct"])
         return row
 
-    grid = np.logspace(math.log10(wmin), math.log10(wmax), points)
+    def meets(r: dict[str, Any]) -> bool:
+        return (r.get("shortfall", 1.0) <= 0.0 and r.get("iae") is not None
+                and r["gm"] >= SURPLUS * gm and r["pm_deg"] >= SURPLUS * pm)
+
     first = screen or design
     cands = [evaluate(float(w), first) for w in grid]
-    ok = [r.get("shortfall", 1.0) <= 0.0 and r.get("iae") is not None
-          and r["gm"] >= SURPLUS * gm and r["pm_deg"] >= SURPLUS * pm for r in cands]
+    ok = [meets(r) for r in cands]
     # not at the edge of the feasible band: the sine test's P and dP/dω differ a little from
     # the picture's, so a choice needs a 2 % surplus on the margins and neighbours on both
     # sides that meet the specification too
     inner = [ok[i] and (i == 0 or ok[i - 1]) and (i == len(ok) - 1 or ok[i + 1]) for i in range(len(ok))]
-    good = sorted((r for r, g in zip(cands, inner) if g), key=lambda r: r["iae"])
-    best = None
-    if screen is not None:
-        for r in good:  # confirm with the design as it will run, best first
-            row = evaluate(r["omega"], design)
-            r["confirmed"] = row.get("shortfall", 1.0) <= 0.0 and row.get("iae") is not None
-            if r["confirmed"]:
-                best = row
-                break
-    elif good:
-        best = good[0]
-    if best is not None:
-        reason = (f"lowest predicted IAE among the scanned frequencies ({len(good)} of {len(cands)}) whose KC design "
-                  f"meets GM {gm:g}, PM {pm:g}° (with 2 % to spare) and Ms ≤ {ms_lim:.2f} on the measured picture")
-        return OmegaChoice(float(best["omega"]), reason, cands)
+    good = [i for i in range(len(cands)) if inner[i]]
+    if good:
+        lowest = min(cands[i]["iae"] for i in good)
+        flat = [i for i in good if cands[i]["iae"] <= lowest * (1 + IAE_FLAT)]
+        anchor = phase_anchor(picture, pm, float(grid[0]), float(grid[-1]))
+        ref = anchor if anchor is not None else float(grid[-1])
+        order = sorted(flat, key=lambda i: (abs(math.log(cands[i]["omega"] / ref)), cands[i]["omega"]))
+        how = (f"{len(good)} of {len(cands)} scanned frequencies meet GM {gm:g}, PM {pm:g}° (with 2 % to spare, "
+               f"neighbours too) and Ms ≤ {ms_lim:.2f} on the measured picture; {len(flat)} of them predict an IAE within "
+               f"{IAE_FLAT * 100:.0f} % of the lowest")
+        where = (f"the phase of P reaches {-180 + pm - ANCHOR_LEAD:g}° at {anchor:.3g} rad/s" if anchor is not None
+                 else f"the phase of P does not reach {-180 + pm - ANCHOR_LEAD:g}° below {grid[-1]:.3g} rad/s")
+        extra: list[dict[str, Any]] = []  # the anchor's own row, when evaluated
+
+        def listed() -> list[dict[str, Any]]:
+            return sorted(cands + extra, key=lambda r: r["omega"])
+
+        # the anchor itself when it lies between two neighbouring candidates of the flat region
+        if anchor is not None:
+            k = int(np.searchsorted(grid, anchor))
+            if 0 < k < len(grid) and k - 1 in flat and k in flat:
+                row = evaluate(anchor, design)
+                row["anchor"] = True
+                extra.append(row)
+                if meets(row):
+                    row["confirmed"] = True
+                    return OmegaChoice(float(anchor), f"{how}; {where}, inside that region: ω̄ is that frequency",
+                                       listed(), anchor)
+        for i in order:  # confirm with the design as it will run, nearest the anchor first
+            r = cands[i]
+            if screen is not None:
+                row = evaluate(r["omega"], design)
+                r["confirmed"] = row.get("shortfall", 1.0) <= 0.0 and row.get("iae") is not None
+                if not r["confirmed"]:
+                    continue
+            return OmegaChoice(float(r["omega"]), f"{how}; {where}: ω̄ is the one of that region nearest it", listed(),
+                               anchor)
     scored = [r for r in cands if "shortfall" in r]
     if not scored:  # the sine test still measures the middle of the band; its verdict will say why
         mid = float(math.sqrt(wmin * wmax))

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["check_record", "judge", "with_checks", "beats_default", "margin_limits"]
+__all__ = ["check_record", "judge", "with_checks", "beats_default", "margin_limits", "uncertain_margins"]
 
 from urtune.calibration import (BEATS_OVERSHOOT, MARGIN_TOLERANCE, MAX_DP_BOUND, MAX_IAE_RATIO, MAX_P_BOUND,
                                 MAX_SLOPE_MISMATCH_DEG, MAX_SURVEY_DISAGREEMENT, MIN_PM_ERROR, OVERSHOOT_ALLOWANCE, RESONANCE_PEAK,
@@ -96,6 +96,22 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
     out = {"accepted": accepted, "reasons": reasons, "checks": checks, "beats_default": beats_default(validation)}
     if validation is None and not spec.step:  # accepted on the measured data only: say so, never a plain pass
         out["not_validated"] = NOT_VALIDATED
+    return out
+
+
+def uncertain_margins(verdict: dict[str, Any]) -> list[str]:
+    """The predicted-margin checks of a verdict whose decision is `uncertain` (within their
+    own error of the limit, pass or fail) that measuring again can settle: a PM whose error
+    is only the MIN_PM_ERROR floor is left out (its picture is already as good as a repeat
+    makes it: the floor is what neither measurement sees)."""
+    out = []
+    for k in ("predicted_gm", "predicted_pm", "predicted_ms"):
+        c = verdict.get("checks", {}).get(k, {})
+        if c.get("decision") != "uncertain":
+            continue
+        if k == "predicted_pm" and c.get("uncertainty", 0.0) <= MIN_PM_ERROR * (1 + FLOAT_TOLERANCE):
+            continue
+        out.append(k)
     return out
 
 

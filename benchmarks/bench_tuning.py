@@ -17,7 +17,12 @@ Families off the happy path (issue 21), `--family`:
              rad/s), at 500 and 125 Hz, noise 1e-3 and 0;
   noise      the sim at noise 3e-3 and 1e-2, 500 and 125 Hz, joints 2, 3, 5 at paper2;
   seeds      the sim's paper2 elbow, seeds 0–5, at 500 and 125 Hz and latency 4: the Kp spread
-             against the reported uncertainty.
+             against the reported uncertainty (a seed is within when its Kp lies within twice its
+             reported 1σ, pid.uncertainty.kp_rel_std, of the six seeds' median).
+`--override '{"urtune.method.predict.ANCHOR_LEAD": 0}'` sets module constants in every worker
+(a calibration sweep). Each row also says how the slope was taken, each slope estimate's error
+against the truth, whether the tune measured again (`remeasured`) and which checks stayed
+`uncertain`.
 For the lti families "a safe design exists" is decided on the truth: some ω̄ of the automatic
 scan's range whose KC design from the exact P and dP/dω (the discrete PID as it runs) has a
 true GM ≥ 1.8, PM ≥ 40.5° and Ms ≤ 2.3.

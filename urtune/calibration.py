@@ -102,9 +102,10 @@ OMEGA_SCAN_RATIO = 2.0 ** (1 / 16)
 #: ANCHOR_LEAD, degrees: the rule prefers it inside the flat region. The picture's phase is its
 #: best-measured feature (a fraction of a degree, falling 3–5° per scan step), so the anchor
 #: moves ±1–3 % run to run where the margins' edge moves ±2 scan steps. Calibrated on the grid
-#: (beats the default 70 % at 0°, 75 % at 5°, 79 % at 10°, 82 % at 15°) against the seeds family
+#: (beats the default 71 % at 0°, 76 % at 5°, 80.5 % at 10°, 82 % at 15°) against the seeds family
 #: (500 Hz Kp spread 8 % at 0°, 9 % at 5°, 14 % at 10°, 16 % at 15°): docs/benchmarks.md
-#: § "Off the happy path". Figures: the ω̄ column, the seeds family, "beats the default".
+#: § "A reproducible ω̄ and measuring again". Figures: the ω̄ column, the seeds family, "beats
+#: the default".
 ANCHOR_LEAD = 15.0
 #: The flat region: the inner candidates whose predicted IAE is within IAE_FLAT of the lowest —
 #: about twice the run-to-run spread of one design's predicted IAE on the seeds family (11 % at
@@ -227,8 +228,9 @@ TEST_MS_LIMIT = 2.0
 TEST_MS_TARGET = 1.7
 #: A predicted margin within its own error of its limit (the verdict's `uncertain`) makes the
 #: tuner survey once more and average the pictures (urtune/engine/experiment.py measure_again),
-#: at most this many times; then the verdict decides on the values. Each costs ≈ 4.5 s of robot
-#: time at 500 Hz. Figures: "measured again" in the grid and the seeds family, robot time.
+#: at most this many times; then the verdict decides on the values. Each costs 4.2–7.6 s of robot
+#: time; on the grid a second repeat cleared 1 of the 14 checks still uncertain after the first.
+#: Figures: "measured again" in the grid, the robot time's mean.
 REMEASURES = 1
 #: A repeat that leaves every uncertain check's error above this fraction of what it was (two
 #: surveys of pure noise narrow the survey's share by 1/√2) is the last: the sine and the

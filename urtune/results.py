@@ -511,7 +511,8 @@ class Records(Section):
     """Every phase's per-cycle record (other phases, if any, as further Trace-valued keys)."""
 
     OPTIONAL = frozenset({"sine", "steps", "pre_roll", "travel_out", "survey", "travel_back", "travel_end",
-                          "post_roll", "design", "return_", "return2"})
+                          "post_roll", "design", "return_", "return2", "resurvey_out", "survey2", "resurvey_end",
+                          "resurvey_fit", "design2"})
     __pydantic_extra__: dict[str, Trace] = Field(init=False)
 
     sine: SineTrace | None = _opt("the closed-loop sine test")
@@ -526,6 +527,11 @@ class Records(Section):
     return_: Trace | None = Field(None, alias="return", description="return to the start pose")
     return2: Trace | None = _opt("the second return to the start pose (a phase entered again keeps its earlier "
                                  "traces as NAME2, NAME3…; the first return precedes the validation steps)")
+    resurvey_out: Trace | None = _opt("measuring again (`remeasure`): ramp to the travel velocity and settle")
+    survey2: Trace | None = _opt("measuring again: the survey repeated")
+    resurvey_end: Trace | None = _opt("measuring again: ramp from the travel velocity to rest")
+    resurvey_fit: Trace | None = _opt("measuring again: arm held still while the repeat is fitted and averaged")
+    design2: Trace | None = _opt("measuring again: arm held still while redesigning on the averaged picture")
 
 
 class Event(Section):

@@ -204,11 +204,20 @@ class ReplayDriver(Driver):
                     spec[field] = held * period
         return spec
 
-    def _phase_runs(self, phase: str) -> list[int]:
-        """Cycles recorded in each run of `phase` (one run per tuned joint)."""
+    def recorded_cycles(self, phase: str, run: int, joint: int) -> int | None:
+        """The cycles the session spent in joint `joint`'s `run`-th run of `phase` (a hold
+        that outlasted its plan in real time is replayed as long), None when it has none."""
+        self._load()
+        runs = self._phase_runs(phase, joint)
+        return runs[run] if 0 <= run < len(runs) else None
+
+    def _phase_runs(self, phase: str, joint: int | None = None) -> list[int]:
+        """Cycles recorded in each run of `phase` (one run per tuned joint), or of one joint's."""
         runs: list[int] = []
         previous = ""
         for r in self.log.references:
+            if joint is not None and r.joint != joint:
+                continue
             if r.phase == phase:
                 if previous != phase:
                     runs.append(0)

@@ -629,34 +629,14 @@ def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None
     """Identify P and dP/dω from the record and design the KC PID with the one design
     pipeline `tune` runs (`urtune.method.pipeline`): the record's spec (a ROS 2 bag: tune's
     defaults), `gm`/`pm` overriding it; a JSON-ready dict."""
-    from urtune.method.identify import identify_open_loop
-    from urtune.method.pipeline import StepLimits, design_from_point, design_pipeline, fit_survey
-    from urtune.method.repeat import average_pictures
+    from urtune.engine.experiment import one_blas_thread
+    from urtune.method.pipeline import StepLimits
 
     spec = _design_spec(rec, gm, pm)
     lim = spec.limits
     limits = StepLimits(*rec.step_limits) if rec.step_limits else StepLimits(lim.max_velocity, lim.max_acceleration)
-    try:
-        if rec.test_gain is None:
-            fp = identify_open_loop(rec.t, rec.reference, rec.measurement, rec.omega)
-            outcome = design_from_point(spec, fp, rec.period, None, limits)
-        else:
-            sine = SineTest(rec.t, rec.reference, rec.reference - rec.measurement, rec.omega, rec.test_gain,
-                            drift=rec.drift, at=rec.at if rec.drift else None, late=rec.late)
-            picture = None
-            if rec.survey is not None:
-                pictures = [fit_survey(rec.survey)]
-                picture = pictures[0]
-                for again in rec.resurveys:  # as tune: a repeat whose fit or average fails ends them
-                    try:
-                        new = fit_survey(again)
-                        picture = average_pictures([*pictures, new])
-                    except IdentificationError:
-                        break
-                    pictures.append(new)
-            outcome = design_pipeline(spec, sine, rec.period, picture, limits)
-    except IdentificationError as exc:
-        raise ConfigError(f"identification failed: {exc}") from None
+    with one_blas_thread():  # as tune runs: the surveys' least squares to the last bit
+        outcome = _design(rec, spec, limits)
     out: dict[str, Any] = {
         "source": rec.source,
         "joint": rec.joint,
@@ -675,6 +655,36 @@ def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None
     if outcome.error is not None:
         out["design_error"] = outcome.error
     return out
+
+
+def _design(rec: SineRecord, spec: Any, limits: Any) -> Any:
+    """The pipeline's outcome on the record: open loop without a test gain; closed loop with
+    the survey's picture — averaged with the surveys tune repeated after the sine, as tune
+    did (a repeat whose fit or average fails ends them)."""
+    from urtune.method.identify import identify_open_loop
+    from urtune.method.pipeline import design_from_point, design_pipeline, fit_survey
+    from urtune.method.repeat import average_pictures
+
+    try:
+        if rec.test_gain is None:
+            fp = identify_open_loop(rec.t, rec.reference, rec.measurement, rec.omega)
+            return design_from_point(spec, fp, rec.period, None, limits)
+        sine = SineTest(rec.t, rec.reference, rec.reference - rec.measurement, rec.omega, rec.test_gain,
+                        drift=rec.drift, at=rec.at if rec.drift else None, late=rec.late)
+        picture = None
+        if rec.survey is not None:
+            pictures = [fit_survey(rec.survey)]
+            picture = pictures[0]
+            for again in rec.resurveys:
+                try:
+                    new = fit_survey(again)
+                    picture = average_pictures([*pictures, new])
+                except IdentificationError:
+                    break
+                pictures.append(new)
+        return design_pipeline(spec, sine, rec.period, picture, limits)
+    except IdentificationError as exc:
+        raise ConfigError(f"identification failed: {exc}") from None
 
 
 def _design_spec(rec: SineRecord, gm: float | None, pm: float | None) -> Any:

@@ -58,6 +58,8 @@ def test_the_plan_matches_the_phases_the_engine_runs(driver, args, tmp_path):
     info = DriverInfo.from_json(r["driver"])
     plan = planned_phases(TuneSpec.model_validate(r["spec"]), info)
     ran = _phase_lengths(r["events"], r["events"][-1]["t"] + info.period)
+    if r.get("remeasure"):  # a repeated survey is not planned (it runs only when a margin is uncertain)
+        ran = _without_repeats(ran)
     assert [p for p, _ in plan] == [p for p, _ in ran]
     for (name, planned), (_, actual) in zip(plan, ran):
         if name == "return":
@@ -66,6 +68,18 @@ def test_the_plan_matches_the_phases_the_engine_runs(driver, args, tmp_path):
             assert abs(planned - actual) < 2 * 3.1416 / r["omega"] + 0.01  # sine_seconds, to a period
         else:
             assert planned == pytest.approx(actual, abs=1.5 * info.period), name
+
+
+def _without_repeats(ran: list[tuple[str, float]]) -> list[tuple[str, float]]:
+    """The phases with a tune's repeated surveys left out: each from `resurvey_out` (and the
+    return before it, when it needed one) through the design redone after its `resurvey_fit`."""
+    names = [p for p, _ in ran]
+    first = names.index("resurvey_out")
+    if names[first - 1] == "return":
+        first -= 1
+    last = len(names) - 1 - names[::-1].index("resurvey_fit") + 1  # the design redone after it
+    assert names[last] == "design"
+    return ran[:first] + ran[last + 1:]
 
 
 def _replay(events: list[ExperimentEvent], progress: Progress) -> None:

@@ -119,3 +119,33 @@ def test_real_time_recording_replays_identically_but_for_virtual_time(tmp_path):
     for rec in [*a["records"].values(), *a["records"].get("steps", {}).values()]:
         rec.pop("wall", None)
     assert json.dumps(a) == json.dumps(b)
+
+
+def test_a_replay_holds_each_design_hold_as_long_as_recorded(tmp_path):
+    """On a real robot a hold lasts until its computation is done, so one session's holds can
+    differ (a tune that measured again holds three times): the replay asks the log how long
+    each of them was (`recorded_cycles`), whatever the spec says — here a spec whose
+    design_hold differs from the recording's replays the session to the same result."""
+    import anyio
+
+    import urtune
+    from urtune_replay import ReplayDriver
+
+    log, r1 = tmp_path / "re.mcap", tmp_path / "re.json"
+    assert main(["--driver", "sim", "-o", "payload=5", "-o", "rate=125", "-o", "seed=553", "--record", str(log),
+                 "tune", "--pose", "paper1", "--joint", "2", "--json", str(r1), "--records", "full"]) == 0
+    recorded = json.loads(r1.read_text())
+    assert recorded["remeasure"]["attempts"]  # holds: design, resurvey_fit, design again
+
+    drv = ReplayDriver(log=log)
+
+    async def go():
+        async with drv:
+            spec = urtune.TuneSpec.model_validate({**drv.suggested_spec(), "design_hold": 0.3})
+            return (await urtune.tune(drv, spec)).model_dump(mode="json")
+
+    replayed = anyio.run(go)
+    assert drv.recorded_cycles("design", 1, 1) == len(recorded["records"]["design2"]["t"])
+    assert drv.recorded_cycles("design", 2, 1) is None
+    for key in ("identification", "pid", "remeasure", "records"):
+        assert replayed[key] == recorded[key], key

@@ -156,6 +156,13 @@ class Driver(abc.ABC):
         """TuneSpec fields this driver recommends (the replay driver: the recorded spec)."""
         return None
 
+    def recorded_cycles(self, phase: str, run: int, joint: int) -> int | None:
+        """How many cycles a recorded session spent in joint `joint`'s `run`-th run (0-based)
+        of `phase` (the replay driver), so that a hold which outlasted its plan in real time — the
+        computation took longer — is replayed as long; None: nothing recorded (every other
+        driver)."""
+        return None
+
     def stats(self) -> dict[str, Any] | None:
         """The driver's own counters for the result's `timing.driver` (the RTDE driver:
         latency, missed cycles, packages); None: it keeps none."""

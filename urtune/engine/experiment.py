@@ -399,7 +399,7 @@ async def measure_again(sess: CycleLoop, run: TuneRun, baseline: float, v0: floa
         if v:
             await travel(sess, baseline, v, 0.0, 0.0, "resurvey_end")
 
-        def fit_and_average() -> tuple[FrequencyPicture, FrequencyPicture]:
+        def fit_and_average(test: SurveyTest = test) -> tuple[FrequencyPicture, FrequencyPicture]:
             new = fit_survey(test)
             return new, average_pictures([*pictures, new])
 

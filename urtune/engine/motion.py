@@ -327,8 +327,11 @@ async def compute_holding(sess: CycleLoop, baseline: float, compute: Callable[[]
     """`compute()` while the arm holds still for `spec.design_hold` seconds (a fixed count:
     virtual-time runs stay deterministic), and longer on a real-time driver if the
     computation needs it (see `compute_while_moving`)."""
+    run = sum(1 for name in sess.traces if name == phase or (name.startswith(phase) and name[len(phase):].isdigit()))
     trace = sess.enter(phase, message)
     n_hold = int(round(sess.spec.design_hold / sess.ts))
+    if sess.info.has("virtual_time"):  # a replay holds as long as the recorded run did
+        n_hold = sess.driver.recorded_cycles(phase, run, sess.j) or n_hold
 
     async def hold() -> None:
         assert sess.state is not None

@@ -183,6 +183,9 @@ class TappedDriver(Driver):
     def suggested_spec(self) -> dict[str, Any] | None:
         return self.inner.suggested_spec()
 
+    def recorded_cycles(self, phase: str, run: int, joint: int) -> int | None:
+        return self.inner.recorded_cycles(phase, run, joint)
+
     def stats(self) -> dict[str, Any] | None:
         return self.inner.stats()
 

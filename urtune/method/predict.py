@@ -252,7 +252,8 @@ def scan_grid(wmin: float, wmax: float) -> np.ndarray:
     r = math.log(OMEGA_SCAN_RATIO)
     k0 = math.ceil(math.log(wmin / AUTO_OMEGA_MIN) / r - 1e-9)
     k1 = math.floor(math.log(wmax / AUTO_OMEGA_MIN) / r + 1e-9)
-    return AUTO_OMEGA_MIN * np.exp(r * np.arange(k0, k1 + 1))
+    grid: np.ndarray = AUTO_OMEGA_MIN * np.exp(r * np.arange(k0, k1 + 1))
+    return grid
 
 
 def phase_anchor(picture: FrequencyPicture, pm: float, wmin: float, wmax: float) -> float | None:

@@ -101,11 +101,11 @@ OMEGA_SCAN_RATIO = 2.0 ** (1 / 16)
 #: The phase anchor (predict.phase_anchor) is where the picture's phase reaches −180° + PM −
 #: ANCHOR_LEAD, degrees: the rule prefers it inside the flat region. The picture's phase is its
 #: best-measured feature (a fraction of a degree, falling 3–5° per scan step), so the anchor
-#: moves ±1–3 % run to run where the margins' edge moves ±2 scan steps. Calibrated on the grid
-#: (beats the default 71 % at 0°, 76 % at 5°, 80.5 % at 10°, 82 % at 15°) against the seeds family
-#: (500 Hz Kp spread 8 % at 0°, 9 % at 5°, 14 % at 10°, 16 % at 15°): docs/benchmarks.md
-#: § "A reproducible ω̄ and measuring again". Figures: the ω̄ column, the seeds family, "beats
-#: the default".
+#: moves ±2 % run to run at 500 Hz (±5 % at 125 Hz) where the margins' edge moves ±2 scan steps.
+#: Calibrated on the grid (beats the default 71 % at 0°, 76 % at 5°, 80.5 % at 10°, 82 % at
+#: 15°) against the seeds family (500 Hz Kp spread 8 % at 0°, 9 % at 5°, 14 % at 10°, 16 % at
+#: 15°): docs/benchmarks.md § "A reproducible ω̄ and measuring again". Figures: the ω̄ column,
+#: the seeds family, "beats the default".
 ANCHOR_LEAD = 15.0
 #: The flat region: the inner candidates whose predicted IAE is within IAE_FLAT of the lowest —
 #: about twice the run-to-run spread of one design's predicted IAE on the seeds family (11 % at

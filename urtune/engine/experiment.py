@@ -384,43 +384,45 @@ async def measure_again(sess: CycleLoop, run: TuneRun, baseline: float, v0: floa
                         "turns off")
                 break
             await return_to_start(sess, baseline)
-        v = v0
-        sess.emit("info", f"{', '.join(names)} within its own error of the limit: measuring again (survey "
-                  f"{len(pictures) + 1}, averaged with the earlier ones)", attempt=len(attempts) + 1, uncertain=names,
-                  velocity=v)
-        settle = await travel(sess, baseline, 0.0, v, TRAVEL_SETTLE, "resurvey_out")
+        n = len(pictures) + 1
+        remedy = (f"survey {n} (the first's multisine, test gain and travel), averaged tone by tone with "
+                  + ("the first" if n == 2 else f"the {n - 1} before it") + "; the design redone on the same sine")
+        before, errors = names, _errors(verdict, names)
+        sess.emit("info", f"{', '.join(names)} within its own error of the limit: measuring again (survey {n}, "
+                  "averaged with the earlier ones)", attempt=len(attempts) + 1, uncertain=names)
+        settle = await travel(sess, baseline, 0.0, v0, TRAVEL_SETTLE, "resurvey_out")
         try:
-            sv, _ = await run_survey(sess, baseline, v, ms, gain)
+            sv, _ = await run_survey(sess, baseline, v0, ms, gain)
+            test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, gain)
         except SurveyUnstable as why:
-            await travel(sess, baseline, v, 0.0, 0.0, "resurvey_end")
             stop = f"the repeated survey was given up ({why})"
-            break
-        test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v, ms, gain)
-        if v:
-            await travel(sess, baseline, v, 0.0, 0.0, "resurvey_end")
+        if v0:
+            await travel(sess, baseline, v0, 0.0, 0.0, "resurvey_end")
+        if not stop:
 
-        def fit_and_average(test: SurveyTest = test) -> tuple[FrequencyPicture, FrequencyPicture]:
-            new = fit_survey(test)
-            return new, average_pictures([*pictures, new])
+            def fit_and_average(test: SurveyTest = test) -> tuple[FrequencyPicture, FrequencyPicture]:
+                new = fit_survey(test)
+                return new, average_pictures([*pictures, new])
 
-        try:
-            new, picture = await compute_holding(sess, baseline, fit_and_average, phase="resurvey_fit",
-                                                 message="fitting the repeated survey; holding the arm still")
-        except IdentificationError as why:
-            stop = f"the repeated survey could not be used ({why})"
+            try:
+                new, picture = await compute_holding(sess, baseline, fit_and_average, phase="resurvey_fit",
+                                                     message="fitting the repeated survey; holding the arm still")
+            except IdentificationError as why:
+                stop = f"the repeated survey could not be used ({why})"
+        if stop:  # the repeat ran, its robot time spent, but it gave nothing to average
+            attempts.append({"uncertain": before, "remedy": f"survey {n}: {stop}",
+                             "robot_time": (sess.cycles - start) * sess.ts, "uncertain_after": before,
+                             "error_before": errors, "error_after": errors})
             break
         pictures.append(new)
         survey_run = dataclasses.replace(survey_run, picture=picture)
         run.survey = survey_run
         outcome = await identify_and_design(sess, baseline, run.sine, run.point, survey_run)
-        before, errors = names, _errors(verdict, names)
         verdict = outcome.verdict(spec)
         names = uncertain_margins(verdict) if outcome.design is not None else []
         after = _errors(verdict, before)
-        attempts.append({"uncertain": before, "remedy": f"survey {len(pictures)}, averaged with the earlier "
-                         f"{len(pictures) - 1} tone by tone; the design redone on the same sine",
-                         "robot_time": (sess.cycles - start) * sess.ts, "uncertain_after": names,
-                         "error_before": errors, "error_after": after})
+        attempts.append({"uncertain": before, "remedy": remedy, "robot_time": (sess.cycles - start) * sess.ts,
+                         "uncertain_after": names, "error_before": errors, "error_after": after})
         if outcome.design is None:
             break
         if names and all(after.get(k, 0.0) > REMEASURE_NARROWING * errors[k] for k in names if k in errors):

@@ -59,6 +59,7 @@ class SineRecord:
     step_limits: tuple[float, float] | None = None  # the engine's velocity and acceleration limits (urtune logs)
     late: np.ndarray | None = None  # per sample: the command the robot ran minus the recorded one (urtune logs)
     survey: Any = None  # the survey before the sine, as its fit reads it (urtune.method.pipeline.SurveyTest)
+    resurveys: tuple[Any, ...] = ()  # the surveys tune repeated after the sine (an uncertain margin), as their fit reads them
     sample_period: float | None = None  # the controller's period as the driver declared it (urtune logs)
 
     @property
@@ -305,12 +306,14 @@ def from_session_log(log: Any, *, joint: str | int | None = None, omega: float |
     late = int(np.count_nonzero(test.late)) if test.late is not None else 0
     if late:
         notes.append(f"{late} sine samples ran a late command: their response is modelled out, as tune does")
-    survey = (_survey(before, baseline, v0, tuned, period, survey_gain if survey_gain is not None else test_gain, notes,
-                      _recorded_multisine(log, sine.t[0])) if tuned is not None else None)
+    gain = survey_gain if survey_gain is not None else test_gain
+    planned = _recorded_multisine(log, sine.t[0])
+    survey = _survey(before, baseline, v0, tuned, period, gain, notes, planned) if tuned is not None else None
+    resurveys = _resurveys(runs[k_sine + 1:], baseline, v0, tuned, period, gain, notes, planned) if survey is not None else ()
     lim = _step_limits(spec, info)
     return SineRecord("urtune log", names[j], t_a, w_a, y_a, float(omega), float(test_gain), amp, start,
                       spec, notes, drift=travelled, at=test.at, complete=complete, step_limits=lim, late=test.late,
-                      survey=survey, sample_period=period)
+                      survey=survey, resurveys=resurveys, sample_period=period)
 
 
 def _joint_and_spec(log: Any, joint: str | int | None, names: tuple[str, ...],
@@ -440,6 +443,34 @@ def _survey(before: list[Any], baseline: float, v0: float, spec: Any, period: fl
                  + (" (the multisine the run planned for its noise)" if planned is not None else ""))
     return SurveyTest.from_loop(settle.u, settle_y, survey.t, survey.w, survey.relative(baseline + v0), survey.u,
                                 survey.lag, v0, ms, test_gain)
+
+
+def _resurveys(after: list[Any], baseline: float, v0: float, spec: Any, period: float, test_gain: float,
+               notes: list[str], planned: Any = None) -> tuple[Any, ...]:
+    """The surveys tune repeated after its sine because a predicted margin was uncertain
+    (`urtune.engine.experiment.measure_again`: each a 'resurvey_out' travel, then a 'survey'),
+    as their fit reads them; tune averaged their pictures with the first one's. A repeat that
+    is not whole ends the list (tune used none after it)."""
+    from urtune.method.pipeline import SurveyTest, survey_multisine
+    from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE
+
+    out: list[Any] = []
+    ms = planned if planned is not None else survey_multisine(spec, period, test_gain)  # the first survey's, as tune
+    speeds = travel_velocities(0.0, v0, TRAVEL_RAMP, TRAVEL_SETTLE, period)
+    for k in range(len(after) - 1):
+        settle, survey = after[k], after[k + 1]
+        if settle.phase != "resurvey_out" or survey.phase != "survey":
+            continue
+        if len(survey.t) != int(round(ms.duration / period)) or len(settle.t) != len(speeds) or survey.unmatched:
+            notes.append("a repeated survey in the log is not whole: left out, as tune left it out")
+            break
+        settle_y = settle.relative([baseline + v for v in speeds])
+        out.append(SurveyTest.from_loop(settle.u, settle_y, survey.t, survey.w, survey.relative(baseline + v0), survey.u,
+                                        survey.lag, v0, ms, test_gain))
+    if out:
+        notes.append(f"{len(out)} repeated survey{'s' if len(out) > 1 else ''} after the sine (an uncertain predicted "
+                     "margin) refitted and averaged with the first, as tune did")
+    return tuple(out)
 
 
 def _step_limits(spec: dict[str, Any], info: Any) -> tuple[float, float] | None:
@@ -615,23 +646,14 @@ def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None
     """Identify P and dP/dω from the record and design the KC PID with the one design
     pipeline `tune` runs (`urtune.method.pipeline`): the record's spec (a ROS 2 bag: tune's
     defaults), `gm`/`pm` overriding it; a JSON-ready dict."""
-    from urtune.method.identify import identify_open_loop
-    from urtune.method.pipeline import StepLimits, design_from_point, design_pipeline, fit_survey
+    from urtune.engine.experiment import one_blas_thread
+    from urtune.method.pipeline import StepLimits
 
     spec = _design_spec(rec, gm, pm)
     lim = spec.limits
     limits = StepLimits(*rec.step_limits) if rec.step_limits else StepLimits(lim.max_velocity, lim.max_acceleration)
-    try:
-        if rec.test_gain is None:
-            fp = identify_open_loop(rec.t, rec.reference, rec.measurement, rec.omega)
-            outcome = design_from_point(spec, fp, rec.period, None, limits)
-        else:
-            sine = SineTest(rec.t, rec.reference, rec.reference - rec.measurement, rec.omega, rec.test_gain,
-                            drift=rec.drift, at=rec.at if rec.drift else None, late=rec.late)
-            picture = fit_survey(rec.survey) if rec.survey is not None else None
-            outcome = design_pipeline(spec, sine, rec.period, picture, limits)
-    except IdentificationError as exc:
-        raise ConfigError(f"identification failed: {exc}") from None
+    with one_blas_thread():  # as tune runs: the surveys' least squares to the last bit
+        outcome = _design(rec, spec, limits)
     out: dict[str, Any] = {
         "source": rec.source,
         "joint": rec.joint,
@@ -650,6 +672,36 @@ def analyze_record(rec: SineRecord, *, gm: float | None = None, pm: float | None
     if outcome.error is not None:
         out["design_error"] = outcome.error
     return out
+
+
+def _design(rec: SineRecord, spec: Any, limits: Any) -> Any:
+    """The pipeline's outcome on the record: open loop without a test gain; closed loop with
+    the survey's picture — averaged with the surveys tune repeated after the sine, as tune
+    did (a repeat whose fit or average fails ends them)."""
+    from urtune.method.identify import identify_open_loop
+    from urtune.method.pipeline import design_from_point, design_pipeline, fit_survey
+    from urtune.method.repeat import average_pictures
+
+    try:
+        if rec.test_gain is None:
+            fp = identify_open_loop(rec.t, rec.reference, rec.measurement, rec.omega)
+            return design_from_point(spec, fp, rec.period, None, limits)
+        sine = SineTest(rec.t, rec.reference, rec.reference - rec.measurement, rec.omega, rec.test_gain,
+                        drift=rec.drift, at=rec.at if rec.drift else None, late=rec.late)
+        picture = None
+        if rec.survey is not None:
+            pictures = [fit_survey(rec.survey)]
+            picture = pictures[0]
+            for again in rec.resurveys:
+                try:
+                    new = fit_survey(again)
+                    picture = average_pictures([*pictures, new])
+                except IdentificationError:
+                    break
+                pictures.append(new)
+        return design_pipeline(spec, sine, rec.period, picture, limits)
+    except IdentificationError as exc:
+        raise ConfigError(f"identification failed: {exc}") from None
 
 
 def _design_spec(rec: SineRecord, gm: float | None, pm: float | None) -> Any:

@@ -13,7 +13,7 @@ import math
 from typing import Any
 
 __all__ = ["check_record", "judge", "with_checks", "beats_default", "margin_limits", "margin_check", "unknown_reason",
-           "CERTIFY"]
+           "CERTIFY", "uncertain_margins"]
 
 from urtune.calibration import (BEATS_OVERSHOOT, MARGIN_TOLERANCE, MAX_DP_BOUND, MAX_IAE_RATIO, MAX_P_BOUND,
                                 MAX_SLOPE_MISMATCH_DEG, MAX_SURVEY_DISAGREEMENT, MIN_PM_ERROR, OVERSHOOT_ALLOWANCE, RESONANCE_PEAK,
@@ -102,6 +102,23 @@ def judge(*, spec: Any, design: dict[str, Any] | None, predicted: dict[str, Any]
 
 NOT_CERTIFIED = ("margins not certified: no survey measured the frequency picture, so the gain and phase margins are "
                  "unknown (KC placed the loop on its circle at ω̄ only); a tune with the survey on certifies them")
+
+def uncertain_margins(verdict: dict[str, Any]) -> list[str]:
+    """The predicted-margin checks of a verdict whose decision is `uncertain` (within their
+    own error of the limit, pass or fail) that measuring again can settle: a PM whose error
+    is only the MIN_PM_ERROR floor is left out (its picture is already as good as a repeat
+    makes it: the floor is what neither measurement sees)."""
+    out = []
+    for k in ("predicted_gm", "predicted_pm", "predicted_ms"):
+        c = verdict.get("checks", {}).get(k, {})
+        if c.get("decision") != "uncertain":
+            continue
+        if k == "predicted_pm" and c.get("uncertainty", 0.0) <= MIN_PM_ERROR * (1 + FLOAT_TOLERANCE):
+            continue
+        out.append(k)
+    return out
+
+
 NOT_VALIDATED = ("not validated on the arm: --step 0 skipped the validation steps, so no step test compared the "
                  "PID with the robot's own controller (run 'urtune validate --pid RESULT.json' before using it)")
 

@@ -15,9 +15,15 @@ Families off the happy path (issue 21), `--family`:
              rad/s, ζ 0.05 and 0.1);
   damping    lti plants whose own mode is lightly damped (ζ 0.05 at 40, 0.1 at 60, 0.05 at 80
              rad/s), at 500 and 125 Hz, noise 1e-3 and 0;
-  noise      the sim at noise 3e-3 and 1e-2, 500 and 125 Hz, joints 2, 3, 5 at paper2;
+  noise      the sim at noise 3e-3 and 1e-2, 500 and 125 Hz, joints 2, 3, 5 at paper2, three seeds each;
+             a refusal's advice (a longer survey and its excursion) is followed, as a user would;
   seeds      the sim's paper2 elbow, seeds 0–5, at 500 and 125 Hz and latency 4: the Kp spread
-             against the reported uncertainty.
+             against the reported uncertainty (a seed is within when its Kp lies within twice its
+             reported 1σ, pid.uncertainty.kp_rel_std, of the six seeds' median).
+`--override '{"urtune.method.predict.ANCHOR_LEAD": 0}'` sets module constants in every worker
+(a calibration sweep). Each row also says how the slope was taken, each slope estimate's error
+against the truth, whether the tune measured again (`remeasured`) and which checks stayed
+`uncertain`.
 For the lti families "a safe design exists" is decided on the truth: some ω̄ of the automatic
 scan's range whose KC design from the exact P and dP/dω (the discrete PID as it runs) has a
 true GM ≥ 1.8, PM ≥ 40.5° and Ms ≤ 2.3.
@@ -51,7 +57,8 @@ def one(case: tuple[str, float, int, float, int, dict[str, Any], dict[str, Any]]
     async def go() -> dict[str, Any]:
         async with SimDriver(pose=POSES[pose], payload=payload, rate=rate, seed=seed, **sim) as d:
             t0 = time.perf_counter()
-            r = (await urtune.tune(d, urtune.TuneSpec(joint=joint, **options))).model_dump(mode="json")
+            spec = {k: v for k, v in options.items() if not k.startswith("_")}
+            r = (await urtune.tune(d, urtune.TuneSpec(joint=joint, **spec))).model_dump(mode="json")
             wall = time.perf_counter() - t0
         t, v = r["truth"] or {}, r["validation"] or {}
         row: dict[str, Any] = {"pose": pose, "payload": payload, "joint": joint, "rate": rate, "omega": r["omega"],
@@ -70,12 +77,41 @@ def one(case: tuple[str, float, int, float, int, dict[str, Any], dict[str, Any]]
         pid = r["pid"] or {}
         row.update(kp=pid.get("kp"), ti=pid.get("ti"), td=pid.get("td"), b=pid.get("b"), sim=sim,
                    kp_rel_std=(pid.get("uncertainty") or {}).get("kp_rel_std"))
+        diag = r["identification"].get("diagnostics", {})
+        row["slope_method"] = diag.get("slope_method")
+        row["remeasured"] = len((r.get("remeasure") or {}).get("attempts", []))
+        row["uncertain"] = [k for k, c in r["verdict"]["checks"].items() if c.get("decision") == "uncertain"]
+        if t.get("dP"):  # each slope estimate's error against the truth
+            tdP = complex(t["dP"]["re"], t["dP"]["im"])
+            for k in ("dP_transient", "dP_survey"):
+                if diag.get(k):
+                    row[k + "_err"] = abs(complex(diag[k]["re"], diag[k]["im"]) - tdP) / abs(tdP)
+                    row["se_" + k + "_rel"] = diag["se_" + k] / abs(tdP)
         return row
 
     try:
         return anyio.run(go)
     except Exception as exc:  # a failed run is a figure too
+        advice = advised(str(exc))
+        followed = int(options.get("_followed", 0))
+        if advice and followed < 2:  # a refusal's advice is followed, as a user would (and again, once)
+            row = one((pose, payload, joint, rate, seed, {**options, **advice, "_followed": followed + 1}, sim))
+            return {**row, "advised": row.get("advised", advice), "refusal": str(exc)[:200],
+                    "follows": row.get("follows", 0) + 1}
         return {"pose": pose, "payload": payload, "joint": joint, "rate": rate, "sim": sim, "error": str(exc)[:200]}
+
+
+def advised(message: str) -> dict[str, Any]:
+    """The spec fields a refusal's 'run again with --survey-periods K --max-excursion X' sets."""
+    import re
+
+    m = re.search(r"run again with --survey-periods (\d+)(?: --max-excursion ([0-9.]+))?", message)
+    if not m:
+        return {}
+    out: dict[str, Any] = {"survey_periods": int(m.group(1))}
+    if m.group(2):
+        out["limits"] = {"max_excursion": float(m.group(2))}
+    return out
 
 
 def one_lti(case: tuple[str, dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
@@ -175,7 +211,8 @@ def sim_family_cases(family: str) -> list[tuple[str, float, int, float, int, dic
         for noise in (3e-3, 1e-2):
             for rate in (500.0, 125.0):
                 for j in (2, 3, 5):
-                    cases.append(("paper2", 0.0, j, rate, 11 * len(cases), {}, {"noise_std": noise}))
+                    for seed in range(3):
+                        cases.append(("paper2", 0.0, j, rate, 11 * len(cases) + seed, {}, {"noise_std": noise}))
     elif family == "seeds":
         for rate, sim in ((500.0, {}), (125.0, {}), (500.0, {"latency": 4})):
             for seed in range(6):
@@ -200,6 +237,33 @@ def summarise_family(rows: list[dict[str, Any]]) -> dict[str, Any]:
             / max(sum(r.get("P_err") is not None for r in ok), 1),
             "dP_bound_coverage": sum(r["dP_err"] <= r["dP_bound"] for r in ok if r.get("dP_err") is not None)
             / max(sum(r.get("dP_err") is not None for r in ok), 1)}
+
+
+def summarise_noise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per noise and rate: cases, refused before motion with advice (then followed), run to a
+    verdict, accepted, unsafe accepts, P and dP/dω bound coverage, median robot time (s)."""
+    import statistics
+
+    out: dict[str, Any] = {}
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(f"{r['sim']['noise_std']:g} at {r['rate']:g} Hz", []).append(r)
+    for name, g in groups.items():
+        ok = [r for r in g if "error" not in r]
+        acc = [r for r in ok if r["accepted"]]
+        cov = [r for r in ok if r.get("P_err") is not None]
+        out[name] = {
+            "cases": len(g), "advised": sum(1 for r in g if r.get("advised")), "verdicts": len(ok),
+            "accepted": len(acc),
+            "unsafe": sum(1 for r in acc if r["true_pm"] < PM_MIN or r["true_gm"] < GM_MIN),
+            "P_cover": f"{sum(r['P_err'] <= r['P_bound'] for r in cov)}/{len(cov)}",
+            "dP_cover": f"{sum(r['dP_err'] <= r['dP_bound'] for r in cov)}/{len(cov)}",
+            "motion_s": statistics.median(r["motion_s"] for r in ok) if ok else None,
+            "survey_periods": sorted({r["advised"]["survey_periods"] for r in g if r.get("advised")}),
+            "followed_twice": sum(1 for r in g if r.get("follows", 0) > 1),
+            "errors": [r["error"][:80] for r in g if "error" in r],
+        }
+    return out
 
 
 def summarise_seeds(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -228,6 +292,24 @@ def summarise_seeds(rows: list[dict[str, Any]]) -> dict[str, Any]:
                      "reported_kp_rel_std_median": statistics.median(r["kp_rel_std"] for r in g if r.get("kp"))}
     out["kp_within_reported"] = within / max(total, 1)
     return out
+
+
+def _override(values: dict[str, float]) -> None:
+    """A calibration sweep (`--override`): set module constants (``"urtune.method.predict.ANCHOR_LEAD"``)
+    in this worker before it tunes."""
+    import importlib
+
+    for name, value in values.items():
+        module, attr = name.rsplit(".", 1)
+        mod = importlib.import_module(module)
+        if not hasattr(mod, attr):
+            raise SystemExit(f"--override: {module} has no {attr}")
+        setattr(mod, attr, value)
+
+
+def _pool(a: argparse.Namespace) -> Any:
+    overrides = json.loads(a.override)
+    return mp.get_context("spawn").Pool(a.workers, initializer=_override, initargs=(overrides,))
 
 
 def _beats(r: dict[str, Any]) -> bool:
@@ -290,6 +372,8 @@ def main() -> int:
     ap.add_argument("--json", help="write every row and the summary as JSON")
     ap.add_argument("--spec", default="{}", help="TuneSpec fields as JSON, e.g. '{\"ti_ratio\": 6}'")
     ap.add_argument("--sim", default="{}", help="sim driver options as JSON, e.g. '{\"stall_rate\": 0.5}' (client pauses)")
+    ap.add_argument("--override", default="{}",
+                    help="module constants for a calibration sweep, as JSON, e.g. '{\"urtune.method.predict.ANCHOR_LEAD\": 0}'")
     ap.add_argument("--family", choices=["default", "resonance", "damping", "noise", "seeds"], default="default",
                     help="the default grid, or a family off the happy path (issue 21)")
     a = ap.parse_args()
@@ -303,7 +387,7 @@ def main() -> int:
     cases = [(p, m, j, r, 7 * i, options, sim) for i, (p, m, j, r) in enumerate(
         (p, m, j, r) for r in rates for p in poses for m in payloads for j in range(1, 7))]
     t0 = time.perf_counter()
-    with mp.get_context("spawn").Pool(a.workers) as pool:
+    with _pool(a) as pool:
         rows = pool.map(one, cases, chunksize=1)
     s = summarise(rows)
     print(table(rows))
@@ -320,7 +404,7 @@ def main() -> int:
 def family_main(a: argparse.Namespace) -> int:
     """Run one family (see the module's docstring) and print its rows and summary."""
     t0 = time.perf_counter()
-    with mp.get_context("spawn").Pool(a.workers) as pool:
+    with _pool(a) as pool:
         if a.family in ("resonance", "damping"):
             rows = pool.map(one_lti, lti_cases(a.family), chunksize=1)
         else:
@@ -340,6 +424,8 @@ def family_main(a: argparse.Namespace) -> int:
         s = summarise(rows) | summarise_family(rows)
         if a.family == "seeds":
             s |= summarise_seeds(rows)
+        if a.family == "noise":
+            s |= summarise_noise(rows)
     print()
     for k, v in s.items():
         print(f"{k}: {v:.3g}" if isinstance(v, float) else f"{k}: {v}")

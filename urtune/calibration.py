@@ -15,13 +15,15 @@ __all__ = [
     "MARGIN_TOLERANCE", "VERDICT_MS_FACTOR", "MAX_SLOPE_MISMATCH_DEG", "MAX_P_BOUND", "MAX_DP_BOUND",
     "MAX_SURVEY_DISAGREEMENT", "MIN_PM_ERROR", "MAX_IAE_RATIO", "OVERSHOOT_ALLOWANCE", "BEATS_OVERSHOOT",
     "TIE", "WEIGHT_OVERSHOOT_MARGIN", "WEIGHT_OVERSHOOT_FLOOR", "WEIGHT_IAE_RATIO", "WEIGHT_OVERSHOOT_ABOVE",
-    "SURPLUS", "AUTO_MS_FACTOR", "SURVEY_BASE_PERIOD", "SURVEY_PERIODS", "SURVEY_SECONDS", "AUTO_OMEGA_MIN",
+    "SURPLUS", "AUTO_MS_FACTOR", "OMEGA_SCAN_RATIO", "ANCHOR_LEAD", "IAE_FLAT", "SURVEY_BASE_PERIOD", "SURVEY_PERIODS", "SURVEY_SECONDS", "AUTO_OMEGA_MIN",
     "MAX_TONE_NOISE", "ROLL_OFF", "SURVEY_PEAK", "RESONANCE_PEAK", "ENVELOPE_ROLL_OFF", "TONE_BOUND_SIGMAS",
     "HIGH_TONE_TOP", "HIGH_TONE_ACCELERATION", "BOUND_NOISE_SIGMAS", "BOUND_GAP_P", "BOUND_GAP_DP",
     "BOUND_DRIFT", "BOUND_FLOOR_P", "BOUND_FLOOR_DP", "UNCERTAINTY_SIGMAS", "COHERENCE_LIMIT",
     "MAX_SENSITIVITY", "SURVEY_SOFT_SENSITIVITY", "SURVEY_GROWTH", "SURVEY_GROWING", "SURVEY_GROWTH_FLOOR",
     "SURVEY_RING_FLOOR", "SURVEY_GAIN_STEP", "SURVEY_MAX_SCALE", "SURVEY_MAX_MOTION", "SURVEY_RETRIES",
-    "TEST_MS_LIMIT", "TEST_MS_TARGET", "NOISE_REF", "NOISE_GAIN_MAX",
+    "TEST_MS_LIMIT", "TEST_MS_TARGET", "NOISE_REF", "NOISE_GAIN_MAX", "NOISE_HARMONICS", "NOISE_T_LOW", "NOISE_CORNER",
+    "REVERSAL_MARGIN", "NOISE_MOTION_FACTOR", "NOISE_RATE_SIGMAS", "NOISE_RATE_SHARE", "NOISE_SINE_SE",
+    "NOISE_SURVEY_SCALE", "NOISE_TONE_TARGET", "REMEASURES", "REMEASURE_NARROWING",
 ]
 
 # -- the verdict (urtune/method/verdict.py) ------------------------------------------------
@@ -92,6 +94,26 @@ SURPLUS = 1.02
 #: own (stricter than the verdict's VERDICT_MS_FACTOR, so a choice is not rejected later).
 #: Figures: as SURPLUS.
 AUTO_MS_FACTOR = 1.05
+#: The scan's points are AUTO_OMEGA_MIN·OMEGA_SCAN_RATIO^k, a fixed grid (16 per octave: ≈ 28
+#: points over the default band 12.6–42 rad/s, 2·AUTO_OMEGA_MIN = 25.1 rad/s — the 125 Hz scan's
+#: usual top — among them), whatever band the survey's noise leaves: before issue 21 item 4 the
+#: 28 points spanned the band, so a tone kept or dropped moved every candidate. Figures: the ω̄
+#: column, the seeds family.
+OMEGA_SCAN_RATIO = 2.0 ** (1 / 16)
+#: The phase anchor (predict.phase_anchor) is where the picture's phase reaches −180° + PM −
+#: ANCHOR_LEAD, degrees: the rule prefers it inside the flat region. The picture's phase is its
+#: best-measured feature (a fraction of a degree, falling 3–5° per scan step), so the anchor
+#: moves ±2 % run to run at 500 Hz (±5 % at 125 Hz) where the margins' edge moves ±2 scan steps.
+#: Calibrated on the grid (beats the default 71 % at 0°, 76 % at 5°, 80.5 % at 10°, 82 % at
+#: 15°) against the seeds family (500 Hz Kp spread 8 % at 0°, 9 % at 5°, 14 % at 10°, 16 % at
+#: 15°): docs/benchmarks.md § "A reproducible ω̄ and measuring again". Figures: the ω̄ column,
+#: the seeds family, "beats the default".
+ANCHOR_LEAD = 15.0
+#: The flat region: the inner candidates whose predicted IAE is within IAE_FLAT of the lowest —
+#: about twice the run-to-run spread of one design's predicted IAE on the seeds family (11 % at
+#: 28 rad/s, 500 Hz): inside it the IAE cannot rank, and the anchor decides. Figures: as
+#: ANCHOR_LEAD.
+IAE_FLAT = 0.2
 
 # -- the frequency survey (urtune/method/survey.py) ------------------------------------------
 
@@ -200,12 +222,63 @@ SURVEY_RETRIES = 3
 #: stands above the noise. Figures: the noise family; none on the default grid (σ ≈ 1e-3).
 NOISE_REF = 1.5e-3
 NOISE_GAIN_MAX = 3.0
+
+# -- the plan for a noisy joint (urtune/method/noise_plan.py; above NOISE_REF only) ----------
+# None of these moves a figure of the default grid (its pre-roll noise is ≈ 1e-3 < NOISE_REF);
+# the noise family's rows (docs/benchmarks.md § "Off the happy path") move with every one.
+
+#: The noise survey's tones (harmonics of 2π/T_b, 12.6–62.8 rad/s at T_b = 0.5 s): where every
+#: joint of the grid has its crossover and its automatic ω̄ (17–38 rad/s) and where the band its
+#: margins are certified over ends (50–75 rad/s); fewer tones, each larger, for the same motion.
+NOISE_HARMONICS = (1, 2, 3, 4, 5)
+#: The noise survey's model of the test loop's |T| = |C·P/(1 + C·P)|, to share the joint's motion
+#: out among the tones: NOISE_T_LOW·C/(1 + C) up to NOISE_CORNER rad/s, falling as 1/ω² above it
+#: (a velocity servo with its command filter). Calibrated on the sim's six joints (measured |T| at
+#: C = 0.5: 0.40, 0.31, 0.14, 0.074, 0.044 at the shoulder; the model is at or above them).
+NOISE_T_LOW = 1.25
+NOISE_CORNER = 25.0
+#: While travelling, the joint's velocity deviation stays this far short of the offset, so
+#: friction (whose smooth region is a few mm/s wide) never sees a reversal, rad/s: the sine's
+#: amplitude at every noise, and the noise survey's joint motion.
+REVERSAL_MARGIN = 0.025
+#: The noise survey's tones share the joint motion v0 − REVERSAL_MARGIN as a sum Σ a_i·|T_i| on the
+#: model; their phases never line up, so the peak the joint reaches is lower: the sum is this many
+#: times the budget (calibrated on the sim's six joints at paper2, 500 and 125 Hz, noise 3e-3:
+#: the measured peak deviation 0.007–0.011 rad/s at a sum of 0.015; 0.010–0.017 at 1.4×).
+NOISE_MOTION_FACTOR = 1.4
+#: The command's noise C·σ·√2/Ts (rad/s² per cycle) reaches this many of its standard
+#: deviations over a test (p ≈ 7e-6 per cycle: a few thousand cycles rarely pass it), and with
+#: the sine's planned rate it stays within NOISE_RATE_SHARE of the acceleration limit (the engine
+#: clamps at the limit, and a clamped command is no C·e: at 500 Hz a gain of 0.68 feeding 1e-2
+#: rad/s of noise back hit 20 rad/s² in the sine).
+NOISE_RATE_SIGMAS = 4.5
+NOISE_RATE_SHARE = 0.8
+#: The sine runs long enough for its P to have this relative standard error at the sine's joint
+#: motion (2σ/(√N·motion) over N cycles), at most as long as the way back allows.
+NOISE_SINE_SE = 0.02
+#: The noise survey's third-best tone has a relative standard error of about
+#: NOISE_SURVEY_SCALE·σ/(√N·motion) over N fitted cycles at the joint motion v0 − REVERSAL_MARGIN
+#: (measured 8.3–9.6 on the sim's joints at paper2, 500 and 125 Hz, noise 3e-3 and 1e-2, 3–40
+#: periods); the survey's length is chosen for NOISE_TONE_TARGET of MAX_TONE_NOISE there (the
+#: run after the advice has its own noise realisation: it needs room to pass).
+NOISE_SURVEY_SCALE = 9.0
+NOISE_TONE_TARGET = 0.8
 #: The sine's test gain is lowered from the survey's when the test loop's sensitivity at the
 #: survey's tones, max|1/(1 + C·P_i)|, exceeds TEST_MS_LIMIT: to the largest gain that keeps it
 #: within TEST_MS_TARGET (lightly damped modes lower it; `test_gain.reason` says so). Figures:
 #: the light-damping family; none on the default grid (its test loops have Ms ≈ 1.1–1.6).
 TEST_MS_LIMIT = 2.0
 TEST_MS_TARGET = 1.7
+#: A predicted margin within its own error of its limit (the verdict's `uncertain`) makes the
+#: tuner survey once more and average the pictures (urtune/engine/experiment.py measure_again),
+#: at most this many times; then the verdict decides on the values. Each costs 4.2–7.6 s of robot
+#: time; on the grid a second repeat cleared 1 of the 14 checks still uncertain after the first.
+#: Figures: "measured again" in the grid, the robot time's mean.
+REMEASURES = 1
+#: A repeat that leaves every uncertain check's error above this fraction of what it was (two
+#: surveys of pure noise narrow the survey's share by 1/√2) is the last: the sine and the
+#: survey disagree by more than their noise, which more surveys do not average away.
+REMEASURE_NARROWING = 0.9
 #: The sine test aborts when |e| exceeds this many times the amplitude: |S| that large means the
 #: test loop is unstable or nearly so (a closed-loop sensitivity peak above 6). A safety limit;
 #: never reached on the grid. Figures: none.

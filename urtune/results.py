@@ -18,7 +18,7 @@ __all__ = [
     "TuneResult", "ValidateResult", "ValidatedPid", "Complex", "SpecRecord", "LimitsRecord", "DriverRecord", "JointLimitsRecord", "Baseline",
     "Diagnostics", "ErrorBound", "ErrorBoundTerms", "Identification", "Margins", "StepMetrics",
     "SetpointWeight", "PredictedSteps", "Uncertainty", "PidResult", "Check", "Verdict", "Multisine",
-    "Picture", "Survey", "Candidate", "OmegaChoice", "Validation", "Truth", "Trace", "SineTrace",
+    "Picture", "Survey", "Candidate", "OmegaChoice", "Remeasure", "RemeasureAttempt", "Validation", "Truth", "Trace", "SineTrace",
     "Records", "Event", "PhaseTiming", "Timing", "slim_result", "SlimLevel", "SUMMARY_POINTS",
     "ArmSection", "ArmMatrixRecord", "RobotTime", "PhaseTime", "ArmSines",
     "SetStability", "DiskMargin", "TogetherJoint", "TogetherMargins", "TogetherStepMetrics", "TogetherStep",
@@ -92,6 +92,8 @@ class SpecRecord(Section):
     reverse_settle: float = Field(description="settling after the travel reverses, before the sine, s (longer on a real robot while the "
                                               "test frequency is chosen)")
     survey: bool = Field(description="run the multisine frequency survey (needed for omega='auto' and the predicted margins)")
+    survey_periods: int = Field(3, description="base periods (0.5 s each) the survey fits after its lead-in: more lift its tones above "
+                                               "a noisy joint's noise, at the offset's travel per period")
     b: float | None = Field(description="PID setpoint weight on the proportional term (default: chosen by the tuner)")
     c: float = Field(description="PID setpoint weight on the derivative term")
     test_gain: float = Field(description="P gain C of the test controller")
@@ -208,10 +210,16 @@ class Identification(Section):
 
 # -- design ----------------------------------------------------------------------------------
 
+#: The statements beside a null margin (urtune/method/margins.py), by margin name.
+NO_CROSSING = ("by margin name ('gm', 'pm_deg'): where no crossing was found, e.g. 'no phase crossover in the measured "
+               "band up to 50.3 rad/s' (a certified GM is then the bound's 1/max|L| above the band)")
+UNKNOWN = "by margin name: why that margin is not known (null, never a pass), e.g. a gain crossover outside the band"
+
+
 class Margins(Section):
     """Stability margins of a loop L = P·C (null: no crossing)."""
 
-    OPTIONAL = frozenset({"band", "unmeasured_gain", "w_unmeasured"})
+    OPTIONAL = frozenset({"band", "unmeasured_gain", "w_unmeasured", "no_crossing", "unknown"})
 
     gm: float | None = Field(description="gain margin (×)")
     pm_deg: float | None = Field(description="phase margin, degrees")
@@ -223,6 +231,8 @@ class Margins(Section):
     unmeasured_gain: float | None = _opt("predicted: the largest |L| above the band the survey cannot exclude "
                                          "(its high tones, then the stated roll-off assumption)")
     w_unmeasured: float | None = _opt("predicted: where that largest |L| is, rad/s")
+    no_crossing: dict[str, str] | None = _opt(NO_CROSSING)
+    unknown: dict[str, str] | None = _opt(UNKNOWN)
 
 
 class StepMetrics(Section):
@@ -313,7 +323,7 @@ class PidResult(Section):
 class Check(Section):
     """One named verdict check: the measured value, its limit, whether it passed, in words."""
 
-    OPTIONAL = frozenset({"uncertainty", "decision"})
+    OPTIONAL = frozenset({"uncertainty", "decision", "unknown", "no_crossing"})
 
     value: float | None = Field(description="the measured value (null: not finite or not available)")
     limit: float = Field(description="the limit it is held to")
@@ -321,12 +331,14 @@ class Check(Section):
     what: str = Field(description="what is checked, in words (with units)")
     uncertainty: float | None = _opt("a predicted margin's own error, in its unit (from the picture's error)")
     decision: str | None = _opt("a predicted margin: 'clear' (farther from its limit than its error) or 'uncertain'")
+    unknown: str | None = _opt("a margin not known (value null): why; such a check never passes (not certified)")
+    no_crossing: str | None = _opt("a margin without a crossing where it was searched, as stated by the margins")
 
 
 class Verdict(Section):
     """Is the design good enough to recommend? From measured evidence only (never the truth)."""
 
-    OPTIONAL = frozenset({"beats_default", "not_validated"})
+    OPTIONAL = frozenset({"beats_default", "not_validated", "not_certified"})
 
     accepted: bool = Field(description="the design is recommended")
     reasons: list[str] = Field(description="why not (empty when accepted), each with advice")
@@ -335,6 +347,8 @@ class Verdict(Section):
                     "dP_error_bound, survey_agreement, iae_vs_default, overshoot_vs_default, settles")
     beats_default: bool | None = _opt("lower step IAE than the robot's own controller, at most 5 points more "
                                       "overshoot (null: no validation; absent: no design)")
+    not_certified: str | None = _opt("present when no margin was predicted (no survey): the margins are unknown, "
+                                     "accepted on the sine test's point only")
     not_validated: str | None = _opt("present when no step test ran on the arm (step 0): accepted on the measured "
                                      "data only, not validated")
 
@@ -370,6 +384,25 @@ class TestGain(Section):
     surveys_given_up: list[str] = Field(description="why each survey given up was stopped (its watchdog)")
 
 
+class RemeasureAttempt(Section):
+    """One repeated survey the tuner ran by itself."""
+
+    uncertain: list[str] = Field(description="the predicted-margin checks within their own error of the limit before it")
+    remedy: str = Field(description="what was measured again, in words")
+    robot_time: float = Field(description="robot time it took (counted in motion_time), s")
+    uncertain_after: list[str] = Field(description="the checks still uncertain after it")
+    error_before: dict[str, float] = Field(description="each uncertain check's own error before it (its units)")
+    error_after: dict[str, float] = Field(description="the same checks' errors after it")
+
+
+class Remeasure(Section):
+    """Measuring again by itself: a predicted margin within its own error of its limit made the
+    tuner survey once more (the pictures averaged), at most twice; then the verdict decides."""
+
+    attempts: list[RemeasureAttempt] = Field(description="each repeated survey, in order")
+    decided: str = Field(description="how it ended, in words")
+
+
 class Picture(Section):
     """The measured frequency picture: P at the tones above the noise."""
 
@@ -395,7 +428,7 @@ class Candidate(Section):
     """One scanned frequency of the automatic ω̄ choice (design and predictions on the picture)."""
 
     OPTIONAL = frozenset({"infeasible", "kp", "ti", "td", "gm", "pm_deg", "ms", "shortfall", "b", "iae",
-                          "overshoot_pct", "confirmed"})
+                          "overshoot_pct", "confirmed", "anchor"})
 
     omega: float = Field(description="scanned frequency, rad/s")
     infeasible: str | None = _opt("why no KC design exists there")
@@ -403,19 +436,25 @@ class Candidate(Section):
     ti: float | None = _opt("Ti of its design, s")
     td: float | None = _opt("Td of its design, s")
     gm: float | None = _opt("predicted gain margin (×; 1e9: no phase crossover)")
-    pm_deg: float | None = _opt("predicted phase margin, degrees (180: no gain crossover)")
+    pm_deg: float | None = _opt("predicted phase margin, degrees (null: unknown, the gain crossover outside the "
+                                "measured band; such a frequency is never chosen)")
     ms: float | None = _opt("predicted peak sensitivity")
     shortfall: float | None = _opt("how far the worst margin falls short (0: all met), relative")
     b: float | None = _opt("setpoint weight chosen for its predicted step")
     iae: float | None = _opt("predicted unit-step IAE, s")
     overshoot_pct: float | None = _opt("predicted step overshoot, %")
     confirmed: bool | None = _opt("confirmed with the discrete design as it will run")
+    anchor: bool | None = _opt("the phase anchor itself, evaluated because it lies inside the flat region")
 
 
 class OmegaChoice(Section):
     """The automatic test frequency and how it was chosen."""
 
+    OPTIONAL = frozenset({"anchor"})
+
     omega: float = Field(description="the chosen ω̄, rad/s")
+    anchor: float | None = _opt("where the picture's phase reaches −180° + PM − ANCHOR_LEAD, rad/s (the rule "
+                                "prefers it; absent when the phase does not reach it in the scan)")
     reason: str = Field(description="why, in words")
     candidates: list[Candidate] = Field(description="every scanned frequency")
 
@@ -438,7 +477,7 @@ class Truth(Section):
     """The simulator's exact answer (drivers with the 'truth' capability): for comparison only,
     never used by the verdict."""
 
-    OPTIONAL = frozenset({"gm", "pm_deg", "ms", "w_gm", "w_pm", "w_ms", "omega", "L_re", "L_im"})
+    OPTIONAL = frozenset({"gm", "pm_deg", "ms", "w_gm", "w_pm", "w_ms", "omega", "L_re", "L_im", "no_crossing", "unknown"})
 
     P: Complex = Field(description="true P(jω̄)")
     dP: Complex = Field(description="true dP/dω at ω̄, s")
@@ -449,6 +488,8 @@ class Truth(Section):
     w_gm: float | None = _opt("phase crossover frequency, rad/s")
     w_pm: float | None = _opt("gain crossover frequency, rad/s")
     w_ms: float | None = _opt("frequency of the sensitivity peak, rad/s")
+    no_crossing: dict[str, str] | None = _opt(NO_CROSSING)
+    unknown: dict[str, str] | None = _opt(UNKNOWN)
     omega: list[float] | None = _opt("frequency grid of the true loop, rad/s")
     L_re: list[float] | None = _opt("real part of the true loop L = P·C on the grid")
     L_im: list[float] | None = _opt("imaginary part of the true loop on the grid")
@@ -487,7 +528,8 @@ class Records(Section):
     """Every phase's per-cycle record (other phases, if any, as further Trace-valued keys)."""
 
     OPTIONAL = frozenset({"sine", "steps", "pre_roll", "travel_out", "survey", "travel_back", "travel_end",
-                          "post_roll", "design", "return_", "return2"})
+                          "post_roll", "design", "return_", "return2", "resurvey_out", "survey2", "resurvey_end",
+                          "resurvey_fit", "design2"})
     __pydantic_extra__: dict[str, Trace] = Field(init=False)
 
     sine: SineTrace | None = _opt("the closed-loop sine test")
@@ -502,6 +544,11 @@ class Records(Section):
     return_: Trace | None = Field(None, alias="return", description="return to the start pose")
     return2: Trace | None = _opt("the second return to the start pose (a phase entered again keeps its earlier "
                                  "traces as NAME2, NAME3…; the first return precedes the validation steps)")
+    resurvey_out: Trace | None = _opt("measuring again (`remeasure`): ramp to the travel velocity and settle")
+    survey2: Trace | None = _opt("measuring again: the survey repeated")
+    resurvey_end: Trace | None = _opt("measuring again: ramp from the travel velocity to rest")
+    resurvey_fit: Trace | None = _opt("measuring again: arm held still while the repeat is fitted and averaged")
+    design2: Trace | None = _opt("measuring again: arm held still while redesigning on the averaged picture")
 
 
 class Event(Section):
@@ -622,7 +669,7 @@ class EnvelopeRecord(Section):
 class TuneResult(Section):
     """Everything a tune produced, JSON-serialisable (complex numbers as {"re","im"})."""
 
-    OPTIONAL = frozenset({"timing", "robot", "arm", "envelope", "test_gain"})
+    OPTIONAL = frozenset({"timing", "robot", "arm", "envelope", "test_gain", "remeasure"})
 
     urtune_version: str = Field(description="the urtune version that ran the tune")
     spec: SpecRecord = Field(description="the TuneSpec as run")
@@ -639,6 +686,7 @@ class TuneResult(Section):
     survey: Survey | None = Field(None, description="the frequency survey (null: none)")
     omega_choice: OmegaChoice | None = Field(None, description="the automatic ω̄ choice (null: ω̄ given)")
     test_gain: TestGain | None = _opt("the test gains the survey and the sine ran at, and why (with a survey)")
+    remeasure: Remeasure | None = _opt("the surveys the tuner repeated by itself for an uncertain predicted margin")
     validation: Validation | None = Field(None, description="the validation steps (null: none run)")
     truth: Truth | None = Field(None, description="the simulator's exact answer (null: driver has no truth)")
     records: Records = Field(description="per-cycle records of every phase (see slim_result)")

@@ -28,7 +28,8 @@ from urtune.app.arm_cli import arm_applies, tune_together
 from urtune.app.export import cmd_export  # noqa: F401  (cli dispatches core commands by name from here)
 from urtune.results import SUMMARY_POINTS, TuneResult, ValidateResult, slim_result
 
-__all__ = ["cmd_tune", "cmd_validate", "cmd_kc", "cmd_drivers", "cmd_status", "spec_arguments", "spec_from_args"]
+__all__ = ["cmd_tune", "cmd_validate", "cmd_kc", "cmd_drivers", "cmd_status", "spec_arguments", "spec_from_args",
+           "sine_frequency"]
 
 
 
@@ -49,6 +50,8 @@ def spec_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--amplitude", type=t("amplitude"), help="reference sine amplitude, rad/s (default 0.1)")
     p.add_argument("--periods", type=t("periods"), help="sine periods (default: as many as fit in about 3.5 s, at least 6; sine_seconds "
                                                         "in --spec sets the time)")
+    p.add_argument("--survey-periods", type=t("survey_periods"), help="base periods (0.5 s each) the frequency survey fits "
+                                                                      "(default 3; more lift its tones above a noisy joint's noise)")
     p.add_argument("--offset", type=t("offset"), help="velocity the joint travels at during the tests, rad/s (default 0.04; 0: at rest)")
     p.add_argument("--b", type=t("b"), help="PID setpoint weight on P, 0–1 (default: chosen by the tuner)")
     p.add_argument("--test-gain", type=t("test_gain"), help="P gain of the test controller (default 0.5)")
@@ -67,7 +70,7 @@ def spec_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--yes", action="store_true", help="do not ask for confirmation on a real robot")
 
 
-_SPEC_FLAGS = ("omega", "amplitude", "periods", "offset", "b", "test_gain", "gm", "pm", "third_condition", "ti_ratio", "ti", "td",
+_SPEC_FLAGS = ("omega", "amplitude", "periods", "survey_periods", "offset", "b", "test_gain", "gm", "pm", "third_condition", "ti_ratio", "ti", "td",
                "step", "step_duration")
 
 
@@ -181,6 +184,25 @@ def _is_real(driver: Any) -> bool:
     return driver.info.has("real_robot")
 
 
+def _ready_to_move(driver: Any, specs: Sequence[TuneSpec], *, validate_only: bool = False) -> None:
+    """The refusals that come before the confirmation, with nothing commanded (exit 2): every
+    spec within the limits on this driver (`TuneSpec.check_against`, the engine's own check of
+    the limits against the robot's) and the robot ready for commands (`Driver.check_ready`: on
+    a real UR its modes, the speed slider, no program of its own running)."""
+    for spec in specs:
+        spec.check_against(driver.info, validate_only=validate_only, survey=False if validate_only else None)
+    driver.check_ready()
+
+
+def sine_frequency(spec: TuneSpec, period: float) -> str:
+    """The sine's frequency as the confirmation announces it: the given one, or for 'auto'
+    the band it will be chosen in after the survey (the announced limits hold over all of it)."""
+    if not spec.auto_omega:
+        return format(float(spec.omega), "g") + " rad/s"
+    return (f"a frequency chosen after the frequency survey (omega auto), between {spec.auto_omega_min():.3g} and "
+            f"{spec.omega_bound(period):.3g} rad/s")
+
+
 async def _confirm(ctx: CommandContext, driver: Any, specs: Sequence[TuneSpec], what: str, *, fleet: bool = False) -> None:
     """Ask once before moving a real robot (after connecting, which moves nothing), unless
     --yes: every joint of the run, in turn, with its predicted peak velocity and excursion."""
@@ -195,7 +217,7 @@ async def _confirm(ctx: CommandContext, driver: Any, specs: Sequence[TuneSpec], 
     for spec in specs:
         v0 = spec.travel_velocity(info)
         p = spec.predicted(info.period, v0, info=info)  # the envelope on this driver's limits
-        omega = spec.omega if spec.auto_omega else format(float(spec.omega), "g") + " rad/s"
+        omega = sine_frequency(spec, info.period)
         motion = (f"velocity steps of {spec.step:g} rad/s for {spec.step_duration:g} s" if steps_only
                   else f"a sine of ≤ {spec.amplitude:g} rad/s at {omega}")
         rows.append(f"joint {spec.joint_index + 1} ({_joint_name(driver, spec)}): travelling at ±{v0:g} rad/s with "
@@ -274,6 +296,7 @@ async def _tune_one(ctx: CommandContext, cfg: Any, specs: list[TuneSpec], label:
         base = driver.suggested_spec()
         if base:
             specs = [load_spec({**base, **s.model_dump(exclude_unset=True)}) for s in specs]
+        _ready_to_move(driver, specs)
         await _confirm(ctx, driver, specs, "closed-loop sine test and validation steps", fleet=bool(label))
         info = driver.info
         if arm_applies(specs, bool(ctx.flags.get("one_at_a_time")), driver.remote_tuner()):
@@ -394,7 +417,7 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
 
     p = ArgParser(prog=ctx.prog, description="Validation step tests with a PID saved by 'urtune tune --json', "
                 "gated like tune: its predicted margins on this joint at this pose first.")
-    p.add_argument("--pid", type=Path, required=True, help="JSON from 'tune --json' (or {kp, ti, td})")
+    p.add_argument("--pid", type=Path, required=True, help="JSON from 'tune --json', from 'export --format json', or {kp, ti, td}")
     spec_arguments(p)
     p.add_argument("--force", action="store_true", help="on a real robot, run a PID the gate refuses (another "
                    "joint's, a rejected result's, failing predicted margins): at the risk of an unstable loop")
@@ -406,11 +429,8 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
     _apply_pose(ctx, ns)
     runs = []
     for joint, saved, pid in entries:
-        base = saved.get("spec") if isinstance(saved, dict) and isinstance(saved.get("spec"), dict) else {}
-        if isinstance(saved, dict) and "joint" in saved:
-            base = {**base, "joint": saved["joint"]}
         ns.joint = joint
-        runs.append((spec_from_args(ctx, ns, base)[0], vg.PidSource.from_saved(saved, pid, str(ns.pid)), pid))
+        runs.append((spec_from_args(ctx, ns, vg.spec_base(saved))[0], vg.pid_source(saved, pid, str(ns.pid)), pid))
     ctx.driver_config()
     ctx.check_outputs(json=ns.json, inputs={"--pid": ns.pid, "--spec": ns.spec})  # before anything connects or moves
     from urtune.engine.experiment import validate
@@ -422,6 +442,7 @@ def cmd_validate(ctx: CommandContext, argv: Sequence[str]) -> int:
         async with ctx.make_driver() as driver:
             pairs = [(spec, source) for spec, source, _ in runs]
             vg.refusals_before_motion(driver, pairs, ns.force)
+            _ready_to_move(driver, [s for s, _ in pairs], validate_only=True)
             seconds = sum(planned_seconds(s, driver.info, validate_only=True) for s, _ in pairs)
             await vg.confirm_validation(ctx, driver, pairs, ns.force, seconds)
             progress = _progress(ctx)
@@ -507,7 +528,7 @@ def cmd_kc(ctx: CommandContext, argv: Sequence[str]) -> int:
     if ns.json is not None and ns.json != "-":
         from urtune.files import check_output_file
 
-        check_output_file(ns.json, what="--json")
+        check_output_file(ns.json, what="--json", stream=True)
     try:
         d = kc_design(P, dP, ns.omega, gm=ns.gm, pm_deg=ns.pm, third_condition=ns.third_condition,
                       ti_ratio=ns.ti_ratio, ti=ns.ti, td=ns.td, period=ns.period, n_filter=ns.n_filter)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Iterator
 
@@ -38,7 +39,7 @@ from urtune.engine.motion import (
     travel,
 )
 from urtune.engine.plan import TunePlan, travel_direction
-from urtune.engine.room import ensure_room, sine_need
+from urtune.engine.room import ROOM_FRACTION, ensure_room, sine_need
 from urtune.engine.session import Abort, EventSink, CycleLoop, Trace
 from urtune.engine.validation import validation_steps
 from urtune.method.pid import PID
@@ -50,22 +51,22 @@ from urtune.method.pipeline import (
     choose_test_omega,
     design_pipeline,
     fit_survey,
-    noise_test_gain,
     survey_multisine,
 )
+from urtune.method.noise_plan import REVERSAL_MARGIN, NoisePlan, noise_plan, survey_periods_needed
 from urtune.method.predict import OmegaChoice
-from urtune.method.verdict import judge
+from urtune.method.repeat import average_pictures
+from urtune.method.verdict import judge, uncertain_margins
 from urtune.method.survey import FrequencyPicture, Multisine, sine_test_gain
 from urtune.results import TuneResult
-from urtune.calibration import SURVEY_GAIN_STEP, SURVEY_RETRIES
-from urtune.errors import IdentificationError, SafetyError, TransientTooLong
-from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE, TuneSpec
+from urtune.calibration import REMEASURE_NARROWING, REMEASURES, SURVEY_GAIN_STEP, SURVEY_RETRIES
+from urtune.errors import IdentificationError, NoisySurvey, SafetyError, TransientTooLong
+from urtune.spec import TRAVEL_RAMP, TRAVEL_SETTLE, Limits, TuneSpec
 
 __all__ = ["tune", "validate", "TuneResult", "EventSink"]
 
-#: While travelling, the joint's velocity deviation stays this far short of the offset, so
-#: friction (whose smooth region is a few mm/s wide) never sees a reversal, rad/s.
-REVERSAL_MARGIN = 0.025
+#: REVERSAL_MARGIN (urtune.method.noise_plan): while travelling, the joint's velocity deviation
+#: stays this far short of the offset, so friction never sees a reversal, rad/s.
 #: at rest, a sine whose transient outlasted it runs again this many times as long, at most LONGER_SINES times
 LONGER_SINE = 2
 LONGER_SINES = 2
@@ -120,6 +121,7 @@ class TuneRun:
     outcome: DesignOutcome | None = None
     validation: dict[str, Any] | None = None
     verdict: dict[str, Any] | None = None
+    remeasure: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
 
     def sections(self) -> dict[str, Any]:
@@ -135,6 +137,8 @@ class TuneRun:
         if self.outcome is not None:
             out["identification"] = self.outcome.identification()
             out["pid"] = self.outcome.pid
+        if self.remeasure is not None:
+            out["remeasure"] = self.remeasure
         if self.validation is not None:
             out["validation"] = self.validation
         if self.verdict is not None:
@@ -166,6 +170,7 @@ async def _tune(driver: Driver, spec: TuneSpec | None, *, events: EventSink | No
     """The recipe of `tune`, with one BLAS thread."""
     spec = spec or TuneSpec()
     spec.check_against(driver.info)
+    driver.check_ready()  # the robot's own state: refused before the first command, nothing moved
     sess = CycleLoop(driver, spec, events)
     sess.emit("info", "spec", spec=spec.model_dump(mode="json"))
     plan = TunePlan(spec, driver.info)
@@ -175,15 +180,17 @@ async def _tune(driver: Driver, spec: TuneSpec | None, *, events: EventSink | No
         run.baseline = await measure_baseline(sess)
         base = run.baseline.velocity
         v0 = plan.speed * _direction(sess)
+        noise = plan_for_noise(sess, v0)
         if plan.surveys:
-            run.survey = await survey(sess, base, v0)
+            run.survey = await survey(sess, base, v0, noise)
         elif plan.travels:
             await travel(sess, base, 0.0, -v0, spec.reverse_settle, "travel_back")
-        run.point = choose_test_point(sess, run.survey, v0)
+        run.point = choose_test_point(sess, run.survey, v0, noise)
         if run.point.note:
             run.notes.append(run.point.note)
         run.sine = await sine(sess, base, run.point)
         run.outcome, run.sine = await identify_with_longer_sine(sess, run, base)
+        run.outcome = await measure_again(sess, run, base, v0, may_return=plan.returns)
         run.validation = await validate_design(sess, plan, base, run.outcome, v0)
         run.verdict = run.outcome.verdict(spec, run.validation)
         if plan.returns:
@@ -211,7 +218,21 @@ def one_blas_thread() -> Iterator[None]:
 
 # -- the phases of tune ---------------------------------------------------------------
 
-async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
+def plan_for_noise(sess: CycleLoop, v0: float, gain: float | None = None) -> NoisePlan:
+    """The test plan for the pre-roll's noise (`urtune.method.noise_plan`) inside the run's
+    announced envelope; `gain`: the survey's again at a gain its watchdog lowered."""
+    spec = sess.spec
+    default = survey_multisine(spec, sess.ts, gain if gain is not None else spec.test_gain)
+    found = noise_plan(spec, sess.noise, sess.envelope.command_velocity, sess.limits["acceleration"], sess.ts, v0,
+                       default)
+    if gain is None or not found.adapted:
+        return found
+    again = noise_plan(spec.model_copy(update={"test_gain": gain}), sess.noise, sess.envelope.command_velocity,
+                       sess.limits["acceleration"], sess.ts, v0, default)
+    return dataclasses.replace(again, reason=found.reason)
+
+
+async def survey(sess: CycleLoop, baseline: float, v0: float, noise: NoisePlan | None = None) -> SurveyOutcome:
     """Travel out at v0, run the multisine survey, then reverse to −v0 while the picture is
     fitted, the sine's test gain checked on it and (ω̄ = 'auto') the test frequency chosen
     (the test loop is off). When the survey's watchdog trips (the test loop amplifies or
@@ -219,9 +240,18 @@ async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
     again at a test gain SURVEY_GAIN_STEP lower — while the excursion allows, at most
     SURVEY_RETRIES times; else the tune stops with the gain to try."""
     spec = sess.spec
-    gain, noise_reason = noise_test_gain(spec, sess.noise, sess.envelope.command_velocity,
-                                         sess.limits["acceleration"], sess.ts, v0)
-    ms = survey_multisine(spec, sess.ts, gain)
+    noise = noise or plan_for_noise(sess, v0)
+    gain, noise_reason, ms = noise.test_gain, noise.reason, noise.multisine
+    if noise.adapted:
+        sess.emit("info", "survey plan", noise=noise.noise, test_gain=gain, multisine=ms.to_dict(),
+                  sine_seconds=noise.sine_seconds, reason=noise.reason)
+    if noise.adapted and v0:
+        needed = survey_periods_needed(noise.noise, sess.ts, abs(v0) - REVERSAL_MARGIN)
+        if needed > NOISE_REFUSE_FACTOR * spec.survey_periods:
+            raise IdentificationError(
+                f"refused before the survey, nothing moved: the pre-roll measured noise {noise.noise:.2g} rad/s, which "
+                f"needs a survey of about {needed} base periods for its tones to stand above it (this run's has "
+                f"{spec.survey_periods}); {noise_advice(sess, v0, needed)}")
     settle = await travel(sess, baseline, 0.0, v0, TRAVEL_SETTLE, "travel_out")
     given_up: list[str] = []
     while True:
@@ -246,7 +276,11 @@ async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
                       f"at test gain {lower:.3g}", attempt=len(given_up), test_gain=lower)
             await travel(sess, baseline, v0, v0, spec.reverse_settle, f"survey_settle{len(given_up)}", ramp=sess.ts)
             gain = lower
-            ms = survey_multisine(spec, sess.ts, gain)
+            ms = plan_for_noise(sess, v0, gain).multisine if noise.adapted else survey_multisine(spec, sess.ts, gain)
+            if noise.adapted:
+                sess.emit("info", "survey plan", noise=noise.noise, test_gain=gain, multisine=ms.to_dict(),
+                          sine_seconds=noise.sine_seconds, reason=noise.reason)
+
     def fit_and_choose() -> tuple[FrequencyPicture, OmegaChoice | None]:
         # the record's arrays are built here too, off the loop: the reverse's first command
         # goes out before any of the survey's bookkeeping
@@ -260,6 +294,9 @@ async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
         if ringing is not None:  # the cause, when the watchdog saw it: no noise the user could lower
             raise IdentificationError(f"{exc}; {ringing} at test gain {gain:g}, the lowest tried (a lightly damped "
                                       "mode a P test loop cannot settle within the survey)") from None
+        if isinstance(exc, NoisySurvey) and exc.periods_needed and v0:
+            needed = max(exc.periods_needed, spec.survey_periods + 1)
+            raise IdentificationError(f"{exc}; {noise_advice(sess, v0, needed)}") from None
         raise
     sine_gain, reason = sine_test_gain(picture, gain)
     reason = f"start: {noise_reason}; sine: {reason}"
@@ -267,6 +304,31 @@ async def survey(sess: CycleLoop, baseline: float, v0: float) -> SurveyOutcome:
         reason = f"the survey ran at {gain:g} after its watchdog tripped at higher gains; " + reason
     sess.emit("info", "test gain", survey=gain, sine=sine_gain, reason=reason)
     return SurveyOutcome(ms, picture, choice, gain, sine_gain, reason, tuple(given_up))
+
+
+#: Before the survey, the tune refuses (nothing moved) when the noise needs this many times the
+#: survey's base periods by the calibrated model (`survey_periods_needed`); below it the survey
+#: runs, and if its tones still drown the fit's own figures say how long a survey would do.
+NOISE_REFUSE_FACTOR = 2.0
+
+
+def noise_advice(sess: CycleLoop, v0: float, periods: int) -> str:
+    """What to run instead when the survey needs `periods` base periods: the flags, with the
+    excursion the longer survey travels (what the run will then announce), or why none would do."""
+    spec = sess.spec
+    if periods > TuneSpec.model_fields["survey_periods"].metadata[-1].le:
+        return (f"{periods} periods is more than a survey may run; the joint's noise is too high for a travelling test "
+                "(lower it: the velocity measurement's filter, the controller's rate)")
+    longer = spec.model_copy(update={"survey_periods": periods})
+    need = longer.predicted(sess.ts, abs(v0), info=sess.info)["excursion"] / ROOM_FRACTION
+    excursion = max(spec.limits.max_excursion, math.ceil(need * 100) / 100)
+    if excursion > Limits.model_fields["max_excursion"].metadata[-1].le:
+        return (f"a survey of {periods} periods travels {need:.2g} rad, more than an excursion may be; the joint's "
+                "noise is too high for a travelling test (lower it: the velocity measurement's filter, the "
+                "controller's rate)")
+    flag = f" --max-excursion {excursion:g}" if excursion > spec.limits.max_excursion else ""
+    return (f"run again with --survey-periods {periods}{flag} (the survey then runs {longer.survey_seconds:g} s and the "
+            f"test travels up to {need * ROOM_FRACTION:.2g} rad from the start pose)")
 
 
 def _survey_room(sess: CycleLoop, ms: Multisine, v0: float) -> bool:
@@ -281,10 +343,12 @@ def _survey_room(sess: CycleLoop, ms: Multisine, v0: float) -> bool:
     return max(abs(out), abs(out - back)) <= 0.9 * sess.limits["excursion"]
 
 
-def choose_test_point(sess: CycleLoop, survey: SurveyOutcome | None, v0: float) -> TestPoint:
+def choose_test_point(sess: CycleLoop, survey: SurveyOutcome | None, v0: float,
+                      noise: NoisePlan | None = None) -> TestPoint:
     """ω̄ (the survey's choice, or the spec's) and the sine amplitude: the spec's, lowered so
     that while travelling the joint's velocity deviation |T(jω̄)|·A stays REVERSAL_MARGIN
-    short of the offset (it never reverses). The sine runs travelling back, at −v0."""
+    short of the offset (it never reverses); its length the noise plan's. The sine runs
+    travelling back, at −v0."""
     spec = sess.spec
     if survey is not None and survey.choice is not None:
         omega = survey.choice.omega
@@ -308,12 +372,14 @@ def choose_test_point(sess: CycleLoop, survey: SurveyOutcome | None, v0: float) 
         if T * A > room:
             A2 = max(room / T, 0.2 * A)
             A, note = A2, f"sine amplitude lowered to {A2:.3g} rad/s so the joint never reverses (|T(jω̄)| = {T:.2f})"
-    return TestPoint(omega, A, -v0, note, gain)
+    periods = noise.sine_periods(spec, omega) if noise is not None and noise.adapted else 0
+    return TestPoint(omega, A, -v0, note, gain, periods)
 
 
 async def sine(sess: CycleLoop, baseline: float, point: TestPoint) -> Trace:
     """The closed-loop single sine at the test point, then the travel's end and the post-roll."""
-    await ensure_room(sess, baseline, point.velocity, sine_need(sess.spec, point.velocity, point.omega, point.amplitude),
+    spec = sess.spec.model_copy(update={"periods": point.periods}) if point.periods else sess.spec
+    await ensure_room(sess, baseline, point.velocity, sine_need(spec, point.velocity, point.omega, point.amplitude),
                       "the sine", sess.spec.reverse_settle)
     trace = await sine_test(sess, baseline, point.omega, point.amplitude,
                             point.periods or sess.spec.sine_periods(point.omega), point.velocity, point.test_gain)
@@ -345,6 +411,115 @@ async def identify_with_longer_sine(sess: CycleLoop, run: TuneRun, baseline: flo
                       f"{run.point.periods}", attempt=attempt + 1)
             run.sine = await sine(sess, baseline, run.point)
     raise AssertionError("unreachable")
+
+
+async def measure_again(sess: CycleLoop, run: TuneRun, baseline: float, v0: float, *,
+                        may_return: bool = True) -> DesignOutcome:
+    """When a predicted margin's decision is `uncertain` (within its own error of its limit,
+    `urtune.method.verdict.uncertain_margins`), measure again by itself: the survey once more
+    with the same multisine, test gain and travel velocity v0 as the first (the same operating
+    point, within the announced envelope), from where the joint is when that keeps it within
+    90 % of its excursion (after the sine, which travelled back past the start, the first
+    repeat usually does), else from the start pose after a return (when the spec allows one);
+    its picture averaged with the earlier ones tone by tone (`urtune.method.repeat`), and the
+    design redone on the sine already measured (ω̄ stays). At most REMEASURES times; then the
+    verdict decides on the values. What was done is the result's `remeasure` section; its
+    robot time counts like any other phase's. Returns the design outcome to judge."""
+    spec = sess.spec
+    outcome = run.outcome
+    assert outcome is not None and run.sine is not None and run.point is not None
+    if run.survey is None or outcome.design is None:
+        return outcome
+    verdict = outcome.verdict(spec)
+    names = uncertain_margins(verdict)
+    if not names:
+        return outcome
+    survey_run = run.survey
+    pictures = [survey_run.picture]
+    attempts: list[dict[str, Any]] = []
+    stop = ""
+    gain, ms = survey_run.survey_gain or spec.test_gain, survey_run.multisine
+    while names and len(attempts) < REMEASURES:
+        start = sess.cycles
+        if not _resurvey_room(sess, ms, v0):
+            if not may_return or spec.travel_plan(sess.ts, abs(v0))["out"] > 0.9 * sess.limits["excursion"]:
+                stop = ("no room in the excursion for another survey" if may_return else
+                        "no room in the excursion for another survey without a return to the start, which the spec "
+                        "turns off")
+                break
+            await return_to_start(sess, baseline)
+        n = len(pictures) + 1
+        remedy = (f"survey {n} (the first's multisine, test gain and travel), averaged tone by tone with "
+                  + ("the first" if n == 2 else f"the {n - 1} before it") + "; the design redone on the same sine")
+        before, errors = names, _errors(verdict, names)
+        sess.emit("info", f"{', '.join(names)} within its own error of the limit: measuring again (survey {n}, "
+                  "averaged with the earlier ones)", attempt=len(attempts) + 1, uncertain=names)
+        settle = await travel(sess, baseline, 0.0, v0, TRAVEL_SETTLE, "resurvey_out")
+        try:
+            sv, _ = await run_survey(sess, baseline, v0, ms, gain)
+            test = SurveyTest.from_loop(settle.u, settle.y, sv.t, sv.w, sv.y, sv.u, sv.lag, v0, ms, gain)
+        except SurveyUnstable as why:
+            stop = f"the repeated survey was given up ({why})"
+        if v0:
+            await travel(sess, baseline, v0, 0.0, 0.0, "resurvey_end")
+        if not stop:
+
+            def fit_and_average(test: SurveyTest = test) -> tuple[FrequencyPicture, FrequencyPicture]:
+                new = fit_survey(test)
+                return new, average_pictures([*pictures, new])
+
+            try:
+                new, picture = await compute_holding(sess, baseline, fit_and_average, phase="resurvey_fit",
+                                                     message="fitting the repeated survey; holding the arm still")
+            except IdentificationError as why:
+                stop = f"the repeated survey could not be used ({why})"
+        if stop:  # the repeat ran, its robot time spent, but it gave nothing to average
+            attempts.append({"uncertain": before, "remedy": f"survey {n}: {stop}",
+                             "robot_time": (sess.cycles - start) * sess.ts, "uncertain_after": before,
+                             "error_before": errors, "error_after": errors})
+            break
+        pictures.append(new)
+        survey_run = dataclasses.replace(survey_run, picture=picture)
+        run.survey = survey_run
+        outcome = await identify_and_design(sess, baseline, run.sine, run.point, survey_run)
+        verdict = outcome.verdict(spec)
+        names = uncertain_margins(verdict) if outcome.design is not None else []
+        after = _errors(verdict, before)
+        attempts.append({"uncertain": before, "remedy": remedy, "robot_time": (sess.cycles - start) * sess.ts,
+                         "uncertain_after": names, "error_before": errors, "error_after": after})
+        if outcome.design is None:
+            break
+        if names and all(after.get(k, 0.0) > REMEASURE_NARROWING * errors[k] for k in names if k in errors):
+            stop = (f"measuring again narrowed the error by less than {(1 - REMEASURE_NARROWING) * 100:.0f} %: "
+                    "the sine and the survey disagree by more than their noise")
+            break
+    if not attempts:
+        decided = f"not measured again: {stop}; the verdict decides on the values"
+    elif names:
+        decided = (f"still uncertain after {len(attempts)} repeated survey{'s' if len(attempts) > 1 else ''}"
+                   + (f" ({stop})" if stop else "") + ": the verdict decides on the values")
+    else:
+        decided = f"clear after {len(attempts)} repeated survey{'s' if len(attempts) > 1 else ''}"
+    run.remeasure = {"attempts": attempts, "decided": decided}
+    run.notes.append(f"a predicted margin was within its own error of its limit: {decided}")
+    return outcome
+
+
+def _errors(verdict: dict[str, Any], names: list[str]) -> dict[str, float]:
+    """The named checks' own errors (`uncertainty`, in their units)."""
+    return {k: float(verdict["checks"][k]["uncertainty"]) for k in names
+            if verdict["checks"].get(k, {}).get("uncertainty") is not None}
+
+
+def _resurvey_room(sess: CycleLoop, ms: Multisine, v0: float) -> bool:
+    """Whether a survey from where the joint is now (at rest: the ramp to v0, the settle, the
+    multisine, the stop) keeps it within 90 % of its excursion limit — after the sine, which
+    travelled back at −v0 past the start, the first one usually does."""
+    if not v0:
+        return True
+    assert sess.state is not None
+    now = sess.state.q[sess.j] - sess.q0[sess.j]
+    return abs(now + v0 * (TRAVEL_SETTLE + ms.duration + 2 * TRAVEL_RAMP)) <= 0.9 * sess.limits["excursion"]
 
 
 async def identify_and_design(sess: CycleLoop, baseline: float, trace: Trace, point: TestPoint,
@@ -412,6 +587,7 @@ async def validate(driver: Driver, spec: TuneSpec, pid: dict[str, float], *, sou
     margins stop the run before the steps (verdict rejected), unless `force`. Returns the
     metrics, the predicted margins and a verdict as `tune` gives one."""
     spec.check_against(driver.info, validate_only=True, survey=False)
+    driver.check_ready()
     src = source or PidSource.from_saved(None, pid)
     real = bool(driver.real_robot) if driver.real_robot is not None else driver.info.has("real_robot")
     mismatch = source_mismatch(src, spec.joint_index + 1, driver.info.name, driver.info.period)

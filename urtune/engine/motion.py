@@ -151,7 +151,10 @@ async def _one_sine(sess: CycleLoop, baseline: float, omega: float, A: float, pe
         if n + 1 >= next_period * spp:
             peaks.append(peak)
             peak = 0.0
-            if len(peaks) >= 3 and peaks[-1] > 1.5 * A and all(
+            # above the reference by half its amplitude and the noise's own peak (a period's
+            # largest of ~100 noise samples reaches ≈ 3σ; a long noisy sine would otherwise see
+            # three rising noise peaks by chance)
+            if len(peaks) >= 3 and peaks[-1] > 1.5 * A + 6 * sess.noise and all(
                 peaks[-k] > 1.15 * peaks[-k - 1] for k in range(1, 3)
             ):
                 raise Abort(
@@ -327,8 +330,11 @@ async def compute_holding(sess: CycleLoop, baseline: float, compute: Callable[[]
     """`compute()` while the arm holds still for `spec.design_hold` seconds (a fixed count:
     virtual-time runs stay deterministic), and longer on a real-time driver if the
     computation needs it (see `compute_while_moving`)."""
+    run = sum(1 for name in sess.traces if name == phase or (name.startswith(phase) and name[len(phase):].isdigit()))
     trace = sess.enter(phase, message)
     n_hold = int(round(sess.spec.design_hold / sess.ts))
+    if sess.info.has("virtual_time"):  # a replay holds as long as the recorded run did
+        n_hold = sess.driver.recorded_cycles(phase, run, sess.j) or n_hold
 
     async def hold() -> None:
         assert sess.state is not None

@@ -183,6 +183,12 @@ class TappedDriver(Driver):
     def suggested_spec(self) -> dict[str, Any] | None:
         return self.inner.suggested_spec()
 
+    def check_ready(self) -> None:
+        self.inner.check_ready()
+
+    def recorded_cycles(self, phase: str, run: int, joint: int) -> int | None:
+        return self.inner.recorded_cycles(phase, run, joint)
+
     def stats(self) -> dict[str, Any] | None:
         return self.inner.stats()
 

@@ -67,12 +67,13 @@ def test_lti_decoupled_steps_are_the_plants_own_and_without_crosstalk():
     assert run_time == pytest.approx(planned_seconds(3, DURATION, travelling=False), abs=3 * ts)
 
 
-def _linear_sequence(lin, joints, gains, v0, ts, limits):
+def _linear_sequence(lin, joints, gains, v0, ts, limits, traces):
     """The simulator's linear model (x⁺ = A x + B u, y = C x, from rest) run through the same
     commands the engine sends, joint after joint — ramp to ±v0 (each joint towards its start
     position) and settle, the robot's own step, reverse and settle, every PID closed for the
     PIDs' step, ramp to rest — with the engine's limits: an independent simulation of what the
-    engine ran. Returns per stepped joint {mode: (metrics, cross-talk)}."""
+    engine ran, each travel held as long as the engine held it (`traces`: the engine's, by phase;
+    it holds until every joint has settled). Returns per stepped joint {mode: (metrics, cross-talk)}."""
     n = len(joints)
     v = np.asarray(v0, float)
     du = np.array([lim["acceleration"] for lim in limits]) * ts
@@ -89,11 +90,13 @@ def _linear_sequence(lin, joints, gains, v0, ts, limits):
         state["x"] = lin.A @ state["x"] + lin.B @ full
         return y, u
 
-    def travel(a, b, ramp, settle):
+    def travel(a, b, ramp, settle, phase=None):
         nr = int(round(ramp / ts))
         for k in range(1, nr + 1):
             cycle(a + (b - a) * 0.5 * (1 - np.cos(np.pi * k / nr)))
-        for _ in range(int(round(settle / ts))):
+        held = int(round(settle / ts)) if phase is None else len(traces[phase]) - nr
+        assert held >= int(round(settle / ts))
+        for _ in range(held):
             cycle(b)
 
     def step(vt, pids, stepped):
@@ -120,9 +123,9 @@ def _linear_sequence(lin, joints, gains, v0, ts, limits):
     for stepped in range(n):
         q = state["x"][joints]  # the linear model's first six states are the positions
         vp = np.where(q > 0.01, -1.0, np.where(q < -0.01, 1.0, 1.0)) * np.abs(v)  # back to the start, if 0.01 rad off
-        travel(np.zeros(n), vp, TRAVEL_RAMP, STEP_SETTLE)
+        travel(np.zeros(n), vp, TRAVEL_RAMP, STEP_SETTLE, f"together_travel_j{joints[stepped] + 1}")
         pair = {"default": step(vp, None, stepped)}
-        travel(vp, -vp, 2 * TRAVEL_RAMP, STEP_SETTLE)
+        travel(vp, -vp, 2 * TRAVEL_RAMP, STEP_SETTLE, f"together_reverse_j{joints[stepped] + 1}")
         pair["pid"] = step(-vp, _pids(gains, ts, limits), stepped)
         travel(-vp, np.zeros(n), TRAVEL_RAMP, 0.0)
         out.append(pair)
@@ -144,7 +147,7 @@ def test_sim_together_steps_agree_with_the_linear_model():
 
     out, sess, config = anyio.run(main)
     lin = linearise(linear_core(config, frictionless=True), np.deg2rad(np.array(config_pose(config))))
-    linear = _linear_sequence(lin, joints, gains, [0.04] * 3, sess.ts, sess.arm_limits)
+    linear = _linear_sequence(lin, joints, gains, [0.04] * 3, sess.ts, sess.arm_limits, sess.arm_traces)
     for row, pair in zip(out["joints"], linear):
         for mode in ("default", "pid"):
             m, x = pair[mode]
@@ -215,3 +218,43 @@ def test_the_arm_returns_first_when_a_pair_would_leave_the_excursion_limit():
     assert phases.index("together_return_j2") < phases.index("together_travel_j2")
     assert "together_return_j3" not in phases  # after the return every pair fits
     assert peak < 0.15
+
+
+def test_each_step_starts_from_a_settled_travel():
+    """With the simulator's Coulomb friction (the default), a wrist held at rest by it takes
+    longer than STEP_SETTLE to reach its travel velocity: the travel holds until every joint
+    has settled, so the robot's own together step of each wrist is the frictionless linear
+    model's own step (within 5 % IAE; at STEP_SETTLE alone it read up to 20 % high)."""
+    from urtune_sim import SimDriver
+
+    from urtune.engine.together_steps import STEADY_MAX
+    from urtune.method.together_predict import StepBatch, StepMatrix
+
+    joints = [3, 4, 5]
+    gains = [(1.73, 0.098, 0.0122, 0.75), (1.73, 0.096, 0.012, 0.6), (2.06, 0.12, 0.015, 0.75)]
+
+    class Truth:
+        band = (12.6, 124.0)
+
+        def __init__(self, d):
+            self.d = d
+
+        def response(self, w):
+            return np.asarray(self.d.true_response_matrix_sync(joints, w, frictionless=True))
+
+    async def main():
+        async with SimDriver(noise_std=0.0) as d:
+            out, sess = await _run(d, joints, gains, [0.04] * 3)
+            batch = StepBatch(StepMatrix(Truth(d)), period=sess.ts, n_filter=10.0, duration=DURATION, step=STEP,
+                              v_limit=sess.arm_limits[0]["velocity"], a_limit=sess.arm_limits[0]["acceleration"])
+            return out, sess, batch
+
+    out, sess, batch = anyio.run(main)
+    held = []
+    for k, row in enumerate(out["joints"]):
+        want = step_metrics(batch.t, batch.own(k), 1.0, 0.0)["iae"] * STEP
+        assert row["default"]["iae"] == pytest.approx(want, rel=0.05), row["joint"]
+        for phase in (f"together_travel_j{row['joint']}", f"together_reverse_j{row['joint']}"):
+            ramp = TRAVEL_RAMP if "travel" in phase else 2 * TRAVEL_RAMP
+            held.append(len(sess.arm_traces[phase]) * sess.ts - ramp - STEP_SETTLE)
+    assert max(held) > 0.02 and max(held) <= STEADY_MAX + 1e-9  # some held longer, none beyond the cap

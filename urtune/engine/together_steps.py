@@ -18,7 +18,7 @@ controller's steps neither: nothing to compare), and the result says why.
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -107,6 +107,40 @@ async def _step(sess: ArmLoop, stepped: int, mode: str, pids: Sequence[PID | Non
     return {**m, "crosstalk": x, "crosstalk_joint": None if k is None else sess.joints[k] + 1}
 
 
+#: Before each step the travel holds until every tuned joint has settled at its travel velocity:
+#: the mean of its deviation over the last STEADY_WINDOW s within STEADY_BAND of the step (or 3σ
+#: of the noise of that difference) of its mean over the window before (a constant offset — the
+#: rest baseline's bias — is settled too), at most STEADY_MAX s beyond STEP_SETTLE. A joint that
+#: Coulomb friction held at rest takes longer than STEP_SETTLE to reach its travel velocity (the
+#: simulator's wrists 0.5–0.7 s at the paper pose, 15–30 % of the step short at the step's start);
+#: a step from an unsettled travel adds that joint's catching up to both controllers' steps (the
+#: PIDs' most: their integrators fight it) and to the other joints' cross-talk.
+STEADY_WINDOW = 0.05
+STEADY_BAND = 0.02
+STEADY_MAX = 0.3  # at the travel velocity at most 0.3·v0 beyond a planned leg: within the excursion margin
+
+
+def _steady(sess: ArmLoop, name: str, step: float) -> Callable[[], bool]:
+    """Whether every tuned joint's travel in phase `name` has settled (see STEADY_BAND), or
+    STEADY_MAX has passed."""
+    window = max(int(round(STEADY_WINDOW / sess.ts)), 1)
+    limit = np.maximum(STEADY_BAND * abs(step), 3 * np.asarray(sess.noises, dtype=float) * np.sqrt(2 / window))
+    start: list[int] = []
+
+    def done() -> bool:
+        trace = sess.arm_traces[name]
+        if not start:
+            start.append(len(trace))
+        if len(trace) - start[0] >= int(round(STEADY_MAX / sess.ts)):
+            return True
+        if len(trace) < 2 * window:
+            return False
+        y = trace.array("y")[-2 * window:]
+        return bool(np.all(np.abs(y[window:].mean(axis=0) - y[:window].mean(axis=0)) <= limit))
+
+    return done
+
+
 #: A pair of steps may take a joint at most this fraction of the excursion limit from the start pose.
 EXCURSION_USE = 0.9
 #: A joint this far from its start position (rad) starts its next pair's first leg back towards it;
@@ -164,9 +198,11 @@ async def together_steps(sess: ArmLoop, pids: Sequence[PID | None], v0: Sequence
             continue
         if travelling:
             v = await _pair_directions(sess, i, v, step, duration)
-            await travel_all(sess, np.zeros_like(v), v, STEP_SETTLE, f"together_travel_j{joint + 1}", TRAVEL_RAMP)
+            await travel_all(sess, np.zeros_like(v), v, STEP_SETTLE, f"together_travel_j{joint + 1}", TRAVEL_RAMP,
+                             until=_steady(sess, f"together_travel_j{joint + 1}", step))
             default = await _step(sess, i, "default", None, v, step, duration, f"together_default_j{joint + 1}")
-            await travel_all(sess, v, -v, STEP_SETTLE, f"together_reverse_j{joint + 1}", 2 * TRAVEL_RAMP)
+            await travel_all(sess, v, -v, STEP_SETTLE, f"together_reverse_j{joint + 1}", 2 * TRAVEL_RAMP,
+                             until=_steady(sess, f"together_reverse_j{joint + 1}", step))
             tuned = await _step(sess, i, "pid", pids, -v, step, duration, f"together_pid_j{joint + 1}")
             await travel_all(sess, -v, np.zeros_like(v), 0.0, f"together_stop_j{joint + 1}", TRAVEL_RAMP)
         else:

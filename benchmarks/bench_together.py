@@ -3,9 +3,12 @@ each joint tuned alone (today's one-at-a-time path), the designs judged and rede
 joint survey's matrix (here the simulator's own matrix as the joint survey sees it — the
 tuned joints travelling, the others held — so this measures the design and the checks, not
 the survey), the together checks, the together steps on the simulator, and the truth's
-together margins (every joint's friction out). Prints a markdown table for docs/benchmarks.md.
+together margins (every joint's friction out). Prints a markdown table for docs/benchmarks.md
+(redesign: "ω̄ x" a joint's KC design redone at its effective plant at ω̄ = x rad/s, "×κ" the
+alone design slowed by κ, "-" the alone design kept).
 
     python benchmarks/bench_together.py [--quick] [--json out.json] [--summary] [--no-weights]
+                                        [--cache DIR] [--case K ...]
 """
 
 from __future__ import annotations
@@ -67,13 +70,51 @@ def _picture(r: dict[str, Any]) -> FrequencyPicture | None:
                             float(p["dc_gain"]))
 
 
-async def case(opts: dict[str, Any], weights: bool = True) -> dict[str, Any]:
+def _cache_path(opts: dict[str, Any], cache: str | None) -> str | None:
+    """Where a case's single-joint tunes are kept in `cache` (None: not kept)."""
+    import hashlib
+    import os
+
+    if not cache:
+        return None
+    os.makedirs(cache, exist_ok=True)
+    return os.path.join(cache, hashlib.sha1(json.dumps(opts, sort_keys=True).encode()).hexdigest()[:12] + ".json")
+
+
+def _load(path: str | None) -> list[dict[str, Any]] | None:
+    import os
+
+    if path is None or not os.path.exists(path):
+        return None
+    with open(path) as f:
+        out: list[dict[str, Any]] = json.load(f)
+    return out
+
+
+def _store(path: str | None, results: list[dict[str, Any]]) -> None:
+    if path is not None:
+        with open(path, "w") as f:
+            json.dump(results, f)
+
+
+async def _alone(d: Any, opts: dict[str, Any], joints: list[int], cache: str | None) -> list[dict[str, Any]]:
+    """Each joint tuned alone (today's one-at-a-time path), or its results from `cache`."""
+    path = _cache_path(opts, cache)
+    cached = _load(path)
+    if cached is not None:
+        return cached
+    results = [(await tune(d, TuneSpec(joint=j + 1))).model_dump(mode="json") for j in joints]
+    _store(path, results)
+    return results
+
+
+async def case(opts: dict[str, Any], weights: bool = True, cache: str | None = None) -> dict[str, Any]:
     from urtune_sim import SimDriver
 
     joints = list(range(6))
     async with SimDriver(**opts) as d:
         ts = d.info.period
-        results = [(await tune(d, TuneSpec(joint=j + 1))).model_dump(mode="json") for j in joints]
+        results = await _alone(d, opts, joints, cache)
         spec = TuneSpec()
         alone_ok = [r["verdict"]["accepted"] and r["pid"] is not None for r in results]
         designed = [j for j, ok in zip(joints, alone_ok) if ok]
@@ -97,13 +138,14 @@ async def case(opts: dict[str, Any], weights: bool = True) -> dict[str, Any]:
         await return_all(sess)
         steps = {row["joint"]: row for row in val["joints"]}
         verdicts = []
-        for j, v in zip(designed, ad.views):
+        for j, v, w in zip(designed, ad.views, ad.omegas or [None] * len(designed)):
             r = results[j]
             row = steps.get(j + 1)
             agreement = r["verdict"]["checks"].get("survey_agreement", {}).get("value")
             verdicts.append(judge_joint(spec, joint=j, design=r["pid"], predicted=(v.held or v.moving).to_dict(),
                                         bound=r["identification"]["error_bound"], survey_disagreement=agreement,
-                                        step=None if row is None else {"step": spec.step, **row}, margins=ad.margins))
+                                        step=None if row is None else {"step": spec.step, **row}, margins=ad.margins,
+                                        redesigned=w))
         truth_alone = await together_truth(d, designed, [(r["pid"]["kp"], r["pid"]["ti"], r["pid"]["td"])
                                                          for j, r in zip(joints, results) if j in designed],
                                            period=ts, n_filter=spec.n_filter)
@@ -113,7 +155,8 @@ async def case(opts: dict[str, Any], weights: bool = True) -> dict[str, Any]:
     for k, j in enumerate(designed):
         tt, ta, v = truth["joints"][k]["together"], truth_alone["joints"][k]["together"], verdicts[k]
         step = val["joints"][k] if val["joints"] else {}
-        rows.append({"joint": j + 1, "scale": ad.scales[k], "accepted": v["accepted"],
+        rows.append({"joint": j + 1, "scale": ad.scales[k], "omega": (ad.omegas or [None] * len(designed))[k],
+                     "accepted": v["accepted"],
                      "true_pm_alone_designs": ta["pm_deg"], "true_pm": tt["pm_deg"], "true_gm": tt["gm"],
                      "pred_pm": ad.views[k].together.pm_deg, "beats": step.get("beats_default"),
                      "iae_ratio": (step["pid"]["iae"] / step["default"]["iae"]) if step else None,
@@ -132,12 +175,14 @@ def main() -> None:
     ap.add_argument("--json", help="write every case's rows (and its arm section) here")
     ap.add_argument("--summary", action="store_true", help="print the first case's arm summary (docs/cli.md)")
     ap.add_argument("--no-weights", action="store_true", help="keep the alone setpoint weights (b = 1 where slowed)")
+    ap.add_argument("--cache", help="keep (and reuse) each case's single-joint tunes in this directory")
+    ap.add_argument("--case", type=int, action="append", help="run only these cases of the grid (0-based; repeatable)")
     args = ap.parse_args()
-    cases = GRID[:2] if args.quick else GRID
+    cases = [GRID[k] for k in args.case] if args.case else GRID[:2] if args.quick else GRID
     done = []
     for opts in cases:
         t0 = time.perf_counter()
-        r = anyio.run(case, opts, not args.no_weights)
+        r = anyio.run(case, opts, not args.no_weights, args.cache)
         r["seconds"] = time.perf_counter() - t0
         done.append(r)
         print(json.dumps(r["case"]), f"{r['seconds']:.0f} s", file=sys.stderr)
@@ -149,7 +194,7 @@ def main() -> None:
         from urtune.app.arm_summary import format_arm
 
         print(format_arm(done[0]["arm"], {k + 1: n for k, n in enumerate(UR_JOINT_NAMES)}))
-    print("| case | joint | slowed | accepted | true PM, alone designs together | true PM / GM together | "
+    print("| case | joint | redesign | accepted | true PM, alone designs together | true PM / GM together | "
           "predicted PM together | together IAE / robot's own | beats |")
     print("|---|---|---|---|---|---|---|---|---|")
     unsafe = accepted = total = beats = 0
@@ -161,7 +206,9 @@ def main() -> None:
             if row["accepted"] and ((row["true_pm"] or 0) < 40.5 or (row["true_gm"] or math.inf) < 1.8):
                 unsafe += 1
             beats += bool(row["accepted"] and row["beats"])
-            print(f"| {name} | {row['joint']} | {'-' if row['scale'] == 1 else '×' + format(row['scale'], 'g')} | "
+            how = (f"ω̄ {row['omega']:.3g}" if row.get("omega") is not None else
+                   "-" if row["scale"] == 1 else "×" + format(row["scale"], "g"))
+            print(f"| {name} | {row['joint']} | {how} | "
                   f"{'yes' if row['accepted'] else 'no'} | {_f(row['true_pm_alone_designs'])}° | "
                   f"{_f(row['true_pm'])}° / {_f(row['true_gm'], '.2f')} | {_f(row['pred_pm'])}° | "
                   f"{_f(row['iae_ratio'], '.2f')} | {row['beats']} |")

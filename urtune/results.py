@@ -731,10 +731,29 @@ class DiskMargin(Section):
     pm_deg: float | None = Field(description="or every loop's phase by ±pm_deg at once, degrees")
 
 
+class PredictedStep(Section):
+    """A predicted together step's metrics (the step's size)."""
+
+    iae: float | None = Field(description="IAE, rad")
+    overshoot_pct: float | None = Field(description="overshoot, %")
+    settling_time: float | None = Field(description="settling time, s (null: not within the step)")
+
+
+class TogetherPrediction(Section):
+    """A joint's predicted together steps, from the measured matrix."""
+
+    b: float = Field(description="the setpoint weight b chosen")
+    c: float = Field(description="the setpoint weight c chosen")
+    reason: str = Field(description="why these weights")
+    default: PredictedStep = Field(description="the robot's own controller on every joint (on P_ii; reported only: "
+                                   "the measured band does not show the low frequencies it is decided at)")
+    pid: PredictedStep = Field(description="every tuned PID running (on the effective plant)")
+
+
 class TogetherJoint(Section):
     """One tuned joint's loop in each view, over the measured band."""
 
-    OPTIONAL = frozenset({"held", "before", "b", "c", "together_pm_se"})
+    OPTIONAL = frozenset({"held", "before", "b", "c", "together_pm_se", "omega", "predicted"})
 
     joint: int = Field(description="the joint, the paper's 1-based number")
     alone: Margins = Field(description="its loop with the other joints moving and their PIDs open (the matrix diagonal)")
@@ -742,7 +761,12 @@ class TogetherJoint(Section):
     certified: bool = Field(description="the together phase margin is certified on the band (its crossover inside it)")
     held: Margins | None = _opt("its loop with the other joints held (its own survey picture, as the single-joint verdict)")
     before: Margins | None = _opt("together, with the alone designs (before any redesign)")
-    scale: float = Field(description="κ the design was slowed by to hold together (1: the alone design kept)")
+    scale: float = Field(description="κ the design was slowed by to hold together (1: not slowed): the alone design, "
+                               "or with `omega` its KC design at the effective plant")
+    omega: float | None = _opt("ω̄ of its KC design redone at its effective plant (every other tuned PID closed), "
+                               "rad/s; absent: the alone design, kept or slowed")
+    predicted: TogetherPrediction | None = _opt("its predicted together steps (the PIDs' on the effective plant, the "
+                                                "robot's own on the matrix's diagonal entry) and the weights chosen")
     kp: float = Field(description="the PID run together: Kp")
     ti: float = Field(description="Ti, s")
     td: float = Field(description="Td, s")

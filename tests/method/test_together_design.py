@@ -149,32 +149,72 @@ class _Matrix:
         return matrix(self.sys, np.atleast_1d(w))
 
 
-def test_a_together_step_is_the_step_of_the_effective_plant():
-    """The step on joint 1 with every PID closed and joint 2 holding zero, by python-control on
-    the coupled 2×2 plant, equals the SISO step predicted on joint 1's EffectivePicture."""
-    from urtune.method.predict import predict_steps
-    from urtune.method.together_design import EffectivePicture
-
-    sys = plant(1.0, 1.1, 1.1)
-    pids = [(kp * 0.7, ti / 0.7, td / 0.7) for kp, ti, td in PIDS]
-    eff = EffectivePicture(_Matrix(sys), 0, pids, TS, NF)
-    t, _, ys = predict_steps(eff, *pids[0], TS, NF, 0.4, np.array([1.0]))
-    z = control.tf([1, 0], [1], TS)
-    kp, ti, _ = pids[0]
-    reference_path = diag(kp * (1 + (TS / ti) * z / (z - 1)), None)  # b = 1, c = 0: no derivative of r
-    closed = control.feedback(sys, diag(pid_tf(*pids[0]), pid_tf(*pids[1]))) * reference_path
-    resp = control.step_response(closed, T=t, input=0)
-    y = np.asarray(resp.outputs)[0]  # joint 1's response to joint 1's step
-    assert np.max(np.abs(ys[0] - y)) < 2e-3
-
-
 def test_together_weights_keep_the_margins_and_a_given_b():
+    """b is chosen on the predicted together step (at most TOGETHER_OVERSHOOT of overshoot, the
+    lowest IAE; c = 0), the gains and so the margins stay; a spec's b is kept; the predicted
+    steps are recorded."""
     from urtune.method.together_design import together_weights
+    from urtune.method.together_search import TOGETHER_OVERSHOOT
     from urtune.spec import TuneSpec
 
     m = _Matrix(plant(1.0, 1.1, 1.1))
     ad = hold_together(BAND, matrix(m.sys, BAND), [JointDesign(i, *p) for i, p in enumerate(PIDS)], SPEC)
     wt = together_weights(m, ad, TuneSpec(), TS, 0.5, 20.0)
     assert [d.gains for d in wt.designs] == [d.gains for d in ad.designs]
-    assert all(0.0 <= d.b <= 1.0 and 0.0 <= d.c <= 1.0 for d in wt.designs)
-    assert together_weights(m, ad, TuneSpec(b=0.6), TS, 0.5, 20.0) is ad
+    assert all(0.0 <= d.b <= 1.0 and d.c == 0.0 for d in wt.designs)
+    for d, p in zip(wt.designs, wt.predicted):
+        assert p["b"] == d.b and p["pid"]["overshoot_pct"] <= TOGETHER_OVERSHOOT + 1e-9
+        assert p["pid"]["iae"] > 0 and p["default"]["iae"] > 0
+    given = together_weights(m, ad, TuneSpec(b=0.6), TS, 0.5, 20.0)
+    assert [(d.b, d.c) for d in given.designs] == [(d.b, d.c) for d in ad.designs]
+    assert [d.gains for d in given.designs] == [d.gains for d in ad.designs]
+    rows = given.to_dict()["joints"]
+    assert all(r["predicted"]["b"] == d.b for r, d in zip(rows, ad.designs))
+
+
+def test_redesign_at_the_effective_plants_holds_by_python_control_and_is_faster():
+    """On the coupled 2×2 plant whose alone designs fail together: the set `design_arm` makes
+    (slowed, then redesigned at the effective plants) meets the target on python-control's
+    loop-at-a-time margins and closed-loop poles; every redesigned joint's PID is the KC design
+    at its effective plant at its ω̄ (python-control's effective plant, not ours); and its
+    predicted together steps are faster than those of the slowed set it started from."""
+    from urtune.method.kc import forbidden_circle
+    from urtune.method.together_design import design_arm
+    from urtune.method.together_predict import StepBatch, StepMatrix
+    from urtune.spec import TuneSpec
+
+    sys = plant(1.0, 1.1, 1.1)
+    m = _Matrix(sys)
+    spec = TuneSpec()
+    slowed = design_arm(m, [JointDesign(j, *p) for j, p in zip(m.joints, PIDS)], spec, TS)  # no limits: no search
+    ad = design_arm(m, [JointDesign(j, *p) for j, p in zip(m.joints, PIDS)], spec, TS, (0.5, 20.0))
+    assert slowed.holds and ad.holds and any(w is not None for w in ad.omegas)
+    final = [d.gains for d in ad.designs]
+    for j in (0, 1):
+        gm, pm = _reference_margins(sys, final, j)
+        assert pm >= 0.999 * SPEC.pm_deg and gm >= 0.999 * SPEC.gm
+    assert poles_outside(sys, final) == 0
+    cc, radius = forbidden_circle(spec.gm, spec.pm)
+    for j, w in enumerate(ad.omegas):
+        if w is None:
+            continue
+        # a KC design at ω̄ (Ti = ti_ratio·Td) on its effective plant as the set was when it
+        # joined: with python-control's effective plant of the final set its loop at ω̄ is
+        # still near the circle it was placed tangent to
+        kp, ti, td = final[j]
+        assert ti == pytest.approx(spec.ti_ratio * td, rel=1e-9)
+        other = pid_tf(*final[1 - j])
+        p_eff = control.feedback(sys, diag(other if j == 1 else None, other if j == 0 else None))[j, j]
+        L = complex(np.asarray(control.frequency_response(control.ss(pid_tf(*final[j])) * p_eff, [w]).complex).ravel()[0])
+        assert abs(abs(L + cc) - radius) < 0.1 * radius
+    batch = StepBatch(StepMatrix(m), period=TS, n_filter=NF, duration=1.0, step=0.05, v_limit=0.5, a_limit=20.0)
+
+    def iae(arm, j):
+        y = batch.pid_steps(batch.effective([d.gains for d in arm.designs], j)[:, None], [arm.designs[j].gains],
+                            [(arm.designs[j].b, 0.0)])[:, 0]
+        return float(np.sum(np.abs(1 - y)))
+
+    assert sum(np.log(iae(ad, j)) for j in (0, 1)) < sum(np.log(iae(slowed, j)) for j in (0, 1)) - 0.05
+    rows = ad.to_dict()["joints"]
+    assert [r.get("omega") for r in rows] == list(ad.omegas)
+    assert any("redesigned at the effective plant" in n for n in ad.notes)

@@ -98,3 +98,24 @@ def test_an_arm_joint_is_judged_on_the_pid_it_runs_and_its_together_step():
     skipped = {"step": 0.05, "default": {}, "pid": None, "skipped": "not run"}
     v = judge_joint(SPEC, predicted=tm.alone[0].to_dict(), step=skipped, **kw)
     assert not v["accepted"] and "not run" in v["reasons"]
+
+
+def test_a_redesigned_joint_is_not_judged_on_the_sine_point_it_no_longer_runs():
+    """A joint redesigned at its effective plant: the sine point's checks (its error bounds,
+    the alone design's tangency) are left out — a point 30 % uncertain no longer rejects it —
+    while the survey's agreement with the sine test and every together check stay."""
+    from urtune.method.together_verdict import POINT_CHECKS, judge_joint
+
+    tm = _margins(0.0)
+    step = {"step": 0.05, "default": {"iae": 0.005, "overshoot_pct": 10.0},
+            "pid": {"iae": 0.004, "overshoot_pct": 9.0, "settling_time": 0.2}}
+    kw = dict(joint=0, design={"slope_mismatch_deg": 2.0}, bound={"P_rel": 0.3, "dP_rel": 2.5},
+              predicted=tm.alone[0].to_dict(), step=step, margins=tm)
+    alone = judge_joint(SPEC, survey_disagreement=0.02, **kw)
+    assert not alone["accepted"] and {"slope_mismatch", "P_error_bound", "dP_error_bound"} <= {
+        r.split()[0] for r in alone["reasons"]}
+    redesigned = judge_joint(SPEC, survey_disagreement=0.02, redesigned=30.0, **kw)
+    assert redesigned["accepted"] and not set(POINT_CHECKS) & set(redesigned["checks"])
+    assert {"survey_agreement", "together_pm", "together_gm", "set_stable", "iae_vs_default"} <= set(redesigned["checks"])
+    disagrees = judge_joint(SPEC, survey_disagreement=0.3, redesigned=30.0, **kw)
+    assert not disagrees["accepted"] and disagrees["reasons"][0].startswith("survey_agreement")

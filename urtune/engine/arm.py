@@ -525,18 +525,22 @@ async def tune_arm(driver: Driver, specs: Sequence[TuneSpec], *, events: EventSi
 
 
 def _pid_run_together(pid: dict[str, Any] | None, joint: int, arm: dict[str, Any]) -> dict[str, Any] | None:
-    """The joint's PID as it runs with the others (the together stage's, slowed by κ where the
-    alone design did not hold together): the gains the verdict judged and export writes. The
-    KC fields (α, L, the circle) stay those of the alone design it was slowed from; `predicted` is
-    the slowed PID's margins on the joint's own entry of the matrix."""
+    """The joint's PID as it runs with the others (the together stage's: slowed by κ, or
+    redesigned at its effective plant, and its setpoint weights chosen for the together step):
+    the gains the verdict judged and export writes. The KC fields (α, L, the circle) stay those
+    of the alone design; `predicted` is the running PID's margins on the joint's own entry of
+    the matrix."""
     rows = {r["joint"]: r for r in (arm.get("together") or {}).get("joints", [])}
     row = rows.get(joint + 1)
-    if pid is None or row is None or row.get("scale", 1.0) == 1.0:
+    if pid is None or row is None or all(float(row.get(k, pid[k])) == float(pid[k]) for k in ("kp", "ti", "td", "b", "c")):
         return pid
     kp, ti, td = float(row["kp"]), float(row["ti"]), float(row["td"])
-    notes = [*pid.get("notes", []), f"slowed by κ = {row['scale']:g} so that it holds with every tuned PID "
-             f"running (alone: Kp {pid['kp']:.4g}, Ti {pid['ti']:.4g} s, Td {pid['td']:.4g} s); the KC fields "
-             "describe that alone design"]
+    slowed = f"slowed by κ = {row['scale']:g}" if row.get("scale", 1.0) != 1.0 else ""
+    how = (f"redesigned by KC at its effective plant (every other tuned PID closed) at ω̄ = {row['omega']:.4g} rad/s"
+           + (f", {slowed}" if slowed else "") if row.get("omega") is not None
+           else slowed or "its setpoint weights chosen for the together step")
+    notes = [*pid.get("notes", []), f"{how} so that it holds with every tuned PID running (alone: Kp {pid['kp']:.4g}, "
+             f"Ti {pid['ti']:.4g} s, Td {pid['td']:.4g} s, b {pid['b']:g}); the KC fields describe that alone design"]
     out = {**pid, "kp": kp, "ti": ti, "td": td, "ki": kp / ti, "kd": kp * td, "b": float(row["b"]),
            "c": float(row["c"]), "notes": notes}
     if pid.get("predicted") is not None and row.get("alone") is not None:

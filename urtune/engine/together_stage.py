@@ -94,7 +94,7 @@ async def together_stage(handoff: ArmHandoff) -> tuple[dict[str, Any], list[dict
         if spec.return_to_start:
             await return_all(sess, "together_return")
     steps = {row["joint"]: row for row in (validation or {}).get("joints", [])}
-    for d, v in zip(arm.designs, arm.views):
+    for d, v, w in zip(arm.designs, arm.views, arm.omegas or [None] * len(arm.designs)):
         o = index[d.joint]
         row = steps.get(d.joint + 1)
         step: dict[str, Any] | None = None
@@ -104,7 +104,7 @@ async def together_stage(handoff: ArmHandoff) -> tuple[dict[str, Any], list[dict
             step = {"step": float(spec.step), "default": {}, "pid": None, "skipped": validation["skipped"]}
         verdicts[o.index] = judge_joint(spec, joint=d.joint, design=o.outcome.pid, predicted=v.moving.to_dict(),
                                         bound=o.outcome.bound, survey_disagreement=o.outcome.disagreement, step=step,
-                                        margins=arm.margins, design_error=o.outcome.error)
+                                        margins=arm.margins, design_error=o.outcome.error, redesigned=w)
     extra: dict[str, Any] = {"together": arm.to_dict()}
     if validation is not None:
         extra["validation"] = validation

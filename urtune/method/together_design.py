@@ -40,7 +40,7 @@ from urtune.method.predict import predicted_margins
 from urtune.method.together import TogetherMargins, together_margins
 
 __all__ = ["JointDesign", "MarginSpec", "Views", "ArmDesign", "hold_together", "design_arm", "margin_target",
-           "MatrixLike", "EffectivePicture", "together_weights", "SCALES", "BAND_POINTS"]
+           "MatrixLike", "together_weights", "improve_together", "search_spec", "SCALES", "BAND_POINTS"]
 
 #: Points of the log grid the measured band is sampled on for the margins.
 BAND_POINTS = 600
@@ -149,6 +149,8 @@ class ArmDesign:
     spec: MarginSpec
     notes: tuple[str, ...] = field(default_factory=tuple)
     pm_spread: tuple[float, ...] | None = None  # together PM's standard deviation under the matrix's noise, °
+    omegas: tuple[float | None, ...] | None = None  # ω̄ of each joint's KC design at its effective plant (None: kept)
+    predicted: tuple[dict[str, Any] | None, ...] | None = None  # each joint's predicted together steps
 
     @property
     def changed(self) -> tuple[int, ...]:
@@ -164,10 +166,14 @@ class ArmDesign:
                                    "kp": d.kp, "ti": d.ti, "td": d.td, "b": d.b, "c": d.c, "before": before.to_dict()}
             if v.held is not None:
                 row["held"] = v.held.to_dict()
+            k_ = len(joints)
             if self.pm_spread is not None:
-                k_ = len(joints)
                 sd = self.pm_spread[k_]
                 row["together_pm_se"] = sd if math.isfinite(sd) else None
+            if self.omegas is not None and self.omegas[k_] is not None:
+                row["omega"] = self.omegas[k_]
+            if self.predicted is not None and self.predicted[k_] is not None:
+                row["predicted"] = self.predicted[k_]
             joints.append(row)
         return {"band": list(self.margins.band), "holds": self.holds, "joints": joints,
                 "stability": self.margins.stability.to_dict(),
@@ -303,8 +309,9 @@ def design_arm(matrix: MatrixLike, designs: Sequence[JointDesign], spec: Any, pe
                limits: tuple[float, float] | None = None, points: int = BAND_POINTS) -> ArmDesign:
     """The entry point of an arm tune: `hold_together` on the measured matrix sampled over its
     band (`together.sample_matrix`; the designs in any order; the result in the matrix's joint
-    order), then, given the
-    engine's (velocity, acceleration) limits, `together_weights` for the together steps."""
+    order), then, given the engine's (velocity, acceleration) limits and a step to validate
+    with, `improve_together` (each joint's KC design redone at its effective plant where the
+    predicted together steps gain) and `together_weights` for the together steps."""
     from urtune.method.together import sample_matrix, together_pm_spread
 
     by_joint = {d.joint: d for d in designs}
@@ -312,7 +319,12 @@ def design_arm(matrix: MatrixLike, designs: Sequence[JointDesign], spec: Any, pe
     if missing:
         raise ValueError(f"no design for joint(s) {missing} of the matrix")
     w, P = sample_matrix(matrix, points)
-    arm = hold_together(w, P, [by_joint[j] for j in matrix.joints], margin_target(spec, period))
+    target = margin_target(spec, period)
+    arm = hold_together(w, P, [by_joint[j] for j in matrix.joints], target)
+    if limits is not None and float(spec.step or 0.0) > 0:
+        fixed = None if spec.b is None else [(float(spec.b), float(spec.c))]
+        arm = improve_together(w, P, matrix, arm, search_spec(spec, period, *limits), fixed,
+                               alone=[by_joint[j] for j in matrix.joints])
     spread = together_pm_spread(matrix, [d.gains for d in arm.designs], period=period, n_filter=float(spec.n_filter))
     if spread is not None:
         arm = replace(arm, pm_spread=tuple(spread))
@@ -321,50 +333,206 @@ def design_arm(matrix: MatrixLike, designs: Sequence[JointDesign], spec: Any, pe
     return arm
 
 
-class EffectivePicture:
-    """Joint i's effective plant as a picture (what `predict.choose_weights` reads): the
-    measured matrix's response with every other tuned PID closed, at any ω (the matrix's
-    own interpolation and roll-off beyond its band). A step on joint i with the others
-    holding a zero reference is exactly the step of this SISO loop."""
+def search_spec(spec: Any, period: float, velocity: float, acceleration: float) -> Any:
+    """The search's settings from a TuneSpec (`together_search.SearchSpec`)."""
+    from urtune.method.pipeline import kc_options
+    from urtune.method.together_search import SearchSpec
 
-    def __init__(self, matrix: MatrixLike, i: int, pids: Sequence[tuple[float, float, float]], period: float,
-                 n_filter: float) -> None:
-        self.matrix, self.i, self.pids, self.period, self.n_filter = matrix, i, list(pids), period, n_filter
+    return SearchSpec(kc_options(spec), period, float(spec.n_filter), float(spec.step_duration),
+                      float(spec.step or 0.05), velocity, acceleration, float(spec.auto_omega_min()))
 
-    @property
-    def band(self) -> tuple[float, float]:
-        return self.matrix.band
 
-    def response(self, omega: Any) -> tuple[np.ndarray, np.ndarray]:
-        """P_eff,i(jω) (dP/dω not given: zeros; the step simulations do not use it)."""
-        from urtune.method.together import controller_matrix, effective_plant
+def improve_together(omega: np.ndarray, P: np.ndarray, matrix: MatrixLike, arm: ArmDesign, sspec: Any,
+                     weights: Sequence[tuple[float, float]] | None = None,
+                     alone: Sequence[JointDesign] | None = None) -> ArmDesign:
+    """Each joint's KC design redone at its effective plant where that improves the set's
+    predicted together steps (`together_search`; `alone`: the designs before any scaling, in
+    the matrix's order — the reference of the objective and what a scaled joint is slowed from).
 
-        w = np.maximum(np.atleast_1d(np.asarray(omega, dtype=float)), 1e-6)  # ω = 0: the integrators' limit
-        P = np.asarray(self.matrix.response(w))
-        C = controller_matrix(self.pids, w, period=self.period, n_filter=self.n_filter)
-        Pe = effective_plant(P, C, self.i)
-        return Pe, np.zeros_like(Pe)
+    Each sweep proposes, per joint, its best candidate against the set as the sweep found it —
+    KC designs at its effective plant over a scan of ω̄ — and then takes the proposals best
+    first, each judged again against the set the earlier ones left. A candidate that leaves
+    other joints short of the target is **repaired** (`REPAIRS` rounds): a redesigned joint's
+    KC design redone at its own ω̄ on its new effective plant (the tangency restored), a scaled
+    one slowed one step further. A candidate is kept only if then every joint meets the target
+    in every view with the set stable (the candidate's together GM and PM with SURPLUS to
+    spare) — or, while the set does not hold, if it lowers the set's worst shortfall — and it
+    lowers the objective (`SetSearch.objectives`) by IMPROVE. A redesigned joint's PID is the KC
+    design at its effective plant as the set was when it joined (later changes move that plant a
+    little; the margins of the final set are what is checked: restoring every tangency on the
+    final set — Gauss–Seidel at fixed ω̄ — predicted 3 % slower steps on the coupled 2×2 test
+    plant). The setpoint weights are left to
+    `together_weights`; the search predicts with SEARCH_WEIGHTS, or `weights` when the spec
+    fixes them."""
+    from urtune.method.together_predict import StepMatrix
+    from urtune.method.together_search import (FINALISTS, IMPROVE, REPAIRS, SEARCH_WEIGHTS, SLOWER, SWEEPS,
+                                               EffectivePoints, SetSearch, kc_at, kc_candidates, surplus_ok)
+
+    spec = arm.spec
+    base = list(alone) if alone is not None else list(arm.designs)
+    search = SetSearch(StepMatrix(matrix), sspec, SEARCH_WEIGHTS if weights is None else weights)
+    points = EffectivePoints(matrix)
+    n = len(arm.designs)
+    band = (float(omega[0]), float(omega[-1]))
+    gain_drop = math.log(1 + IMPROVE)
+
+    @dataclass
+    class State:
+        designs: list[JointDesign]
+        omegas: list[float | None]  # ω̄ of a redesigned joint's KC design at its effective plant
+        kappas: list[int]  # index into SCALES of a scaled (not redesigned) joint
+
+        def copy(self) -> "State":
+            return State(list(self.designs), list(self.omegas), list(self.kappas))
+
+        def gains(self) -> list[tuple[float, float, float]]:
+            return [d.gains for d in self.designs]
+
+    def shortfalls(st: State) -> tuple[list[float], float, TogetherMargins]:
+        tm, _, short, unstable = _evaluate(omega, P, st.designs, spec)
+        return short, unstable, tm
+
+    def admissible(st: State, J: int, limit: float) -> float | None:
+        """The state's worst shortfall after repairing the joints other than J it leaves
+        short (None: J itself short or without its surplus, or still worse than `limit`)."""
+        for _ in range(REPAIRS + 1):
+            short, unstable, tm = shortfalls(st)
+            worst = max(max(short), unstable)
+            if short[J] > 0.0 or (worst <= 0.0 and not surplus_ok(tm.together[J], spec.gm, spec.pm_deg)):
+                return None
+            if worst <= limit + 1e-12:
+                return worst
+            bad = [K for K in range(n) if K != J and short[K] > 0.0]
+            if not bad:
+                return None  # the set is unstable with every joint meeting the target: no repair
+            for K in bad:
+                w = st.omegas[K]
+                if w is not None:
+                    g = kc_at(points, K, st.gains(), w, sspec)
+                    if g is None:
+                        return None
+                    k = SCALES[st.kappas[K]]
+                    st.designs[K] = replace(st.designs[K], kp=g[0] * k, ti=g[1] / k, td=g[2] / k)
+                elif st.kappas[K] + 1 < len(SCALES):
+                    st.kappas[K] += 1
+                    st.designs[K] = replace(base[K].scaled(SCALES[st.kappas[K]]), b=st.designs[K].b, c=st.designs[K].c)
+                else:
+                    return None
+        return None
+
+    cur = State(list(arm.designs), [None] * n, [SCALES.index(k) if k in SCALES else 0 for k in arm.scales])
+    cur_short = max(max(shortfalls(cur)[0]), shortfalls(cur)[1])
+    cur_obj = search.objectives([cur.gains()])[0]
+    start = cur.copy()
+    for _sweep in range(SWEEPS):
+        # every joint's best candidate against the set as the sweep found it ...
+        proposals: list[tuple[float, float, int, float, int, JointDesign]] = []
+        for J in range(n):
+            trials = []
+            for w, g in kc_candidates(points, J, cur.gains(), sspec, band):
+                st = cur.copy()
+                st.designs[J] = replace(cur.designs[J], kp=g[0], ti=g[1], td=g[2])
+                st.omegas[J], st.kappas[J] = w, 0
+                trials.append(st)
+            if not trials:
+                continue
+            own = search.steps([(st.gains(), J) for st in trials])
+            ranked = [st for _, st in sorted(zip([o[0] for o in own], trials), key=lambda c: c[0])]
+            kept = []
+            for st in ranked:
+                for kappa in (1.0,) + SLOWER:  # a candidate short on its own loop, slowed as the alone designs are
+                    trial = st.copy()
+                    trial.designs[J] = replace(st.designs[J].scaled(kappa), b=st.designs[J].b, c=st.designs[J].c)
+                    trial.kappas[J] = SCALES.index(kappa)
+                    short = admissible(trial, J, cur_short)
+                    if short is not None:
+                        kept.append((short, trial))
+                        break
+                    if shortfalls(trial)[0][J] <= 0.0:
+                        break  # not J's own loop: slowing it does not help
+                if len(kept) == FINALISTS:
+                    break
+            if not kept:
+                continue
+            objs = search.objectives([st.gains() for _, st in kept])
+            options = [(short, obj, st) for (short, st), obj in zip(kept, objs)
+                       if short < cur_short - 1e-12 or obj < cur_obj - gain_drop]
+            if options:
+                short, obj, st = min(options, key=lambda o: (o[0], o[1]))
+                proposals.append((short, obj, J, float(st.omegas[J]), st.kappas[J], st.designs[J]))  # type: ignore[arg-type]
+        # ... taken best first, each again against the set as the others left it
+        changed = False
+        for _, _, J, w, k, d in sorted(proposals, key=lambda p: (p[0], p[1])):
+            st = cur.copy()
+            st.designs[J], st.omegas[J], st.kappas[J] = d, w, k
+            short = admissible(st, J, cur_short)
+            if short is None:
+                continue
+            obj = search.objectives([st.gains()])[0]
+            if short < cur_short - 1e-12 or obj < cur_obj - gain_drop:
+                cur, cur_short, cur_obj, changed = st, short, obj, True
+        if not changed:
+            break
+    if cur.designs == start.designs:
+        return arm
+    final = tuple(cur.designs)
+    tm, views, shorts, unstable = _evaluate(omega, P, final, spec, disk=True)
+    holds = bool(max(max(shorts, default=0.0), unstable) <= 0.0)
+    scales = tuple(SCALES[k] for k in cur.kappas)
+    before = [search.steps([(start.gains(), i)])[0][0] for i in range(n)]
+    after = [search.steps([(cur.gains(), i)])[0][0] for i in range(n)]
+    mean = math.exp(sum(math.log(a / b) for a, b in zip(after, before)) / n)
+    notes = [x for x in arm.notes if not x.startswith("no scaling down") or not holds]
+    notes = [x for x in notes if not x.startswith("scaled to hold together")]
+    slowed = [(d, k) for d, k, w in zip(final, scales, cur.omegas) if k != 1.0 and w is None]
+    if slowed:
+        notes.insert(0, "scaled to hold together: " + ", ".join(f"joint {d.joint + 1} slowed ×{k:g}" for d, k in slowed))
+    notes.append("redesigned at the effective plant (KC with the other tuned PIDs closed, ω̄ chosen by the "
+                 "predicted together steps): " + ", ".join(
+                     f"joint {d.joint + 1} at ω̄ = {w:.3g} rad/s" + (f", slowed ×{k:g}" if k != 1.0 else "")
+                     for d, w, k in zip(final, cur.omegas, scales) if w is not None)
+                 + f"; predicted together IAE ×{mean:.2f} (geometric mean over the joints)")
+    return replace(arm, designs=final, scales=scales, views=tuple(views), margins=tm, holds=holds,
+                   notes=tuple(notes), omegas=tuple(cur.omegas))
 
 
 def together_weights(matrix: MatrixLike, arm: ArmDesign, spec: Any, period: float, velocity: float,
                      acceleration: float) -> ArmDesign:
-    """Each joint's setpoint weights (b, c) chosen for its together step: `choose_weights` —
-    the single-joint rule, steps simulated as they will run under the engine's limits — on the
-    joint's effective plant (`EffectivePicture`) instead of its own picture. b and c shape only
-    the response to the reference, so every margin stays as designed. A spec that gives b keeps it."""
-    from urtune.method.predict import choose_weights
+    """Each joint's setpoint weight b chosen for its together step (`together_search.pick_weights`:
+    the lowest predicted IAE with at most TOGETHER_OVERSHOOT of predicted overshoot, over b ∈
+    {0, 0.05, …, 1}, c = 0), on the step as it runs together (`together_predict`: the PIDs' step
+    on the joint's effective plant, every other PID closed, under the engine's limits). b and c
+    shape only the response to the reference, so every margin stays as designed. A spec that
+    gives b keeps it. Each joint's predicted steps are recorded, the robot's own beside them
+    (on P_ii: every joint on it, as it really runs; reported, not used: see TOGETHER_OVERSHOOT)."""
+    from urtune.method.steps import step_metrics
+    from urtune.method.together_predict import StepBatch, StepMatrix
+    from urtune.method.together_search import TOGETHER_WEIGHTS, pick_weights
 
-    if spec.b is not None:
-        return arm
     gains = [d.gains for d in arm.designs]
+    step = float(spec.step or 0.05)
+    batch = StepBatch(StepMatrix(matrix), period=period, n_filter=float(spec.n_filter),
+                      duration=float(spec.step_duration), step=step, v_limit=velocity, a_limit=acceleration)
     out = []
+    predicted: list[dict[str, Any] | None] = []
     notes = list(arm.notes)
     for i, d in enumerate(arm.designs):
-        eff = EffectivePicture(matrix, i, gains, period, float(spec.n_filter))
-        wt = choose_weights(eff, d.kp, d.ti, d.td, period, float(spec.n_filter),  # type: ignore[arg-type]
-                            float(spec.step_duration), float(spec.step or 0.05), velocity, acceleration)
-        if (wt["b"], wt["c"]) != (d.b, d.c):
-            notes.append(f"joint {d.joint + 1}: setpoint weights b = {wt['b']:g}, c = {wt['c']:g} for the together step "
-                         f"({wt['reason']})")
-        out.append(replace(d, b=float(wt["b"]), c=float(wt["c"])))
-    return replace(arm, designs=tuple(out), notes=tuple(notes))
+        weights = list(TOGETHER_WEIGHTS) if spec.b is None else [(d.b, d.c)]
+        Y = batch.pid_steps(np.repeat(batch.effective(gains, i)[:, None], len(weights), axis=1), [d.gains] * len(weights),
+                            weights)
+        rows = [step_metrics(batch.t, Y[:, k], 1.0, 0.0) for k in range(len(weights))]
+        k, why = pick_weights(rows, weights) if spec.b is None else (0, "the spec's weights")
+        b, c = weights[k]
+        predicted.append({"b": float(b), "c": float(c), "reason": why,
+                          "default": _scaled(step_metrics(batch.t, batch.own(i), 1.0, 0.0), step),
+                          "pid": _scaled(rows[k], step)})
+        if spec.b is None and (b, c) != (d.b, d.c):
+            notes.append(f"joint {d.joint + 1}: setpoint weights b = {b:g}, c = {c:g} for the together step ({why})")
+        out.append(replace(d, b=float(b), c=float(c)))
+    return replace(arm, designs=tuple(out), notes=tuple(notes), predicted=tuple(predicted))
+
+
+def _scaled(m: dict[str, Any], step: float) -> dict[str, Any]:
+    """A unit step's predicted metrics for the step size (the IAE scales, the rest do not)."""
+    return {"iae": None if m.get("iae") is None else float(m["iae"]) * abs(step),
+            "overshoot_pct": m.get("overshoot_pct"), "settling_time": m.get("settling_time")}

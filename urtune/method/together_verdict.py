@@ -16,7 +16,7 @@ from urtune.method.together import TogetherMargins
 from urtune.calibration import MARGIN_TOLERANCE, VERDICT_MS_FACTOR
 from urtune.method.verdict import _circle_ms, check_record, judge, with_checks
 
-__all__ = ["together_checks", "judge_together", "judge_joint", "TOGETHER_ADVICE"]
+__all__ = ["together_checks", "judge_together", "judge_joint", "TOGETHER_ADVICE", "POINT_CHECKS"]
 
 TOGETHER_ADVICE = {
     "together_gm": "with the other tuned PIDs running this loop is closer to instability than asked: the joints "
@@ -69,18 +69,31 @@ def judge_together(verdict: dict[str, Any], margins: TogetherMargins, joint: int
     return with_checks(verdict, together_checks(margins, joint, spec), TOGETHER_ADVICE)
 
 
+#: The checks of the sine test's point and of the alone KC design at it: a joint redesigned at
+#: its effective plant no longer runs a design that rests on them.
+POINT_CHECKS = ("slope_mismatch", "P_error_bound", "dP_error_bound")
+
+
 def judge_joint(spec: Any, *, joint: int, design: dict[str, Any] | None, predicted: dict[str, Any] | None,
                 bound: dict[str, float] | None, survey_disagreement: float | None, step: dict[str, Any] | None,
-                margins: TogetherMargins, design_error: str | None = None) -> dict[str, Any]:
+                margins: TogetherMargins, design_error: str | None = None, redesigned: float | None = None
+                ) -> dict[str, Any]:
     """A tuned joint's verdict in an arm tune: the single-joint checks (`verdict.judge`) with
     the margins `predicted` for the PID it runs together (alone, the others moving: a slowed
     design is judged as it runs, not as KC first made it) and its together step as the
-    validation (the steps it will see: every tuned PID running), then the together checks."""
+    validation (the steps it will see: every tuned PID running), then the together checks.
+
+    `redesigned` (the ω̄ of its KC design at its effective plant, None: the alone design kept
+    or slowed): the PID no longer rests on the sine test's point, so POINT_CHECKS are left out —
+    it rests on the matrix, which the together checks judge and the survey's agreement with the
+    sine test at ω̄ (kept) checks against an independent measurement."""
     validation = None
     if step is not None:
         validation = {"step": step.get("step"), "default": step.get("default") or {}, "pid": step.get("pid")}
         if step.get("skipped"):
             validation["skipped"] = step["skipped"]
-    alone = judge(spec=spec, design=design, predicted=predicted, bound=bound, survey_disagreement=survey_disagreement,
-                  validation=validation, design_error=design_error)
+    if redesigned is not None and design is not None:
+        design = {k: v for k, v in design.items() if k != "slope_mismatch_deg"}
+    alone = judge(spec=spec, design=design, predicted=predicted, bound=None if redesigned is not None else bound,
+                  survey_disagreement=survey_disagreement, validation=validation, design_error=design_error)
     return judge_together(alone, margins, joint, spec)

@@ -9,6 +9,10 @@ alone design slowed by κ, "-" the alone design kept).
 
     python benchmarks/bench_together.py [--quick] [--json out.json] [--summary] [--no-weights]
                                         [--cache DIR] [--case K ...]
+    python benchmarks/bench_together.py --arm [--case K ...] [--seed S ...] [--json out.json]
+
+`--arm` runs the user's path instead: `urtune --driver sim tune --joint 1,2,3,4,5,6` (the joint
+survey's measured matrix, the together stage, the verdicts) over ARM_GRID.
 """
 
 from __future__ import annotations
@@ -165,6 +169,82 @@ async def case(opts: dict[str, Any], weights: bool = True, cache: str | None = N
     return out | {"holds": ad.holds, "joints": rows, "true_stable": truth["stability"]["stable"], "arm": arm}
 
 
+#: The user's path over a grid (`--arm`): (pose, payload kg, rate Hz), six joints tuned together.
+ARM_GRID = [("paper1", 0.0, 500.0), ("paper2", 0.0, 500.0), ("paper1", 10.0, 125.0), ("paper2", 10.0, 125.0),
+            ("0,-60,-100,-110,90,0", 5.0, 500.0), ("90,-130,120,-80,-90,45", 5.0, 125.0),
+            ("0,-60,-100,-110,90,0", 10.0, 125.0), ("90,-130,120,-80,-90,45", 0.0, 500.0)]
+
+
+def arm_case(pose: str, payload: float, rate: float, seed: int) -> dict[str, Any]:
+    """One six-joint tune as `urtune --driver sim tune --joint 1,2,3,4,5,6` runs it (the joint
+    survey, the together stage, its verdicts); per joint: accepted, beats together, the true
+    together margins."""
+    from urtune.engine.arm import tune_arm
+    from urtune.engine.together_stage import together_stage
+    from urtune_sim import SimDriver
+
+    async def run() -> dict[str, Any]:
+        async with SimDriver(pose=pose, payload=payload, rate=rate, seed=seed) as d:
+            t0 = time.perf_counter()
+            res = await tune_arm(d, [TuneSpec(joint=j) for j in range(1, 7)], together=together_stage)
+            wall = time.perf_counter() - t0
+        dumped = [r.model_dump(mode="json") for r in res]
+        arm = dumped[0]["arm"]
+        truth = {row["joint"]: row["together"] for row in (arm.get("together_truth") or {}).get("joints", [])}
+        steps = {row["joint"]: row for row in (arm.get("validation") or {}).get("joints", [])}
+        together = {row["joint"]: row for row in (arm.get("together") or {}).get("joints", [])}
+        joints = []
+        for r in dumped:
+            j = r["joint"]
+            st, tt, tg = steps.get(j), truth.get(j) or {}, together.get(j) or {}
+            joints.append({"joint": j, "accepted": r["verdict"]["accepted"], "reasons": r["verdict"]["reasons"],
+                           "beats": None if st is None else st["beats_default"],
+                           "iae_ratio": None if st is None or not st["pid"] else st["pid"]["iae"] / st["default"]["iae"],
+                           "true_pm": tt.get("pm_deg"), "true_gm": tt.get("gm"), "omega": tg.get("omega"),
+                           "scale": tg.get("scale")})
+        return {"case": {"pose": pose, "payload": payload, "rate": rate, "seed": seed}, "wall_s": wall,
+                "robot_s": arm["robot_time"]["total"], "joints": joints}
+
+    return anyio.run(run)
+
+
+def arm_main(args: argparse.Namespace) -> None:
+    """`--arm`: the user's path over ARM_GRID (or `--case`), each seed of `--seed`."""
+    cases = [ARM_GRID[k] for k in args.case] if args.case else ARM_GRID
+    done = []
+    for pose, payload, rate in cases:
+        for seed in args.seed or [0]:
+            r = arm_case(pose, payload, rate, seed)
+            done.append(r)
+            acc = [j for j in r["joints"] if j["accepted"]]
+            print(json.dumps(r["case"]), f"robot {r['robot_s']:.1f} s, wall {r['wall_s']:.0f} s, accepted {len(acc)}/6, "
+                  f"beat {sum(bool(j['beats']) for j in acc)}", file=sys.stderr)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(done, f, indent=1)
+    print("| case | seed | joint | redesign | accepted | together IAE / robot's own | beats | true PM / GM together | "
+          "reason |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    joints = []
+    for r in done:
+        c = r["case"]
+        name = f"{c['pose']}, {c['payload']:g} kg, {c['rate']:g} Hz"
+        for j in r["joints"]:
+            joints.append(j)
+            how = (f"ω̄ {j['omega']:.3g}" + (f" ×{j['scale']:g}" if j["scale"] not in (None, 1.0) else "")
+                   if j["omega"] is not None else "-" if j["scale"] in (None, 1.0) else f"×{j['scale']:g}")
+            print(f"| {name} | {c['seed']} | {j['joint']} | {how} | {'yes' if j['accepted'] else 'no'} | "
+                  f"{_f(j['iae_ratio'], '.2f')} | {'yes' if j['beats'] else 'no'} | {_f(j['true_pm'])}° / "
+                  f"{_f(j['true_gm'], '.2f')} | {(j['reasons'][0].split()[0] if j['reasons'] else '')} |")
+    acc = [j for j in joints if j["accepted"]]
+    unsafe = [j for j in acc if (j["true_pm"] or 0.0) < 40.5 or (j["true_gm"] or math.inf) < 1.8]
+    beats = sum(bool(j["beats"]) for j in acc)
+    print(f"\njoints {len(joints)}; accepted {len(acc)} ({len(acc) / max(len(joints), 1):.0%}); beat the robot's own "
+          f"together {beats} ({beats / max(len(acc), 1):.0%} of accepted); accepted with true together PM < 40.5° or "
+          f"GM < 1.8: {len(unsafe)}; robot time per six-joint tune: median "
+          f"{np.median([r['robot_s'] for r in done]):.1f} s")
+
+
 def _f(x: Any, spec: str = ".1f") -> str:
     return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
 
@@ -177,7 +257,13 @@ def main() -> None:
     ap.add_argument("--no-weights", action="store_true", help="keep the alone setpoint weights (b = 1 where slowed)")
     ap.add_argument("--cache", help="keep (and reuse) each case's single-joint tunes in this directory")
     ap.add_argument("--case", type=int, action="append", help="run only these cases of the grid (0-based; repeatable)")
+    ap.add_argument("--arm", action="store_true", help="the user's path instead: six-joint sim tunes (tune_arm with "
+                    "the together stage) over ARM_GRID")
+    ap.add_argument("--seed", type=int, action="append", help="with --arm: the simulator's noise seeds (repeatable)")
     args = ap.parse_args()
+    if args.arm:
+        arm_main(args)
+        return
     cases = [GRID[k] for k in args.case] if args.case else GRID[:2] if args.quick else GRID
     done = []
     for opts in cases:

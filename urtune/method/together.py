@@ -139,18 +139,9 @@ def effective_plant(P: np.ndarray, C: np.ndarray, i: int) -> np.ndarray:
 
 
 def effective_plants(P: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """Every joint's effective plant, shape (m, n), from one inverse per frequency: with every
-    loop closed the input sensitivity S_I = (I + C·P)⁻¹ has [S_I]_ii = 1/(1 + C_i·P_eff,i)
-    (the loop broken at joint i's command), so P_eff,i = (1/[S_I]_ii − 1)/C_i — the Schur
-    complement `effective_plant` forms, for all joints at once."""
+    """Every joint's effective plant, shape (m, n)."""
     P, C = _check(P, C)
-    n = P.shape[1]
-    if n == 1:
-        alone: np.ndarray = P[:, :, 0].copy()
-        return alone
-    S = np.linalg.inv(np.eye(n)[None] + C[:, :, None] * P)
-    out: np.ndarray = (1.0 / np.einsum("kii->ki", S) - 1.0) / C
-    return out
+    return np.stack([effective_plant(P, C, i) for i in range(P.shape[1])], axis=-1)
 
 
 def band_margins(omega: np.ndarray, L: np.ndarray) -> Margins:

@@ -250,9 +250,8 @@ class StepBatch:
 
     def effective(self, gains: Sequence[tuple[float, float, float]], i: int) -> np.ndarray:
         """Joint i's effective plant on the grid with the other PIDs of `gains` closed (every
-        joint's at once for the last set of gains asked for: `together.effective_plants`)."""
+        joint's at once for the last set of gains asked for: `_effective_plants`)."""
         from urtune.method.pid import pid_response
-        from urtune.method.together import effective_plants
 
         key = tuple((float(kp), float(ti), float(td)) for kp, ti, td in gains)
         if key != self._eff_key:
@@ -260,7 +259,7 @@ class StepBatch:
                 if g not in self._pid:
                     self._pid[g] = pid_response(g[0], g[1], g[2], np.maximum(self.omega, 1e-6), period=self.period,
                                                 n_filter=self.n_filter)[0]
-            self._eff = effective_plants(self.P, np.stack([self._pid[g] for g in key], axis=-1))
+            self._eff = _effective_plants(self.P, np.stack([self._pid[g] for g in key], axis=-1))
             self._eff_key = key
         return self._eff[:, i]
 
@@ -284,6 +283,20 @@ class StepBatch:
             bank.track(v)
             U[k] = prev = v
         return Y
+
+
+def _effective_plants(P: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Every joint's effective plant (m, n) from one inverse per frequency: with every loop
+    closed the input sensitivity S_I = (I + C·P)⁻¹ has [S_I]_ii = 1/(1 + C_i·P_eff,i), so
+    P_eff,i = (1/[S_I]_ii − 1)/C_i — `together.effective_plant`'s Schur complement to rounding
+    (which the margins keep: exactly P_ii for a decoupled plant), for all joints at once."""
+    n = P.shape[1]
+    if n == 1:
+        alone: np.ndarray = P[:, :, 0].copy()
+        return alone
+    S = np.linalg.inv(np.eye(n)[None] + C[:, :, None] * P)
+    out: np.ndarray = (1.0 / np.einsum("kii->ki", S) - 1.0) / C
+    return out
 
 
 class _Bank:

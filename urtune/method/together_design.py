@@ -357,7 +357,8 @@ def improve_together(omega: np.ndarray, P: np.ndarray, matrix: MatrixLike, arm: 
     one slowed one step further. A candidate is kept only if then every joint meets the target
     in every view with the set stable (the candidate's together GM and PM with SURPLUS to
     spare) — or, while the set does not hold, if it lowers the set's worst shortfall — and it
-    lowers the objective (`SetSearch.objectives`) by IMPROVE. A redesigned joint's PID is the KC
+    lowers the objective (`SetSearch.objectives`) by IMPROVE with no joint's predicted together
+    step slower than before the search by more than SACRIFICE. A redesigned joint's PID is the KC
     design at its effective plant as the set was when it joined (later changes move that plant a
     little; the margins of the final set are what is checked: restoring every tangency on the
     final set — Gauss–Seidel at fixed ω̄ — predicted 3 % slower steps on the coupled 2×2 test
@@ -365,8 +366,8 @@ def improve_together(omega: np.ndarray, P: np.ndarray, matrix: MatrixLike, arm: 
     `together_weights`; the search predicts with SEARCH_WEIGHTS, or `weights` when the spec
     fixes them."""
     from urtune.method.together_predict import StepMatrix
-    from urtune.method.together_search import (FINALISTS, IMPROVE, REPAIRS, SEARCH_WEIGHTS, SLOWER, SWEEPS,
-                                               EffectivePoints, SetSearch, kc_at, kc_candidates, surplus_ok)
+    from urtune.method.together_search import (FINALISTS, IMPROVE, REPAIRS, SACRIFICE, SEARCH_WEIGHTS, SLOWER,
+                                               SWEEPS, EffectivePoints, SetSearch, kc_at, kc_candidates, surplus_ok)
 
     spec = arm.spec
     base = list(alone) if alone is not None else list(arm.designs)
@@ -424,6 +425,13 @@ def improve_together(omega: np.ndarray, P: np.ndarray, matrix: MatrixLike, arm: 
     cur_short = max(max(shortfalls(cur)[0]), shortfalls(cur)[1])
     cur_obj = search.objectives([cur.gains()])[0]
     start = cur.copy()
+    start_iae = [x[0] for x in search.steps([(start.gains(), i) for i in range(n)])]
+
+    def no_joint_worse(st: State) -> bool:
+        """No joint's predicted together step slower than the search found it (by SACRIFICE):
+        the objective trades joints against each other, the verdict judges each alone."""
+        return all(x[0] <= (1 + SACRIFICE) * b
+                   for x, b in zip(search.steps([(st.gains(), i) for i in range(n)]), start_iae))
     for _sweep in range(SWEEPS):
         # every joint's best candidate against the set as the sweep found it ...
         proposals: list[tuple[float, float, int, float, int, JointDesign]] = []
@@ -456,7 +464,7 @@ def improve_together(omega: np.ndarray, P: np.ndarray, matrix: MatrixLike, arm: 
                 continue
             objs = search.objectives([st.gains() for _, st in kept])
             options = [(short, obj, st) for (short, st), obj in zip(kept, objs)
-                       if short < cur_short - 1e-12 or obj < cur_obj - gain_drop]
+                       if (short < cur_short - 1e-12 or obj < cur_obj - gain_drop) and no_joint_worse(st)]
             if options:
                 short, obj, st = min(options, key=lambda o: (o[0], o[1]))
                 proposals.append((short, obj, J, float(st.omegas[J]), st.kappas[J], st.designs[J]))  # type: ignore[arg-type]
@@ -469,7 +477,7 @@ def improve_together(omega: np.ndarray, P: np.ndarray, matrix: MatrixLike, arm: 
             if short is None:
                 continue
             obj = search.objectives([st.gains()])[0]
-            if short < cur_short - 1e-12 or obj < cur_obj - gain_drop:
+            if (short < cur_short - 1e-12 or obj < cur_obj - gain_drop) and no_joint_worse(st):
                 cur, cur_short, cur_obj, changed = st, short, obj, True
         if not changed:
             break

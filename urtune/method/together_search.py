@@ -26,7 +26,7 @@ from urtune.method.steps import step_metrics
 from urtune.method.together_predict import StepBatch, StepMatrix
 
 __all__ = ["SearchSpec", "SetSearch", "EffectivePoints", "pick_weights", "kc_candidates", "kc_at", "surplus_ok",
-           "TOGETHER_OVERSHOOT", "TOGETHER_WEIGHTS", "SEARCH_WEIGHTS", "OMEGA_POINTS", "SWEEPS", "IMPROVE", "REPAIRS", "SLOWER",
+           "TOGETHER_OVERSHOOT", "TOGETHER_WEIGHTS", "SEARCH_WEIGHTS", "OMEGA_POINTS", "SWEEPS", "IMPROVE", "REPAIRS", "SLOWER", "SACRIFICE",
            "FINALISTS"]
 
 #: ω̄ points scanned per joint (log-spaced over the band, as the single-joint automatic ω̄;
@@ -37,6 +37,10 @@ SWEEPS = 3
 #: A candidate whose own loop falls short together (the effective plant's notch, where the other
 #: loops cross over, can cut into the circle away from the tangency at ω̄) is tried slowed by these.
 SLOWER = (0.9, 0.8, 0.7)
+#: No joint's predicted together IAE may grow by more than this over the set the search started
+#: from: Σ log IAE trades joints against each other, the verdict judges each against the robot's
+#: own (on the simulator's exact matrices 19 → 22 of 29 accepted joints beating it).
+SACRIFICE = 0.03
 #: Rounds of repair of the joints a candidate leaves short (`together_design.improve_together`).
 REPAIRS = 2
 #: A change is kept when it lowers Σ log IAE by at least log(1 + IMPROVE).

@@ -10,21 +10,22 @@ The views of joint i's loop, each of which must meet the specification (docs/met
 - **together** — the other tuned joints moving under their PIDs, as the joint survey sees
   them: the measured matrix with the other loops closed (`together.effective_plant`).
 
-The redesign slows each failing joint's KC design by a factor κ_i: Kp·κ_i, Ti/κ_i, Td/κ_i —
-for the ideal PID C(jω) → κ_i·C(jω/κ_i), the same loop shape the tangency gave, at a
-crossover κ_i times lower, where the joint lags less and the other loops (whose closed-loop
-response makes the effective plant's notch near their own crossover) interact less.
-Starting from κ = 1 (the alone designs), every joint that falls short is lowered one step at
-a time, together, until every joint meets the specification in both views and the set is
-stable; then each κ is raised back, one joint and one step at a time, as far as the set
-still holds (`_least_detuning`).
+The design runs in three stages (`design_arm`):
 
-Why not a KC design at the effective plant: on the simulator's paper pose, KC designs
-iterated at each joint's effective plant (Gauss–Seidel, ω̄ re-chosen on it) converge to
-nearly pure integrators on the shoulder and elbow (Kp 0.13–0.16 against 1.9 alone), whose
-together steps have 1.7× the robot's own controller's IAE; slowing the alone designs by
-κ = 0.7 holds the same margins at 1.05× (docs/method.md §11). Scaling Kp alone (Ti, Td kept)
-needs κ = 0.5 there and fails at 125 Hz with 10 kg, where slowing holds.
+1. `hold_together` slows each failing joint's KC design by a factor κ: Kp·κ, Ti/κ, Td/κ — for
+   the ideal PID C(jω) → κ·C(jω/κ), the same loop shape the tangency gave, at a crossover κ
+   times lower. From κ = 1 every joint that falls short is lowered one step at a time, together,
+   until every joint meets the specification in every view and the set is stable; then each κ
+   is raised back, one joint and one step at a time, as far as the set still holds
+   (`_least_detuning`). This holds, and loses to the robot's own controller together.
+2. `improve_together` redoes joints' KC designs at their effective plants, ω̄ scanned and chosen
+   by the predicted together steps (`together_search`, `together_predict`), where every view
+   still holds and the set's predicted steps gain. (KC at the effective plant gives the
+   near-integrators an earlier attempt found only at low ω̄: on the simulator's paper pose the
+   shoulder's is Kp 0.02–0.25 at 14–16 rad/s and Kp 3.8, 0.63× the robot's own IAE, at 22.)
+3. `together_weights` chooses each joint's setpoint weight b for its together step.
+
+docs/method.md §11b has the numbers of what was tried.
 """
 
 from __future__ import annotations

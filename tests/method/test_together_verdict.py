@@ -119,3 +119,20 @@ def test_a_redesigned_joint_is_not_judged_on_the_sine_point_it_no_longer_runs():
     assert {"survey_agreement", "together_pm", "together_gm", "set_stable", "iae_vs_default"} <= set(redesigned["checks"])
     disagrees = judge_joint(SPEC, survey_disagreement=0.3, redesigned=30.0, **kw)
     assert not disagrees["accepted"] and disagrees["reasons"][0].startswith("survey_agreement")
+
+
+def test_a_null_together_margin_says_what_it_is():
+    """Unknowns said as unknowns (issue 23): a together GM without a phase crossover in a band
+    that ends low passes only with that statement beside its null; a PM the band does not
+    certify fails with `unknown`, never silently."""
+    low = band_grid((5.0, 12.0), 200)  # below every loop's phase crossover
+    L = matrix(plant(1.0, 0.0, 0.0), low)[:, 0, 0]  # the decoupled loop's plant: its phase, read directly
+    assert np.all(np.angle(L) > -np.pi / 2)  # a lag plant: with the PID, never −180° over this band
+    tm = _margins(0.0, band=low)
+    assert math.isinf(tm.together[0].gm)
+    gm = together_checks(tm, 0, SPEC)["together_gm"]
+    assert gm["passed"] and gm["value"] is None and "no phase crossover" in gm["no_crossing"]
+    high = band_grid((300.0, 600.0), 200)
+    pm = together_checks(_margins(0.0, band=high), 0, SPEC)["together_pm"]
+    assert not pm["passed"] and pm["value"] is None and "not certified" in pm["unknown"]
+    assert "unknown" not in together_checks(_margins(0.0), 0, SPEC)["together_pm"]  # a number needs no statement

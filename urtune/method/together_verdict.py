@@ -52,11 +52,24 @@ def together_checks(margins: TogetherMargins, joint: int, spec: Any) -> dict[str
         "together_ms": check_record(_value(m.ms), ms_lim, math.isfinite(m.ms) and m.ms <= ms_lim,
                              f"peak sensitivity with the other tuned PIDs closed, over the measured band {band}"),
     }
+    for key, x in (("together_gm", m.gm), ("together_pm", m.pm_deg), ("together_ms", m.ms)):
+        checks[key].update(_statement(key, x, band))
     st = margins.stability
     checks["set_stable"] = check_record(None if st.unstable_poles is None else float(st.unstable_poles), 0.0,
                                  st.stable is True, f"closed-loop poles of the whole set outside the unit circle "
                                  f"(generalized Nyquist over {band}): {st.reason}")
     return checks
+
+
+def _statement(key: str, x: float, band: str) -> dict[str, str]:
+    """What a null value of a together check means, said beside it (as `verdict.margin_check`
+    says it for the alone margins): a GM without a phase crossover in the band (∞, a pass) is
+    `no_crossing`; a margin the band does not certify (NaN, a fail) is `unknown`."""
+    if key == "together_gm" and math.isinf(x):
+        return {"no_crossing": f"no phase crossover in the measured band {band}"}
+    if math.isnan(x) or math.isinf(x):
+        return {"unknown": f"not certified: its crossover may lie outside the measured band {band}"}
+    return {}
 
 
 def _passes_min(x: float, limit: float) -> bool:

@@ -180,3 +180,6 @@ def test_cli_tune_on_a_nan_slider_is_refused_before_motion_with_one_line(emu, tm
     with open(tmp_path / "s.mcap", "rb") as fh:  # a complete log, with its footer
         summary = make_reader(fh).get_summary()
     assert summary is not None and summary.statistics.message_count > 0
+    with open(tmp_path / "s.mcap", "rb") as fh:  # and it says why nothing moved
+        said = [m.data.decode() for _, _, m in make_reader(fh).iter_messages()]
+    assert any("refused before motion" in d and "target_speed_fraction" in d for d in said), said

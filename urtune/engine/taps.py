@@ -16,7 +16,7 @@ import anyio
 import numpy as np
 
 from urtune.engine.driver import Driver, RemoteTuner
-from urtune.errors import DriverError
+from urtune.errors import DriverError, SafetyError
 from urtune.messages import DriverInfo, ExperimentEvent, JointCommand, JointState, Reference
 
 __all__ = ["Tap", "TapSet", "TappedDriver", "RecordingError"]
@@ -184,7 +184,12 @@ class TappedDriver(Driver):
         return self.inner.suggested_spec()
 
     def check_ready(self) -> None:
-        self.inner.check_ready()
+        try:
+            self.inner.check_ready()
+        except SafetyError as exc:  # nothing moved: the log says why
+            self.taps.event(ExperimentEvent(t=0.0, kind="abort", phase="check_ready",
+                                            message=f"refused before motion: {exc}"))
+            raise
 
     def recorded_cycles(self, phase: str, run: int, joint: int) -> int | None:
         return self.inner.recorded_cycles(phase, run, joint)

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import anyio
 
+from emulator_process import start_emulator  # benchmarks/, the script's own directory
+
 from urtune.messages import JointCommand
 from urtune_rtde import RtdeDriver
 from urtune_rtde.protocol import PackageReader, Recipe
@@ -85,15 +87,7 @@ async def loop(seconds: float, secondary_port: int) -> dict:
 
 
 def _emulator(tmp: str, backend: str) -> tuple[subprocess.Popen, dict]:
-    ready = Path(tmp) / "ready.json"
-    proc = subprocess.Popen([sys.executable, "-m", "urtune", "emulate", "--bind", HOST, "--backend", backend,
-                             "--secondary-port", "0", "--dashboard-port", "0", "--ready-file", str(ready), "--quiet"],
-                            stderr=subprocess.PIPE, text=True)
-    while not ready.exists() or not ready.read_text():
-        if proc.poll() is not None:
-            raise RuntimeError(proc.stderr.read())
-        time.sleep(0.05)
-    return proc, json.loads(ready.read_text())
+    return start_emulator(tmp, HOST, "--backend", backend, "--dashboard-port", "0")
 
 
 def tunes(n: int, load: int, design_thread: bool, backend: str, paper: bool = False) -> dict:
@@ -186,16 +180,8 @@ def main() -> int:
         return 0
     seconds = 10.0 if a.quick else a.seconds
     with tempfile.TemporaryDirectory() as tmp:
-        ready = Path(tmp) / "ready.json"
-        proc = subprocess.Popen([sys.executable, "-m", "urtune", "emulate", "--bind", HOST, "--backend", a.backend,
-                                 "--secondary-port", "0", "--ready-file", str(ready), "--quiet"],
-                                stderr=subprocess.PIPE, text=True)
+        proc, ports = start_emulator(tmp, HOST, "--backend", a.backend)
         try:
-            while not ready.exists() or not ready.read_text():
-                if proc.poll() is not None:
-                    raise RuntimeError(proc.stderr.read())
-                time.sleep(0.05)
-            ports = json.loads(ready.read_text())
             st = anyio.run(loop, seconds, ports["secondary_port"])
         finally:
             proc.send_signal(2)

@@ -28,6 +28,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from emulator_process import start_emulator  # benchmarks/, the script's own directory
+
 HOST = "127.0.0.41"
 VARIANTS = ("plain", "ur_rtde", "urtune")
 OPTIONAL = ("event_loop",)
@@ -161,18 +163,6 @@ def event_loop(host: str, seconds: float, secondary_port: int) -> dict[str, Any]
     return urtune(host, seconds, secondary_port)
 
 
-def _emulator(tmp: str) -> tuple[subprocess.Popen, dict[str, Any]]:
-    ready = Path(tmp) / "ready.json"
-    proc = subprocess.Popen([sys.executable, "-m", "urtune", "emulate", "--bind", HOST, "--backend", "kinematic",
-                             "--secondary-port", "0", "--dashboard-port", "0", "--ready-file", str(ready), "--quiet"],
-                            stderr=subprocess.PIPE, text=True)
-    while not ready.exists() or not ready.read_text():
-        if proc.poll() is not None:
-            raise RuntimeError(proc.stderr.read() if proc.stderr else "emulator ended")
-        time.sleep(0.05)
-    return proc, json.loads(ready.read_text())
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=10.0, help="measured seconds per client and round")
@@ -196,7 +186,7 @@ def main() -> int:
     label = {i: "baseline" if python != sys.executable else v for i, (v, python) in enumerate(variants)}
     runs: dict[str, list[dict[str, Any]]] = {label[i]: [] for i in range(len(variants))}
     with tempfile.TemporaryDirectory() as tmp:
-        proc, ports = _emulator(tmp)
+        proc, ports = start_emulator(tmp, HOST, "--backend", "kinematic", "--dashboard-port", "0")
         try:
             for r in range(a.rounds):
                 for i, (v, python) in enumerate(variants):

@@ -22,21 +22,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from emulator_process import start_emulator  # benchmarks/, the script's own directory
+
 RESTART = "late commands in the sine's transient"
 ROUND = "validation round "
-
-
-def _emulator(tmp: str, host: str) -> tuple[subprocess.Popen[str], dict[str, int]]:
-    """`urtune emulate` (the simulator behind it, grace 0) on `host`, its ports once bound."""
-    ready = Path(tmp) / "ready.json"
-    proc = subprocess.Popen([sys.executable, "-m", "urtune", "emulate", "--bind", host, "--rtde-port", "0",
-                             "--secondary-port", "0", "--dashboard-port", "0", "--ready-file", str(ready), "--quiet"],
-                            stderr=subprocess.PIPE, text=True)
-    while not ready.exists() or not ready.read_text():
-        if proc.poll() is not None:
-            raise RuntimeError(proc.stderr.read() if proc.stderr else "emulator ended")
-        time.sleep(0.05)
-    return proc, json.loads(ready.read_text())
 
 
 def count(result: dict[str, Any]) -> dict[str, int]:
@@ -54,7 +43,7 @@ def count(result: dict[str, Any]) -> dict[str, int]:
 def run(n: int, host: str) -> dict[str, Any]:
     runs: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
-        proc, ports = _emulator(tmp, host)
+        proc, ports = start_emulator(tmp, host, "--rtde-port", "0", "--dashboard-port", "0")
         try:
             for i in range(n):
                 out = Path(tmp) / f"r{i}.json"

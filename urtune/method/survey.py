@@ -82,7 +82,7 @@ def plan_multisine(period: float, peak: float, *, base_period: float = SURVEY_BA
     if k.size < 4:
         raise IdentificationError(f"sample period {period} s leaves fewer than 4 survey tones below {wmax:.3g} rad/s")
     n = k.size
-    phase = -math.pi * np.arange(n) * (np.arange(n) + 1) / n  # Schroeder: low crest factor
+    phase = _schroeder(n)
     omega = k * w0
     t = np.arange(0.0, base_period, period)
     # amplitudes rise as √k: the joint moves with |T|, which falls with frequency, so the high
@@ -90,14 +90,25 @@ def plan_multisine(period: float, peak: float, *, base_period: float = SURVEY_BA
     weight = np.sqrt(k / k[0])
     shape = (weight * np.sin(np.outer(t, omega) + phase)).sum(axis=1)
     amp = weight * (peak / float(np.max(np.abs(shape))))
+    return _with_high_tones(Multisine(omega, amp, phase, base_period, periods), k[-1], period, high_acceleration)
+
+
+def _schroeder(n: int) -> np.ndarray:
+    """Schroeder phases of n tones: a low crest factor."""
+    return -math.pi * np.arange(n) * (np.arange(n) + 1) / n
+
+
+def _with_high_tones(ms: Multisine, k_last: float, period: float, high_acceleration: float) -> Multisine:
+    """`ms` with the HIGH_HARMONICS above its last harmonic `k_last` (up to HIGH_TONE_TOP of the
+    Nyquist frequency) added, sharing `high_acceleration` rad/s² between them (0: none added)."""
+    w0 = 2 * math.pi / ms.base_period
     top = HIGH_TONE_TOP * math.pi / period
-    kh = np.array([h for h in HIGH_HARMONICS if h > k[-1] and h * w0 <= top * (1 + 1e-9)], dtype=float)
-    if high_acceleration > 0 and kh.size:
-        m = kh.size
-        omega = np.concatenate([omega, kh * w0])
-        amp = np.concatenate([amp, high_acceleration / m / (kh * w0)])
-        phase = np.concatenate([phase, -math.pi * np.arange(m) * (np.arange(m) + 1) / m])
-    return Multisine(omega, amp, phase, base_period, periods)
+    kh = np.array([h for h in HIGH_HARMONICS if h > k_last and h * w0 <= top * (1 + 1e-9)], dtype=float)
+    if not (high_acceleration > 0 and kh.size):
+        return ms
+    m = kh.size
+    return Multisine(np.concatenate([ms.omega, kh * w0]), np.concatenate([ms.amplitude, high_acceleration / m / (kh * w0)]),
+                     np.concatenate([ms.phase, _schroeder(m)]), ms.base_period, ms.periods)
 
 
 def test_loop_motion(omega: np.ndarray, gain: float) -> np.ndarray:
@@ -124,7 +135,7 @@ def plan_noise_multisine(period: float, motion: float, gain: float, reference_li
     if k.size < 3:
         raise IdentificationError(f"sample period {period} s leaves fewer than 3 survey tones below {wmax:.3g} rad/s")
     n = k.size
-    phase = -math.pi * np.arange(n) * (np.arange(n) + 1) / n
+    phase = _schroeder(n)
     omega = k * w0
     T = test_loop_motion(omega, gain)
     weight = 1.0 / (T * (1.0 - np.minimum(T, 0.8)))  # a tone's P is known to se/(|S|·|T|·a): |S| ≈ 1 − |T|
@@ -133,14 +144,7 @@ def plan_noise_multisine(period: float, motion: float, gain: float, reference_li
     peak = Multisine(omega, amp, phase, base_period, periods).reference_peak(period)
     if peak > reference_limit:
         amp = amp * (reference_limit / peak)
-    top = HIGH_TONE_TOP * math.pi / period
-    kh = np.array([h for h in HIGH_HARMONICS if h > k[-1] and h * w0 <= top * (1 + 1e-9)], dtype=float)
-    if high_acceleration > 0 and kh.size:
-        m = kh.size
-        omega = np.concatenate([omega, kh * w0])
-        amp = np.concatenate([amp, high_acceleration / m / (kh * w0)])
-        phase = np.concatenate([phase, -math.pi * np.arange(m) * (np.arange(m) + 1) / m])
-    return Multisine(omega, amp, phase, base_period, periods)
+    return _with_high_tones(Multisine(omega, amp, phase, base_period, periods), k[-1], period, high_acceleration)
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -15,7 +15,7 @@ from urtune.calibration import (AUTO_MS_FACTOR, AUTO_OMEGA_MIN, IAE_FLAT, OMEGA_
                                 WEIGHT_OVERSHOOT_FLOOR, WEIGHT_OVERSHOOT_MARGIN)
 from urtune.errors import DesignError
 from urtune.method.margins import Margins
-from urtune.method.pid import pid_response
+from urtune.method.pid import PID, pid_response
 from urtune.method.survey import FrequencyPicture
 from urtune.method.steps import step_metrics
 
@@ -100,7 +100,7 @@ def simulate_steps(picture: FrequencyPicture, kp: float, ti: float, td: float, t
     passes the engine's velocity and acceleration limits (the PID tracks what was sent). The
     robot's own controller gets the limited reference. Returns (t, y_default, [y_pid per (b, c)]).
 
-    All the PIDs advance together as vectors, cycle by cycle (`_PIDBank`: the same operations
+    All the PIDs advance together as vectors, cycle by cycle (`PIDBank`: the same operations
     in the same order as `PID.update` and `PID.track`, so each is what `PID` computes); only
     the plant's convolution sums in another order (a matrix-vector product instead of one dot
     product per PID: ~1e-16 relative, below the weight rule's `TIE`)."""
@@ -121,7 +121,9 @@ def simulate_steps(picture: FrequencyPicture, kp: float, ti: float, td: float, t
         v = min(max(v, prev - du_limit), prev + du_limit)
         u0[k] = prev = v
 
-    bank = _PIDBank(kp, ti, td, ts, n_filter, u_limit, weights)
+    for b, c in weights:  # PID's own range check of the weights
+        PID(kp, ti, td, ts, n_filter, -u_limit, u_limit, b=b, c=c)
+    bank = PIDBank([(kp, ti, td)] * len(weights), weights, ts, n_filter, u_limit)
     U = np.zeros((m, len(weights)))  # the commands sent, a row per cycle
     Y = np.zeros((m, len(weights)))
     prev_v = np.zeros(len(weights))
@@ -136,23 +138,25 @@ def simulate_steps(picture: FrequencyPicture, kp: float, ti: float, td: float, t
     return t, y_def, list(Y.T)
 
 
-class _PIDBank:
-    """Many `urtune.method.pid.PID`s with one Kp, Ti, Td and their own (b, c), output limits
-    ±`u_limit`, started at rest, following a unit reference step: `update` and `track` are
-    `PID.update` and `PID.track` with the state as vectors (the same operations, in order)."""
+class PIDBank:
+    """Many `urtune.method.pid.PID`s, each with its own gains (Kp, Ti, Td) and (b, c), output
+    limits ±`u_limit`, started at rest, following a unit reference step: `update` and `track`
+    are `PID.update` and `PID.track` with the state as vectors (the same operations, in order;
+    the gains exactly as `PID` derives them)."""
 
-    def __init__(self, kp: float, ti: float, td: float, ts: float, n_filter: float, u_limit: float,
-                 weights: list[tuple[float, float]]) -> None:
-        from urtune.method.pid import PID
-
-        ref = PID(kp, ti, td, ts, n_filter, -u_limit, u_limit)  # the gains exactly as PID derives them
-        self.kp, self.u_max, self.u_min = kp, u_limit, -u_limit
-        self.ki_ts, self.beta, self.gd, self.track_gain = ref._ki_ts, ref._beta, ref._gd, ref._track_gain
+    def __init__(self, gains: Sequence[tuple[float, float, float]], weights: Sequence[tuple[float, float]],
+                 ts: float, n_filter: float, u_limit: float) -> None:
+        pids = {g: PID(g[0], g[1], g[2], ts, n_filter, -u_limit, u_limit) for g in set(map(tuple, gains))}
+        rows = [pids[tuple(g)] for g in gains]
+        self.kp = np.array([p.kp for p in rows])
+        self.ki_ts = np.array([p._ki_ts for p in rows])
+        self.beta = np.array([p._beta for p in rows])
+        self.gd = np.array([p._gd for p in rows])
+        self.track_gain = np.array([p._track_gain for p in rows])
         self.b = np.array([b for b, _ in weights], dtype=float)
         self.c = np.array([c for _, c in weights], dtype=float)
-        for b, c in weights:  # PID's own range check
-            PID(kp, ti, td, ts, n_filter, -u_limit, u_limit, b=b, c=c)
-        size = len(weights)
+        self.u_max, self.u_min = u_limit, -u_limit
+        size = len(rows)
         self.integral = np.zeros(size)
         self.output = np.zeros(size)
         self.derivative = np.zeros(size)
@@ -160,27 +164,25 @@ class _PIDBank:
 
     def update(self, y: np.ndarray, r: float = 1.0) -> np.ndarray:
         e = r - y
-        if self.y_prev is not None and self.gd:
+        if self.y_prev is not None:
             # (c·r − y) − (c·r_prev − y_prev) with r_prev = r; for c = 0 this is −(y − y_prev)
-            # to the last bit, PID's derivative-on-measurement branch
+            # to the last bit, PID's derivative-on-measurement branch (none without a D term)
             dv = (self.c * r - y) - (self.c * r - self.y_prev)
-            self.derivative = self.beta * self.derivative + self.gd * dv
+            self.derivative = np.where(self.gd != 0, self.beta * self.derivative + self.gd * dv, self.derivative)
         self.y_prev = y
         p = self.kp * (self.b * r - y)  # = Kp·e exactly for b = 1
         integral = self.integral + self.ki_ts * e
         u = p + integral + self.derivative
         hi, lo = u > self.u_max, u < self.u_min
         u = np.where(hi, self.u_max, np.where(lo, self.u_min, u))
-        integral = np.where((hi & (integral > self.integral)) | (lo & (integral < self.integral)), self.integral, integral)
-        self.integral = integral
+        self.integral = np.where((hi & (integral > self.integral)) | (lo & (integral < self.integral)), self.integral,
+                                 integral)
         self.output = u
         return u
 
     def track(self, applied: np.ndarray) -> None:
-        if self.ki_ts == 0.0:
-            return
         diff = applied - self.output
-        moved = diff != 0
+        moved = (diff != 0) & (self.ki_ts != 0)  # a PID without integral action tracks nothing
         self.integral = np.where(moved, self.integral + diff * self.track_gain, self.integral)
         self.output = np.where(moved, applied, self.output)
 

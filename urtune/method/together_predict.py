@@ -27,6 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from urtune.calibration import ROLL_OFF
+from urtune.method.predict import PIDBank, _fft_grid, simulate_steps
 
 __all__ = ["StepMatrix", "complete_below", "TogetherStep", "predict_together_step", "StepBatch", "OWN", "SLOPE_POINTS",
            "STATIC_GAIN"]
@@ -190,7 +191,6 @@ def predict_together_step(step_matrix: StepMatrix, i: int, pids: Sequence[tuple[
     effective plant with every other PID in `pids` closed, simulated as they will run
     (`predict.simulate_steps`, the step's size and the engine's velocity and acceleration
     limits in units of the step)."""
-    from urtune.method.predict import simulate_steps
     from urtune.method.steps import step_metrics
     from urtune.method.together import controller_matrix, effective_plant
 
@@ -216,14 +216,12 @@ def predict_together_step(step_matrix: StepMatrix, i: int, pids: Sequence[tuple[
 class StepBatch:
     """Many together steps at once on one step matrix (the search's inner loop): the plants on
     `predict`'s FFT grid, each column its own plant, PID gains and weights, simulated cycle by
-    cycle together with the arithmetic of `predict.simulate_steps` (`_Bank`: `urtune.PID`'s
+    cycle together with the arithmetic of `predict.simulate_steps` (`predict.PIDBank`: `urtune.PID`'s
     operations with every state a vector; the plant's convolution a sum per column) — equal to
     `simulate_steps` column by column to rounding (tested)."""
 
     def __init__(self, step_matrix: StepMatrix, *, period: float, n_filter: float, duration: float, step: float,
                  v_limit: float, a_limit: float) -> None:
-        from urtune.method.predict import _fft_grid
-
         self.period, self.n_filter = period, n_filter
         self.n_fft, self.omega = _fft_grid(duration, period)
         self.m = int(round(duration / period))
@@ -270,7 +268,7 @@ class StepBatch:
         H = np.fft.irfft(np.asarray(plants), self.n_fft, axis=0)
         m, K = self.m, H.shape[1]
         hr = H[1:m + 1][::-1].copy()  # strictly causal: y[k] = Σ_{i≥1} h[i]·u[k−i]
-        bank = _Bank(gains, weights, self.period, self.n_filter, self.u_limit)
+        bank = PIDBank(gains, weights, self.period, self.n_filter, self.u_limit)
         U = np.zeros((m, K))
         Y = np.zeros((m, K))
         prev = np.zeros(K)
@@ -297,50 +295,3 @@ def _effective_plants(P: np.ndarray, C: np.ndarray) -> np.ndarray:
     S = np.linalg.inv(np.eye(n)[None] + C[:, :, None] * P)
     out: np.ndarray = (1.0 / np.einsum("kii->ki", S) - 1.0) / C
     return out
-
-
-class _Bank:
-    """PIDs with their own gains and (b, c), limits ±u_limit, at rest, following a unit
-    reference step: `predict._PIDBank` with the gains per column too."""
-
-    def __init__(self, gains: Sequence[tuple[float, float, float]], weights: Sequence[tuple[float, float]],
-                 ts: float, n_filter: float, u_limit: float) -> None:
-        from urtune.method.pid import PID
-
-        pids = {g: PID(g[0], g[1], g[2], ts, n_filter, -u_limit, u_limit) for g in set(map(tuple, gains))}
-        rows = [pids[tuple(g)] for g in gains]
-        self.kp = np.array([p.kp for p in rows])
-        self.ki_ts = np.array([p._ki_ts for p in rows])
-        self.beta = np.array([p._beta for p in rows])
-        self.gd = np.array([p._gd for p in rows])
-        self.track_gain = np.array([p._track_gain for p in rows])
-        self.b = np.array([b for b, _ in weights], dtype=float)
-        self.c = np.array([c for _, c in weights], dtype=float)
-        self.u_max, self.u_min = u_limit, -u_limit
-        size = len(rows)
-        self.integral = np.zeros(size)
-        self.output = np.zeros(size)
-        self.derivative = np.zeros(size)
-        self.y_prev: np.ndarray | None = None
-
-    def update(self, y: np.ndarray, r: float = 1.0) -> np.ndarray:
-        e = r - y
-        if self.y_prev is not None:
-            dv = (self.c * r - y) - (self.c * r - self.y_prev)
-            self.derivative = np.where(self.gd != 0, self.beta * self.derivative + self.gd * dv, self.derivative)
-        self.y_prev = y
-        p = self.kp * (self.b * r - y)
-        integral = self.integral + self.ki_ts * e
-        u = p + integral + self.derivative
-        hi, lo = u > self.u_max, u < self.u_min
-        u = np.where(hi, self.u_max, np.where(lo, self.u_min, u))
-        self.integral = np.where((hi & (integral > self.integral)) | (lo & (integral < self.integral)), self.integral,
-                                 integral)
-        self.output = u
-        return u
-
-    def track(self, applied: np.ndarray) -> None:
-        diff = applied - self.output
-        moved = (diff != 0) & (self.ki_ts != 0)
-        self.integral = np.where(moved, self.integral + diff * self.track_gain, self.integral)
-        self.output = np.where(moved, applied, self.output)

@@ -42,6 +42,21 @@ class DiscretePlant:
         return signal.lfilter(self.b, self.a, u)
 
 
+def survey_record(plant, ts, C=0.5, noise=0.0, seed=0, peak=0.1):
+    """The default survey (`plan_multisine(ts, peak)`) run on `plant` in closed loop at the test
+    gain C: its first base period faded in as the engine does, white noise of `noise` rad/s
+    (seeded) added to the error. Returns (multisine, t, reference w, error e)."""
+    from urtune.method.survey import plan_multisine
+
+    ms = plan_multisine(ts, peak)
+    n = int(round(ms.duration / ts))
+    t = np.arange(n) * ts
+    fade = np.where(t < ms.base_period, 0.5 * (1 - np.cos(np.pi * t / ms.base_period)), 1.0)
+    w = fade * (np.sin(np.outer(t, ms.omega) + ms.phase) @ ms.amplitude)
+    e = plant.closed_loop_error(w, C) + np.random.default_rng(seed).standard_normal(n) * noise
+    return ms, t, w, e
+
+
 def sine(n, omega, ts, amp, pre=0):
     x = np.zeros(n + pre)
     x[pre:] = amp * np.sin(omega * ts * np.arange(n))

@@ -8,20 +8,14 @@ import numpy as np
 import pytest
 
 from urtune.engine.motion import SurveyWatch
-from urtune.method.survey import plan_multisine
 
-from conftest import DiscretePlant
+from conftest import DiscretePlant, survey_record
 
 TS = 1 / 500
 
 
 def _survey_error(plant, C, noise=1e-3, seed=0):
-    ms = plan_multisine(TS, 0.1)
-    n = int(round(ms.duration / TS))
-    t = np.arange(n) * TS
-    fade = np.where(t < ms.base_period, 0.5 * (1 - np.cos(np.pi * t / ms.base_period)), 1.0)
-    w = fade * (np.sin(np.outer(t, ms.omega) + ms.phase) @ ms.amplitude)
-    e = plant.closed_loop_error(w, C) + np.random.default_rng(seed).standard_normal(n) * noise
+    ms, t, w, e = survey_record(plant, TS, C, noise, seed)
     peak = float(np.max(np.abs(np.sin(np.outer(t[t < ms.base_period], ms.omega) + ms.phase) @ ms.amplitude)))
     base = int(round(ms.base_period / TS))
     return SurveyWatch(base, peak, noise, start=2 * base), e, w

@@ -17,20 +17,13 @@ from urtune.method.survey import fit_multisine, plan_multisine, sine_test_gain
 from urtune.method.verdict import judge
 from urtune.spec import TuneSpec
 
-from conftest import DiscretePlant
+from conftest import DiscretePlant, survey_record
 
 TS = 1 / 500
 
 
 def _survey(plant, C=0.5, noise=1e-3, seed=0):
-    ms = plan_multisine(TS, 0.1)
-    n = int(round(ms.duration / TS))
-    t = np.arange(n) * TS
-    fade = np.where(t < ms.base_period, 0.5 * (1 - np.cos(np.pi * t / ms.base_period)), 1.0)
-    w = fade * (np.sin(np.outer(t, ms.omega) + ms.phase) @ ms.amplitude)
-    e = plant.closed_loop_error(w, C)
-    if noise:
-        e = e + np.random.default_rng(seed).standard_normal(n) * noise
+    ms, t, w, e = survey_record(plant, TS, C, noise, seed)
     return fit_multisine(t, w, e, 0.0, 0.0, ms, C)
 
 

@@ -17,11 +17,11 @@ from urtune.method.identify import FrequencyPoint
 from urtune.method.pipeline import choose_test_omega, combine_slope
 from urtune.method.predict import phase_anchor, scan_grid
 from urtune.method.repeat import average_pictures
-from urtune.method.survey import FrequencyPicture, Tones, fit_multisine, plan_multisine
+from urtune.method.survey import FrequencyPicture, Tones, fit_multisine
 from urtune.method.verdict import uncertain_margins
 from urtune.spec import TuneSpec
 
-from conftest import DiscretePlant
+from conftest import DiscretePlant, survey_record
 
 TS = 1 / 500
 
@@ -32,12 +32,7 @@ def _joint():
 
 
 def _survey(plant, noise=1e-3, seed=0, C=0.5):
-    ms = plan_multisine(TS, 0.1)
-    n = int(round(ms.duration / TS))
-    t = np.arange(n) * TS
-    fade = np.where(t < ms.base_period, 0.5 * (1 - np.cos(np.pi * t / ms.base_period)), 1.0)
-    w = fade * (np.sin(np.outer(t, ms.omega) + ms.phase) @ ms.amplitude)
-    e = plant.closed_loop_error(w, C) + np.random.default_rng(seed).standard_normal(n) * noise
+    ms, t, w, e = survey_record(plant, TS, C, noise, seed)
     return fit_multisine(t, w, e, 0.0, 0.0, ms, C)
 
 

@@ -11,13 +11,13 @@ import pytest
 
 from urtune.method.certify import certified_margins
 from urtune.method.margins import loop_margins
-from urtune.method.survey import FrequencyPicture, fit_multisine, plan_multisine
+from urtune.method.survey import FrequencyPicture, fit_multisine
 from urtune.method.together import band_margins
 from urtune.method.verdict import judge
 from urtune.results import Check, Margins
 from urtune.spec import TuneSpec
 
-from conftest import DiscretePlant
+from conftest import DiscretePlant, survey_record
 
 TS = 1 / 500
 SPEC = TuneSpec()
@@ -33,12 +33,7 @@ def _control_pid(kp, ti, td, N=10.0, ts=TS):
 
 
 def _survey(plant, C=0.5):
-    ms = plan_multisine(TS, 0.1)
-    n = int(round(ms.duration / TS))
-    t = np.arange(n) * TS
-    fade = np.where(t < ms.base_period, 0.5 * (1 - np.cos(np.pi * t / ms.base_period)), 1.0)
-    w = fade * (np.sin(np.outer(t, ms.omega) + ms.phase) @ ms.amplitude)
-    e = plant.closed_loop_error(w, C) + np.random.default_rng(0).standard_normal(n) * 1e-4
+    ms, t, w, e = survey_record(plant, TS, C, 1e-4)
     return fit_multisine(t, w, e, 0.0, 0.0, ms, C)
 
 

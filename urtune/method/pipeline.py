@@ -25,7 +25,7 @@ from urtune.method.disturbance import command_deviation
 from urtune.method.identify import FrequencyPoint, identify_closed_loop
 from urtune.method.kc import PIDDesign, design_uncertainty, kc_design
 from urtune.method.margins import Margins
-from urtune.method.predict import OmegaChoice, choose_omega, choose_weights, predicted_margins
+from urtune.method.predict import OmegaChoice, choose_omega, choose_weights, predicted_margins, scan_band
 from urtune.method.survey import FrequencyPicture, Multisine, fit_multisine, plan_multisine
 from urtune.method.verdict import judge
 from urtune.spec import TuneSpec
@@ -246,8 +246,7 @@ def _with_omega_spread(spread: dict[str, Any], spec: TuneSpec, picture: Frequenc
     The largest relative change of Kp, Ti, Td between the picture's KC design (ideal PID) at
     ω̄ and at ω̄ one scan step either side, taken as one more standard deviation and combined
     with the bounds' (root sum of squares); both parts are kept (`*_rel_std_omega`)."""
-    lo, hi = picture.band
-    wmin, wmax = max(lo, spec.auto_omega_min()), min(hi / 1.5, 0.2 * math.pi / ts)
+    wmin, wmax = scan_band(picture.band, spec.auto_omega_min(), ts)
     if not (wmax > wmin and spread.get("kp_rel_std") is not None):
         return spread
     step = OMEGA_SCAN_RATIO

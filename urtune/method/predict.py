@@ -92,6 +92,24 @@ def choose_setpoint_weight(picture: FrequencyPicture, kp: float, ti: float, td: 
             "predicted": {"default": m_def, "pid": rows[k], "pid_b1": rows[-1]}}
 
 
+def scan_band(band: tuple[float, float], omega_min: float, ts: float) -> tuple[float, float]:
+    """The automatic ω̄'s range on a picture measured over `band`: from the band's bottom (at
+    least `omega_min`) to its top / 1.5 (a design needs the picture above ω̄) and 0.2·π/Ts."""
+    lo, hi = band
+    return max(lo, omega_min), min(hi / 1.5, 0.2 * math.pi / ts)
+
+
+def limited_step(m: int, u_limit: float, du_limit: float) -> np.ndarray:
+    """The robot's own controller's command for a unit reference step over m cycles: the step
+    through the engine's velocity (`u_limit`) and per-cycle change (`du_limit`) limits."""
+    u0 = np.zeros(m)
+    prev = 0.0
+    for k in range(m):
+        v = min(max(1.0, -u_limit), u_limit)
+        u0[k] = prev = min(max(v, prev - du_limit), prev + du_limit)
+    return u0
+
+
 def simulate_steps(picture: FrequencyPicture, kp: float, ti: float, td: float, ts: float, n_filter: float,
                    duration: float, weights: list[tuple[float, float]], u_limit: float, du_limit: float
                    ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
@@ -112,14 +130,8 @@ def simulate_steps(picture: FrequencyPicture, kp: float, ti: float, td: float, t
     t = np.arange(m) * ts
 
     # the robot's own controller: the limited unit step
-    u0 = np.zeros(m)
-    y_def = np.zeros(m)
-    prev = 0.0
-    for k in range(m):
-        y_def[k] = float(np.dot(hr[m - k:], u0[:k])) if k else 0.0
-        v = min(max(1.0, -u_limit), u_limit)
-        v = min(max(v, prev - du_limit), prev + du_limit)
-        u0[k] = prev = v
+    u0 = limited_step(m, u_limit, du_limit)
+    y_def = np.array([float(np.dot(hr[m - k:], u0[:k])) if k else 0.0 for k in range(m)])
 
     for b, c in weights:  # PID's own range check of the weights
         PID(kp, ti, td, ts, n_filter, -u_limit, u_limit, b=b, c=c)
@@ -205,7 +217,7 @@ def choose_weights(picture: FrequencyPicture, kp: float, ti: float, td: float, t
     return {"b": float(b), "c": float(c), "reason": why, "predicted": {"default": m_def, "pid": rows[k]}}
 
 
-def _simplest(candidates: list[int], grid: list[tuple[float, float]], value: Callable[[int], float]) -> int:
+def simplest_weights(candidates: list[int], grid: list[tuple[float, float]], value: Callable[[int], float]) -> int:
     """The candidate with the least `value`; among those within `TIE` of it (a tie), the
     simplest weights: the smallest c (no derivative of the reference), then the largest b."""
     best = min(value(i) for i in candidates)
@@ -215,7 +227,7 @@ def _simplest(candidates: list[int], grid: list[tuple[float, float]], value: Cal
 
 def _pick(rows: list[dict[str, Any]], m_def: dict[str, Any], grid: list[tuple[float, float]]) -> tuple[int, str]:
     """The row the weight rule picks (see `choose_weights`) and why; near-equal rows are
-    decided by `_simplest`, never by the last bit of the arithmetic."""
+    decided by `simplest_weights`, never by the last bit of the arithmetic."""
     own = m_def["overshoot_pct"] or 0.0
     iae_def = m_def["iae"] or math.inf
     # a margin below the robot's own: the measured step reads a little above the predicted one
@@ -226,8 +238,8 @@ def _pick(rows: list[dict[str, Any]], m_def: dict[str, Any], grid: list[tuple[fl
         ok = [i for i, r in enumerate(rows) if r["iae"] is not None and (r["overshoot_pct"] or 0.0) <= os_lim + TIE
               and r["iae"] <= iae_lim * (1 + TIE)]
         if ok:
-            return _simplest(ok, grid, lambda i: rows[i]["iae"]), f"lowest predicted IAE with {what}"
-    k = _simplest(list(range(len(rows))), grid, lambda i: rows[i]["overshoot_pct"] or 0.0)
+            return simplest_weights(ok, grid, lambda i: rows[i]["iae"]), f"lowest predicted IAE with {what}"
+    k = simplest_weights(list(range(len(rows))), grid, lambda i: rows[i]["overshoot_pct"] or 0.0)
     return k, f"no weights keep the overshoot within {WEIGHT_OVERSHOOT_ABOVE:g} points of the robot's own; the least overshoot"
 
 
@@ -291,8 +303,7 @@ def choose_omega(picture: FrequencyPicture, design: Callable[[complex, complex, 
     evaluates the scan; `design` then confirms the choice, nearest first."""
     from urtune.method.verdict import _circle_ms
 
-    lo, hi = picture.band
-    wmin, wmax = max(lo, omega_min), min(hi / 1.5, 0.2 * math.pi / ts)
+    wmin, wmax = scan_band(picture.band, omega_min, ts)
     if wmin >= wmax:
         return OmegaChoice(float(wmax), f"nothing to scan: the lowest allowed frequency {wmin:.3g} rad/s is above the "
                            f"highest {wmax:.3g} rad/s the survey supports (fewer --periods, or a larger --amplitude)", [])

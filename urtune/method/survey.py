@@ -140,7 +140,7 @@ def plan_noise_multisine(period: float, motion: float, gain: float, reference_li
     T = test_loop_motion(omega, gain)
     weight = 1.0 / (T * (1.0 - np.minimum(T, 0.8)))  # a tone's P is known to se/(|S|·|T|·a): |S| ≈ 1 − |T|
     weight = weight / weight[0]
-    amp = weight * (motion / float(np.sum(weight * test_loop_motion(omega, gain))))
+    amp = weight * (motion / float(np.sum(weight * T)))
     peak = Multisine(omega, amp, phase, base_period, periods).reference_peak(period)
     if peak > reference_limit:
         amp = amp * (reference_limit / peak)

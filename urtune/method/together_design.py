@@ -423,7 +423,8 @@ def improve_together(omega: np.ndarray, P: np.ndarray, matrix: MatrixLike, arm: 
         return None
 
     cur = State(list(arm.designs), [None] * n, [SCALES.index(k) if k in SCALES else 0 for k in arm.scales])
-    cur_short = max(max(shortfalls(cur)[0]), shortfalls(cur)[1])
+    short0, unstable0, _ = shortfalls(cur)
+    cur_short = max(max(short0), unstable0)
     cur_obj = search.objectives([cur.gains()])[0]
     start = cur.copy()
     start_iae = [x[0] for x in search.steps([(start.gains(), i) for i in range(n)])]
@@ -488,8 +489,8 @@ def improve_together(omega: np.ndarray, P: np.ndarray, matrix: MatrixLike, arm: 
     tm, views, shorts, unstable = _evaluate(omega, P, final, spec, disk=True)
     holds = bool(max(max(shorts, default=0.0), unstable) <= 0.0)
     scales = tuple(SCALES[k] for k in cur.kappas)
-    before = [search.steps([(start.gains(), i)])[0][0] for i in range(n)]
-    after = [search.steps([(cur.gains(), i)])[0][0] for i in range(n)]
+    before = start_iae
+    after = [x[0] for x in search.steps([(cur.gains(), i) for i in range(n)])]
     mean = math.exp(sum(math.log(a / b) for a, b in zip(after, before)) / n)
     notes = [x for x in arm.notes if not x.startswith("no scaling down") or not holds]
     notes = [x for x in notes if not x.startswith("scaled to hold together")]

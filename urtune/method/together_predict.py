@@ -27,7 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from urtune.calibration import ROLL_OFF
-from urtune.method.predict import PIDBank, _fft_grid, simulate_steps
+from urtune.method.predict import PIDBank, _fft_grid, limited_step, simulate_steps
 
 __all__ = ["StepMatrix", "complete_below", "TogetherStep", "predict_together_step", "StepBatch", "OWN", "SLOPE_POINTS",
            "STATIC_GAIN"]
@@ -229,11 +229,7 @@ class StepBatch:
         self.P = step_matrix.response(self.omega)
         s = max(step, 1e-3)
         self.u_limit, self.du_limit = v_limit / s, a_limit * period / s
-        u0, prev = np.zeros(self.m), 0.0
-        for k in range(self.m):  # the robot's own controller: the limited unit step, as simulate_steps
-            v = min(max(1.0, -self.u_limit), self.u_limit)
-            u0[k] = prev = min(max(v, prev - self.du_limit), prev + self.du_limit)
-        self.u0 = u0
+        self.u0 = limited_step(self.m, self.u_limit, self.du_limit)  # the robot's own controller, as simulate_steps
         self._own: dict[int, np.ndarray] = {}
         self._pid: dict[tuple[float, float, float], np.ndarray] = {}
         self._eff_key: tuple[tuple[float, float, float], ...] | None = None

@@ -24,6 +24,7 @@ from urtune.calibration import SURPLUS
 from urtune.errors import DesignError
 from urtune.method.steps import step_metrics
 from urtune.method.together_predict import StepBatch, StepMatrix
+from urtune.method.predict import scan_band, simplest_weights
 
 __all__ = ["SearchSpec", "SetSearch", "EffectivePoints", "pick_weights", "kc_candidates", "kc_at", "surplus_ok",
            "TOGETHER_OVERSHOOT", "TOGETHER_WEIGHTS", "SEARCH_WEIGHTS", "OMEGA_POINTS", "SWEEPS", "IMPROVE", "REPAIRS", "SLOWER", "SACRIFICE",
@@ -109,9 +110,7 @@ def pick_weights(rows: Sequence[dict[str, Any]], weights: Sequence[tuple[float, 
     from urtune.calibration import TIE
 
     def simplest(ks: list[int], value: Any) -> int:
-        best = min(value(k) for k in ks)
-        tied = [k for k in ks if value(k) <= best + TIE * max(abs(best), 1e-12)]
-        return min(tied, key=lambda k: (weights[k][1], -weights[k][0]))
+        return simplest_weights(ks, list(weights), value)
 
     ok = [k for k, r in enumerate(rows) if r["iae"] is not None and (r["overshoot_pct"] or 0.0) <= TOGETHER_OVERSHOOT + TIE]
     if ok:
@@ -178,8 +177,7 @@ def kc_candidates(points: EffectivePoints, i: int, gains: Sequence[tuple[float, 
     band (up to band top / 1.5 and 0.2·π/Ts, as the single-joint scan), non-degenerate ones
     only: [(ω̄, (Kp, Ti, Td))]."""
 
-    lo, hi = band
-    wmin, wmax = max(lo, spec.omega_min), min(hi / 1.5, 0.2 * math.pi / spec.period)
+    wmin, wmax = scan_band(band, spec.omega_min, spec.period)
     out: list[tuple[float, tuple[float, float, float]]] = []
     if not wmin < wmax:
         return out

@@ -218,7 +218,7 @@ SURVEY_RING_FLOOR = 0.01
 SURVEY_RETRIES = 3
 #: Above NOISE_REF rad/s of pre-roll noise (and when the spec does not set the gain) the test
 #: gain is raised as σ/NOISE_REF, at most NOISE_GAIN_MAX× and never past what the spec's limits
-#: allow the test command (urtune/method/pipeline.py noise_test_gain), so the tones' command
+#: allow the test command (urtune/method/noise_plan.py noise_plan), so the tones' command
 #: stands above the noise. Figures: the noise family; none on the default grid (σ ≈ 1e-3).
 NOISE_REF = 1.5e-3
 NOISE_GAIN_MAX = 3.0

@@ -271,8 +271,7 @@ async def run_survey(sess: CycleLoop, baseline: float, v0: float, ms: Multisine,
     C = sess.spec.test_gain if gain is None else gain
     n_total = int(round(ms.duration / sess.ts))
     peak = float(np.sum(ms.amplitude))
-    tb = np.arange(0.0, ms.base_period, sess.ts)
-    ref_peak = float(np.max(np.abs(np.sin(np.outer(tb, ms.omega) + ms.phase) @ ms.amplitude)))
+    ref_peak = ms.reference_peak(sess.ts)
     lag = survey_lag(ms.base_period, sess.ts)
     announced = min(sess.limits["velocity"], sess.envelope.peak_velocity)
     watch = SurveyWatch(lag, ref_peak, sess.noise, SURVEY_MAX_MOTION * announced,

@@ -271,9 +271,9 @@ def scan_grid(wmin: float, wmax: float) -> np.ndarray:
 
 
 def phase_anchor(picture: FrequencyPicture, pm: float, wmin: float, wmax: float) -> float | None:
-    """The frequency where the measured phase of P first reaches −180° + PM: a PID adding no
-    phase there and crossing over there would have exactly the asked phase margin (the
-    classical phase-margin frequency). The picture's phase is measured to a fraction of a
+    """The frequency where the measured phase of P first reaches −180° + PM − ANCHOR_LEAD: a
+    PID adding no phase there and crossing over there would have the asked phase margin less
+    the lead (the classical phase-margin frequency, moved by ANCHOR_LEAD). The picture's phase is measured to a fraction of a
     degree and falls several degrees per scan step, so this point barely moves run to run.
     None when the phase does not reach it inside [wmin, wmax]."""
     w = np.geomspace(wmin, wmax, 400)

@@ -29,7 +29,7 @@ import numpy as np
 from urtune.calibration import ROLL_OFF
 from urtune.method.predict import PIDBank, _fft_grid, limited_step, simulate_steps
 
-__all__ = ["StepMatrix", "complete_below", "TogetherStep", "predict_together_step", "StepBatch", "OWN", "SLOPE_POINTS",
+__all__ = ["StepMatrix", "complete_below", "TogetherStep", "predict_together_step", "StepBatch", "SLOPE_POINTS",
            "STATIC_GAIN"]
 
 #: How many of an entry's lowest (highest) measured points give its slope at the edge.
@@ -156,10 +156,6 @@ class StepMatrix:
                         wa = w[above]
                         out[above, i, m] = np.exp(z.real - ROLL_OFF * np.log(wa / hi) + 1j * (z.imag + dz.imag * (wa - hi)))
         return out
-
-
-#: The weights of the robot's own step (it has none: its command is the step).
-OWN: tuple[float, float] = (1.0, 0.0)
 
 
 @dataclass(frozen=True)

@@ -63,10 +63,13 @@ def together_checks(margins: TogetherMargins, joint: int, spec: Any) -> dict[str
 
 def _statement(key: str, x: float, band: str) -> dict[str, str]:
     """What a null value of a together check means, said beside it (as `verdict.margin_check`
-    says it for the alone margins): a GM without a phase crossover in the band (∞, a pass) is
-    `no_crossing`; a margin the band does not certify (NaN, a fail) is `unknown`."""
+    says it for the alone margins): a GM without a phase crossover or a PM without a gain
+    crossover in the band (∞, a pass) is `no_crossing`; a margin the band does not certify
+    (NaN) and an infinite Ms (both fail) are `unknown`."""
     if key == "together_gm" and math.isinf(x):
         return {"no_crossing": f"no phase crossover in the measured band {band}"}
+    if key == "together_pm" and math.isinf(x):  # |L| < 1 over the band: a pass (`_passes_min`), said as such
+        return {"no_crossing": f"no gain crossover in the measured band {band}"}
     if math.isnan(x) or math.isinf(x):
         return {"unknown": f"not certified: its crossover may lie outside the measured band {band}"}
     return {}

@@ -269,5 +269,7 @@ class RtdeClient:
 
 
 def _timeval(seconds: float) -> bytes:
-    whole = int(seconds)
-    return _TIMEVAL.pack(whole, max(int(round((seconds - whole) * 1e6)), 0 if whole else 1))
+    """A socket timeout as the kernel's struct timeval: whole microseconds, at least 1 (a zero
+    timeval means no timeout at all), the carry taken (1.9999996 s is 2 s, never 1 s + 10⁶ µs,
+    which the kernel refuses)."""
+    return _TIMEVAL.pack(*divmod(max(int(round(seconds * 1e6)), 1), 1_000_000))

@@ -242,3 +242,20 @@ def test_rtde_length_field_cannot_grow_the_buffer():
     assert r.pending <= p.MAX_PACKAGE + 1000
     with pytest.raises(RtdeProtocolError):  # the next header (zeros) is invalid
         list(r.feed(b"\x00" * 1000))
+
+
+@pytest.mark.parametrize("seconds", [1.9999996, 0.9999999, 1e-9, 0.0, 0.25, 3.0])
+def test_every_socket_wait_is_a_timeval_the_kernel_takes(seconds):
+    """The client's socket timeouts (SO_RCVTIMEO/SO_SNDTIMEO, its deadline in the kernel): a wait
+    just under a whole second rounds up with the carry (the kernel refuses 10⁶ µs: EDOM), and a
+    wait that rounds to nothing is 1 µs, never 0 (which would mean no timeout at all)."""
+    import socket
+
+    from urtune_rtde.client import _timeval
+
+    sec, usec = struct.unpack("@ll", _timeval(seconds))
+    assert 0 <= usec < 1_000_000 and sec * 1_000_000 + usec == max(round(seconds * 1e6), 1)
+    with socket.socket() as s:  # the kernel takes it (it refused the old 1 s + 10⁶ µs) and keeps a timeout
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(seconds))
+        kept = struct.unpack("@ll", s.getsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.calcsize("@ll")))
+    assert kept[0] * 1_000_000 + kept[1] >= sec * 1_000_000 + usec > 0  # rounded up to the kernel's tick

@@ -164,7 +164,10 @@ def test_an_interrupt_stops_exits_130_and_keeps_a_partial_record(tmp_path, sig, 
 
 
 @pytest.mark.realtime
-def test_a_second_interrupt_exits_at_once(tmp_path):
+def test_two_interrupts_back_to_back_exit_130_at_once(tmp_path):
+    """Ctrl-C twice in a run: exit 130 within a process exit's time, whichever of the two the
+    process handles (back to back, the kernel may deliver them as one; the unwinding of the
+    first takes ≈ 0.3 s). The second one's own path is the next test's subject."""
     argv = URTUNE + [*LTI, "-o", "realtime=true", "tune"]
     p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     time.sleep(3.0)
@@ -173,9 +176,32 @@ def test_a_second_interrupt_exits_at_once(tmp_path):
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=10)
     assert p.returncode == 130, err
-    # at once: the exit follows within a process exit's time (≤ 1.7 s seen on a loaded host), not
-    # after an unwinding the interrupt watchdog would have to cut short
+    # at once: within a process exit's time (≤ 1.7 s seen on a loaded host), not after an
+    # unwinding the interrupt watchdog would have to cut short
     assert time.monotonic() - t0 < 3.0
+
+
+def test_a_second_interrupt_exits_at_once_without_unwinding(monkeypatch):
+    """The handler itself: the first signal starts the unwinding (KeyboardInterrupt) and its
+    watchdog; a second one, however long that unwinding takes, is the hard exit with its
+    message — in process, the exit and the watchdog recorded instead of taken."""
+    from urtune.app import cli
+    from urtune.engine.interrupts import INTERRUPT
+
+    exits: list[str] = []
+    watchdogs: list[int] = []
+    monkeypatch.setattr(cli, "_hard_exit", exits.append)
+    monkeypatch.setattr(cli, "_watchdog", lambda: watchdogs.append(1))
+    INTERRUPT.reset()
+    try:
+        with pytest.raises(KeyboardInterrupt):  # no event loop runs here: raised at once
+            cli._on_interrupt(signal.SIGINT, None)
+        assert exits == [] and watchdogs == [1]  # the first: unwinding, bounded by its watchdog
+        with pytest.raises(KeyboardInterrupt):  # (the patched exit returns; the real one never does)
+            cli._on_interrupt(signal.SIGTERM, None)
+        assert exits == ["urtune: interrupted again (SIGTERM): exiting now"]
+    finally:
+        INTERRUPT.reset()
 
 
 # -- accepted until after motion ------------------------------------------------------------
